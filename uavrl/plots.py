@@ -1,0 +1,122 @@
+"""Pictures: scenario maps with the potential-field heat map and routes (paper Figs. 7-9, 12-13)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from matplotlib.axes import Axes  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+from matplotlib.patches import Circle  # noqa: E402
+
+from uavrl.apf import ApfParams, total_potential  # noqa: E402
+from uavrl.scenarios import Scenario, resolve_scenario  # noqa: E402
+
+__all__ = ["potential_grid", "plot_scenario", "save_figure"]
+
+
+def potential_grid(
+    scenario: Scenario,
+    goal: tuple[float, float],
+    params: ApfParams | None = None,
+    resolution: float = 1.0,
+    include_emergent: bool = True,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The total potential (eq. 15) on a grid: ``xs [W], ys [H], U [H, W]``."""
+    params = params or ApfParams()
+    xs = torch.arange(resolution / 2, scenario.size[0], resolution, dtype=torch.float64)
+    ys = torch.arange(resolution / 2, scenario.size[1], resolution, dtype=torch.float64)
+    gy, gx = torch.meshgrid(ys, xs, indexing="ij")
+    points = torch.stack((gx, gy), -1).reshape(1, -1, 2)
+    obs = [o for o in scenario.obstacles if include_emergent or o.appear_at == 0]
+    centers = torch.tensor([o.center for o in obs], dtype=torch.float64).reshape(1, -1, 2)
+    radii = torch.tensor([o.radius for o in obs], dtype=torch.float64).reshape(1, -1)
+    active = torch.ones_like(radii, dtype=torch.bool)
+    u = total_potential(points, torch.tensor([goal], dtype=torch.float64), centers, radii, active, scenario.size, params)
+    return xs.numpy(), ys.numpy(), u.reshape(len(ys), len(xs)).numpy()
+
+
+def plot_scenario(
+    scenario: str | Scenario | Mapping[str, Any],
+    routes: Mapping[str, np.ndarray] | Sequence[np.ndarray] | None = None,
+    *,
+    field: bool = True,
+    params: ApfParams | None = None,
+    goal: tuple[float, float] | None = None,
+    ax: Axes | None = None,
+    title: str | None = None,
+    resolution: float = 1.0,
+) -> Figure:
+    """Draw the map: obstacles (emergent ones dashed, with their step), start, target,
+    the potential-field heat map, and optional routes (``[T, 2]`` arrays, by name)."""
+    s = resolve_scenario(scenario)
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(6.4, 6.4 * s.size[1] / s.size[0]), dpi=110)
+    else:
+        fig = ax.figure
+    shown_goal = goal or s.target.position or (s.size[0] * 0.9, s.size[1] * 0.9)
+    if field:
+        xs, ys, u = potential_grid(s, shown_goal, params, resolution)
+        inside = np.zeros_like(u, dtype=bool)
+        gx, gy = np.meshgrid(xs, ys)
+        for o in s.obstacles:
+            inside |= (gx - o.center[0]) ** 2 + (gy - o.center[1]) ** 2 < o.radius**2
+        shown = np.ma.array(u, mask=inside)
+        im = ax.imshow(
+            shown, origin="lower", extent=(0, s.size[0], 0, s.size[1]), cmap="viridis", interpolation="bilinear"
+        )
+        fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04, label="potential U (eq. 15)")
+        # Contours make the repulsion visible: it bends the attractive field's
+        # circles within rho_0 of every obstacle and wall.
+        ax.contour(gx, gy, shown, levels=30, colors="white", linewidths=0.4, alpha=0.6)
+    for o in s.obstacles:
+        if o.appear_at > 0:
+            ax.add_patch(Circle(o.center, o.radius, fill=True, facecolor="#d62728", alpha=0.35, edgecolor="#d62728", linestyle="--", linewidth=1.5))
+            ax.annotate(f"appears at step {o.appear_at}", o.center, ha="center", va="center", fontsize=7, color="#7f0000")
+        else:
+            ax.add_patch(Circle(o.center, o.radius, facecolor="#333333", edgecolor="black"))
+    if s.random_obstacles is not None:
+        r = s.random_obstacles
+        ax.text(4, s.size[1] - 8, f"+ up to {r.count} random circles per episode", fontsize=7, color="white")
+    tgt_kw = dict(facecolor="none" if s.target.random else "#ff4136", edgecolor="#ff4136", linewidth=1.5)
+    ax.add_patch(Circle(shown_goal, s.target.radius, **tgt_kw))
+    ax.annotate("target" + (" (random; example)" if s.target.random else ""), shown_goal, xytext=(-10, -14), textcoords="offset points", ha="right", fontsize=8, color="white")
+    sx, sy = s.start.position
+    if s.start.jitter_radius > 0:
+        ax.add_patch(Circle((sx, sy), s.start.jitter_radius, fill=False, edgecolor="white", linestyle=":"))
+    h = np.radians(s.start.heading_deg)
+    ax.annotate("", xy=(sx + 15 * np.cos(h), sy + 15 * np.sin(h)), xytext=(sx, sy), arrowprops=dict(arrowstyle="->", color="white"))
+    ax.plot([sx], [sy], "o", color="white", markersize=4)
+    if routes is not None:
+        items = routes.items() if isinstance(routes, Mapping) else ((None, r) for r in routes)
+        for name, route in items:
+            route = np.asarray(route)
+            ax.plot(route[:, 0], route[:, 1], linewidth=1.6, label=name)
+        if isinstance(routes, Mapping):
+            ax.legend(loc="lower right", fontsize=8)
+    ax.set_xlim(0, s.size[0])
+    ax.set_ylim(0, s.size[1])
+    ax.set_aspect("equal")
+    ax.set_xlabel("x")
+    ax.set_ylabel("y")
+    ax.set_title(title or s.name)
+    return fig
+
+
+def save_figure(fig: Figure, path: str | Path) -> Path:
+    """Write ``fig`` to ``path`` (parents created) atomically, and close it."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    fig.savefig(tmp, format=path.suffix.lstrip(".") or "png", bbox_inches="tight")
+    plt.close(fig)
+    tmp.replace(path)
+    return path

@@ -1,0 +1,634 @@
+"""Scenarios: the map, the start, the target and the circular threats.
+
+A :class:`Scenario` is plain, frozen data. It can be one of the paper's four
+(:data:`PAPER_SCENARIOS`), built in code, loaded from a YAML mapping
+(:func:`scenario_from_mapping`, :func:`load_scenario`), or drawn by the seeded
+generator (:func:`generate_scenario`). A scenario with ``random_obstacles`` makes
+the batched env draw a fresh obstacle layout for every episode, row by row
+(domain randomisation); the same sampler (:func:`sample_obstacles`) serves both.
+
+The YAML form (every key but ``size`` is optional)::
+
+    name: my_map
+    size: [300, 300]
+    start: {position: [10, 10], heading_deg: 45, jitter: {radius: 0, heading_deg: 0}}
+    target: {position: [280, 280], radius: 5}   # or {random: true, radius: 5, clearance: 10}
+    obstacles:
+      - {center: [80, 80], radius: 30}
+      - {center: [175, 175], radius: 20, appear_at: 210}
+    random_obstacles: {count: 4, radius: [20, 35], clearance: 10, head_on: 0.0}
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import torch
+import yaml
+from torch import Tensor
+
+__all__ = [
+    "ScenarioError",
+    "Obstacle",
+    "Start",
+    "Target",
+    "RandomObstacles",
+    "Scenario",
+    "PAPER_SCENARIOS",
+    "get_scenario",
+    "scenario_names",
+    "resolve_scenario",
+    "scenario_from_mapping",
+    "load_scenario",
+    "generate_scenario",
+    "sample_obstacles",
+    "sample_targets",
+]
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be flown; the message names the source and the field."""
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """A circular threat. It is in the world from step ``appear_at`` on (0: always)."""
+
+    center: tuple[float, float]
+    radius: float
+    appear_at: int = 0
+
+
+@dataclass(frozen=True)
+class Start:
+    """Start pose; each episode offsets it uniformly within the jitter disc and spread."""
+
+    position: tuple[float, float] = (10.0, 10.0)
+    heading_deg: float = 45.0
+    jitter_radius: float = 0.0
+    jitter_heading_deg: float = 0.0
+
+
+@dataclass(frozen=True)
+class Target:
+    """A circular target. ``position=None`` draws a random target every episode.
+
+    Random targets are uniform over the points at least ``clearance`` from every
+    obstacle boundary (emergent ones included) and wall, and at least
+    ``min_start_distance`` from the start.
+    """
+
+    position: tuple[float, float] | None = None
+    radius: float = 5.0
+    clearance: float = 10.0
+    min_start_distance: float = 50.0
+
+    @property
+    def random(self) -> bool:
+        return self.position is None
+
+
+@dataclass(frozen=True)
+class RandomObstacles:
+    """A fresh layout of up to ``count`` circles per episode.
+
+    Centres are uniform over the map; a candidate is kept when it lies at least
+    ``clearance`` from the walls, from the start (beyond its jitter) and from the
+    circles already placed. With probability ``head_on``, one circle is put on the
+    straight line from the start to the target (the case a policy trained on
+    random targets rarely sees).
+    """
+
+    count: int
+    radius: tuple[float, float] = (20.0, 35.0)
+    clearance: float = 10.0
+    head_on: float = 0.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A map: size, start, target, fixed obstacles and optional random ones."""
+
+    name: str = "custom"
+    size: tuple[float, float] = (300.0, 300.0)
+    start: Start = field(default_factory=Start)
+    target: Target = field(default_factory=Target)
+    obstacles: tuple[Obstacle, ...] = ()
+    random_obstacles: RandomObstacles | None = None
+
+    @property
+    def max_obstacles(self) -> int:
+        """Padded obstacle count ``K`` of the env's tensors."""
+        extra = self.random_obstacles.count if self.random_obstacles else 0
+        return len(self.obstacles) + extra
+
+    def validate(self, source: str = "<scenario>") -> Scenario:
+        """Raise :class:`ScenarioError` naming ``source: field`` if the map is unflyable."""
+        _validate(self, source)
+        return self
+
+
+# ---------------------------------------------------------------------------
+# The paper's four scenarios (paper-spec section 5)
+
+_TEST_I = (
+    Obstacle((80.0, 80.0), 30.0),
+    Obstacle((220.0, 220.0), 30.0),
+    Obstacle((115.0, 175.0), 30.0),
+    Obstacle((175.0, 115.0), 30.0),
+)
+
+PAPER_SCENARIOS: dict[str, Scenario] = {
+    "train_open": Scenario(name="train_open"),
+    "train_obstacles": Scenario(
+        name="train_obstacles",
+        obstacles=tuple(
+            Obstacle(c, 30.0) for c in ((100.0, 100.0), (100.0, 200.0), (200.0, 200.0), (200.0, 100.0))
+        ),
+    ),
+    "test_unfamiliar": Scenario(
+        name="test_unfamiliar", target=Target(position=(280.0, 280.0)), obstacles=_TEST_I
+    ),
+    "test_sudden_threat": Scenario(
+        name="test_sudden_threat",
+        target=Target(position=(280.0, 280.0)),
+        obstacles=(*_TEST_I, Obstacle((175.0, 175.0), 20.0, appear_at=210)),
+    ),
+}
+
+
+def scenario_names() -> list[str]:
+    return sorted(PAPER_SCENARIOS)
+
+
+def get_scenario(name: str) -> Scenario:
+    """One of the paper's scenarios by name."""
+    try:
+        return PAPER_SCENARIOS[name]
+    except KeyError:
+        raise ScenarioError(
+            f"scenario: unknown name {name!r}; expected one of {', '.join(scenario_names())}"
+        ) from None
+
+
+def resolve_scenario(scenario: str | Scenario | Mapping[str, Any], source: str = "<scenario>") -> Scenario:
+    """A name, a :class:`Scenario`, a mapping (YAML form) or a path to a YAML file."""
+    if isinstance(scenario, Scenario):
+        return scenario.validate(source)
+    if isinstance(scenario, Mapping):
+        return scenario_from_mapping(scenario, source)
+    if isinstance(scenario, (str, Path)):
+        text = str(scenario)
+        if text in PAPER_SCENARIOS:
+            return PAPER_SCENARIOS[text]
+        if text.endswith((".yaml", ".yml")):
+            return load_scenario(text)
+        return get_scenario(text)
+    raise ScenarioError(
+        f"{source}: expected a scenario name, a Scenario or a mapping, got {type(scenario).__name__}"
+    )
+
+
+# ---------------------------------------------------------------------------
+# Parsing the YAML form
+
+
+def _fail(source: str, key: str, expected: str, got: Any) -> ScenarioError:
+    return ScenarioError(f"{source}: {key}: expected {expected}, got {got!r}")
+
+
+def _check_keys(mapping: Any, allowed: set[str], source: str, key: str) -> Mapping[str, Any]:
+    if not isinstance(mapping, Mapping):
+        raise _fail(source, key or "scenario", "a mapping", mapping)
+    unknown = sorted(set(mapping) - allowed)
+    if unknown:
+        where = f"{key}.{unknown[0]}" if key else str(unknown[0])
+        raise ScenarioError(
+            f"{source}: {where}: unknown key; expected one of {', '.join(sorted(allowed))}"
+        )
+    return mapping
+
+
+def _number(value: Any, source: str, key: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise _fail(source, key, "a finite number", value)
+    return float(value)
+
+
+def _integer(value: Any, source: str, key: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise _fail(source, key, "an integer", value)
+    return int(value)
+
+
+def _pair(value: Any, source: str, key: str) -> tuple[float, float]:
+    if not isinstance(value, (list, tuple)) or len(value) != 2:
+        raise _fail(source, key, "a pair [x, y]", value)
+    return (_number(value[0], source, f"{key}[0]"), _number(value[1], source, f"{key}[1]"))
+
+
+def scenario_from_mapping(data: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
+    """Build and validate a scenario from its YAML form (see the module docstring)."""
+    data = _check_keys(
+        data, {"name", "size", "start", "target", "obstacles", "random_obstacles"}, source, ""
+    )
+    name = data.get("name", Path(source).stem if source.endswith((".yaml", ".yml")) else "custom")
+    if not isinstance(name, str):
+        raise _fail(source, "name", "a string", name)
+    size = _pair(data.get("size", [300, 300]), source, "size")
+
+    start = Start()
+    if "start" in data:
+        s = _check_keys(data["start"], {"position", "heading_deg", "jitter"}, source, "start")
+        jitter = _check_keys(s.get("jitter", {}), {"radius", "heading_deg"}, source, "start.jitter")
+        start = Start(
+            position=_pair(s.get("position", list(start.position)), source, "start.position"),
+            heading_deg=_number(s.get("heading_deg", start.heading_deg), source, "start.heading_deg"),
+            jitter_radius=_number(jitter.get("radius", 0.0), source, "start.jitter.radius"),
+            jitter_heading_deg=_number(
+                jitter.get("heading_deg", 0.0), source, "start.jitter.heading_deg"
+            ),
+        )
+
+    target = Target()
+    if "target" in data:
+        t = _check_keys(
+            data["target"],
+            {"position", "random", "radius", "clearance", "min_start_distance"},
+            source,
+            "target",
+        )
+        random = t.get("random", "position" not in t)
+        if not isinstance(random, bool):
+            raise _fail(source, "target.random", "true or false", random)
+        if random and "position" in t:
+            raise ScenarioError(f"{source}: target: give either position or random: true, not both")
+        if not random and "position" not in t:
+            raise ScenarioError(f"{source}: target.position: required unless random: true")
+        target = Target(
+            position=None if random else _pair(t["position"], source, "target.position"),
+            radius=_number(t.get("radius", target.radius), source, "target.radius"),
+            clearance=_number(t.get("clearance", target.clearance), source, "target.clearance"),
+            min_start_distance=_number(
+                t.get("min_start_distance", target.min_start_distance),
+                source,
+                "target.min_start_distance",
+            ),
+        )
+
+    obstacles = []
+    raw = data.get("obstacles", []) or []
+    if not isinstance(raw, list):
+        raise _fail(source, "obstacles", "a list of {center, radius, appear_at}", raw)
+    for i, o in enumerate(raw):
+        key = f"obstacles[{i}]"
+        o = _check_keys(o, {"center", "radius", "appear_at"}, source, key)
+        for required in ("center", "radius"):
+            if required not in o:
+                raise ScenarioError(f"{source}: {key}.{required}: required")
+        obstacles.append(
+            Obstacle(
+                center=_pair(o["center"], source, f"{key}.center"),
+                radius=_number(o["radius"], source, f"{key}.radius"),
+                appear_at=_integer(o.get("appear_at", 0), source, f"{key}.appear_at"),
+            )
+        )
+
+    random_obstacles = None
+    if data.get("random_obstacles") is not None:
+        r = _check_keys(
+            data["random_obstacles"],
+            {"count", "radius", "clearance", "head_on"},
+            source,
+            "random_obstacles",
+        )
+        if "count" not in r:
+            raise ScenarioError(f"{source}: random_obstacles.count: required")
+        random_obstacles = RandomObstacles(
+            count=_integer(r["count"], source, "random_obstacles.count"),
+            radius=_pair(r.get("radius", [20, 35]), source, "random_obstacles.radius"),
+            clearance=_number(r.get("clearance", 10.0), source, "random_obstacles.clearance"),
+            head_on=_number(r.get("head_on", 0.0), source, "random_obstacles.head_on"),
+        )
+
+    scenario = Scenario(
+        name=name,
+        size=size,
+        start=start,
+        target=target,
+        obstacles=tuple(obstacles),
+        random_obstacles=random_obstacles,
+    )
+    return scenario.validate(source)
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Load a scenario from a YAML file."""
+    path = Path(path)
+    if not path.is_file():
+        raise ScenarioError(f"{path}: no such scenario file")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise ScenarioError(f"{path}: not valid YAML: {exc}") from None
+    return scenario_from_mapping(data or {}, str(path))
+
+
+# ---------------------------------------------------------------------------
+# Validation
+
+
+def _inside_map(point: tuple[float, float], size: tuple[float, float], margin: float = 0.0) -> bool:
+    x, y = point
+    return margin < x < size[0] - margin and margin < y < size[1] - margin
+
+
+def _validate(s: Scenario, source: str) -> None:
+    if s.size[0] <= 0 or s.size[1] <= 0:
+        raise _fail(source, "size", "two lengths > 0", list(s.size))
+    if s.start.jitter_radius < 0:
+        raise _fail(source, "start.jitter.radius", "a number >= 0", s.start.jitter_radius)
+    if s.start.jitter_heading_deg < 0:
+        raise _fail(source, "start.jitter.heading_deg", "a number >= 0", s.start.jitter_heading_deg)
+    if not _inside_map(s.start.position, s.size, s.start.jitter_radius):
+        raise ScenarioError(
+            f"{source}: start.position: {list(s.start.position)} (jitter radius "
+            f"{s.start.jitter_radius}) must lie inside the map, off the walls of {list(s.size)}"
+        )
+    if s.target.radius <= 0:
+        raise _fail(source, "target.radius", "a number > 0", s.target.radius)
+    if s.target.clearance < 0:
+        raise _fail(source, "target.clearance", "a number >= 0", s.target.clearance)
+    if s.target.min_start_distance < 0:
+        raise _fail(source, "target.min_start_distance", "a number >= 0", s.target.min_start_distance)
+    for i, o in enumerate(s.obstacles):
+        key = f"obstacles[{i}]"
+        if o.radius <= 0:
+            raise _fail(source, f"{key}.radius", "a number > 0", o.radius)
+        if o.appear_at < 0:
+            raise _fail(source, f"{key}.appear_at", "a step >= 0", o.appear_at)
+        if not _inside_map(o.center, s.size):
+            raise ScenarioError(
+                f"{source}: {key}.center: {list(o.center)} lies outside the map {list(s.size)}"
+            )
+        if o.appear_at == 0:
+            gap = math.dist(o.center, s.start.position) - o.radius - s.start.jitter_radius
+            if gap <= 0:
+                raise ScenarioError(
+                    f"{source}: start.position: {list(s.start.position)} lies inside {key} "
+                    f"(center {list(o.center)}, radius {o.radius})"
+                )
+        if s.target.position is not None and math.dist(o.center, s.target.position) < o.radius:
+            raise ScenarioError(
+                f"{source}: target.position: {list(s.target.position)} lies inside {key} "
+                f"(center {list(o.center)}, radius {o.radius})"
+            )
+    if s.target.position is not None and not _inside_map(s.target.position, s.size):
+        raise ScenarioError(
+            f"{source}: target.position: {list(s.target.position)} lies on or beyond a wall "
+            f"of the map {list(s.size)}"
+        )
+    r = s.random_obstacles
+    if r is not None:
+        if r.count < 1:
+            raise _fail(source, "random_obstacles.count", "an integer >= 1", r.count)
+        if not 0 < r.radius[0] <= r.radius[1]:
+            raise _fail(source, "random_obstacles.radius", "[low, high] with 0 < low <= high", list(r.radius))
+        if r.clearance < 0:
+            raise _fail(source, "random_obstacles.clearance", "a number >= 0", r.clearance)
+        if not 0.0 <= r.head_on <= 1.0:
+            raise _fail(source, "random_obstacles.head_on", "a probability in [0, 1]", r.head_on)
+        if 2 * (r.radius[0] + r.clearance) >= min(s.size):
+            raise ScenarioError(
+                f"{source}: random_obstacles.radius: {list(r.radius)} with clearance {r.clearance} "
+                f"leaves no room in the map {list(s.size)}"
+            )
+    if s.target.random and not _has_free_target_space(s):
+        raise ScenarioError(
+            f"{source}: target: random target with clearance {s.target.clearance} and "
+            f"min_start_distance {s.target.min_start_distance} has no free space in this map"
+        )
+
+
+def _has_free_target_space(s: Scenario) -> bool:
+    """Whether some point on a fine grid satisfies the random-target rules."""
+    xs = torch.linspace(0.0, s.size[0], int(s.size[0]) * 2 + 1, dtype=torch.float64)
+    ys = torch.linspace(0.0, s.size[1], int(s.size[1]) * 2 + 1, dtype=torch.float64)
+    grid = torch.stack(torch.meshgrid(xs, ys, indexing="ij"), -1).reshape(-1, 2)
+    centers = torch.tensor([o.center for o in s.obstacles], dtype=torch.float64).reshape(-1, 2)
+    radii = torch.tensor([o.radius for o in s.obstacles], dtype=torch.float64)
+    start = torch.tensor(s.start.position, dtype=torch.float64)
+    ok = _target_ok(grid, centers, radii, torch.ones_like(radii, dtype=torch.bool), s.size, start, s.target)
+    return bool(ok.any())
+
+
+# ---------------------------------------------------------------------------
+# Batched samplers shared by the generator and the env's per-episode draws
+
+
+def _uniform(shape: tuple[int, ...], low: Tensor | float, high: Tensor | float, gen: torch.Generator, like: Tensor) -> Tensor:
+    u = torch.rand(shape, generator=gen, device=like.device, dtype=like.dtype)
+    return low + (high - low) * u
+
+
+def _target_ok(
+    points: Tensor,
+    centers: Tensor,
+    radii: Tensor,
+    present: Tensor,
+    size: tuple[float, float],
+    start: Tensor,
+    target: Target,
+) -> Tensor:
+    """Which ``points [..., M, 2]`` obey the random-target rules (``centers [..., K, 2]``)."""
+    c = target.clearance
+    walls_ok = (
+        (points[..., 0] >= c)
+        & (points[..., 0] <= size[0] - c)
+        & (points[..., 1] >= c)
+        & (points[..., 1] <= size[1] - c)
+    )
+    far_from_start = torch.linalg.vector_norm(points - start.unsqueeze(-2), dim=-1) >= target.min_start_distance
+    ok = walls_ok & far_from_start
+    if centers.shape[-2] > 0:
+        gap = torch.linalg.vector_norm(points.unsqueeze(-2) - centers.unsqueeze(-3), dim=-1) - radii.unsqueeze(-2)
+        clear = (gap >= c) | ~present.unsqueeze(-2)
+        ok = ok & clear.all(-1)
+    return ok
+
+
+def sample_targets(
+    centers: Tensor,
+    radii: Tensor,
+    present: Tensor,
+    start: Tensor,
+    size: tuple[float, float],
+    target: Target,
+    generator: torch.Generator,
+    candidates: int = 64,
+    max_rounds: int = 200,
+) -> Tensor:
+    """One uniform random target per row (``centers [n, K, 2]``, ``start [n, 2]``) -> ``[n, 2]``.
+
+    Rejection sampling, ``candidates`` per row and round, all rows at once.
+    """
+    n = start.shape[0]
+    out = torch.zeros_like(start)
+    todo = torch.ones(n, dtype=torch.bool, device=start.device)
+    for _ in range(max_rounds):
+        idx = todo.nonzero().squeeze(-1)
+        if idx.numel() == 0:
+            return out
+        m = idx.numel()
+        pts = torch.stack(
+            (
+                _uniform((m, candidates), 0.0, size[0], generator, start),
+                _uniform((m, candidates), 0.0, size[1], generator, start),
+            ),
+            -1,
+        )
+        ok = _target_ok(pts, centers[idx], radii[idx], present[idx], size, start[idx], target)
+        found = ok.any(-1)
+        first = ok.to(torch.int8).argmax(-1)
+        chosen = pts[torch.arange(m, device=start.device), first]
+        hit = idx[found]
+        out[hit] = chosen[found]
+        todo[hit] = False
+    if todo.any():
+        raise ScenarioError(
+            f"target: no free point for a random target found in {max_rounds * candidates} draws "
+            f"(clearance {target.clearance}); the map is too crowded"
+        )
+    return out
+
+
+def sample_obstacles(
+    layout: RandomObstacles,
+    start: Tensor,
+    start_keepout: float,
+    size: tuple[float, float],
+    generator: torch.Generator,
+    fixed_centers: Tensor | None = None,
+    fixed_radii: Tensor | None = None,
+    goal: Tensor | None = None,
+    goal_keepout: float = 0.0,
+    candidates: int = 32,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Draw up to ``layout.count`` circles per row: ``centers [n, C, 2], radii [n, C], placed [n, C]``.
+
+    The loop runs over the ``C`` slots (a handful), each slot drawing ``candidates``
+    per row at once; a slot with no valid candidate stays empty (``placed`` false).
+    ``fixed_centers [K, 2]`` are the scenario's own circles, which new ones keep clear of;
+    a fixed ``goal [2]`` is kept ``goal_keepout + clearance`` away from every circle.
+    """
+    n, C = start.shape[0], layout.count
+    like = start
+    centers = torch.zeros(n, C, 2, dtype=like.dtype, device=like.device)
+    radii = torch.zeros(n, C, dtype=like.dtype, device=like.device)
+    placed = torch.zeros(n, C, dtype=torch.bool, device=like.device)
+    lo, hi = layout.radius
+    gap = layout.clearance
+    rows = torch.arange(n, device=like.device)
+    for k in range(C):
+        r = _uniform((n, candidates), lo, hi, generator, like)
+        cx = _uniform((n, candidates), 0.0, 1.0, generator, like) * (size[0] - 2 * (r + gap)) + r + gap
+        cy = _uniform((n, candidates), 0.0, 1.0, generator, like) * (size[1] - 2 * (r + gap)) + r + gap
+        cand = torch.stack((cx, cy), -1)
+        ok = torch.linalg.vector_norm(cand - start.unsqueeze(-2), dim=-1) - r >= start_keepout + gap
+        if k > 0:
+            d = torch.linalg.vector_norm(cand.unsqueeze(-2) - centers[:, None, :k], dim=-1)
+            clear = (d - r.unsqueeze(-1) - radii[:, None, :k] >= gap) | ~placed[:, None, :k]
+            ok = ok & clear.all(-1)
+        if fixed_centers is not None and fixed_centers.numel() > 0:
+            d = torch.linalg.vector_norm(cand.unsqueeze(-2) - fixed_centers, dim=-1)
+            ok = ok & (d - r.unsqueeze(-1) - fixed_radii >= gap).all(-1)
+        if goal is not None:
+            ok = ok & (torch.linalg.vector_norm(cand - goal, dim=-1) - r >= goal_keepout + gap)
+        found = ok.any(-1)
+        first = ok.to(torch.int8).argmax(-1)
+        centers[:, k] = cand[rows, first]
+        radii[:, k] = r[rows, first]
+        placed[:, k] = found
+    return centers, radii, placed
+
+
+def place_head_on(
+    centers: Tensor,
+    radii: Tensor,
+    placed: Tensor,
+    start: Tensor,
+    goal: Tensor,
+    layout: RandomObstacles,
+    target: Target,
+    start_keepout: float,
+    generator: torch.Generator,
+) -> None:
+    """With probability ``layout.head_on``, move slot 0 onto the start-to-goal line, in place."""
+    n = start.shape[0]
+    pick = torch.rand(n, generator=generator, device=start.device) < layout.head_on
+    frac = _uniform((n,), 0.35, 0.65, generator, start)
+    center = start + frac.unsqueeze(-1) * (goal - start)
+    r = _uniform((n,), layout.radius[0], layout.radius[1], generator, start)
+    room_start = torch.linalg.vector_norm(center - start, dim=-1) - start_keepout - layout.clearance
+    room_goal = torch.linalg.vector_norm(center - goal, dim=-1) - target.radius - target.clearance
+    r = torch.minimum(r, torch.minimum(room_start, room_goal))
+    pick = pick & (r >= layout.radius[0] * 0.5)
+    centers[:, 0] = torch.where(pick.unsqueeze(-1), center, centers[:, 0])
+    radii[:, 0] = torch.where(pick, r, radii[:, 0])
+    placed[:, 0] = placed[:, 0] | pick
+
+
+def generate_scenario(
+    seed: int,
+    count: int = 4,
+    radius: tuple[float, float] = (20.0, 35.0),
+    clearance: float = 10.0,
+    size: tuple[float, float] = (300.0, 300.0),
+    start_region: tuple[tuple[float, float], tuple[float, float]] = ((5.0, 5.0), (30.0, 30.0)),
+    target_region: tuple[tuple[float, float], tuple[float, float]] | None = ((250.0, 250.0), (295.0, 295.0)),
+    target_radius: float = 5.0,
+    name: str | None = None,
+) -> Scenario:
+    """A seeded random map: start drawn in ``start_region`` heading for the target,
+    obstacles by :func:`sample_obstacles`, target fixed in ``target_region`` (or
+    random per episode when ``target_region`` is None)."""
+    gen = torch.Generator().manual_seed(seed)
+    like = torch.zeros(1, 2, dtype=torch.float64)
+    (sx0, sy0), (sx1, sy1) = start_region
+    start = torch.stack(
+        (_uniform((1,), sx0, sx1, gen, like), _uniform((1,), sy0, sy1, gen, like)), -1
+    )
+    centers, radii, placed = sample_obstacles(
+        RandomObstacles(count, radius, clearance), start, 0.0, size, gen
+    )
+    target = Target(radius=target_radius, clearance=clearance)
+    if target_region is not None:
+        (tx0, ty0), (tx1, ty1) = target_region
+        box = Target(radius=target_radius, clearance=clearance, min_start_distance=0.0)
+        for _ in range(1000):
+            pt = torch.stack((_uniform((1,), tx0, tx1, gen, like), _uniform((1,), ty0, ty1, gen, like)), -1)
+            if bool(_target_ok(pt.unsqueeze(0), centers, radii, placed, size, start, box).all()):
+                target = replace(box, position=(float(pt[0, 0]), float(pt[0, 1])))
+                break
+        else:
+            raise ScenarioError(f"generate_scenario(seed={seed}): no free target in target_region")
+    sx, sy = float(start[0, 0]), float(start[0, 1])
+    aim = target.position or (size[0] / 2, size[1] / 2)
+    heading = math.degrees(math.atan2(aim[1] - sy, aim[0] - sx))
+    obstacles = tuple(
+        Obstacle((float(c[0]), float(c[1])), float(r))
+        for c, r, p in zip(centers[0], radii[0], placed[0], strict=True)
+        if bool(p)
+    )
+    scenario = Scenario(
+        name=name or f"random_{seed}",
+        size=size,
+        start=Start(position=(sx, sy), heading_deg=heading),
+        target=target,
+        obstacles=obstacles,
+    )
+    return scenario.validate(f"generate_scenario(seed={seed})")

@@ -1,0 +1,396 @@
+"""The paper's APF improvements as TorchRL transforms (eqs. 16-24).
+
+Each transform reads and writes the keys named in its constructor, so it works on
+any TorchRL env that exposes them (see ``docs/transforms.md``). Geometry
+conventions: positions ``[..., 2]`` in map units, headings ``[..., 1]`` in radians
+counter-clockwise from +x, obstacles as ``center [..., K, 2]``, ``radius [..., K]``
+and ``active [..., K]`` (bool).
+
+==========================  ==========================================  =========================
+transform                   reads -> writes                             paper
+==========================  ==========================================  =========================
+:class:`PotentialProbes`    position, heading, goal, obstacles ->       probe points (Fig. 5),
+                            ``probe_potential`` [..., 26] (raw U)       eq. 15
+:class:`PotentialFieldNorm` ``probe_potential`` -> ``potential_field``  eq. 21
+:class:`NearestObstacle`    position, obstacles -> ``nearest_obstacle`` P_o (nearest boundary
+                            (world coordinates)                         point, walls included)
+:class:`BodyFrame`          position, heading, a point -> its body-     eqs. 17-19
+                            frame coordinates / map diagonal
+:class:`MapPosition`        ``position`` -> ``position_map``            eq. 16
+:class:`PotentialReward`    ``probe_potential[..., 0]`` at t and t+1 -> eqs. 23-24
+                            ``reward += U_t - U_{t+1} - R_0``
+:class:`CatBoundedTensors`  parts -> ``observation`` with the parts'    (CatTensors, bounded)
+                            bounds
+==========================  ==========================================  =========================
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+
+import torch
+from tensordict import TensorDictBase
+from torch import Tensor
+from torchrl.data import Bounded, Composite, TensorSpec, Unbounded
+from torchrl.envs import CatTensors, Transform
+
+from uavrl.apf import ApfParams, total_potential, wall_distance
+
+__all__ = [
+    "probe_offsets",
+    "probe_points",
+    "probe_potentials",
+    "minmax_normalise",
+    "body_frame",
+    "nearest_obstacle_point",
+    "PotentialProbes",
+    "PotentialFieldNorm",
+    "NearestObstacle",
+    "BodyFrame",
+    "MapPosition",
+    "PotentialReward",
+    "CatBoundedTensors",
+]
+
+
+# ---------------------------------------------------------------------------
+# Pure functions (the transforms are thin wrappers; the bare benchmark calls these)
+
+
+def probe_offsets(
+    directions_deg: Sequence[float] = (-90.0, -45.0, 0.0, 45.0, 90.0),
+    points_per_direction: int = 5,
+    spacing: float = 1.0,
+    include_own: bool = True,
+) -> Tensor:
+    """Probe points in the UAV's frame, ``[P, 2]`` as (forward, left).
+
+    Order (paper-spec section 8): the UAV's own position first, then direction by
+    direction from right (-90 deg) to left (+90 deg), distances ``spacing * 1..n``.
+    """
+    rows = [(0.0, 0.0)] if include_own else []
+    for d in directions_deg:
+        a = math.radians(d)
+        for i in range(1, points_per_direction + 1):
+            rows.append((spacing * i * math.cos(a), spacing * i * math.sin(a)))
+    return torch.tensor(rows, dtype=torch.float64)
+
+
+def probe_points(position: Tensor, heading: Tensor, offsets: Tensor) -> Tensor:
+    """World coordinates of the probes: ``[..., P, 2]``."""
+    c, s = torch.cos(heading), torch.sin(heading)  # [..., 1]
+    fwd, left = offsets[:, 0], offsets[:, 1]  # [P]
+    x = position[..., :1] + fwd * c - left * s
+    y = position[..., 1:] + fwd * s + left * c
+    return torch.stack((x, y), -1)
+
+
+def probe_potentials(
+    position: Tensor,
+    heading: Tensor,
+    goal: Tensor,
+    centers: Tensor,
+    radii: Tensor,
+    active: Tensor,
+    offsets: Tensor,
+    size: tuple[float, float] | None,
+    params: ApfParams,
+) -> Tensor:
+    """Raw potential ``U`` (eq. 15) at every probe point: ``[..., P]``."""
+    points = probe_points(position, heading, offsets)
+    return total_potential(points, goal, centers, radii, active, size, params)
+
+
+def minmax_normalise(values: Tensor) -> Tensor:
+    """Eq. 21 over the last dim: ``(U - min) / (max - min)``, 0 where max = min."""
+    lo = values.amin(-1, keepdim=True)
+    span = values.amax(-1, keepdim=True) - lo
+    safe = torch.where(span > 0, span, torch.ones_like(span))
+    return torch.where(span > 0, (values - lo) / safe, torch.zeros_like(values)).clamp(0.0, 1.0)
+
+
+def body_frame(point: Tensor, position: Tensor, heading: Tensor, scale: float) -> Tensor:
+    """Eqs. 17-19: ``A (point - position) / scale``, clipped to [-1, 1].
+
+    ``theta = pi/2 - heading``; the result has ``y'`` along the heading and ``x'``
+    to the right.
+    """
+    d = point - position
+    c, s = torch.cos(heading), torch.sin(heading)
+    x = s * d[..., :1] - c * d[..., 1:]
+    y = c * d[..., :1] + s * d[..., 1:]
+    return (torch.cat((x, y), -1) / scale).clamp(-1.0, 1.0)
+
+
+def nearest_obstacle_point(
+    position: Tensor,
+    centers: Tensor,
+    radii: Tensor,
+    active: Tensor,
+    size: tuple[float, float] | None,
+) -> Tensor:
+    """Nearest boundary point (by signed boundary distance) of any active circle or wall.
+
+    ``[..., 2]`` in world coordinates; with nothing to be near, the position itself.
+    """
+    diff = position.unsqueeze(-2) - centers  # [..., K, 2]
+    dist = torch.linalg.vector_norm(diff, dim=-1, keepdim=True)
+    unit = diff / dist.clamp_min(1e-9)
+    circle_pts = centers + radii.unsqueeze(-1) * unit
+    circle_gap = torch.where(active, dist.squeeze(-1) - radii, torch.full_like(radii, math.inf))
+    candidates, gaps = [circle_pts], [circle_gap]
+    if size is not None:
+        x, y = position[..., 0], position[..., 1]
+        zero, mx, my = torch.zeros_like(x), torch.full_like(x, size[0]), torch.full_like(y, size[1])
+        walls = torch.stack(
+            (torch.stack((zero, y), -1), torch.stack((mx, y), -1), torch.stack((x, zero), -1), torch.stack((x, my), -1)),
+            -2,
+        )
+        candidates.append(walls)
+        gaps.append(wall_distance(position, size))
+    pts = torch.cat(candidates, -2)
+    gap = torch.cat(gaps, -1)
+    best = gap.argmin(-1, keepdim=True)
+    nearest = pts.gather(-2, best.unsqueeze(-1).expand(*best.shape, 2)).squeeze(-2)
+    nothing = torch.isinf(gap.gather(-1, best))
+    return torch.where(nothing, position, nearest)
+
+
+# ---------------------------------------------------------------------------
+# Transforms
+
+
+def _batch_shape(spec: Composite, key) -> torch.Size:
+    return spec[key].shape[:-1]
+
+
+class _ObservationTransform(Transform):
+    """Shared plumbing: compute ``out_key`` from ``in_keys`` on step and reset outputs.
+
+    On a partial reset (a ``"_reset"`` mask in the input) only the rows being
+    reset are computed: the env merges the others back from its input, so
+    computing them would double the transform's cost in batched collection.
+    """
+
+    def _compute(self, *values: Tensor) -> Tensor:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _out_spec(self, batch_shape: torch.Size, like: TensorSpec) -> TensorSpec:  # pragma: no cover
+        raise NotImplementedError
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        values = [next_tensordict.get(k) for k in self.in_keys]
+        next_tensordict.set(self.out_keys[0], self._compute(*values))
+        return next_tensordict
+
+    forward = _call
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        mask = None if tensordict is None else tensordict.get("_reset", None)
+        if mask is None or tensordict_reset.batch_dims != 1:
+            return self._call(tensordict_reset)
+        mask = mask.reshape(tensordict_reset.batch_size)
+        if bool(mask.all()):
+            return self._call(tensordict_reset)
+        rows = mask.nonzero().squeeze(-1)
+        part = self._compute(*(tensordict_reset.get(k)[rows] for k in self.in_keys))
+        out = part.new_zeros((tensordict_reset.batch_size[0], *part.shape[1:]))
+        out[rows] = part
+        tensordict_reset.set(self.out_keys[0], out)
+        return tensordict_reset
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        like = observation_spec[self.in_keys[0]]
+        observation_spec[self.out_keys[0]] = self._out_spec(_batch_shape(observation_spec, self.in_keys[0]), like)
+        return observation_spec
+
+
+class PotentialProbes(_ObservationTransform):
+    """Raw potential ``U`` at the probe points (26 by default) -> ``out_key``.
+
+    Args:
+        map_size: ``(M_x, M_y)`` for wall repulsion; ``None`` for no walls.
+        params: the potential field (:class:`uavrl.apf.ApfParams`).
+        in_keys: position, heading, goal, obstacle centres, radii, active mask.
+        compile: run the probe kernel through ``torch.compile``.
+    """
+
+    def __init__(
+        self,
+        map_size: tuple[float, float] | None,
+        params: ApfParams | None = None,
+        in_keys: Sequence[str] = (
+            "position",
+            "heading",
+            "goal",
+            "obstacle_center",
+            "obstacle_radius",
+            "obstacle_active",
+        ),
+        out_key: str = "probe_potential",
+        directions_deg: Sequence[float] = (-90.0, -45.0, 0.0, 45.0, 90.0),
+        points_per_direction: int = 5,
+        spacing: float = 1.0,
+        compile: bool = False,
+    ) -> None:
+        super().__init__(in_keys=list(in_keys), out_keys=[out_key])
+        self.map_size = None if map_size is None else (float(map_size[0]), float(map_size[1]))
+        self.params = params or ApfParams()
+        self.register_buffer(
+            "offsets", probe_offsets(directions_deg, points_per_direction, spacing).float()
+        )
+        self._kernel: Callable[..., Tensor] = probe_potentials
+        if compile:
+            self._kernel = torch.compile(probe_potentials, dynamic=True)
+
+    @property
+    def n_probes(self) -> int:
+        return self.offsets.shape[0]
+
+    def _compute(self, pos: Tensor, heading: Tensor, goal: Tensor, centers: Tensor, radii: Tensor, active: Tensor) -> Tensor:
+        offsets = self.offsets.to(dtype=pos.dtype)
+        return self._kernel(pos, heading, goal, centers, radii, active, offsets, self.map_size, self.params)
+
+    def _out_spec(self, batch_shape: torch.Size, like: TensorSpec) -> TensorSpec:
+        return Unbounded((*batch_shape, self.n_probes), dtype=like.dtype, device=like.device)
+
+
+class PotentialFieldNorm(_ObservationTransform):
+    """Min-max normalisation of the probe potentials over the probes (eq. 21): [0, 1]."""
+
+    def __init__(self, in_key: str = "probe_potential", out_key: str = "potential_field") -> None:
+        super().__init__(in_keys=[in_key], out_keys=[out_key])
+
+    def _compute(self, potentials: Tensor) -> Tensor:
+        return minmax_normalise(potentials)
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        like = observation_spec[self.in_keys[0]]
+        observation_spec[self.out_keys[0]] = Bounded(0.0, 1.0, like.shape, dtype=like.dtype, device=like.device)
+        return observation_spec
+
+
+class NearestObstacle(_ObservationTransform):
+    """World coordinates of the nearest obstacle boundary point, walls included."""
+
+    def __init__(
+        self,
+        map_size: tuple[float, float] | None,
+        in_keys: Sequence[str] = ("position", "obstacle_center", "obstacle_radius", "obstacle_active"),
+        out_key: str = "nearest_obstacle",
+    ) -> None:
+        super().__init__(in_keys=list(in_keys), out_keys=[out_key])
+        self.map_size = None if map_size is None else (float(map_size[0]), float(map_size[1]))
+
+    def _compute(self, pos: Tensor, centers: Tensor, radii: Tensor, active: Tensor) -> Tensor:
+        return nearest_obstacle_point(pos, centers, radii, active, self.map_size)
+
+    def _out_spec(self, batch_shape: torch.Size, like: TensorSpec) -> TensorSpec:
+        return Unbounded((*batch_shape, 2), dtype=like.dtype, device=like.device)
+
+
+class BodyFrame(_ObservationTransform):
+    """A point in the UAV's body frame, divided by ``scale`` (the map diagonal), in [-1, 1]."""
+
+    def __init__(
+        self,
+        scale: float,
+        point_key: str = "goal",
+        out_key: str = "goal_body",
+        position_key: str = "position",
+        heading_key: str = "heading",
+    ) -> None:
+        super().__init__(in_keys=[point_key, position_key, heading_key], out_keys=[out_key])
+        if not scale > 0:
+            raise ValueError(f"scale: expected a number > 0, got {scale!r}")
+        self.scale = float(scale)
+
+    def _compute(self, point: Tensor, pos: Tensor, heading: Tensor) -> Tensor:
+        return body_frame(point, pos, heading, self.scale)
+
+    def _out_spec(self, batch_shape: torch.Size, like: TensorSpec) -> TensorSpec:
+        return Bounded(-1.0, 1.0, (*batch_shape, 2), dtype=like.dtype, device=like.device)
+
+
+class MapPosition(_ObservationTransform):
+    """Eq. 16: ``position / (M_x, M_y)``, clipped to [0, 1].
+
+    Written here rather than as ``ObservationNorm`` + ``ClipTransform`` because
+    ``ClipTransform`` declares its bounds widened by an epsilon, and the paper's
+    observation has exact bounds.
+    """
+
+    def __init__(self, map_size: tuple[float, float], in_key: str = "position", out_key: str = "position_map") -> None:
+        super().__init__(in_keys=[in_key], out_keys=[out_key])
+        self.register_buffer("size", torch.tensor([float(map_size[0]), float(map_size[1])]))
+
+    def _compute(self, pos: Tensor) -> Tensor:
+        return (pos / self.size.to(pos.dtype)).clamp(0.0, 1.0)
+
+    def _out_spec(self, batch_shape: torch.Size, like: TensorSpec) -> TensorSpec:
+        return Bounded(0.0, 1.0, (*batch_shape, 2), dtype=like.dtype, device=like.device)
+
+
+class PotentialReward(Transform):
+    """Eqs. 23-24: ``reward += (U_t - U_{t+1}) - R_0``.
+
+    ``U`` is ``potential_key[..., index]`` (by default the probe at the UAV's own
+    position); ``U_t`` is read from the step's input (the world as it was at t),
+    ``U_{t+1}`` from its output. The paper writes ``U_{t+1} - U_t``; the decrease is
+    what its text means (paper-spec section 4).
+    """
+
+    def __init__(
+        self,
+        baseline: float = 0.5,
+        potential_key: str = "probe_potential",
+        index: int | None = 0,
+        reward_key: str = "reward",
+        scale: float = 1.0,
+    ) -> None:
+        super().__init__(in_keys=[potential_key], out_keys=[reward_key])
+        self.baseline = float(baseline)
+        self.index = index
+        self.scale = float(scale)
+
+    def _potential(self, td: TensorDictBase) -> Tensor:
+        u = td.get(self.in_keys[0])
+        return u[..., self.index : self.index + 1] if self.index is not None else u
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        shaping = self.scale * (self._potential(tensordict) - self._potential(next_tensordict)) - self.baseline
+        key = self.out_keys[0]
+        next_tensordict.set(key, next_tensordict.get(key) + shaping.to(next_tensordict.get(key).dtype))
+        return next_tensordict
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        return next_tensordict
+
+    forward = _call
+
+    def transform_reward_spec(self, reward_spec: TensorSpec) -> TensorSpec:
+        return reward_spec
+
+
+class CatBoundedTensors(CatTensors):
+    """``CatTensors`` that keeps the parts' bounds.
+
+    TorchRL's ``CatTensors`` declares its output ``Unbounded``; the paper's
+    observation has exact per-element ranges, so when every part is ``Bounded``
+    the output spec is ``Bounded`` with the concatenated lows and highs. Order is
+    the order of ``in_keys`` (no sorting).
+    """
+
+    def __init__(self, in_keys: Sequence[str], out_key: str = "observation", del_keys: bool = True) -> None:
+        super().__init__(in_keys=list(in_keys), out_key=out_key, del_keys=del_keys, sort=False)
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        parts = [observation_spec[k].clone() for k in self.in_keys]
+        observation_spec = super().transform_observation_spec(observation_spec)
+        if all(isinstance(p, Bounded) for p in parts):
+            out = observation_spec[self.out_keys[0]]
+            low = torch.cat([p.space.low.expand(p.shape) for p in parts], self.dim)
+            high = torch.cat([p.space.high.expand(p.shape) for p in parts], self.dim)
+            observation_spec[self.out_keys[0]] = Bounded(low, high, out.shape, dtype=out.dtype, device=out.device)
+        return observation_spec
