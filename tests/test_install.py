@@ -9,8 +9,8 @@ def test_torchrl_compiled_extension_loads():
     # With a mismatched torch, torchrl imports fine but its C++ extension
     # fails silently, and the prioritised replay buffer with it.
     import torchrl._torchrl as ext  # noqa: F401
-    from torchrl.data import LazyTensorStorage, PrioritizedReplayBuffer
     from tensordict import TensorDict
+    from torchrl.data import LazyTensorStorage, PrioritizedReplayBuffer
 
     rb = PrioritizedReplayBuffer(alpha=0.7, beta=0.5, storage=LazyTensorStorage(64))
     rb.extend(TensorDict(x=torch.arange(32.0), batch_size=[32]))

@@ -1,0 +1,186 @@
+"""UAV-steps per second: the stacked env (world + APF transforms, TorchRL) for several N,
+beside the bare batched torch step of the same world and a per-UAV gymnasium loop.
+
+    python benchmarks/env_throughput.py [--seconds 2] [--sizes 1 64 1024 4096]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import time
+
+import gymnasium
+import numpy as np
+import torch
+
+import uavrl  # noqa: F401 - registers the gymnasium env
+from uavrl import make_env
+from uavrl.apf import ApfParams
+from uavrl.physics import crashed, fly, outcome_of, reached
+from uavrl.transforms import (
+    body_frame,
+    minmax_normalise,
+    nearest_obstacle_point,
+    probe_offsets,
+    probe_potentials,
+)
+
+SCENARIO = "test_sudden_threat"
+
+
+def bare_world(n: int, compile_kernel: bool = False):
+    """The world's step as plain batched torch: physics, probes, observation, reward."""
+    env = make_env(SCENARIO, batch_size=n, seed=0)
+    td = env.reset()
+    size = env.base_env.size
+    diag = math.hypot(*size)
+    offsets = probe_offsets().float()
+    params = ApfParams()
+    kernel = torch.compile(probe_potentials, dynamic=True) if compile_kernel else probe_potentials
+    pos, heading, goal = td["position"].clone(), td["heading"].clone(), td["goal"].clone()
+    centers, radii, appear = td["obstacle_center"], td["obstacle_radius"], td["obstacle_appear_at"]
+    steps = td["steps"].clone()
+    u_prev = kernel(pos, heading, goal, centers, radii, appear <= steps, offsets, size, params)[..., :1]
+    turn = math.radians(15.0)
+
+    def step(action):
+        nonlocal pos, heading, steps, u_prev
+        pos, heading = fly(pos, heading, action, turn, 1.0)
+        steps = steps + 1
+        active = appear <= steps
+        crash = crashed(pos, centers, radii, active, size)
+        outcome, done = outcome_of(crash, reached(pos, goal, 5.0), steps >= 800)
+        u = kernel(pos, heading, goal, centers, radii, active, offsets, size, params)
+        obs = torch.cat(
+            (
+                body_frame(goal, pos, heading, diag),
+                body_frame(nearest_obstacle_point(pos, centers, radii, active, size), pos, heading, diag),
+                (pos / torch.tensor(size)).clamp(0, 1),
+                steps / 800.0,
+                minmax_normalise(u),
+            ),
+            -1,
+        )
+        reward = u_prev - u[..., :1] - 0.5 + torch.where(done, -100.0, 0.0)
+        u_prev = u[..., :1]
+        # Keep the UAVs in play, as resets would: the cost per step stays that of live UAVs.
+        pos = torch.where(done, td["position"], pos)
+        steps = torch.where(done, 0, steps)
+        return obs, reward
+
+    return step
+
+
+def time_loop(fn, seconds: float, min_iters: int = 5, warmup: int = 3) -> tuple[float, int]:
+    for _ in range(warmup):
+        fn()
+    iters, t0 = 0, time.perf_counter()
+    while True:
+        fn()
+        iters += 1
+        dt = time.perf_counter() - t0
+        if dt >= seconds and iters >= min_iters:
+            return dt / iters, iters
+
+
+def measure_bare(n: int, seconds: float, compile_kernel: bool = False) -> float:
+    step = bare_world(n, compile_kernel)
+    gen = torch.Generator().manual_seed(0)
+    # Compiled kernels need their (re)compilations, for the 0/1-row specialisations, out of the clock.
+    per, _ = time_loop(lambda: step(torch.rand(n, 1, generator=gen) * 2 - 1), seconds, warmup=60 if compile_kernel else 3)
+    return n / per
+
+
+def measure_stacked(n: int, seconds: float, compile_probes: bool = False) -> float:
+    env = make_env(SCENARIO, batch_size=n, seed=0, compile_probes=compile_probes)
+    state = {"td": env.reset()}
+    gen = torch.Generator().manual_seed(0)
+
+    def one():
+        td = state["td"]
+        td["action"] = torch.rand(n, 1, generator=gen) * 2 - 1
+        _, state["td"] = env.step_and_maybe_reset(td)
+
+    per, _ = time_loop(one, seconds, warmup=100 if compile_probes else 3)
+    return n / per
+
+
+def measure_gym(seconds: float) -> float:
+    env = gymnasium.make("uavrl/RoutePlanning-v0", scenario=SCENARIO)
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+
+    def one():
+        _, _, term, trunc, _ = env.step(rng.uniform(-1, 1, size=1).astype(np.float32))
+        if term or trunc:
+            env.reset()
+
+    per, _ = time_loop(one, seconds, min_iters=50)
+    return 1 / per
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--seconds", type=float, default=2.0, help="time per measurement")
+    ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds; medians are reported")
+    ap.add_argument("--sizes", type=int, nargs="+", default=[1, 64, 1024, 4096])
+    ap.add_argument("--no-compile", action="store_true", help="skip the torch.compile rows")
+    ap.add_argument("--no-write", action="store_true", help="print only; leave docs/benchmarks.md alone")
+    args = ap.parse_args()
+    torch.manual_seed(0)
+    results: dict[str, list[float]] = {}
+
+    def record(key, value):
+        results.setdefault(key, []).append(value)
+        print(f"{key:32s} {value:12,.0f} UAV-steps/s", flush=True)
+
+    big = max(args.sizes)
+    for r in range(args.rounds):
+        print(f"round {r + 1}/{args.rounds}")
+        record("gym loop (1 UAV)", measure_gym(args.seconds))
+        for n in args.sizes:
+            record(f"bare N={n}", measure_bare(n, args.seconds))
+            record(f"stacked N={n}", measure_stacked(n, args.seconds))
+        if not args.no_compile:
+            record(f"bare N={big} compiled", measure_bare(big, args.seconds, compile_kernel=True))
+            record(f"stacked N={big} compiled", measure_stacked(big, args.seconds, compile_probes=True))
+    med = {k: statistics.median(v) for k, v in results.items()}
+    gym = med["gym loop (1 UAV)"]
+    rows = [
+        "| N | stacked env (UAV-steps/s) | bare torch step (UAV-steps/s) | stacked / bare | stacked / gym loop |",
+        "|---:|---:|---:|---:|---:|",
+    ]
+    for n in args.sizes:
+        s, b = med[f"stacked N={n}"], med[f"bare N={n}"]
+        rows.append(f"| {n} | {s:,.0f} | {b:,.0f} | {s / b:.2f} | {s / gym:.0f}x |")
+    lines = [
+        "## Env throughput",
+        "",
+        f"Scenario `{SCENARIO}` (5 obstacles, 26 probes, walls), random actions, finished rows reset "
+        "(`step_and_maybe_reset`). *Stacked env*: `make_env` (world + APF transforms + TorchRL). "
+        "*Bare*: the same physics and observation as plain batched torch calls. "
+        f"*Gym loop*: the gymnasium view, one UAV per `step`: **{gym:,.0f} steps/s**. "
+        f"Medians of {args.rounds} interleaved rounds of {args.seconds:g} s each.",
+        "",
+        *rows,
+    ]
+    if not args.no_compile:
+        sc, bc = med[f"stacked N={big} compiled"], med[f"bare N={big} compiled"]
+        lines += [
+            "",
+            f"`torch.compile` of the probe-potential kernel (`make_env(..., compile_probes=True)`), N={big}: "
+            f"stacked {sc:,.0f} UAV-steps/s ({sc / med[f'stacked N={big}']:.2f}x eager), "
+            f"bare {bc:,.0f} ({bc / med[f'bare N={big}']:.2f}x eager).",
+        ]
+    text = "\n".join(lines)
+    print(text)
+    if not args.no_write:
+        from _report import write_section
+
+        write_section("env_throughput", text)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,45 @@
+"""``uavrl plot scenario`` and the plotting function."""
+
+import subprocess
+import sys
+
+import matplotlib.image as mpimg
+import numpy as np
+
+from uavrl.cli import main
+from uavrl.plots import plot_scenario, potential_grid, save_figure
+from uavrl.scenarios import get_scenario
+
+
+def test_cli_writes_png(tmp_path, capsys):
+    out = tmp_path / "fig" / "threat.png"
+    assert main(["plot", "scenario", "test_sudden_threat", "--out", str(out)]) == 0
+    img = mpimg.imread(out)
+    assert img.shape[0] > 300 and img.shape[1] > 300
+    assert img[..., :3].std() > 0.1  # a picture, not a blank page
+    assert not list(out.parent.glob(".*.tmp"))
+
+
+def test_cli_bad_scenario_exits_2(tmp_path):
+    r = subprocess.run(
+        [sys.executable, "-m", "uavrl.cli", "plot", "scenario", "nowhere", "--out", str(tmp_path / "x.png")],
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 2 and "unknown name 'nowhere'" in r.stderr
+    assert not (tmp_path / "x.png").exists()
+
+
+def test_plot_takes_routes(tmp_path):
+    route = np.stack([np.linspace(10, 280, 50), np.linspace(10, 280, 50)], -1)
+    fig = plot_scenario("test_unfamiliar", routes={"SAC": route})
+    assert [line.get_label() for line in fig.axes[0].get_lines()][-1] == "SAC"
+    save_figure(fig, tmp_path / "r.png")
+
+
+def test_potential_grid_matches_field():
+    xs, ys, u = potential_grid(get_scenario("test_unfamiliar"), (280.0, 280.0), resolution=10.0)
+    assert u.shape == (30, 30)
+    # Far from walls and obstacles the field is the attractive cone: U = |q - g|.
+    i, j = int(np.argmin(abs(ys - 255))), int(np.argmin(abs(xs - 35)))
+    assert abs(u[i, j] - np.hypot(xs[j] - 280, ys[i] - 280)) < 1e-9
