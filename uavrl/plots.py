@@ -20,7 +20,7 @@ from matplotlib.patches import Circle  # noqa: E402
 from uavrl.apf import ApfParams, total_potential  # noqa: E402
 from uavrl.scenarios import Scenario, resolve_scenario  # noqa: E402
 
-__all__ = ["potential_grid", "plot_scenario", "save_figure"]
+__all__ = ["potential_grid", "plot_scenario", "plot_training_curves", "save_figure"]
 
 
 def potential_grid(
@@ -108,6 +108,31 @@ def plot_scenario(
     ax.set_xlabel("x")
     ax.set_ylabel("y")
     ax.set_title(title or s.name)
+    return fig
+
+
+def plot_training_curves(
+    curves: Mapping[str, Sequence[tuple[int, float, float]]], title: str | None = None
+) -> Figure:
+    """Return and success rate (50-episode moving averages) against timesteps, by run label."""
+    fig, (ax_r, ax_s) = plt.subplots(1, 2, figsize=(10, 3.8), dpi=110)
+    for label, points in curves.items():
+        pts = np.asarray(points, dtype=float)
+        if pts.size == 0:
+            continue
+        ax_r.plot(pts[:, 0], pts[:, 1], label=label)
+        ax_s.plot(pts[:, 0], pts[:, 2], label=label)
+    ax_r.set_xlabel("timesteps")
+    ax_r.set_ylabel("episode return (MA 50)")
+    ax_s.set_xlabel("timesteps")
+    ax_s.set_ylabel("success rate (MA 50)")
+    ax_s.set_ylim(-0.02, 1.02)
+    for ax in (ax_r, ax_s):
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
     return fig
 
 

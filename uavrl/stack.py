@@ -20,6 +20,7 @@ from uavrl.transforms import (
     PotentialFieldNorm,
     PotentialProbes,
     PotentialReward,
+    TurnPenalty,
 )
 
 __all__ = ["OBSERVATION_LAYOUT", "OBSERVATION_SIZE", "make_env", "apf_transforms"]
@@ -68,6 +69,7 @@ def make_env(
     reward_baseline: float = 0.5,
     compile_probes: bool = False,
     keep_parts: bool = False,
+    turn_penalty: float = 0.0,
 ) -> TransformedEnv:
     """The batched world with the APF transforms: ``"observation"`` is the paper's 33 numbers.
 
@@ -82,13 +84,14 @@ def make_env(
         reward_baseline: ``R_0``, subtracted every step.
         compile_probes: run the probe-potential kernel through ``torch.compile``.
         keep_parts: keep the observation's parts (``goal_body``...) beside it.
+        turn_penalty: ``reward -= turn_penalty * |a|`` each step (0: the paper's reward).
     """
     if isinstance(apf, Mapping):
         apf = ApfParams(**apf)
     if isinstance(world, Mapping):
         world = WorldParams(**world)
     base = UAVWorldEnv(scenario, batch_size=batch_size, device=device, params=world, seed=seed)
-    return TransformedEnv(
-        base,
-        apf_transforms(base.size, apf, reward_baseline, compile_probes, keep_parts),
-    )
+    env = TransformedEnv(base, apf_transforms(base.size, apf, reward_baseline, compile_probes, keep_parts))
+    if turn_penalty > 0:
+        env.append_transform(TurnPenalty(turn_penalty))
+    return env

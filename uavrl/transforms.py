@@ -50,6 +50,7 @@ __all__ = [
     "BodyFrame",
     "MapPosition",
     "PotentialReward",
+    "TurnPenalty",
     "CatBoundedTensors",
 ]
 
@@ -362,6 +363,35 @@ class PotentialReward(Transform):
         shaping = self.scale * (self._potential(tensordict) - self._potential(next_tensordict)) - self.baseline
         key = self.out_keys[0]
         next_tensordict.set(key, next_tensordict.get(key) + shaping.to(next_tensordict.get(key).dtype))
+        return next_tensordict
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        return next_tensordict
+
+    forward = _call
+
+    def transform_reward_spec(self, reward_spec: TensorSpec) -> TensorSpec:
+        return reward_spec
+
+
+class TurnPenalty(Transform):
+    """An optional smoothness term: ``reward -= coef * |action|`` (not in the paper).
+
+    Nothing in the paper's reward discourages chattering between left and right;
+    this charges every step for the turn it commanded.
+    """
+
+    def __init__(self, coef: float, action_key: str = "action", reward_key: str = "reward") -> None:
+        super().__init__(in_keys=[action_key], out_keys=[reward_key])
+        if coef < 0:
+            raise ValueError(f"coef: expected a number >= 0, got {coef!r}")
+        self.coef = float(coef)
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        a = tensordict.get(self.in_keys[0]).clamp(-1.0, 1.0).abs().sum(-1, keepdim=True)
+        key = self.out_keys[0]
+        r = next_tensordict.get(key)
+        next_tensordict.set(key, r - (self.coef * a).to(r.dtype))
         return next_tensordict
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:

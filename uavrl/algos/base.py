@@ -1,0 +1,79 @@
+"""What every algorithm offers the training loop."""
+
+from __future__ import annotations
+
+import contextlib
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from torch import nn
+
+from uavrl.recipes import Recipe
+
+# The keys a transition needs; the rest of the env's tensordict stays out of the buffer.
+TRANSITION_KEYS = (
+    "observation",
+    "action",
+    ("next", "observation"),
+    ("next", "reward"),
+    ("next", "done"),
+    ("next", "terminated"),
+)
+
+
+class Algorithm:
+    """Networks, a TorchRL loss module, optimisers and one update step.
+
+    Attributes the loop uses: ``policy`` (what the collector runs, exploration
+    included), ``actor`` (the policy without exploration noise, for evaluation),
+    ``loss`` (the loss module: all learned parameters, targets and temperature),
+    ``optimisers`` (by name), ``off_policy``.
+    """
+
+    name: str
+    off_policy: bool = True
+    policy: nn.Module
+    actor: nn.Module
+    loss: nn.Module
+    optimisers: dict[str, torch.optim.Optimizer]
+
+    def __init__(self, recipe: Recipe, device: torch.device) -> None:
+        self.recipe = recipe
+        self.device = torch.device(device)
+        self.updates = 0
+        bf16 = recipe.training.precision == "bf16"
+        self._autocast = (
+            (lambda: torch.autocast(self.device.type, dtype=torch.bfloat16)) if bf16 else contextlib.nullcontext
+        )
+
+    def update(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def after_collect(self, frames: int) -> None:
+        """Hook after each collected batch (exploration schedules)."""
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "loss": self.loss.state_dict(),
+            "optimisers": {k: o.state_dict() for k, o in self.optimisers.items()},
+            "updates": self.updates,
+            "extra": self.extra_state(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.loss.load_state_dict(state["loss"])
+        for k, o in self.optimisers.items():
+            o.load_state_dict(state["optimisers"][k])
+        self.updates = int(state["updates"])
+        self.load_extra_state(state.get("extra", {}))
+
+    def extra_state(self) -> dict[str, Any]:
+        return {}
+
+    def load_extra_state(self, state: dict[str, Any]) -> None:
+        pass
+
+    def load_parameters_from(self, other: Algorithm) -> None:
+        """Curriculum transfer: every learned parameter and target (and the temperature)."""
+        self.loss.load_state_dict(other.loss.state_dict())

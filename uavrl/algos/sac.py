@@ -1,0 +1,73 @@
+"""SAC through TorchRL's ``SACLoss``, in two forms.
+
+- ``sac`` (the paper, Haarnoja et al. 2018): actor, two Q critics, a V critic and
+  its target V (``value_network=``). ``delay_qvalue=False``: the Q nets are trained
+  against ``r + gamma * V_target(s')`` and the V target uses the online Qs, as in
+  the paper's eqs. 2-10. Each Q net trains on its own half of the batch.
+- ``sac_v2`` (Haarnoja et al. 2019, the common default): no V net; target Q nets,
+  learned temperature.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import TensorSpec
+from torchrl.objectives import SACLoss, SoftUpdate
+
+from uavrl.algos.base import Algorithm
+from uavrl.nets import make_q_critic, make_stochastic_actor, make_v_critic
+from uavrl.recipes import Recipe
+
+
+class SAC(Algorithm):
+    def __init__(self, recipe: Recipe, action_spec: TensorSpec, device) -> None:
+        super().__init__(recipe, device)
+        a, net = recipe.algorithm, recipe.network
+        self.name = a.name
+        paper = a.name == "sac"
+        self.actor = make_stochastic_actor(net, action_spec, self.device)
+        self.policy = self.actor
+        self.loss = SACLoss(
+            self.actor,
+            make_q_critic(net, self.device),
+            value_network=make_v_critic(net, self.device) if paper else None,
+            num_qvalue_nets=2,
+            loss_function=a.loss_function,
+            alpha_init=a.sac.alpha_init,
+            fixed_alpha=a.sac.fixed_alpha,
+            target_entropy=a.sac.target_entropy if a.sac.target_entropy is not None else "auto",
+            action_spec=action_spec,
+            delay_actor=False,
+            delay_qvalue=not paper,
+            delay_value=True,
+        )
+        self.loss.make_value_estimator(gamma=a.gamma)
+        self.target_updater = SoftUpdate(self.loss, tau=a.tau)
+        critic_params = list(self.loss.qvalue_network_params.flatten_keys().values())
+        if paper:
+            critic_params += list(self.loss.value_network_params.flatten_keys().values())
+        self.optimisers = {
+            "actor": torch.optim.Adam(self.loss.actor_network_params.flatten_keys().values(), lr=a.lr),
+            "critic": torch.optim.Adam(critic_params, lr=a.lr),
+        }
+        if not a.sac.fixed_alpha:
+            self.optimisers["alpha"] = torch.optim.Adam([self.loss.log_alpha], lr=a.sac.alpha_lr or a.lr)
+
+    def update(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:
+        with self._autocast():
+            out = self.loss(batch)
+        total = out["loss_actor"] + out["loss_qvalue"] + out.get("loss_value", 0.0)
+        if "alpha" in self.optimisers:
+            total = total + out["loss_alpha"]
+        for o in self.optimisers.values():
+            o.zero_grad(set_to_none=True)
+        total.backward()
+        for o in self.optimisers.values():
+            o.step()
+        self.target_updater.step()
+        self.updates += 1
+        metrics = {k: out[k].detach() for k in ("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy") if k in out.keys()}
+        if "loss_value" in out.keys():
+            metrics["loss_value"] = out["loss_value"].detach()
+        return metrics

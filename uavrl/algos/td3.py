@@ -1,0 +1,67 @@
+"""TD3 through TorchRL's ``TD3Loss``: twin critics, target policy smoothing, delayed actor.
+
+``TD3Loss`` computes the actor and critic losses on every call; the delay of the
+actor (and of the target updates) is this loop's: the actor loss is used every
+``policy_delay``-th update only.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictSequential
+from torchrl.data import TensorSpec
+from torchrl.modules import AdditiveGaussianModule
+from torchrl.objectives import SoftUpdate, TD3Loss
+
+from uavrl.algos.base import Algorithm
+from uavrl.nets import make_deterministic_actor, make_q_critic
+from uavrl.recipes import Recipe
+
+
+class TD3(Algorithm):
+    def __init__(self, recipe: Recipe, action_spec: TensorSpec, device) -> None:
+        super().__init__(recipe, device)
+        a, net = recipe.algorithm, recipe.network
+        self.name = "td3"
+        self.actor = make_deterministic_actor(net, action_spec, self.device)
+        noise = a.td3.exploration_noise
+        self.policy = TensorDictSequential(
+            self.actor,
+            AdditiveGaussianModule(
+                spec=action_spec, sigma_init=1.0, sigma_end=1.0, annealing_num_steps=1, std=noise, device=self.device
+            ),
+        )
+        self.loss = TD3Loss(
+            self.actor,
+            make_q_critic(net, self.device),
+            action_spec=action_spec,
+            num_qvalue_nets=2,
+            policy_noise=a.td3.policy_noise,
+            noise_clip=a.td3.noise_clip,
+            loss_function=a.loss_function,
+            delay_actor=True,
+            delay_qvalue=True,
+        )
+        self.loss.make_value_estimator(gamma=a.gamma)
+        self.target_updater = SoftUpdate(self.loss, tau=a.tau)
+        self.optimisers = {
+            "actor": torch.optim.Adam(self.loss.actor_network_params.flatten_keys().values(), lr=a.lr),
+            "critic": torch.optim.Adam(self.loss.qvalue_network_params.flatten_keys().values(), lr=a.lr),
+        }
+        self.delay = a.td3.policy_delay
+
+    def update(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:
+        with self._autocast():
+            out = self.loss(batch)
+        update_actor = self.updates % self.delay == 0
+        for o in self.optimisers.values():
+            o.zero_grad(set_to_none=True)
+        total = out["loss_qvalue"] + (out["loss_actor"] if update_actor else 0.0)
+        total.backward()
+        self.optimisers["critic"].step()
+        if update_actor:
+            self.optimisers["actor"].step()
+            self.target_updater.step()
+        self.updates += 1
+        return {"loss_qvalue": out["loss_qvalue"].detach(), "loss_actor": out["loss_actor"].detach()}

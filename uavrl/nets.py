@@ -1,0 +1,66 @@
+"""Actor and critic builders of the recipe's shape (TorchRL modules)."""
+
+from __future__ import annotations
+
+import torch
+from tensordict.nn import InteractionType, NormalParamExtractor, TensorDictModule
+from torch import nn
+from torchrl.data import TensorSpec
+from torchrl.modules import MLP, ProbabilisticActor, TanhModule, TanhNormal, ValueOperator
+
+from uavrl.recipes import NetworkSection
+from uavrl.stack import OBSERVATION_SIZE
+
+__all__ = ["make_stochastic_actor", "make_deterministic_actor", "make_q_critic", "make_v_critic"]
+
+_ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
+
+
+def _mlp(in_features: int, out_features: int, cells: list[int], activation: str, device: torch.device) -> MLP:
+    return MLP(
+        in_features=in_features,
+        out_features=out_features,
+        num_cells=list(cells),
+        activation_class=_ACTIVATIONS[activation],
+        device=device,
+    )
+
+
+def make_stochastic_actor(net: NetworkSection, action_spec: TensorSpec, device: torch.device, log_prob: bool = False) -> ProbabilisticActor:
+    """A tanh-Gaussian policy: ``observation -> loc, scale -> action`` in the spec's bounds."""
+    dim = action_spec.shape[-1]
+    body = nn.Sequential(_mlp(OBSERVATION_SIZE, 2 * dim, net.actor, net.activation, device), NormalParamExtractor(scale_mapping="biased_softplus_1.0"))
+    module = TensorDictModule(body, in_keys=["observation"], out_keys=["loc", "scale"])
+    return ProbabilisticActor(
+        module,
+        in_keys=["loc", "scale"],
+        spec=action_spec,
+        distribution_class=TanhNormal,
+        distribution_kwargs={
+            "low": action_spec.space.low.reshape(-1, dim)[0].to(device),
+            "high": action_spec.space.high.reshape(-1, dim)[0].to(device),
+        },
+        return_log_prob=log_prob,
+        default_interaction_type=InteractionType.RANDOM,
+    )
+
+
+def make_deterministic_actor(net: NetworkSection, action_spec: TensorSpec, device: torch.device) -> TensorDictModule:
+    """A deterministic tanh policy (TD3)."""
+    dim = action_spec.shape[-1]
+    from tensordict.nn import TensorDictSequential
+
+    return TensorDictSequential(
+        TensorDictModule(_mlp(OBSERVATION_SIZE, dim, net.actor, net.activation, device), in_keys=["observation"], out_keys=["param"]),
+        TanhModule(in_keys=["param"], out_keys=["action"], spec=action_spec),
+    )
+
+
+def make_q_critic(net: NetworkSection, device: torch.device, action_dim: int = 1) -> ValueOperator:
+    """``Q(observation, action) -> state_action_value``."""
+    return ValueOperator(_mlp(OBSERVATION_SIZE + action_dim, 1, net.critic, net.activation, device), in_keys=["observation", "action"])
+
+
+def make_v_critic(net: NetworkSection, device: torch.device) -> ValueOperator:
+    """``V(observation) -> state_value``."""
+    return ValueOperator(_mlp(OBSERVATION_SIZE, 1, net.critic, net.activation, device), in_keys=["observation"])

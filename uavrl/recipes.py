@@ -1,0 +1,511 @@
+"""Recipes: one YAML file describes a whole run, typed and validated before anything runs.
+
+A recipe may ``extends: other.yaml`` (a path relative to the file) and override
+any of its keys; the command line overrides keys too (``algorithm.lr=1e-3``,
+``curriculum.0.timesteps=5000``). Every key is known and typed: an unknown key,
+a wrong type, a value out of range, a missing file or an unknown scenario is a
+:class:`RecipeError` naming ``file:key`` and what was expected.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import types
+import typing
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+
+from uavrl.apf import ApfParams
+from uavrl.env import WorldParams
+from uavrl.scenarios import Scenario, ScenarioError, resolve_scenario
+
+__all__ = [
+    "RecipeError",
+    "EnvSection",
+    "Stage",
+    "SacSection",
+    "TD3Section",
+    "PPOSection",
+    "AlgorithmSection",
+    "NetworkSection",
+    "TrainingSection",
+    "EvaluationSection",
+    "TrackingSection",
+    "Recipe",
+    "load_recipe",
+    "recipe_from_mapping",
+    "recipe_to_dict",
+    "flatten",
+    "apply_overrides",
+]
+
+
+class RecipeError(ValueError):
+    """A recipe that cannot run; the message names ``file:key``."""
+
+
+def _check(cond: bool, key: str, expected: str, got: Any) -> None:
+    if not cond:
+        raise ValueError(f"{key}: expected {expected}, got {got!r}")
+
+
+@dataclass(frozen=True)
+class EnvSection:
+    """The environment: parallel UAVs, potential field, vehicle, reward shaping."""
+
+    num_envs: int = 8
+    apf: ApfParams = field(default_factory=ApfParams)
+    world: WorldParams = field(default_factory=WorldParams)
+    reward_baseline: float = 0.5
+    turn_penalty: float = 0.0  # reward -= turn_penalty * |a| (smoothness; 0 = the paper)
+    compile_probes: bool = False
+
+    def __post_init__(self) -> None:
+        _check(self.num_envs >= 1, "num_envs", "an integer >= 1", self.num_envs)
+        _check(self.turn_penalty >= 0, "turn_penalty", "a number >= 0", self.turn_penalty)
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One curriculum stage: a scenario (name, YAML path or mapping) and a budget."""
+
+    scenario: Any = "train_open"
+    timesteps: int = 100_000
+    name: str | None = None
+
+    def __post_init__(self) -> None:
+        _check(self.timesteps >= 1, "timesteps", "an integer >= 1", self.timesteps)
+
+    @property
+    def label(self) -> str:
+        if self.name:
+            return self.name
+        return self.scenario if isinstance(self.scenario, str) else "custom"
+
+
+@dataclass(frozen=True)
+class SacSection:
+    alpha_init: float = 1.0
+    fixed_alpha: bool = False
+    target_entropy: float | None = None  # None: -dim(action)
+    alpha_lr: float | None = None  # None: algorithm.lr
+
+    def __post_init__(self) -> None:
+        _check(self.alpha_init > 0, "alpha_init", "a number > 0", self.alpha_init)
+        _check(self.alpha_lr is None or self.alpha_lr > 0, "alpha_lr", "a number > 0 or null", self.alpha_lr)
+
+
+@dataclass(frozen=True)
+class TD3Section:
+    policy_delay: int = 2
+    policy_noise: float = 0.2
+    noise_clip: float = 0.5
+    exploration_noise: float = 0.1
+
+    def __post_init__(self) -> None:
+        _check(self.policy_delay >= 1, "policy_delay", "an integer >= 1", self.policy_delay)
+        for k in ("policy_noise", "noise_clip", "exploration_noise"):
+            _check(getattr(self, k) >= 0, k, "a number >= 0", getattr(self, k))
+
+
+@dataclass(frozen=True)
+class PPOSection:
+    frames_per_batch: int = 2048
+    epochs: int = 10
+    clip_epsilon: float = 0.2
+    gae_lambda: float = 0.95
+    entropy_coef: float = 0.0
+    critic_coef: float = 0.5
+    max_grad_norm: float = 0.5
+
+    def __post_init__(self) -> None:
+        _check(self.frames_per_batch >= 1, "frames_per_batch", "an integer >= 1", self.frames_per_batch)
+        _check(self.epochs >= 1, "epochs", "an integer >= 1", self.epochs)
+        _check(0 < self.clip_epsilon < 1, "clip_epsilon", "a number in (0, 1)", self.clip_epsilon)
+        _check(0 <= self.gae_lambda <= 1, "gae_lambda", "a number in [0, 1]", self.gae_lambda)
+        _check(self.max_grad_norm > 0, "max_grad_norm", "a number > 0", self.max_grad_norm)
+
+
+@dataclass(frozen=True)
+class AlgorithmSection:
+    """``sac``: the paper's 2018 form (V net + target V); ``sac_v2``: twin target Qs,
+    learned temperature; ``td3``; ``ppo``. Table 1's values are the defaults of sac."""
+
+    name: Literal["sac", "sac_v2", "td3", "ppo"] = "sac"
+    lr: float = 3e-4
+    gamma: float = 0.99
+    batch_size: int = 256
+    buffer_size: int = 1_000_000
+    learning_starts: int = 1000
+    updates_per_step: float = 1.0
+    tau: float = 0.005
+    loss_function: Literal["l2", "smooth_l1"] = "l2"
+    sac: SacSection = field(default_factory=SacSection)
+    td3: TD3Section = field(default_factory=TD3Section)
+    ppo: PPOSection = field(default_factory=PPOSection)
+
+    def __post_init__(self) -> None:
+        _check(self.lr > 0, "lr", "a number > 0", self.lr)
+        _check(0 <= self.gamma <= 1, "gamma", "a number in [0, 1]", self.gamma)
+        _check(self.batch_size >= 1, "batch_size", "an integer >= 1", self.batch_size)
+        if self.name == "sac":
+            _check(self.batch_size % 2 == 0, "batch_size", "an even integer (the paper's SAC trains each Q net on half the batch)", self.batch_size)
+        _check(self.buffer_size >= self.batch_size, "buffer_size", f"an integer >= batch_size ({self.batch_size})", self.buffer_size)
+        _check(self.learning_starts >= 0, "learning_starts", "an integer >= 0", self.learning_starts)
+        _check(self.updates_per_step > 0, "updates_per_step", "a number > 0", self.updates_per_step)
+        _check(0 < self.tau <= 1, "tau", "a number in (0, 1]", self.tau)
+
+    @property
+    def off_policy(self) -> bool:
+        return self.name != "ppo"
+
+
+@dataclass(frozen=True)
+class NetworkSection:
+    actor: list[int] = field(default_factory=lambda: [512, 512, 512])
+    critic: list[int] = field(default_factory=lambda: [512, 512, 512])
+    activation: Literal["relu", "tanh", "elu"] = "relu"
+
+    def __post_init__(self) -> None:
+        for k in ("actor", "critic"):
+            v = getattr(self, k)
+            _check(len(v) >= 1 and all(n >= 1 for n in v), k, "a non-empty list of layer widths >= 1", v)
+
+
+@dataclass(frozen=True)
+class TrainingSection:
+    seed: int = 0
+    device: str = "cpu"
+    carry_buffer: bool = True  # the replay buffer carries over to the next stage
+    checkpoint_every: int = 10_000  # timesteps
+    checkpoint_buffer: bool = False  # save the replay buffer in checkpoints
+    log_every: int = 1000  # timesteps
+    precision: Literal["float32", "bf16"] = "float32"
+    compile: bool = False
+    output_dir: str = "outputs"
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        _check(self.checkpoint_every >= 1, "checkpoint_every", "an integer >= 1", self.checkpoint_every)
+        _check(self.log_every >= 1, "log_every", "an integer >= 1", self.log_every)
+        import torch
+
+        try:
+            torch.device(self.device)
+        except (RuntimeError, TypeError):
+            raise ValueError(f"device: expected a torch device such as 'cpu' or 'cuda', got {self.device!r}") from None
+
+
+@dataclass(frozen=True)
+class EvaluationSection:
+    scenarios: list[Any] = field(default_factory=list)
+    episodes: int = 100
+    mode: Literal["deterministic", "stochastic"] = "deterministic"
+    jitter_radius: float = 0.0
+    jitter_heading_deg: float = 0.0
+
+    def __post_init__(self) -> None:
+        _check(self.episodes >= 1, "episodes", "an integer >= 1", self.episodes)
+        _check(self.jitter_radius >= 0, "jitter_radius", "a number >= 0", self.jitter_radius)
+        _check(self.jitter_heading_deg >= 0, "jitter_heading_deg", "a number >= 0", self.jitter_heading_deg)
+
+
+@dataclass(frozen=True)
+class TrackingSection:
+    enabled: bool = True
+    experiment: str = "uavrl"
+    run_name: str | None = None
+    tracking_uri: str | None = None  # None: $MLFLOW_TRACKING_URI, else sqlite:///mlflow.db
+
+
+@dataclass(frozen=True)
+class Recipe:
+    name: str = "recipe"
+    env: EnvSection = field(default_factory=EnvSection)
+    algorithm: AlgorithmSection = field(default_factory=AlgorithmSection)
+    network: NetworkSection = field(default_factory=NetworkSection)
+    curriculum: list[Stage] = field(default_factory=lambda: [Stage()])
+    training: TrainingSection = field(default_factory=TrainingSection)
+    evaluation: EvaluationSection = field(default_factory=EvaluationSection)
+    tracking: TrackingSection = field(default_factory=TrackingSection)
+
+    def __post_init__(self) -> None:
+        _check(len(self.curriculum) >= 1, "curriculum", "at least one stage", self.curriculum)
+
+    @property
+    def total_timesteps(self) -> int:
+        return sum(s.timesteps for s in self.curriculum)
+
+
+# ---------------------------------------------------------------------------
+# Building typed sections from mappings
+
+
+def _type_name(tp: Any) -> str:
+    origin = typing.get_origin(tp)
+    if origin is Literal:
+        return "one of " + ", ".join(repr(a) for a in typing.get_args(tp))
+    if origin in (typing.Union, types.UnionType):
+        return " or ".join(_type_name(a) for a in typing.get_args(tp))
+    if origin is list:
+        return f"a list of {_type_name(typing.get_args(tp)[0])}"
+    if tp is type(None):
+        return "null"
+    if dataclasses.is_dataclass(tp):
+        return "a mapping"
+    return {int: "an integer", float: "a number", bool: "true or false", str: "a string"}.get(tp, str(tp))
+
+
+def _convert(value: Any, tp: Any, key: str, source: Mapping[str, str]) -> Any:
+    origin = typing.get_origin(tp)
+    where = source.get(key, source.get("", "<recipe>"))
+
+    def fail() -> RecipeError:
+        return RecipeError(f"{where}:{key}: expected {_type_name(tp)}, got {value!r}")
+
+    if tp is Any:
+        return value
+    if origin is Literal:
+        if value not in typing.get_args(tp):
+            raise fail()
+        return value
+    if origin in (typing.Union, types.UnionType):
+        args = typing.get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        for a in args:
+            if a is type(None):
+                continue
+            try:
+                return _convert(value, a, key, source)
+            except RecipeError:
+                continue
+        raise fail()
+    if origin is list:
+        if not isinstance(value, list):
+            raise fail()
+        (item,) = typing.get_args(tp)
+        return [_convert(v, item, f"{key}.{i}", source) for i, v in enumerate(value)]
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, Mapping):
+            raise fail()
+        return _build(tp, value, key, source)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise fail()
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise fail()
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise fail()
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise fail()
+        return value
+    raise fail()  # pragma: no cover
+
+
+def _build(cls: type, data: Mapping[str, Any], prefix: str, source: Mapping[str, str]) -> Any:
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    for k in data:
+        if k not in names:
+            key = f"{prefix}.{k}" if prefix else str(k)
+            where = source.get(key, source.get("", "<recipe>"))
+            raise RecipeError(f"{where}:{key}: unknown key; expected one of {', '.join(names)}")
+    kwargs = {}
+    for name in names:
+        if name in data:
+            key = f"{prefix}.{name}" if prefix else name
+            kwargs[name] = _convert(data[name], hints[name], key, source)
+    try:
+        return cls(**kwargs)
+    except ValueError as exc:
+        msg = str(exc)
+        field_name = msg.split(":", 1)[0]
+        key = f"{prefix}.{field_name}" if prefix else field_name
+        where = source.get(key, source.get(prefix, source.get("", "<recipe>")))
+        raise RecipeError(f"{where}:{key}:{msg.split(':', 1)[1] if ':' in msg else ' ' + msg}") from None
+
+
+def _validate_scenarios(recipe: Recipe, source: Mapping[str, str]) -> None:
+    checks = [(f"curriculum.{i}.scenario", s.scenario) for i, s in enumerate(recipe.curriculum)]
+    checks += [(f"evaluation.scenarios.{i}", s) for i, s in enumerate(recipe.evaluation.scenarios)]
+    for key, scenario in checks:
+        where = source.get(key, source.get("", "<recipe>"))
+        if not isinstance(scenario, (str, Mapping)):
+            raise RecipeError(f"{where}:{key}: expected a scenario name, a YAML path or a mapping, got {scenario!r}")
+        try:
+            resolve_scenario(scenario, f"{where}:{key}")
+        except ScenarioError as exc:
+            text = str(exc)
+            if not text.startswith(f"{where}:{key}"):
+                text = f"{where}:{key}: {text}"
+            raise RecipeError(text) from None
+
+
+def recipe_from_mapping(data: Mapping[str, Any], source: Mapping[str, str] | str = "<recipe>") -> Recipe:
+    """Build and validate a :class:`Recipe` from a mapping (``extends`` already resolved)."""
+    src = {"": source} if isinstance(source, str) else dict(source)
+    recipe = _build(Recipe, data, "", src)
+    _validate_scenarios(recipe, src)
+    return recipe
+
+
+# ---------------------------------------------------------------------------
+# Files, inheritance, overrides
+
+
+def _read_yaml(path: Path, key: str = "") -> dict[str, Any]:
+    if not path.is_file():
+        raise RecipeError(f"{path}:{key or '<file>'}: no such recipe file")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise RecipeError(f"{path}:<file>: not valid YAML: {exc}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise RecipeError(f"{path}:<file>: expected a mapping at the top level, got {type(data).__name__}")
+    return data
+
+
+def _merge(base: dict, over: Mapping, origin: str, source: dict[str, str], prefix: str = "") -> dict:
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        key = f"{prefix}.{k}" if prefix else str(k)
+        if isinstance(v, Mapping) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v, origin, source, key)
+        else:
+            out[k] = copy.deepcopy(v)
+            for existing in [s for s in source if s == key or s.startswith(key + ".")]:
+                del source[existing]
+            _mark(v, key, origin, source)
+    return out
+
+
+def _mark(value: Any, key: str, origin: str, source: dict[str, str]) -> None:
+    source[key] = origin
+    if isinstance(value, Mapping):
+        for k, v in value.items():
+            _mark(v, f"{key}.{k}", origin, source)
+    elif isinstance(value, list):
+        for i, v in enumerate(value):
+            _mark(v, f"{key}.{i}", origin, source)
+
+
+def _load_tree(path: Path, source: dict[str, str], seen: tuple[Path, ...] = ()) -> dict[str, Any]:
+    path = path.resolve() if path.is_absolute() else path
+    if path.resolve() in [p.resolve() for p in seen]:
+        raise RecipeError(f"{path}:extends: recipes extend each other in a cycle")
+    data = _read_yaml(path)
+    parent = data.pop("extends", None) or data.pop("defaults", None)
+    base: dict[str, Any] = {}
+    if parent is not None:
+        if not isinstance(parent, str):
+            raise RecipeError(f"{path}:extends: expected a path to a recipe file, got {parent!r}")
+        parent_path = (path.parent / parent) if not Path(parent).is_absolute() else Path(parent)
+        if not parent_path.is_file():
+            raise RecipeError(f"{path}:extends: no such recipe file {parent_path}")
+        base = _load_tree(parent_path, source, (*seen, path))
+    return _merge(base, data, str(path), source)
+
+
+def _set_path(data: dict[str, Any], dotted: str, value: Any, origin: str) -> None:
+    parts = dotted.split(".")
+    node: Any = data
+    for i, p in enumerate(parts[:-1]):
+        key = ".".join(parts[: i + 1])
+        if isinstance(node, list):
+            if not p.isdigit() or int(p) >= len(node):
+                raise RecipeError(f"{origin}:{key}: expected an index below {len(node)}")
+            node = node[int(p)]
+        else:
+            if p not in node or node[p] is None:
+                node[p] = {}
+            node = node[p]
+            if not isinstance(node, (dict, list)):
+                raise RecipeError(f"{origin}:{key}: is a value, not a section")
+    last = parts[-1]
+    if isinstance(node, list):
+        if not last.isdigit() or int(last) >= len(node):
+            raise RecipeError(f"{origin}:{dotted}: expected an index below {len(node)}")
+        node[int(last)] = value
+    else:
+        node[last] = value
+
+
+def apply_overrides(data: dict[str, Any], overrides: Sequence[str], source: dict[str, str]) -> dict[str, Any]:
+    """Apply ``key.path=value`` overrides (values parsed as YAML) to a recipe mapping."""
+    data = copy.deepcopy(data)
+    for item in overrides:
+        if "=" not in item:
+            raise RecipeError(f"command line:{item}: expected key.path=value")
+        key, text = item.split("=", 1)
+        key = key.strip()
+        try:
+            value = yaml.safe_load(text)
+        except yaml.YAMLError:
+            value = text
+        origin = f"command line ({item})"
+        _set_path(data, key, value, origin)
+        _mark(value, key, origin, source)
+    return data
+
+
+def load_recipe(path: str | Path, overrides: Sequence[str] = ()) -> Recipe:
+    """Load ``path`` (resolving ``extends``), apply overrides, validate."""
+    data, source = load_recipe_mapping(path, overrides)
+    return recipe_from_mapping(data, source)
+
+
+def load_recipe_mapping(path: str | Path, overrides: Sequence[str] = ()) -> tuple[dict[str, Any], dict[str, str]]:
+    path = Path(path)
+    source: dict[str, str] = {"": str(path)}
+    data = _load_tree(path, source)
+    data.setdefault("name", path.stem)
+    data = apply_overrides(data, overrides, source)
+    # Scenario paths in a recipe are relative to the file that names them.
+    for i, stage in enumerate(data.get("curriculum", []) or []):
+        _relative_scenario(stage, "scenario", source.get(f"curriculum.{i}.scenario", str(path)))
+    return data, source
+
+
+def _relative_scenario(node: Any, key: str, origin: str) -> None:
+    if isinstance(node, dict) and isinstance(node.get(key), str) and node[key].endswith((".yaml", ".yml")):
+        p = Path(node[key])
+        if not p.is_absolute() and not origin.startswith("command line"):
+            node[key] = str(Path(origin).parent / p)
+
+
+def recipe_to_dict(recipe: Recipe) -> dict[str, Any]:
+    """The fully resolved recipe as plain data (for MLflow and checkpoints)."""
+    return dataclasses.asdict(recipe)
+
+
+def flatten(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """``{"a": {"b": 1}}`` -> ``{"a.b": 1}`` (lists by index)."""
+    out: dict[str, Any] = {}
+    for k, v in data.items():
+        key = f"{prefix}.{k}" if prefix else str(k)
+        if isinstance(v, Mapping):
+            out.update(flatten(v, key))
+        elif isinstance(v, list) and v and all(isinstance(x, Mapping) for x in v):
+            for i, x in enumerate(v):
+                out.update(flatten(x, f"{key}.{i}"))
+        else:
+            out[key] = v
+    return out
+
+
+def stage_scenario(stage: Stage) -> Scenario:
+    return resolve_scenario(stage.scenario)
