@@ -1,4 +1,21 @@
-"""Batched evaluation: N episodes at once, each row counted until its first episode ends."""
+"""Evaluation: the paper's five metrics over batched test episodes (eqs. 25-29).
+
+Over ``N`` episodes, ``N_s`` successful:
+
+- ``M_s = N_s / N`` (``success_rate``);
+- ``M_r``: mean return of the successful episodes (``return``);
+- ``M_a``: mean ``Σ_t |a_t|`` of the successful episodes, ``a`` in [-1, 1]
+  (``smoothness``), and in degrees (``smoothness_deg``);
+- ``M_l``: mean path length of the successful episodes (``length``);
+- ``M_t``: planning time per successful trajectory, reported two ways: one
+  trajectory planned step by step at batch 1, as a UAV on board would
+  (``planning_seconds``), and the batched run's wall time divided by its
+  trajectories (``seconds_per_trajectory_batched``);
+
+plus ``crash_rate`` and ``range_exceeded_rate``. Every episode of a batch is its
+row's first episode; rows that finish stop costing (the batch is compacted as it
+empties, which the stateless env allows: its state is the tensordict's).
+"""
 
 from __future__ import annotations
 
@@ -6,30 +23,168 @@ import dataclasses
 import math
 import time
 from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from tensordict.nn import InteractionType, set_interaction_type
 from torch import nn
+from torchrl.envs.utils import step_mdp
 
 from uavrl.physics import OUTCOME
-from uavrl.recipes import EnvSection
+from uavrl.recipes import EnvSection, Recipe
 from uavrl.scenarios import Scenario, resolve_scenario
 from uavrl.stack import make_env
 
-__all__ = ["evaluate_policy", "with_start_jitter"]
+__all__ = [
+    "MODES",
+    "Episodes",
+    "episode_metrics",
+    "with_start_jitter",
+    "run_episodes",
+    "evaluate_policy",
+    "planning_time",
+    "load_policy",
+]
+
+MODES = ("deterministic", "stochastic")
 
 
 def with_start_jitter(scenario: Scenario, radius: float, heading_deg: float) -> Scenario:
+    """The scenario with its start offset uniformly within ``radius`` and ``±heading_deg``."""
     if radius == 0 and heading_deg == 0:
         return scenario
     start = dataclasses.replace(scenario.start, jitter_radius=radius, jitter_heading_deg=heading_deg)
     return dataclasses.replace(scenario, start=start).validate(f"{scenario.name} (with start jitter)")
 
 
+def episode_metrics(
+    outcome: torch.Tensor,
+    returns: torch.Tensor,
+    turn: torch.Tensor,
+    steps: torch.Tensor,
+    step_length: float = 1.0,
+    turn_limit_deg: float = 15.0,
+) -> dict[str, float]:
+    """The metrics of finished episodes (one value per episode in each ``[N]`` tensor).
+
+    ``turn`` is ``Σ|a|`` with ``a`` the normalised action; ``steps`` the episode length
+    in steps. Means over successful episodes are NaN when there are none.
+    """
+    n = outcome.numel()
+    ok = outcome == OUTCOME["success"]
+    ns = int(ok.sum())
+
+    def mean(x: torch.Tensor) -> float:
+        return float(x[ok].double().mean()) if ns else math.nan
+
+    m_a = mean(turn)
+    return {
+        "episodes": n,
+        "success_rate": ns / n if n else math.nan,
+        "crash_rate": float((outcome == OUTCOME["crash"]).double().mean()) if n else math.nan,
+        "range_exceeded_rate": float((outcome == OUTCOME["range_exceeded"]).double().mean()) if n else math.nan,
+        "return": mean(returns),
+        "smoothness": m_a,
+        "smoothness_deg": m_a * turn_limit_deg,
+        "length": mean(steps) * step_length if ns else math.nan,
+    }
+
+
+@dataclass
+class Episodes:
+    """Per-episode results of one batched run."""
+
+    outcome: torch.Tensor
+    returns: torch.Tensor
+    turn: torch.Tensor
+    steps: torch.Tensor
+    seconds: float
+    routes: list[np.ndarray] = field(default_factory=list)
+    route_outcomes: list[str] = field(default_factory=list)
+
+
+def _env_kwargs(es: EnvSection) -> dict[str, Any]:
+    return {"apf": es.apf, "world": es.world, "reward_baseline": es.reward_baseline}
+
+
 @torch.no_grad()
+def run_episodes(
+    policy: nn.Module,
+    scenario: str | Scenario | Mapping[str, Any],
+    episodes: int = 100,
+    mode: str = "deterministic",
+    jitter_radius: float = 0.0,
+    jitter_heading_deg: float = 0.0,
+    env_section: EnvSection | None = None,
+    device: str | torch.device = "cpu",
+    seed: int = 0,
+    record_routes: int = 0,
+    compact_below: float = 0.5,
+) -> Episodes:
+    """Run ``episodes`` episodes at once; each row's first episode counts.
+
+    The reward is the paper's (no turn penalty), so returns compare across recipes.
+    ``record_routes`` keeps the positions of the first k episodes.
+    """
+    if mode not in MODES:
+        raise ValueError(f"mode: expected one of {MODES}, got {mode!r}")
+    sc = with_start_jitter(resolve_scenario(scenario), jitter_radius, jitter_heading_deg)
+    es = env_section or EnvSection()
+    kw = _env_kwargs(es)
+    env = make_env(sc, batch_size=episodes, device=device, seed=seed, **kw)
+    dev = env.device
+    interaction = InteractionType.DETERMINISTIC if mode == "deterministic" else InteractionType.RANDOM
+    ids = torch.arange(episodes, device=dev)  # which episode each live row is
+    outcome = torch.zeros(episodes, dtype=torch.long, device=dev)
+    returns = torch.zeros(episodes, device=dev)
+    turn = torch.zeros(episodes, device=dev)
+    steps = torch.zeros(episodes, dtype=torch.long, device=dev)
+    t0 = time.perf_counter()
+    td = env.reset()
+    routes = [[p] for p in td["position"][:record_routes].cpu().numpy()] if record_routes else []
+    live = torch.ones(episodes, dtype=torch.bool, device=dev)  # rows still in their first episode
+    with set_interaction_type(interaction):
+        for _ in range(es.world.max_steps + 1):
+            td = policy(td)
+            td = env.step(td)
+            nxt = td["next"]
+            alive = ids[live]
+            returns.index_add_(0, alive, nxt["reward"].squeeze(-1)[live].to(returns.dtype))
+            turn.index_add_(0, alive, td["action"].clamp(-1.0, 1.0).abs().sum(-1)[live].to(turn.dtype))
+            steps[alive] += 1
+            if record_routes:
+                rows = (live & (ids < record_routes)).nonzero().squeeze(-1).tolist()
+                if rows:
+                    pos = nxt["position"][rows].cpu().numpy()
+                    for k, row in enumerate(rows):
+                        routes[int(ids[row])].append(pos[k])
+            newly = nxt["done"].squeeze(-1) & live
+            if bool(newly.any()):
+                outcome[ids[newly]] = nxt["outcome"].squeeze(-1)[newly]
+                live = live & ~newly
+                if not bool(live.any()):
+                    break
+            td = step_mdp(td)
+            # Finished rows ride along uncounted until few are left, then the batch is
+            # compacted onto a smaller env (the state is all in the tensordict).
+            if float(live.float().mean()) < compact_below:
+                keep = live.nonzero().squeeze(-1)
+                ids, td = ids[keep], td[keep]
+                live = torch.ones(keep.numel(), dtype=torch.bool, device=dev)
+                env = make_env(sc, batch_size=int(keep.numel()), device=device, seed=seed, **kw)
+    seconds = time.perf_counter() - t0
+    names = {v: k for k, v in OUTCOME.items()}
+    return Episodes(
+        outcome.cpu(), returns.cpu(), turn.cpu(), steps.cpu(), seconds,
+        [np.asarray(r) for r in routes], [names[int(o)] for o in outcome[:record_routes].cpu()],
+    )
+
+
 def evaluate_policy(
-    actor: nn.Module,
+    policy: nn.Module,
     scenario: str | Scenario | Mapping[str, Any],
     episodes: int = 100,
     mode: str = "deterministic",
@@ -39,57 +194,90 @@ def evaluate_policy(
     device: str | torch.device = "cpu",
     seed: int = 0,
 ) -> dict[str, float]:
-    """Success rate, return, smoothness, length (successful episodes) and failure rates.
+    """:func:`run_episodes` reduced to the metrics, with the amortised time per trajectory."""
+    es = env_section or EnvSection()
+    ep = run_episodes(policy, scenario, episodes, mode, jitter_radius, jitter_heading_deg, es, device, seed)
+    m = episode_metrics(ep.outcome, ep.returns, ep.turn, ep.steps, es.world.step_length, es.world.turn_limit_deg)
+    m["seconds_per_trajectory_batched"] = ep.seconds / episodes
+    return m
 
-    The reward is the paper's (no turn penalty), so returns compare across recipes.
+
+@torch.no_grad()
+def planning_time(
+    actor: nn.Module,
+    scenario: str | Scenario | Mapping[str, Any],
+    env_section: EnvSection | None = None,
+    trajectories: int = 5,
+    jitter_radius: float = 0.0,
+    jitter_heading_deg: float = 0.0,
+    device: str | torch.device = "cpu",
+    seed: int = 0,
+) -> dict[str, float]:
+    """``M_t`` as on board: one trajectory at batch 1, observe-act-step until it ends.
+
+    Each trajectory is timed from its reset to its last step; the mean is over the
+    successful ones (NaN when none), and the mean time per step over all.
     """
+    from uavrl.kernel import WorldKernel
+    from uavrl.nets import deterministic_action_fn
+
     sc = with_start_jitter(resolve_scenario(scenario), jitter_radius, jitter_heading_deg)
     es = env_section or EnvSection()
-    env = make_env(
-        sc, batch_size=episodes, device=device, seed=seed, apf=es.apf, world=es.world, reward_baseline=es.reward_baseline
-    )
-    interaction = InteractionType.DETERMINISTIC if mode == "deterministic" else InteractionType.RANDOM
-    td = env.reset()
-    n = episodes
-    finished = torch.zeros(n, dtype=torch.bool, device=env.device)
-    ret = torch.zeros(n, device=env.device)
-    turn = torch.zeros(n, device=env.device)
-    length = torch.zeros(n, device=env.device)
-    outcome = torch.zeros(n, dtype=torch.long, device=env.device)
-    t0 = time.perf_counter()
-    with set_interaction_type(interaction):
-        for _ in range(env.base_env.params.max_steps + 1):
-            td = actor(td)
-            td = env.step(td)
-            nxt = td["next"]
-            live = ~finished
-            ret += torch.where(live, nxt["reward"].squeeze(-1), 0.0)
-            turn += torch.where(live, td["action"].clamp(-1, 1).abs().squeeze(-1), 0.0)
-            length += live.float()
-            done = nxt["done"].squeeze(-1) & live
-            outcome = torch.where(done, nxt["outcome"].squeeze(-1), outcome)
-            finished |= done
-            if bool(finished.all()):
+    env = make_env(sc, batch_size=1, device=device, seed=seed, **_env_kwargs(es))
+    kernel = WorldKernel(env.base_env, es.apf, es.reward_baseline)
+    act = deterministic_action_fn(actor)
+    times, per_step, ok = [], [], []
+    for _ in range(trajectories):
+        td = env.reset()
+        t0 = time.perf_counter()
+        state = kernel.state_from(td)
+        n = 0
+        while True:
+            action = act(kernel.observation(state))
+            state, _, outcome = kernel.step(state, action)
+            n += 1
+            if int(outcome) != OUTCOME["flying"]:
                 break
-            from torchrl.envs.utils import step_mdp
-
-            td = step_mdp(td)
-    elapsed = time.perf_counter() - t0
-    ok = outcome == OUTCOME["success"]
-    ns = int(ok.sum())
-
-    def mean(x: torch.Tensor) -> float:
-        return float(x[ok].mean()) if ns else math.nan
-
-    step_deg = env.base_env.params.turn_limit_deg
+        dt = time.perf_counter() - t0
+        times.append(dt)
+        per_step.append(dt / n)
+        ok.append(int(outcome) == OUTCOME["success"])
+    good = [t for t, s in zip(times, ok, strict=True) if s]
     return {
-        "success_rate": ns / n,
-        "crash_rate": float((outcome == OUTCOME["crash"]).float().mean()),
-        "range_exceeded_rate": float((outcome == OUTCOME["range_exceeded"]).float().mean()),
-        "return": mean(ret),
-        "smoothness": mean(turn),
-        "smoothness_deg": mean(turn) * step_deg if ns else math.nan,
-        "length": mean(length) * env.base_env.params.step_length if ns else math.nan,
-        "seconds_per_trajectory_batched": elapsed / n,
-        "episodes": n,
+        "planning_seconds": sum(good) / len(good) if good else math.nan,
+        "planning_seconds_per_step": sum(per_step) / len(per_step),
+        "planning_trajectories": trajectories,
+        "planning_successes": sum(ok),
     }
+
+
+def load_policy(source: str | Path, tracking_uri: str | None = None) -> tuple[nn.Module, Recipe]:
+    """The actor of a trained run: a ``model.pt``, a checkpoint, a run folder, or an MLflow run id."""
+    from uavrl.algos import make_algorithm
+    from uavrl.checkpoint import load_checkpoint
+    from uavrl.recipes import recipe_from_mapping
+
+    p = Path(source)
+    if p.is_dir():
+        p = p / "model.pt" if (p / "model.pt").is_file() else p / "checkpoint.pt"
+    if not p.is_file():
+        from mlflow.exceptions import MlflowException
+        from mlflow.tracking import MlflowClient
+
+        from uavrl.tracking import default_tracking_uri
+
+        try:
+            local = MlflowClient(default_tracking_uri(tracking_uri)).download_artifacts(str(source), "model/model.pt")
+        except (MlflowException, OSError) as exc:
+            raise FileNotFoundError(f"{source}: neither a model/checkpoint file nor an MLflow run with model/model.pt ({exc})") from None
+        p = Path(local)
+    state = load_checkpoint(p)
+    recipe = recipe_from_mapping(state["recipe"], str(p))
+    spec = make_env("train_open").action_spec_unbatched
+    algo = make_algorithm(recipe, spec, "cpu")
+    if "actor" in state:
+        algo.actor.load_state_dict(state["actor"])
+    else:
+        algo.load_state_dict(state["algorithm"])
+    algo.actor.eval()
+    return algo.actor, recipe

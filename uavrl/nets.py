@@ -64,3 +64,31 @@ def make_q_critic(net: NetworkSection, device: torch.device, action_dim: int = 1
 def make_v_critic(net: NetworkSection, device: torch.device) -> ValueOperator:
     """``V(observation) -> state_value``."""
     return ValueOperator(_mlp(OBSERVATION_SIZE, 1, net.critic, net.activation, device), in_keys=["observation"])
+
+
+def deterministic_action_fn(actor: torch.nn.Module):
+    """``observation -> deterministic action`` as plain tensor calls (no TensorDict), for
+    planning one trajectory at batch 1, where TensorDict overhead would dominate.
+
+    Works for the actors built here (tanh-Gaussian and deterministic tanh) with
+    bounds [-1, 1]; equality with the TensorDict path is tested.
+    """
+    if isinstance(actor, ProbabilisticActor):
+        mlp = actor.module[0].module[0]
+        low = actor.module[1].distribution_kwargs["low"]
+        high = actor.module[1].distribution_kwargs["high"]
+        dim = low.shape[-1]
+
+        def act(obs: torch.Tensor) -> torch.Tensor:
+            loc = mlp(obs)[..., :dim]
+            return low + (high - low) * (torch.tanh(loc) + 1) / 2
+
+        return act
+    mlp = actor[0].module
+    tanh = actor[1]
+    low, high = tanh.action_low, tanh.action_high
+
+    def act_det(obs: torch.Tensor) -> torch.Tensor:
+        return low + (high - low) * (torch.tanh(mlp(obs)) + 1) / 2
+
+    return act_det

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import math
 import types
 import typing
 from collections.abc import Mapping, Sequence
@@ -304,6 +305,15 @@ def _convert(value: Any, tp: Any, key: str, source: Mapping[str, str]) -> Any:
             raise fail()
         return value
     if tp is float:
+        if isinstance(value, str):
+            # YAML 1.1 reads 1e-3 (no dot) as a string; accept what a person means.
+            try:
+                number = float(value)
+            except ValueError:
+                raise fail() from None
+            if not math.isfinite(number):
+                raise fail()
+            return number
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise fail()
         return float(value)
@@ -473,6 +483,8 @@ def load_recipe_mapping(path: str | Path, overrides: Sequence[str] = ()) -> tupl
     source: dict[str, str] = {"": str(path)}
     data = _load_tree(path, source)
     data.setdefault("name", path.stem)
+    # Overrides may name any key, also one the files leave at its default.
+    data = _merge(recipe_to_dict(Recipe()), data, str(path), {})
     data = apply_overrides(data, overrides, source)
     # Scenario paths in a recipe are relative to the file that names them.
     for i, stage in enumerate(data.get("curriculum", []) or []):

@@ -34,7 +34,7 @@ from uavrl.recipes import (
     stage_scenario,
 )
 from uavrl.stack import make_env
-from uavrl.tracking import NullTracker, Tracker, git_commit, make_tracker
+from uavrl.tracking import NullTracker, default_tracking_uri, git_commit, make_tracker
 
 __all__ = ["NonFiniteLoss", "TrainResult", "train", "make_train_env", "make_replay_buffer", "find_checkpoint"]
 
@@ -148,6 +148,7 @@ def make_collector(env, policy, frames_per_batch: int, total_frames: int, init_r
         frames_per_batch=frames_per_batch,
         total_frames=total_frames,
         init_random_frames=init_random_frames or None,
+        auto_register_policy_transforms=False,
     )
 
 
@@ -167,8 +168,13 @@ def find_checkpoint(run: str, tracking_uri: str | None = None) -> Path:
         return p
     if p.is_dir() and (p / "checkpoint.pt").is_file():
         return p / "checkpoint.pt"
-    tracker = Tracker(run_id=run, tracking_uri=tracking_uri) if run else None
-    path = tracker.get_tag(CHECKPOINT_TAG) if tracker else None
+    from mlflow.exceptions import MlflowException
+    from mlflow.tracking import MlflowClient
+
+    try:
+        path = MlflowClient(default_tracking_uri(tracking_uri)).get_run(run).data.tags.get(CHECKPOINT_TAG)
+    except MlflowException:
+        path = None
     if not path or not Path(path).is_file():
         raise FileNotFoundError(f"--resume {run}: no checkpoint found (run tag {CHECKPOINT_TAG}={path!r})")
     return Path(path)
@@ -183,6 +189,7 @@ def train(recipe: Recipe, resume: str | Path | None = None, parent_run_id: str |
     ckpt = None
     if resume is not None:
         ckpt = load_checkpoint(find_checkpoint(str(resume), recipe.tracking.tracking_uri if recipe else None), "cpu")
+        # The checkpoint's recipe is the run's; a recipe given beside --resume is not used.
         recipe = recipe_from_mapping(ckpt["recipe"], f"checkpoint {resume}")
     t = recipe.training
     device = torch.device(t.device)
@@ -214,7 +221,7 @@ def train(recipe: Recipe, resume: str | Path | None = None, parent_run_id: str |
         )
 
     probe = make_train_env(recipe, recipe.curriculum[0], seed=0)
-    algo = make_algorithm(recipe, probe.action_spec, device)
+    algo = make_algorithm(recipe, probe.action_spec_unbatched, device)
     del probe
     state = TrainState()
     buffer = make_replay_buffer(recipe) if algo.off_policy else None

@@ -58,6 +58,6 @@ class PPO(Algorithm):
                 opt.step()
                 self.updates += 1
                 for k in ("loss_objective", "loss_critic", "loss_entropy", "entropy"):
-                    if k in out.keys():
+                    if k in out:
                         totals.setdefault(k, []).append(out[k].detach())
         return {k: torch.stack(v).mean() for k, v in totals.items()}

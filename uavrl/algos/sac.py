@@ -67,7 +67,7 @@ class SAC(Algorithm):
             o.step()
         self.target_updater.step()
         self.updates += 1
-        metrics = {k: out[k].detach() for k in ("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy") if k in out.keys()}
-        if "loss_value" in out.keys():
+        metrics = {k: out[k].detach() for k in ("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy") if k in out}
+        if "loss_value" in out:
             metrics["loss_value"] = out["loss_value"].detach()
         return metrics

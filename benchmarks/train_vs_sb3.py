@@ -1,0 +1,97 @@
+"""Training speed beside Stable-Baselines3: SB3's SAC on uavrl's gymnasium view and
+uavrl's SAC from a recipe, same networks, batch, learning starts and one update per
+step, the same number of timesteps on train_open, run side by side.
+
+    pip install -c constraints.txt -e ".[bench]"
+    python benchmarks/train_vs_sb3.py [--timesteps 3000] [--hidden 512 512 512]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import torch
+
+ROOT_RECIPE = "recipes/sac-v2.yaml"
+
+
+def run_sb3(timesteps: int, hidden: list[int], learning_starts: int, seed: int) -> float:
+    import gymnasium
+    from stable_baselines3 import SAC
+
+    import uavrl  # noqa: F401 - registers the env
+
+    env = gymnasium.make("uavrl/RoutePlanning-v0", scenario="train_open")
+    model = SAC(
+        "MlpPolicy", env, learning_rate=3e-4, buffer_size=1_000_000, learning_starts=learning_starts,
+        batch_size=256, tau=0.005, gamma=0.99, train_freq=1, gradient_steps=1,
+        policy_kwargs={"net_arch": list(hidden)}, seed=seed, device="cpu", verbose=0,
+    )
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=timesteps)
+    return timesteps / (time.perf_counter() - t0)
+
+
+def run_uavrl(timesteps: int, hidden: list[int], learning_starts: int, seed: int, extra: list[str]) -> float:
+    from uavrl.recipes import load_recipe
+    from uavrl.train import train
+
+    recipe = load_recipe(
+        ROOT_RECIPE,
+        [f"network.actor={hidden}", f"network.critic={hidden}", "env.num_envs=1", "algorithm.updates_per_step=1",
+         f"algorithm.learning_starts={learning_starts}", "algorithm.batch_size=256",
+         f"curriculum=[{{scenario: train_open, timesteps: {timesteps}}}]", "evaluation.scenarios=[]",
+         "tracking.enabled=false", "training.progress=false", f"training.seed={seed}",
+         "training.output_dir=outputs/bench-sb3", f"training.checkpoint_every={10 * timesteps}", *extra],
+    )
+    t0 = time.perf_counter()
+    train(recipe)
+    return timesteps / (time.perf_counter() - t0)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--timesteps", type=int, default=3000)
+    ap.add_argument("--learning-starts", type=int, default=1000)
+    ap.add_argument("--hidden", type=int, nargs="+", default=[512, 512, 512])
+    ap.add_argument("--rounds", type=int, default=1)
+    ap.add_argument("--no-write", action="store_true")
+    args = ap.parse_args()
+    cases = {
+        "Stable-Baselines3 SAC (gymnasium view)": lambda s: run_sb3(args.timesteps, args.hidden, args.learning_starts, s),
+        "uavrl sac_v2 (recipe)": lambda s: run_uavrl(args.timesteps, args.hidden, args.learning_starts, s, []),
+        "uavrl sac_v2, training.precision=bf16": lambda s: run_uavrl(args.timesteps, args.hidden, args.learning_starts, s, ["training.precision=bf16"]),
+    }
+    res: dict[str, list[float]] = {k: [] for k in cases}
+    for r in range(args.rounds):
+        for name, fn in cases.items():
+            v = fn(r)
+            res[name].append(v)
+            print(f"round {r + 1} {name:45s} {v:7.1f} timesteps/s", flush=True)
+    med = {k: statistics.median(v) for k, v in res.items()}
+    sb3 = med["Stable-Baselines3 SAC (gymnasium view)"]
+    lines = [
+        "## Training speed beside Stable-Baselines3",
+        "",
+        f"SAC on `train_open`, {args.timesteps:,} timesteps, networks {args.hidden}, batch 256, learning starts "
+        f"{args.learning_starts}, one gradient update per timestep, one UAV (no parallel envs), CPU, torch threads "
+        f"{torch.get_num_threads()}; the whole `learn` / `train` call is timed (the uavrl run includes its end-of-run "
+        f"outputs). Medians of {args.rounds} round(s).",
+        "",
+        "| run | timesteps/s | vs SB3 |",
+        "|---|---:|---:|",
+    ]
+    for k, v in med.items():
+        lines.append(f"| {k} | {v:.1f} | {v / sb3:.2f}x |")
+    text = "\n".join(lines)
+    print(text)
+    if not args.no_write:
+        from _report import write_section
+
+        write_section("train_vs_sb3", text)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,185 @@
+"""Gradient updates per second of each uavrl loss at the paper's network and batch sizes,
+beside a hand-written plain-torch SAC update of the same networks.
+
+    python benchmarks/update_throughput.py [--seconds 5] [--hidden 512 512 512]
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import math
+import statistics
+import time
+
+import torch
+from tensordict import TensorDict
+from torch import nn
+
+from uavrl.algos import make_algorithm
+from uavrl.recipes import load_recipe
+from uavrl.stack import make_env
+
+OBS, ACT = 33, 1
+
+
+def batch(n: int, gen: torch.Generator) -> TensorDict:
+    return TensorDict(
+        {
+            "observation": torch.rand(n, OBS, generator=gen),
+            "action": torch.rand(n, ACT, generator=gen) * 2 - 1,
+            "next": {
+                "observation": torch.rand(n, OBS, generator=gen),
+                "reward": torch.randn(n, 1, generator=gen),
+                "done": torch.zeros(n, 1, dtype=torch.bool),
+                "terminated": torch.zeros(n, 1, dtype=torch.bool),
+            },
+        },
+        batch_size=[n],
+    )
+
+
+def mlp(inp: int, out: int, hidden: list[int]) -> nn.Sequential:
+    layers, d = [], inp
+    for h in hidden:
+        layers += [nn.Linear(d, h), nn.ReLU()]
+        d = h
+    return nn.Sequential(*layers, nn.Linear(d, out))
+
+
+class PlainSAC:
+    """SAC (v2 form) written out in plain torch: the yardstick."""
+
+    def __init__(self, hidden: list[int], lr: float = 3e-4, gamma: float = 0.99, tau: float = 0.005):
+        self.actor = mlp(OBS, 2 * ACT, hidden)
+        self.q = nn.ModuleList([mlp(OBS + ACT, 1, hidden) for _ in range(2)])
+        self.q_target = copy.deepcopy(self.q)
+        self.log_alpha = torch.zeros((), requires_grad=True)
+        self.opt_actor = torch.optim.Adam(self.actor.parameters(), lr=lr)
+        self.opt_q = torch.optim.Adam(self.q.parameters(), lr=lr)
+        self.opt_alpha = torch.optim.Adam([self.log_alpha], lr=lr)
+        self.gamma, self.tau, self.target_entropy = gamma, tau, -float(ACT)
+
+    def sample(self, obs):
+        loc, raw = self.actor(obs).chunk(2, -1)
+        scale = nn.functional.softplus(raw + 0.5413) + 1e-4
+        u = loc + scale * torch.randn_like(loc)
+        a = torch.tanh(u)
+        logp = (-0.5 * ((u - loc) / scale) ** 2 - scale.log() - 0.5 * math.log(2 * math.pi)).sum(-1)
+        logp = logp - torch.log1p(-a.pow(2) + 1e-6).sum(-1)
+        return a, logp
+
+    def update(self, td: TensorDict) -> None:
+        obs, act = td["observation"], td["action"]
+        nobs, r = td["next", "observation"], td["next", "reward"].squeeze(-1)
+        done = td["next", "terminated"].squeeze(-1).float()
+        alpha = self.log_alpha.exp().detach()
+        with torch.no_grad():
+            na, nlogp = self.sample(nobs)
+            x = torch.cat((nobs, na), -1)
+            qt = torch.min(self.q_target[0](x), self.q_target[1](x)).squeeze(-1) - alpha * nlogp
+            y = r + self.gamma * (1 - done) * qt
+        x = torch.cat((obs, act), -1)
+        q_loss = sum(((q(x).squeeze(-1) - y) ** 2).mean() for q in self.q)
+        a, logp = self.sample(obs)
+        xa = torch.cat((obs, a), -1)
+        for p in self.q.parameters():
+            p.requires_grad_(False)
+        qa = torch.min(self.q[0](xa), self.q[1](xa)).squeeze(-1)
+        for p in self.q.parameters():
+            p.requires_grad_(True)
+        actor_loss = (alpha * logp - qa).mean()
+        alpha_loss = -(self.log_alpha * (logp.detach() + self.target_entropy)).mean()
+        for o in (self.opt_actor, self.opt_q, self.opt_alpha):
+            o.zero_grad(set_to_none=True)
+        (q_loss + actor_loss + alpha_loss).backward()
+        for o in (self.opt_actor, self.opt_q, self.opt_alpha):
+            o.step()
+        with torch.no_grad():
+            for p, pt in zip(self.q.parameters(), self.q_target.parameters(), strict=True):
+                pt.lerp_(p, self.tau)
+
+
+def rate(update, make_batch, seconds: float) -> float:
+    for _ in range(3):
+        update(make_batch())
+    n, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds or n < 5:
+        update(make_batch())
+        n += 1
+    return n / (time.perf_counter() - t0)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--seconds", type=float, default=5.0)
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--hidden", type=int, nargs="+", default=[512, 512, 512])
+    ap.add_argument("--no-write", action="store_true")
+    args = ap.parse_args()
+    torch.manual_seed(0)
+    gen = torch.Generator().manual_seed(0)
+    hidden = args.hidden
+    spec = make_env("train_open").action_spec_unbatched
+    root = "recipes/"
+    cases = {}
+    for label, recipe_file, extra in [
+        ("uavrl sac_v2 (SACLoss)", "sac-v2.yaml", []),
+        ("uavrl sac, paper form (SACLoss + V)", "sac.yaml", []),
+        ("uavrl td3 (TD3Loss)", "td3.yaml", []),
+        ("uavrl sac_v2, bf16 autocast", "sac-v2.yaml", ["training.precision=bf16"]),
+    ]:
+        r = load_recipe(root + recipe_file, [f"network.actor={hidden}", f"network.critic={hidden}", *extra])
+        algo = make_algorithm(r, spec, "cpu")
+        bs = r.algorithm.batch_size
+        cases[label] = (algo.update, (lambda bs=bs: batch(bs, gen)), bs)
+    plain = PlainSAC(hidden)
+    cases["plain torch SAC (v2 form)"] = (plain.update, lambda: batch(256, gen), 256)
+    ppo_r = load_recipe(root + "ppo.yaml", [f"network.actor={hidden}", f"network.critic={hidden}", "algorithm.ppo.epochs=1"])
+    ppo = make_algorithm(ppo_r, spec, "cpu")
+
+    def ppo_minibatch_update(td):
+        out = ppo.loss(td)
+        total = out["loss_objective"] + out["loss_critic"]
+        ppo.optimisers["all"].zero_grad()
+        total.backward()
+        ppo.optimisers["all"].step()
+
+    def ppo_batch():
+        td = batch(64, gen)
+        with torch.no_grad():
+            td = ppo.actor(td)
+            ppo.advantage(td)
+        return td
+
+    cases["uavrl ppo minibatch (ClipPPOLoss)"] = (ppo_minibatch_update, ppo_batch, 64)
+    results: dict[str, list[float]] = {k: [] for k in cases}
+    for r_i in range(args.rounds):
+        for label, (fn, mk, _) in cases.items():
+            v = rate(fn, mk, args.seconds)
+            results[label].append(v)
+            print(f"round {r_i + 1} {label:40s} {v:8.1f} updates/s", flush=True)
+    med = {k: statistics.median(v) for k, v in results.items()}
+    plain_rate = med["plain torch SAC (v2 form)"]
+    lines = [
+        "## Update throughput",
+        "",
+        f"Gradient updates per second, networks {hidden}, each algorithm at its Table 1 batch size, "
+        f"random batches (no env), CPU, medians of {args.rounds} interleaved rounds of {args.seconds:g} s. "
+        "Time ratio = plain-torch update rate / this rate (the target for uavrl's SAC: at most 1.3).",
+        "",
+        "| update | batch | updates/s | time vs plain-torch SAC |",
+        "|---|---:|---:|---:|",
+    ]
+    for label, (_, _, bs) in cases.items():
+        lines.append(f"| {label} | {bs} | {med[label]:.1f} | {plain_rate / med[label]:.2f} |")
+    text = "\n".join(lines)
+    print(text)
+    if not args.no_write:
+        from _report import write_section
+
+        write_section("update_throughput", text)
+
+
+if __name__ == "__main__":
+    main()

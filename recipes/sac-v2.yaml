@@ -1,0 +1,5 @@
+# The modern SAC (Haarnoja et al. 2019): twin target Q nets, no V net, learned temperature.
+extends: sac.yaml
+name: sac-v2
+algorithm:
+  name: sac_v2

@@ -1,0 +1,112 @@
+"""The world's step and the paper's observation as plain torch calls, without TensorDicts.
+
+``make_env`` is what users train on; this is the same step — the same pure
+functions of :mod:`uavrl.physics`, :mod:`uavrl.apf` and :mod:`uavrl.transforms`,
+called in the same order, so the numbers are identical (a test holds them to it) —
+for the two places where TorchRL's per-step overhead would dominate: planning one
+trajectory at batch 1 (the on-board planning time ``M_t``) and the bare-step
+benchmark.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from uavrl.apf import ApfParams
+from uavrl.env import UAVWorldEnv, WorldParams
+from uavrl.physics import OUTCOME, crashed, fly, outcome_of, reached
+from uavrl.transforms import (
+    body_frame,
+    minmax_normalise,
+    nearest_obstacle_point,
+    probe_offsets,
+    probe_potentials,
+)
+
+__all__ = ["WorldState", "WorldKernel"]
+
+
+@dataclass
+class WorldState:
+    position: Tensor  # [N, 2]
+    heading: Tensor  # [N, 1]
+    goal: Tensor  # [N, 2]
+    centers: Tensor  # [N, K, 2]
+    radii: Tensor  # [N, K]
+    appear_at: Tensor  # [N, K]
+    steps: Tensor  # [N, 1]
+    potential: Tensor  # [N, 26]: raw probe potentials of the current state
+
+
+class WorldKernel:
+    """Step and observe a batch of UAVs of one world (constants taken from a ``UAVWorldEnv``)."""
+
+    def __init__(
+        self,
+        world: UAVWorldEnv,
+        apf: ApfParams | None = None,
+        reward_baseline: float = 0.5,
+        turn_penalty: float = 0.0,
+    ) -> None:
+        self.size = world.size
+        self.params: WorldParams = world.params
+        self.goal_radius = world.scenario.target.radius
+        self.turn_limit = world.turn_limit
+        self.apf = apf or ApfParams()
+        self.baseline = float(reward_baseline)
+        self.turn_penalty = float(turn_penalty)
+        self.dtype = world.dtype
+        self.offsets = probe_offsets().to(device=world.device, dtype=world.dtype)
+        self.diagonal = math.hypot(*self.size)
+        self.size_t = torch.tensor(self.size, device=world.device, dtype=world.dtype)
+
+    def state_from(self, td) -> WorldState:
+        """Take the state out of an env tensordict (e.g. ``make_env(...).reset()``)."""
+        s = WorldState(
+            td["position"], td["heading"], td["goal"], td["obstacle_center"], td["obstacle_radius"],
+            td["obstacle_appear_at"], td["steps"], torch.empty(0),
+        )
+        s.potential = self._potentials(s, s.appear_at <= s.steps)
+        return s
+
+    def _potentials(self, s: WorldState, active: Tensor) -> Tensor:
+        return probe_potentials(s.position, s.heading, s.goal, s.centers, s.radii, active, self.offsets, self.size, self.apf)
+
+    def observation(self, s: WorldState) -> Tensor:
+        """The 33 numbers of ``make_env``'s ``"observation"``."""
+        active = s.appear_at <= s.steps
+        nearest = nearest_obstacle_point(s.position, s.centers, s.radii, active, self.size)
+        range_used = (s.steps.to(self.dtype) / self.params.max_steps).clamp(0.0, 1.0)
+        return torch.cat(
+            (
+                body_frame(s.goal, s.position, s.heading, self.diagonal),
+                body_frame(nearest, s.position, s.heading, self.diagonal),
+                (s.position / self.size_t).clamp(0.0, 1.0),
+                range_used,
+                minmax_normalise(s.potential),
+            ),
+            -1,
+        )
+
+    def step(self, s: WorldState, action: Tensor) -> tuple[WorldState, Tensor, Tensor]:
+        """One step: the next state, the reward ``[N, 1]`` and the outcome ``[N, 1]`` (0: flying)."""
+        p = self.params
+        position, heading = fly(s.position, s.heading, action, self.turn_limit, p.step_length)
+        steps = s.steps + 1
+        active = s.appear_at <= steps
+        crash = crashed(position, s.centers, s.radii, active, self.size)
+        success = reached(position, s.goal, self.goal_radius)
+        outcome, terminated = outcome_of(crash, success, steps >= p.max_steps)
+        world_reward = torch.where(
+            outcome == OUTCOME["success"], p.arrival_reward, torch.where(terminated, p.failure_reward, 0.0)
+        ).to(self.dtype)
+        nxt = WorldState(position, heading, s.goal, s.centers, s.radii, s.appear_at, steps, torch.empty(0))
+        nxt.potential = self._potentials(nxt, active)
+        reward = world_reward + ((s.potential[..., :1] - nxt.potential[..., :1]) - self.baseline).to(self.dtype)
+        if self.turn_penalty > 0:
+            reward = reward - (self.turn_penalty * action.clamp(-1.0, 1.0).abs().sum(-1, keepdim=True)).to(self.dtype)
+        return nxt, reward, outcome
