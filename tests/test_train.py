@@ -25,6 +25,8 @@ SMALL = [
     "training.progress=false",
     "evaluation.episodes=20",
     "evaluation.scenarios=[test_unfamiliar]",
+    "env.world.max_steps=100",  # short episodes: every UAV finishes some within a tiny run
+    "training.log_every=200",
 ]
 
 
@@ -87,7 +89,10 @@ def test_same_seed_same_result_bit_for_bit(tmp_path):
 
     ma, mb = (load_checkpoint(r.output_dir / "model.pt")["actor"] for r in (a, b))
     assert all(torch.equal(ma[k], mb[k]) for k in ma)
-    assert a.evaluation == b.evaluation
+    def numbers(r):  # timings differ between runs; NaN (no success) equals NaN
+        return {k: ("nan" if isinstance(v, float) and v != v else v) for k, v in r.items() if "seconds" not in k}
+
+    assert numbers(a.evaluation["test_unfamiliar"]) == numbers(b.evaluation["test_unfamiliar"])
 
 
 def test_nan_loss_stops_with_failed_run_and_keeps_checkpoint(tmp_path, monkeypatch):
@@ -154,7 +159,7 @@ def test_sigkill_then_resume_same_run_same_timesteps(tmp_path):
     while True:
         exp = client.get_experiment_by_name("uavrl") if (tmp_path / "mlflow.db").exists() else None
         runs = client.search_runs([exp.experiment_id]) if exp else []
-        if runs:
+        if runs and "uavrl.checkpoint" in runs[0].data.tags:
             break
         assert time.time() - t0 < 60 and proc.poll() is None
         time.sleep(0.2)
@@ -184,7 +189,7 @@ def test_ctrl_c_writes_checkpoint_and_marks_run_killed(tmp_path):
     while ckpt is None:
         exp = client.get_experiment_by_name("uavrl") if (tmp_path / "mlflow.db").exists() else None
         runs = client.search_runs([exp.experiment_id]) if exp else []
-        if runs:
+        if runs and "uavrl.checkpoint" in runs[0].data.tags:
             ckpt = Path(runs[0].data.tags["uavrl.checkpoint"])
         assert time.time() - t0 < 60
         time.sleep(0.2)
@@ -243,7 +248,7 @@ def test_tracking_against_a_real_mlflow_server(tmp_path, mlflow_server, monkeypa
     monkeypatch.setenv("MLFLOW_TRACKING_URI", mlflow_server)
     recipe = load_recipe(
         QUICK,
-        [*SMALL, "curriculum.0.timesteps=400", "curriculum.1.timesteps=200", "algorithm.learning_starts=200",
+        [*SMALL, "curriculum.0.timesteps=800", "curriculum.1.timesteps=200", "algorithm.learning_starts=200",
          f"training.output_dir={tmp_path / 'outputs'}", "evaluation.episodes=5"],
     )
     result = train(recipe)

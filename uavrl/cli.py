@@ -54,6 +54,89 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _evaluate(args: argparse.Namespace) -> int:
+    import json
+
+    from uavrl.evaluate import MODES, evaluate_scenarios, evaluation_table, load_policy
+    from uavrl.recipes import EnvSection
+    from uavrl.scenarios import ScenarioError, resolve_scenario
+
+    if (args.source is None) == (args.planner is None):
+        print("uavrl evaluate: give a SOURCE (model, checkpoint, run folder or MLflow run id) or --planner apf", file=sys.stderr)
+        return 2
+    if args.episodes < 1:
+        print(f"uavrl evaluate: --episodes: expected an integer >= 1, got {args.episodes}", file=sys.stderr)
+        return 2
+    scenarios = args.scenario or ["test_unfamiliar", "test_sudden_threat"]
+    try:
+        for sc in scenarios:
+            resolve_scenario(sc, f"--scenario {sc}")
+    except ScenarioError as exc:
+        print(f"uavrl evaluate: {exc}", file=sys.stderr)
+        return 2
+    if args.planner:
+        from uavrl.planners import APFPlanner
+
+        es = EnvSection()
+        rows = []
+        for sc in scenarios:
+            s = resolve_scenario(sc)
+            rows += evaluate_scenarios(APFPlanner(s.size, es.apf), [s], args.episodes, "deterministic", args.jitter_radius,
+                                       args.jitter_heading, es, args.device, args.seed, 0, 1, "APF planner")
+    else:
+        try:
+            actor, recipe = load_policy(args.source)
+        except FileNotFoundError as exc:
+            print(f"uavrl evaluate: {exc}", file=sys.stderr)
+            return 2
+        actor = actor.to(args.device)
+        rows = []
+        for mode in args.mode or ["deterministic"]:
+            if mode not in MODES:
+                print(f"uavrl evaluate: --mode: expected one of {', '.join(MODES)}, got {mode!r}", file=sys.stderr)
+                return 2
+            rows += evaluate_scenarios(actor, scenarios, args.episodes, mode, args.jitter_radius, args.jitter_heading,
+                                       recipe.env, args.device, args.seed, args.planning_trajectories, 1, recipe.algorithm.name)
+    print(evaluation_table(rows))
+    if args.out:
+        from pathlib import Path
+
+        out = Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out.with_name(f".{out.name}.tmp")
+        tmp.write_text(json.dumps(rows, indent=1, default=float))
+        tmp.replace(out)
+        print(f"wrote {out}")
+    return 0
+
+
+def _study(args: argparse.Namespace) -> int:
+    from uavrl.recipes import RecipeError
+    from uavrl.study import load_study, run_study
+
+    try:
+        load_study(args.recipe, args.overrides)
+    except RecipeError as exc:
+        print(f"uavrl study: {exc}", file=sys.stderr)
+        return 2
+    parent = run_study(args.recipe, args.overrides)
+    print(f"study finished: MLflow parent run {parent}; build its report with: uavrl report {parent}")
+    return 0
+
+
+def _report(args: argparse.Namespace) -> int:
+    from uavrl.report import build_report
+
+    try:
+        paths = build_report(args.study, args.out, experiment=args.experiment)
+    except LookupError as exc:
+        print(f"uavrl report: {exc}", file=sys.stderr)
+        return 2
+    for p in paths.values():
+        print(f"wrote {p}")
+    return 0
+
+
 def _scenarios(args: argparse.Namespace) -> int:
     from uavrl.scenarios import PAPER_SCENARIOS
 
@@ -81,6 +164,31 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("overrides", nargs="*", help="recipe overrides, e.g. algorithm.lr=1e-3 training.seed=3")
     tr.add_argument("--resume", metavar="RUN", help="continue an MLflow run id (or a checkpoint path) from its last checkpoint")
     tr.set_defaults(func=_train)
+
+    ev = sub.add_parser("evaluate", help="the paper's metrics over batched test episodes")
+    ev.add_argument("source", nargs="?", help="model.pt, checkpoint.pt, a run folder, or an MLflow run id")
+    ev.add_argument("--planner", choices=["apf"], help="evaluate the classic APF planner instead")
+    ev.add_argument("--scenario", action="append", help="test scenario (repeatable; default: both test maps)")
+    ev.add_argument("--episodes", type=int, default=10_000, help="episodes per scenario and mode (the paper: 10,000)")
+    ev.add_argument("--mode", action="append", help="deterministic (default) and/or stochastic; repeatable")
+    ev.add_argument("--jitter-radius", type=float, default=0.0, help="start offset radius")
+    ev.add_argument("--jitter-heading", type=float, default=0.0, help="start heading spread, ± degrees")
+    ev.add_argument("--planning-trajectories", type=int, default=5, help="batch-1 trajectories timed for M_t")
+    ev.add_argument("--device", default="cpu")
+    ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument("--out", help="write the rows as JSON")
+    ev.set_defaults(func=_evaluate)
+
+    st = sub.add_parser("study", help="train and evaluate every (algorithm, seed) of a study recipe")
+    st.add_argument("recipe", help="study recipe YAML (e.g. recipes/study-paper.yaml)")
+    st.add_argument("overrides", nargs="*", help="KEY=VALUE overrides applied to every training recipe")
+    st.set_defaults(func=_study)
+
+    rp = sub.add_parser("report", help="tables and figures of a study, from MLflow alone")
+    rp.add_argument("study", help="the study's parent run id, or its name")
+    rp.add_argument("--out", default="report", help="output folder")
+    rp.add_argument("--experiment", default="uavrl-studies", help="MLflow experiment to look for a study name in")
+    rp.set_defaults(func=_report)
 
     sc = sub.add_parser("scenarios", help="list the paper's scenarios")
     sc.set_defaults(func=_scenarios)

@@ -281,3 +281,61 @@ def load_policy(source: str | Path, tracking_uri: str | None = None) -> tuple[nn
         algo.load_state_dict(state["algorithm"])
     algo.actor.eval()
     return algo.actor, recipe
+
+
+def evaluate_scenarios(
+    policy: nn.Module,
+    scenarios: list[Any],
+    episodes: int,
+    mode: str = "deterministic",
+    jitter_radius: float = 0.0,
+    jitter_heading_deg: float = 0.0,
+    env_section: EnvSection | None = None,
+    device: str | torch.device = "cpu",
+    seed: int = 0,
+    planning_trajectories: int = 3,
+    record_routes: int = 0,
+    label: str = "policy",
+) -> list[dict[str, Any]]:
+    """One row of metrics per scenario, with the mode, N, M_t both ways and the length bound."""
+    from uavrl.planners import shortest_path_length
+
+    es = env_section or EnvSection()
+    rows = []
+    for i, scenario in enumerate(scenarios):
+        sc = resolve_scenario(scenario)
+        ep = run_episodes(policy, sc, episodes, mode, jitter_radius, jitter_heading_deg, es, device, seed + i, record_routes)
+        row: dict[str, Any] = {"policy": label, "scenario": sc.name, "mode": mode, "jitter_radius": jitter_radius,
+                               "jitter_heading_deg": jitter_heading_deg}
+        row.update(episode_metrics(ep.outcome, ep.returns, ep.turn, ep.steps, es.world.step_length, es.world.turn_limit_deg))
+        row["seconds_per_trajectory_batched"] = ep.seconds / episodes
+        if planning_trajectories:  # learned actors only (see planning_time)
+            row.update(planning_time(policy, sc, es, planning_trajectories, jitter_radius, jitter_heading_deg, device, seed))
+        if sc.target.position is not None:
+            bound = shortest_path_length(sc)
+            row["shortest_length"] = bound
+            row["length_gap"] = row["length"] / bound - 1 if row["success_rate"] > 0 else math.nan
+        row["routes"] = [r.tolist() for r in ep.routes]
+        row["route_outcomes"] = ep.route_outcomes
+        rows.append(row)
+    return rows
+
+
+def evaluation_table(rows: list[dict[str, Any]]) -> str:
+    """The rows as a Markdown table in the layout of the paper's Tables 2 and 3."""
+
+    def f(v, fmt):
+        return "" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, fmt)
+
+    head = ("| map | policy | mode | N | M_s | M_r | M_a | M_a (deg) | M_l | shortest | gap | "
+            "M_t batch 1 (s) | M_t batched (s) | crash | range exceeded |")
+    lines = [head, "|" + "---|" * 15]
+    for r in rows:
+        mode = r["mode"] + (f", jitter {r['jitter_radius']:g}/±{r['jitter_heading_deg']:g}°" if r["jitter_radius"] or r["jitter_heading_deg"] else "")
+        lines.append(
+            f"| {r['scenario']} | {r['policy']} | {mode} | {r['episodes']} | {r['success_rate']:.1%} | {f(r['return'], '.2f')} | "
+            f"{f(r['smoothness'], '.2f')} | {f(r['smoothness_deg'], '.1f')} | {f(r['length'], '.1f')} | "
+            f"{f(r.get('shortest_length'), '.1f')} | {f(r.get('length_gap'), '+.1%')} | {f(r.get('planning_seconds'), '.4f')} | "
+            f"{f(r['seconds_per_trajectory_batched'], '.5f')} | {r['crash_rate']:.1%} | {r['range_exceeded_rate']:.1%} |"
+        )
+    return "\n".join(lines)

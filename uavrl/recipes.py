@@ -257,7 +257,7 @@ def _type_name(tp: Any) -> str:
         return f"a list of {_type_name(typing.get_args(tp)[0])}"
     if tp is type(None):
         return "null"
-    if dataclasses.is_dataclass(tp):
+    if dataclasses.is_dataclass(tp) or tp is dict:
         return "a mapping"
     return {int: "an integer", float: "a number", bool: "true or false", str: "a string"}.get(tp, str(tp))
 
@@ -271,6 +271,10 @@ def _convert(value: Any, tp: Any, key: str, source: Mapping[str, str]) -> Any:
 
     if tp is Any:
         return value
+    if tp is dict or origin is dict:
+        if not isinstance(value, Mapping):
+            raise fail()
+        return dict(value)
     if origin is Literal:
         if value not in typing.get_args(tp):
             raise fail()

@@ -184,7 +184,20 @@ class _Interrupted(Exception):
     pass
 
 
-def train(recipe: Recipe, resume: str | Path | None = None, parent_run_id: str | None = None) -> TrainResult:
+_STOP = {"requested": False}
+
+
+def _stop_point() -> None:
+    if _STOP["requested"]:
+        raise _Interrupted
+
+
+def train(
+    recipe: Recipe | None,
+    resume: str | Path | None = None,
+    parent_run_id: str | None = None,
+    tags: dict[str, str] | None = None,
+) -> TrainResult:
     """Train ``recipe`` through its curriculum (or resume a checkpoint); returns a summary."""
     ckpt = None
     if resume is not None:
@@ -207,8 +220,6 @@ def train(recipe: Recipe, resume: str | Path | None = None, parent_run_id: str |
     ckpt_path = out_dir / "checkpoint.pt"
     if ckpt is None:
         resolved = recipe_to_dict(recipe)
-        tracker.log_params(flatten(resolved))
-        tracker.log_dict(resolved, "recipe.yaml")
         tracker.set_tags(
             {
                 "algorithm": recipe.algorithm.name,
@@ -217,8 +228,11 @@ def train(recipe: Recipe, resume: str | Path | None = None, parent_run_id: str |
                 "git_commit": git_commit(),
                 "recipe": recipe.name,
                 CHECKPOINT_TAG: str(ckpt_path.resolve()),
+                **(tags or {}),
             }
         )
+        tracker.log_params(flatten(resolved))
+        tracker.log_dict(resolved, "recipe.yaml")
 
     probe = make_train_env(recipe, recipe.curriculum[0], seed=0)
     algo = make_algorithm(recipe, probe.action_spec_unbatched, device)
@@ -245,11 +259,19 @@ def train(recipe: Recipe, resume: str | Path | None = None, parent_run_id: str |
         save_checkpoint(payload, ckpt_path)
         state.last_checkpoint = state.total_frames
 
-    # Ctrl-C and SIGTERM both end in a checkpoint and a clean exit.
-    def on_signal(signum, frame):  # noqa: ARG001
-        raise _Interrupted(signal.Signals(signum).name)
+    # Ctrl-C and SIGTERM ask the loop to stop after the batch in hand (a signal raised
+    # inside a vmapped loss would surface as an unrelated error); the loop then writes a
+    # checkpoint and exits cleanly. A second Ctrl-C interrupts at once.
+    _STOP["requested"] = False
 
-    old_term = signal.signal(signal.SIGTERM, on_signal) if _main_thread() else None
+    def on_signal(signum, frame):  # noqa: ARG001
+        if _STOP["requested"] and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        _STOP["requested"] = True
+
+    old_handlers = (
+        {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)} if _main_thread() else {}
+    )
     bar = tqdm(
         total=recipe.total_timesteps,
         initial=state.total_frames,
@@ -296,8 +318,8 @@ def train(recipe: Recipe, resume: str | Path | None = None, parent_run_id: str |
         bar.close()
         tracker.finish("FINISHED")
     finally:
-        if old_term is not None:
-            signal.signal(signal.SIGTERM, old_term)
+        for sig, handler in old_handlers.items():
+            signal.signal(sig, handler)
     return TrainResult(tracker.run_id, state.total_frames, state.window.rate("success"), out_dir, evaluation)
 
 
@@ -343,6 +365,9 @@ def _log(recipe, state: TrainState, tracker, losses: dict[str, list[torch.Tensor
             metrics[f"loss/{k}" if k.startswith("loss") else f"train/{k}"] = float(torch.stack(v).mean())
     metrics = {k: v for k, v in metrics.items() if not (isinstance(v, float) and math.isnan(v))}
     tracker.log_metrics(metrics, step=state.total_frames)
+    # One log_batch call per logged point (a few ms every log_every timesteps): the
+    # run shows live, and a SIGKILL loses no point before it.
+    tracker.flush()
     if w.returns:
         state.curve.append((state.total_frames, w.mean_return(), w.rate("success")))
     bar.set_postfix(ret=f"{w.mean_return():.1f}", succ=f"{w.rate('success'):.2f}", sps=f"{fps:.0f}", refresh=False)
@@ -386,6 +411,10 @@ def _off_policy_stage(recipe: Recipe, k: int, env, algo: Algorithm, buffer, stat
             if state.total_frames - state.last_checkpoint >= t.checkpoint_every:
                 checkpoint()
             collector.update_policy_weights_()
+            _stop_point()
+        if state.total_frames > state.last_log:  # the stage's last point
+            now = time.perf_counter()
+            _log(recipe, state, tracker, losses, (state.total_frames - tick_frames) / max(now - tick, 1e-9), k, bar)
     finally:
         collector.shutdown()
 
@@ -417,6 +446,7 @@ def _on_policy_stage(recipe: Recipe, k: int, env, algo: Algorithm, buffer, state
             if state.total_frames - state.last_checkpoint >= t.checkpoint_every:
                 checkpoint()
             collector.update_policy_weights_()
+            _stop_point()
     finally:
         collector.shutdown()
 

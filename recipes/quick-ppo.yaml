@@ -1,0 +1,8 @@
+# recipes/quick.yaml with PPO.
+extends: quick.yaml
+name: quick-ppo
+algorithm:
+  name: ppo
+  lr: 3.0e-4
+  batch_size: 64
+  ppo: {frames_per_batch: 2048, epochs: 10}

@@ -1,0 +1,60 @@
+"""A small study end to end: 3 algorithms x 2 seeds, nested MLflow runs, resume, and the
+report rebuilt from MLflow alone in a fresh process."""
+
+import csv
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from mlflow.tracking import MlflowClient
+
+from uavrl.study import run_study
+
+ROOT = Path(__file__).resolve().parent.parent
+TINY = [
+    "network.actor=[16, 16]", "network.critic=[16, 16]", "training.progress=false",
+    "curriculum.0.timesteps=240", "curriculum.1.timesteps=160", "algorithm.learning_starts=100",
+    "algorithm.ppo.frames_per_batch=160", "algorithm.ppo.epochs=1", "env.world.max_steps=60",
+]
+
+
+def test_small_study_end_to_end(tmp_path, monkeypatch):
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    monkeypatch.chdir(tmp_path)
+    study = tmp_path / "study.yaml"
+    study.write_text(
+        f"name: tiny\nalgorithms: {{SAC: {ROOT}/recipes/quick.yaml, PPO: {ROOT}/recipes/quick-ppo.yaml, "
+        f"TD3: {ROOT}/recipes/quick-td3.yaml}}\nseeds: [0, 1]\n"
+        "evaluation: {scenarios: [test_unfamiliar, test_sudden_threat], episodes: 12, modes: [deterministic, stochastic], "
+        "jitter: {radius: 5, heading_deg: 10}, planning_trajectories: 1}\n"
+    )
+    parent = run_study(study, TINY)
+    client = MlflowClient(uri)
+    p = client.get_run(parent)
+    assert p.info.status == "FINISHED"
+    kids = client.search_runs([p.info.experiment_id], filter_string=f"tags.`mlflow.parentRunId` = '{parent}'")
+    assert sorted((k.data.tags["study_label"], k.data.tags["seed"]) for k in kids) == [
+        ("PPO", "0"), ("PPO", "1"), ("SAC", "0"), ("SAC", "1"), ("TD3", "0"), ("TD3", "1")]
+    assert all(k.info.status == "FINISHED" for k in kids)
+    assert "eval/test_sudden_threat/jitter/success_rate" in kids[0].data.metrics
+    # Running it again resumes: nothing is retrained.
+    before = {k.info.run_id for k in kids}
+    assert run_study(study, TINY) == parent
+    again = client.search_runs([p.info.experiment_id], filter_string=f"tags.`mlflow.parentRunId` = '{parent}'")
+    assert {k.info.run_id for k in again} == before
+    # The report, from MLflow alone, in a fresh process.
+    out = tmp_path / "report"
+    r = subprocess.run([sys.executable, "-m", "uavrl.cli", "report", "tiny", "--out", str(out)], capture_output=True,
+                       text=True, env=dict(os.environ, MLFLOW_TRACKING_URI=uri), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-2000:]
+    md = (out / "tables.md").read_text()
+    for label in ("SAC", "PPO", "TD3", "APF planner"):
+        assert f"| {label}" in md
+    assert "### test_sudden_threat: deterministic, start jitter 5 / ±10°, N = 12" in md
+    rows = list(csv.DictReader((out / "tables.csv").open()))
+    assert {r["algorithm"] for r in rows} >= {"SAC", "PPO", "TD3"} and all(r["seeds"] in ("1", "2") for r in rows)
+    assert (out / "training_curves.png").stat().st_size > 10_000
+    assert (out / "routes_test_sudden_threat.png").stat().st_size > 10_000
+    assert {a.path for a in client.list_artifacts(parent, "report")} >= {"report/tables.md", "report/tables.csv"}

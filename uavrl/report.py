@@ -1,0 +1,243 @@
+"""The study's report, rebuilt from MLflow alone: the paper's Tables 2 and 3 with the mean
+and 95% confidence interval over seeds (Markdown and CSV), the training curves of
+Figures 10-11 (band over seeds), and the routes of Figures 12-13."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import statistics
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["ci95", "find_study", "collect_study", "build_report"]
+
+# Two-sided 95% Student t quantiles by degrees of freedom.
+_T95 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262, 10: 2.228,
+        12: 2.179, 15: 2.131, 20: 2.086, 25: 2.060, 30: 2.042}
+
+METRICS = [
+    ("success_rate", "M_s", "{:.1%}"),
+    ("return", "M_r", "{:.2f}"),
+    ("smoothness", "M_a", "{:.2f}"),
+    ("smoothness_deg", "M_a (deg)", "{:.1f}"),
+    ("length", "M_l", "{:.1f}"),
+    ("length_gap", "gap to shortest", "{:+.1%}"),
+    ("planning_seconds", "M_t batch 1 (s)", "{:.4f}"),
+    ("seconds_per_trajectory_batched", "M_t batched (s)", "{:.5f}"),
+]
+
+
+def ci95(values: list[float]) -> tuple[float, float]:
+    """Mean and the half-width of its 95% confidence interval (Student t); NaNs are left out."""
+    v = [x for x in values if x is not None and not math.isnan(x)]
+    if not v:
+        return math.nan, math.nan
+    if len(v) == 1:
+        return v[0], math.nan
+    df = len(v) - 1
+    t = _T95.get(df) or next((_T95[k] for k in sorted(_T95) if k >= df), 1.96)
+    return statistics.mean(v), t * statistics.stdev(v) / math.sqrt(len(v))
+
+
+def find_study(study: str, client, experiment: str = "uavrl-studies"):
+    """The parent run: by run id, or the latest study of that name."""
+    from mlflow.exceptions import MlflowException
+
+    try:
+        return client.get_run(study)
+    except MlflowException:
+        pass
+    exp = client.get_experiment_by_name(experiment)
+    if exp is None:
+        raise LookupError(f"no MLflow experiment {experiment!r}")
+    runs = client.search_runs([exp.experiment_id], filter_string=f"tags.`uavrl.study` = '{study}'",
+                              order_by=["attributes.start_time DESC"], max_results=1)
+    if not runs:
+        raise LookupError(f"no study run named {study!r} in experiment {experiment!r}")
+    return runs[0]
+
+
+def _download_json(client, run_id: str, path: str) -> Any:
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        local = client.download_artifacts(run_id, path, tmp)
+        return json.loads(Path(local).read_text())
+
+
+def collect_study(client, parent) -> dict[str, Any]:
+    """Children (label, seed, evaluation rows, training curves) and yardsticks of a study run."""
+    exp_id = parent.info.experiment_id
+    children = client.search_runs([exp_id], filter_string=f"tags.`mlflow.parentRunId` = '{parent.info.run_id}'",
+                                  max_results=10_000)
+    out = []
+    for c in children:
+        if c.data.tags.get("uavrl.evaluated") != "1":
+            continue
+        hist = {k: [(m.step, m.value) for m in client.get_metric_history(c.info.run_id, k)]
+                for k in ("train/return_ma50", "train/success_rate_ma50", "train/stage")}
+        out.append({
+            "run_id": c.info.run_id,
+            "label": c.data.tags.get("study_label", c.data.tags.get("algorithm", "?")),
+            "seed": int(c.data.tags.get("seed", 0)),
+            "rows": _download_json(client, c.info.run_id, "evaluation.json"),
+            "history": hist,
+        })
+    try:
+        yard = _download_json(client, parent.info.run_id, "yardsticks.json")
+    except Exception:  # noqa: BLE001 - a study without yardsticks
+        yard = []
+    out.sort(key=lambda c: (c["label"], c["seed"]))
+    return {"children": out, "yardsticks": yard, "name": parent.data.tags.get("uavrl.study", parent.info.run_name)}
+
+
+def _table(data: dict[str, Any]) -> tuple[str, list[dict[str, Any]]]:
+    groups: dict[tuple[str, str], dict[str, list[dict[str, Any]]]] = {}
+    for c in data["children"]:
+        for r in c["rows"]:
+            groups.setdefault((r["scenario"], r["row"]), {}).setdefault(c["label"], []).append(r)
+    for r in data["yardsticks"]:
+        groups.setdefault((r["scenario"], r["row"]), {}).setdefault("APF planner (yardstick)", []).append(r)
+    md, csv_rows = [], []
+    for (scenario, row_label), by_algo in sorted(groups.items()):
+        any_row = next(iter(by_algo.values()))[0]
+        mode = any_row["mode"] + (f", start jitter {any_row['jitter_radius']:g} / ±{any_row['jitter_heading_deg']:g}°"
+                                  if any_row["jitter_radius"] or any_row["jitter_heading_deg"] else "")
+        bound = any_row.get("shortest_length")
+        md += [f"### {scenario}: {mode}, N = {any_row['episodes']} episodes per seed", ""]
+        if bound:
+            md += [f"Shortest collision-free length (lower bound of M_l): {bound:.1f}.", ""]
+        md += ["| algorithm | seeds | " + " | ".join(h for _, h, _ in METRICS) + " |", "|---|---:|" + "---:|" * len(METRICS)]
+        for algo, rows in by_algo.items():
+            cells = []
+            rec: dict[str, Any] = {"scenario": scenario, "mode": row_label, "algorithm": algo, "seeds": len(rows),
+                                   "episodes": any_row["episodes"]}
+            for key, _, fmt in METRICS:
+                mean, half = ci95([r.get(key, math.nan) for r in rows])
+                rec[key] = mean
+                rec[f"{key}_ci95"] = half
+                if math.isnan(mean):
+                    cells.append("")
+                elif math.isnan(half):
+                    cells.append(fmt.format(mean))
+                else:
+                    cells.append(f"{fmt.format(mean)} ± {fmt.format(half).lstrip('+')}")
+            md.append(f"| {algo} | {len(rows)} | " + " | ".join(cells) + " |")
+            csv_rows.append(rec)
+        md.append("")
+    return "\n".join(md), csv_rows
+
+
+def _curves_figure(data: dict[str, Any]):
+    import matplotlib.pyplot as plt
+
+    stages = sorted({int(v) for c in data["children"] for _, v in c["history"]["train/stage"]}) or [0]
+    fig, axes = plt.subplots(2, len(stages), figsize=(5.2 * len(stages), 7), dpi=110, squeeze=False)
+    labels = sorted({c["label"] for c in data["children"]})
+    for col, stage in enumerate(stages):
+        for label in labels:
+            for row, key in enumerate(("train/return_ma50", "train/success_rate_ma50")):
+                series = []
+                for c in data["children"]:
+                    if c["label"] != label:
+                        continue
+                    st = dict(c["history"]["train/stage"])
+                    pts = [(s, v) for s, v in c["history"][key] if int(st.get(s, -1)) == stage]
+                    if len(pts) >= 2:
+                        s0 = pts[0][0]
+                        series.append(np.array([(s - s0, v) for s, v in pts]))
+                if not series:
+                    continue
+                grid = np.linspace(0, min(s[-1, 0] for s in series), 100)
+                ys = np.stack([np.interp(grid, s[:, 0], s[:, 1]) for s in series])
+                ax = axes[row, col]
+                ax.plot(grid, ys.mean(0), label=f"{label} ({len(series)} seeds)")
+                if len(series) > 1:
+                    ax.fill_between(grid, ys.min(0), ys.max(0), alpha=0.2)
+        axes[0, col].set_title(f"stage {stage + 1}")
+        axes[0, col].set_ylabel("episode return (MA 50)")
+        axes[1, col].set_ylabel("success rate (MA 50)")
+        axes[1, col].set_xlabel("timesteps in stage")
+        for r in range(2):
+            axes[r, col].grid(alpha=0.3)
+            axes[r, col].legend(fontsize=7)
+    fig.suptitle(f"{data['name']}: training curves, mean and min-max band over seeds")
+    fig.tight_layout()
+    return fig
+
+
+def _routes_figures(data: dict[str, Any]):
+    from uavrl.plots import plot_scenario
+
+    figs = {}
+    scenarios = sorted({r["scenario"] for c in data["children"] for r in c["rows"]})
+    for sc in scenarios:
+        routes = {}
+        marks = []
+        for c in data["children"]:
+            for r in c["rows"]:
+                if r["scenario"] == sc and r["row"] == "deterministic" and r.get("routes") and c["label"] not in routes:
+                    routes[c["label"]] = np.asarray(r["routes"][0])
+        for r in data["yardsticks"]:
+            if r["scenario"] == sc and r["row"] == "deterministic" and r.get("routes"):
+                routes["APF planner"] = np.asarray(r["routes"][0])
+        if not routes:
+            continue
+        fig = plot_scenario(sc, routes=routes, title=f"{sc}: routes (deterministic, first seed)")
+        from uavrl.scenarios import resolve_scenario
+
+        emergent = [o for o in resolve_scenario(sc).obstacles if o.appear_at > 0]
+        ax = fig.axes[0]
+        for o in emergent:
+            for name, route in routes.items():
+                if len(route) > o.appear_at:
+                    x, y = route[o.appear_at]
+                    ax.plot([x], [y], "x", color="red", markersize=7)
+                    marks.append(name)
+            if marks:
+                ax.plot([], [], "x", color="red", label=f"position when the obstacle appeared (step {o.appear_at})")
+                ax.legend(loc="lower right", fontsize=7)
+        figs[sc] = fig
+    return figs
+
+
+def build_report(study: str, out_dir: str | Path, tracking_uri: str | None = None, experiment: str = "uavrl-studies",
+                 log: bool = True) -> dict[str, Path]:
+    """Write the report of ``study`` (a parent run id or a study name) to ``out_dir``."""
+    from mlflow.tracking import MlflowClient
+
+    from uavrl.plots import save_figure
+    from uavrl.tracking import default_tracking_uri
+
+    client = MlflowClient(default_tracking_uri(tracking_uri))
+    parent = find_study(study, client, experiment)
+    data = collect_study(client, parent)
+    if not data["children"]:
+        raise LookupError(f"study {study!r} has no evaluated runs yet")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    md, rows = _table(data)
+    seeds = sorted({c["seed"] for c in data["children"]})
+    header = (f"# Study {data['name']}\n\nMLflow parent run `{parent.info.run_id}`; {len(data['children'])} child runs, "
+              f"seeds {seeds}. Each cell: mean ± half-width of the 95% confidence interval over seeds "
+              f"(Student t); means over successful episodes, as in the paper.\n\n")
+    paths = {"tables.md": out / "tables.md", "tables.csv": out / "tables.csv"}
+    paths["tables.md"].write_text(header + md)
+    buf = io.StringIO()
+    if rows:
+        w = csv.DictWriter(buf, fieldnames=list(rows[0].keys()))
+        w.writeheader()
+        w.writerows(rows)
+    paths["tables.csv"].write_text(buf.getvalue())
+    paths["training_curves.png"] = save_figure(_curves_figure(data), out / "training_curves.png")
+    for sc, fig in _routes_figures(data).items():
+        paths[f"routes_{sc}.png"] = save_figure(fig, out / f"routes_{sc}.png")
+    if log:
+        for p in paths.values():
+            client.log_artifact(parent.info.run_id, str(p), "report")
+    return paths

@@ -1,0 +1,230 @@
+"""The comparison study: train each (algorithm, seed) through its curriculum, evaluate it
+on each test map in each mode, and log it all to MLflow as one parent run with a
+nested child run per (algorithm, seed), so the MLflow UI compares them directly.
+
+A study recipe::
+
+    name: paper
+    algorithms: {SAC: sac.yaml, PPO: ppo.yaml, TD3: td3.yaml}   # label: training recipe
+    seeds: [0, 1, 2]
+    overrides: []                 # KEY=VALUE applied to every training recipe
+    evaluation:
+      scenarios: [test_unfamiliar, test_sudden_threat]
+      episodes: 10000
+      modes: [deterministic, stochastic]
+      jitter: {radius: 5, heading_deg: 10}   # one more row: deterministic with start jitter
+      planning_trajectories: 5
+    yardsticks: true              # the APF planner and the shortest-path bound
+    tracking: {experiment: uavrl-studies}
+
+Running the same study again resumes it: finished children are not rerun, a
+stopped child continues from its checkpoint.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from uavrl.recipes import (
+    RecipeError,
+    TrackingSection,
+    _build,
+    _read_yaml,
+    load_recipe,
+)
+
+__all__ = ["StudyRecipe", "load_study", "run_study", "STUDY_TAG"]
+
+STUDY_TAG = "uavrl.study"
+
+
+@dataclass(frozen=True)
+class JitterSection:
+    radius: float = 5.0
+    heading_deg: float = 10.0
+
+
+@dataclass(frozen=True)
+class StudyEvaluation:
+    scenarios: list[Any] = field(default_factory=lambda: ["test_unfamiliar", "test_sudden_threat"])
+    episodes: int = 10_000
+    modes: list[Literal["deterministic", "stochastic"]] = field(default_factory=lambda: ["deterministic", "stochastic"])
+    jitter: JitterSection | None = field(default_factory=JitterSection)
+    planning_trajectories: int = 5
+    routes: int = 1
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise ValueError(f"episodes: expected an integer >= 1, got {self.episodes!r}")
+
+
+@dataclass(frozen=True)
+class StudyRecipe:
+    name: str = "study"
+    algorithms: dict = field(default_factory=dict)
+    seeds: list[int] = field(default_factory=lambda: [0])
+    overrides: list[str] = field(default_factory=list)
+    evaluation: StudyEvaluation = field(default_factory=StudyEvaluation)
+    yardsticks: bool = True
+    output_dir: str = "outputs/studies"
+    tracking: TrackingSection = field(default_factory=lambda: TrackingSection(experiment="uavrl-studies"))
+
+    def __post_init__(self) -> None:
+        if not self.algorithms:
+            raise ValueError("algorithms: expected a mapping of label: training recipe file, got nothing")
+        if not self.seeds:
+            raise ValueError("seeds: expected a non-empty list of integers")
+
+
+def load_study(path: str | Path, overrides: list[str] | None = None) -> tuple[StudyRecipe, dict[str, Any]]:
+    """Load a study recipe; its training recipes are loaded (and so validated) too."""
+    path = Path(path)
+    data = _read_yaml(path)
+    src = {"": str(path)}
+    study = _build(StudyRecipe, data, "", src)
+    if not all(isinstance(k, str) and isinstance(v, str) for k, v in study.algorithms.items()):
+        raise RecipeError(f"{path}:algorithms: expected label: recipe-file pairs, got {study.algorithms!r}")
+    recipes = {}
+    for label, file in study.algorithms.items():
+        rp = Path(file) if Path(file).is_absolute() else path.parent / file
+        if not rp.is_file():
+            raise RecipeError(f"{path}:algorithms.{label}: no such recipe file {rp}")
+        recipes[label] = load_recipe(rp, [*study.overrides, *(overrides or [])])
+    return study, recipes
+
+
+def _flat_metrics(prefix: str, row: dict[str, Any]) -> dict[str, float]:
+    out = {}
+    for k, v in row.items():
+        if isinstance(v, (int, float)) and not isinstance(v, bool) and not (isinstance(v, float) and math.isnan(v)):
+            out[f"{prefix}/{k}"] = float(v)
+    return out
+
+
+def _mode_rows(study: StudyRecipe) -> list[tuple[str, str, float, float]]:
+    """(row label, policy mode, jitter radius, jitter heading)."""
+    rows = [(m, m, 0.0, 0.0) for m in study.evaluation.modes]
+    j = study.evaluation.jitter
+    if j is not None:
+        rows.append(("jitter", "deterministic", j.radius, j.heading_deg))
+    return rows
+
+
+def run_study(path: str | Path, overrides: list[str] | None = None) -> str:
+    """Run (or resume) a study; returns the parent MLflow run id."""
+    from mlflow.tracking import MlflowClient
+
+    from uavrl.evaluate import evaluate_scenarios
+    from uavrl.tracking import Tracker, default_tracking_uri, git_commit
+    from uavrl.train import train
+
+    study, recipes = load_study(path, overrides)
+    uri = default_tracking_uri(study.tracking.tracking_uri)
+    client = MlflowClient(uri)
+    out_dir = Path(study.output_dir) / study.name
+    out_dir.mkdir(parents=True, exist_ok=True)
+    state_file = out_dir / "study.json"
+    parent_id = None
+    if state_file.is_file():
+        saved = json.loads(state_file.read_text())
+        if saved.get("tracking_uri") == uri:
+            parent_id = saved["parent_run_id"]
+    parent = Tracker(study.tracking.experiment, run_name=study.name, tracking_uri=uri, run_id=parent_id)
+    if parent_id is None:
+        parent.set_tags({STUDY_TAG: study.name, "git_commit": git_commit(), "kind": "study"})
+        parent.log_params({"algorithms": ",".join(study.algorithms), "seeds": ",".join(map(str, study.seeds)),
+                           "episodes": study.evaluation.episodes, "scenarios": ",".join(map(str, study.evaluation.scenarios)),
+                           "modes": ",".join(r[0] for r in _mode_rows(study))})
+        state_file.write_text(json.dumps({"parent_run_id": parent.run_id, "tracking_uri": uri}))
+    exp_id = client.get_run(parent.run_id).info.experiment_id
+    status = "FAILED"
+    try:
+        for label, recipe in recipes.items():
+            for seed in study.seeds:
+                _run_child(study, label, recipe, seed, parent.run_id, client, exp_id, uri, train, evaluate_scenarios)
+        if study.yardsticks:
+            _yardsticks(study, parent, recipes, evaluate_scenarios)
+        status = "FINISHED"
+    except KeyboardInterrupt:
+        status = "KILLED"
+        print(f"\nstudy interrupted; run it again to resume (parent run {parent.run_id})", file=sys.stderr)
+        raise SystemExit(130) from None
+    finally:
+        parent.finish(status)
+    return parent.run_id
+
+
+def _run_child(study, label, recipe, seed, parent_id, client, exp_id, uri, train, evaluate_scenarios) -> None:
+    from uavrl.evaluate import load_policy
+
+    found = client.search_runs(
+        [exp_id],
+        filter_string=f"tags.`mlflow.parentRunId` = '{parent_id}' and tags.study_label = '{label}' and tags.seed = '{seed}'",
+    )
+    done = [r for r in found if r.info.status == "FINISHED" and r.data.tags.get("uavrl.evaluated") == "1"]
+    if done:
+        print(f"study {study.name}: {label} seed {seed} already done ({done[0].info.run_id}); skipped", file=sys.stderr)
+        return
+    from uavrl.recipes import recipe_from_mapping, recipe_to_dict
+
+    data = recipe_to_dict(recipe)
+    data["training"]["seed"] = seed
+    data["tracking"]["experiment"] = study.tracking.experiment
+    data["tracking"]["tracking_uri"] = uri
+    data["tracking"]["run_name"] = f"{label}-seed{seed}"
+    data["evaluation"]["scenarios"] = []  # the study evaluates, below
+    data["training"]["output_dir"] = str(Path(study.output_dir) / study.name / "runs")
+    child_recipe = recipe_from_mapping(data, f"study {study.name}:{label}")
+    if found and found[0].info.status != "FINISHED":
+        result = train(child_recipe, resume=found[0].info.run_id)
+        run_id = result.run_id
+    elif found:
+        run_id = found[0].info.run_id
+    else:
+        result = train(child_recipe, parent_run_id=parent_id, tags={"study_label": label})
+        run_id = result.run_id
+    actor, trained = load_policy(run_id, uri)
+    ev = study.evaluation
+    rows = []
+    for row_label, mode, jr, jh in _mode_rows(study):
+        for r in evaluate_scenarios(actor, ev.scenarios, ev.episodes, mode, jr, jh, trained.env, "cpu", seed * 101,
+                                    ev.planning_trajectories, ev.routes, label):
+            r["row"] = row_label
+            rows.append(r)
+            metrics = _flat_metrics(f"eval/{r['scenario']}/{row_label}", r)
+            client.log_batch(run_id, metrics=[_metric(k, v) for k, v in metrics.items()])
+    client.log_dict(run_id, rows, "evaluation.json")
+    client.set_tag(run_id, "uavrl.evaluated", "1")
+    client.set_terminated(run_id, "FINISHED")
+
+
+def _metric(key: str, value: float):
+    import time
+
+    from mlflow.entities import Metric
+
+    return Metric(key, value, int(time.time() * 1000), 0)
+
+
+def _yardsticks(study: StudyRecipe, parent, recipes, evaluate_scenarios) -> None:
+    from uavrl.planners import APFPlanner
+    from uavrl.scenarios import resolve_scenario
+
+    env_section = next(iter(recipes.values())).env
+    rows = []
+    for sc in study.evaluation.scenarios:
+        s = resolve_scenario(sc)
+        planner = APFPlanner(s.size, env_section.apf, env_section.world.turn_limit_deg, env_section.world.step_length)
+        for row_label, _, jr, jh in [r for r in _mode_rows(study) if r[1] == "deterministic"]:
+            for r in evaluate_scenarios(planner, [s], min(study.evaluation.episodes, 1000), "deterministic", jr, jh,
+                                        env_section, "cpu", 0, 0, study.evaluation.routes, "APF planner"):
+                r["row"] = row_label
+                rows.append(r)
+                parent.log_metrics(_flat_metrics(f"yardstick/apf/{r['scenario']}/{row_label}", r), step=0)
+    parent.log_dict(rows, "yardsticks.json")
+    parent.flush()
