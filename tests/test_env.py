@@ -202,6 +202,7 @@ def test_bad_batch_size():
         UAVWorldEnv("train_open", batch_size=0)
 
 
+@pytest.mark.cuda
 def test_env_on_cuda(cuda_device):
     env = make_env("test_sudden_threat", batch_size=64, device=cuda_device, seed=0)
     check_env_specs(env)

@@ -258,3 +258,9 @@ def test_tracking_against_a_real_mlflow_server(tmp_path, mlflow_server, monkeypa
     assert run.data.params["algorithm.name"] == "sac_v2"
     assert "train/return_ma50" in run.data.metrics
     assert {"recipe.yaml", "model"} <= {a.path for a in client.list_artifacts(result.run_id)}
+
+
+@pytest.mark.cuda
+def test_training_on_cuda(tmp_path, cuda_device):
+    result = train(small(tmp_path, "training.device=cuda", "tracking.enabled=false"))
+    assert result.total_frames == 904

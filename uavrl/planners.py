@@ -56,18 +56,32 @@ class APFPlanner(nn.Module):
         # k / half exactly: 0 (straight on) is one of the commands.
         self.register_buffer("commands", torch.arange(-half, half + 1, dtype=torch.float32) / half)
 
-    def forward(self, td: TensorDictBase) -> TensorDictBase:
-        pos, heading = td["position"], td["heading"]
-        cmds = self.commands.to(pos.dtype)
+    def choose(
+        self,
+        position: torch.Tensor,
+        heading: torch.Tensor,
+        goal: torch.Tensor,
+        centers: torch.Tensor,
+        radii: torch.Tensor,
+        appear_at: torch.Tensor,
+        steps: torch.Tensor,
+    ) -> torch.Tensor:
+        """The turn command ``[N, 1]`` whose next position has the lowest potential."""
+        cmds = self.commands.to(position.dtype)
         h = heading + cmds * self.turn_limit  # [N, C]
-        nxt = pos.unsqueeze(-2) + self.step_length * torch.stack((torch.cos(h), torch.sin(h)), -1)
+        nxt = position.unsqueeze(-2) + self.step_length * torch.stack((torch.cos(h), torch.sin(h)), -1)
         # Obstacles as they will be after the step (an emergent one counts from its step on).
-        active = td["obstacle_appear_at"] <= td["steps"] + 1
-        u = total_potential(nxt, td["goal"], td["obstacle_center"], td["obstacle_radius"], active, self.map_size, self.params)
-        # Ties go to the straightest command.
-        u = u + 1e-9 * cmds.abs()
-        best = u.argmin(-1, keepdim=True)
-        td.set("action", cmds[best].to(pos.dtype))
+        active = appear_at <= steps + 1
+        u = total_potential(nxt, goal, centers, radii, active, self.map_size, self.params)
+        u = u + 1e-9 * cmds.abs()  # ties go to the straightest command
+        return cmds[u.argmin(-1, keepdim=True)]
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        action = self.choose(
+            td["position"], td["heading"], td["goal"], td["obstacle_center"], td["obstacle_radius"],
+            td["obstacle_appear_at"], td["steps"],
+        )
+        td.set("action", action)
         return td
 
 
