@@ -78,7 +78,12 @@ class Tracker:
             self.client.update_run(self.run_id, status="RUNNING")
         else:
             exp = self.client.get_experiment_by_name(experiment)
-            exp_id = exp.experiment_id if exp is not None else self.client.create_experiment(experiment)
+            if exp is None:
+                # Tell MLflow 3's UI this is model training, so it opens on the runs
+                # table rather than the GenAI tracing pages.
+                exp_id = self.client.create_experiment(experiment, tags={"mlflow.experimentKind": "custom_model_development"})
+            else:
+                exp_id = exp.experiment_id
             tags = {"mlflow.parentRunId": parent_run_id} if parent_run_id else {}
             run = self.client.create_run(exp_id, run_name=run_name, tags=tags)
             self.run_id = run.info.run_id
