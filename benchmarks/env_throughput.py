@@ -7,7 +7,6 @@ beside the bare batched torch step of the same world and a per-UAV gymnasium loo
 from __future__ import annotations
 
 import argparse
-import math
 import statistics
 import time
 
@@ -17,58 +16,27 @@ import torch
 
 import uavrl  # noqa: F401 - registers the gymnasium env
 from uavrl import make_env
-from uavrl.apf import ApfParams
-from uavrl.physics import crashed, fly, outcome_of, reached
-from uavrl.transforms import (
-    body_frame,
-    minmax_normalise,
-    nearest_obstacle_point,
-    probe_offsets,
-    probe_potentials,
-)
+from uavrl.kernel import WorldKernel
 
 SCENARIO = "test_sudden_threat"
 
 
 def bare_world(n: int, compile_kernel: bool = False):
-    """The world's step as plain batched torch: physics, probes, observation, reward."""
+    """The world's step as plain batched torch (``uavrl.kernel``): physics, probes, observation, reward."""
     env = make_env(SCENARIO, batch_size=n, seed=0)
+    kernel = WorldKernel(env.base_env, compile=compile_kernel)
     td = env.reset()
-    size = env.base_env.size
-    diag = math.hypot(*size)
-    offsets = probe_offsets().float()
-    params = ApfParams()
-    kernel = torch.compile(probe_potentials, dynamic=True) if compile_kernel else probe_potentials
-    pos, heading, goal = td["position"].clone(), td["heading"].clone(), td["goal"].clone()
-    centers, radii, appear = td["obstacle_center"], td["obstacle_radius"], td["obstacle_appear_at"]
-    steps = td["steps"].clone()
-    u_prev = kernel(pos, heading, goal, centers, radii, appear <= steps, offsets, size, params)[..., :1]
-    turn = math.radians(15.0)
+    start = kernel.state_from(td)
+    state = {"s": start}
 
     def step(action):
-        nonlocal pos, heading, steps, u_prev
-        pos, heading = fly(pos, heading, action, turn, 1.0)
-        steps = steps + 1
-        active = appear <= steps
-        crash = crashed(pos, centers, radii, active, size)
-        outcome, done = outcome_of(crash, reached(pos, goal, 5.0), steps >= 800)
-        u = kernel(pos, heading, goal, centers, radii, active, offsets, size, params)
-        obs = torch.cat(
-            (
-                body_frame(goal, pos, heading, diag),
-                body_frame(nearest_obstacle_point(pos, centers, radii, active, size), pos, heading, diag),
-                (pos / torch.tensor(size)).clamp(0, 1),
-                steps / 800.0,
-                minmax_normalise(u),
-            ),
-            -1,
-        )
-        reward = u_prev - u[..., :1] - 0.5 + torch.where(done, -100.0, 0.0)
-        u_prev = u[..., :1]
+        s, _, outcome = kernel.step(state["s"], action)
+        kernel.observation(s)
         # Keep the UAVs in play, as resets would: the cost per step stays that of live UAVs.
-        pos = torch.where(done, td["position"], pos)
-        steps = torch.where(done, 0, steps)
-        return obs, reward
+        done = outcome != 0
+        s.position = torch.where(done, start.position, s.position)
+        s.steps = torch.where(done, 0, s.steps)
+        state["s"] = s
 
     return step
 
@@ -160,7 +128,7 @@ def main() -> None:
         "",
         f"Scenario `{SCENARIO}` (5 obstacles, 26 probes, walls), random actions, finished rows reset "
         "(`step_and_maybe_reset`). *Stacked env*: `make_env` (world + APF transforms + TorchRL). "
-        "*Bare*: the same physics and observation as plain batched torch calls. "
+        "*Bare*: the same physics and observation as plain batched torch calls (`uavrl.kernel`, no TensorDict). "
         f"*Gym loop*: the gymnasium view, one UAV per `step`: **{gym:,.0f} steps/s**. "
         f"Medians of {args.rounds} interleaved rounds of {args.seconds:g} s each.",
         "",

@@ -58,3 +58,18 @@ def test_small_study_end_to_end(tmp_path, monkeypatch):
     assert (out / "training_curves.png").stat().st_size > 10_000
     assert (out / "routes_test_sudden_threat.png").stat().st_size > 10_000
     assert {a.path for a in client.list_artifacts(parent, "report")} >= {"report/tables.md", "report/tables.csv"}
+
+    # `uavrl evaluate` on a child run id, and on the APF planner.
+    from uavrl.cli import main
+
+    child = next(k for k in kids if k.data.tags["study_label"] == "SAC")
+    out_json = tmp_path / "eval.json"
+    assert main(["evaluate", child.info.run_id, "--episodes", "6", "--scenario", "test_unfamiliar", "--mode", "deterministic",
+                 "--mode", "stochastic", "--planning-trajectories", "1", "--out", str(out_json)]) == 0
+    import json
+
+    rows = json.loads(out_json.read_text())
+    assert [(r["scenario"], r["mode"], r["episodes"]) for r in rows] == [("test_unfamiliar", "deterministic", 6), ("test_unfamiliar", "stochastic", 6)]
+    assert main(["evaluate", "--planner", "apf", "--episodes", "3", "--scenario", "test_unfamiliar"]) == 0
+    assert main(["evaluate", "no-such-run", "--episodes", "3"]) == 2
+    assert main(["evaluate", "--planner", "apf", "--scenario", "atlantis"]) == 2

@@ -51,7 +51,9 @@ class WorldKernel:
         apf: ApfParams | None = None,
         reward_baseline: float = 0.5,
         turn_penalty: float = 0.0,
+        compile: bool = False,
     ) -> None:
+        self._probe = torch.compile(probe_potentials, dynamic=True) if compile else probe_potentials
         self.size = world.size
         self.params: WorldParams = world.params
         self.goal_radius = world.scenario.target.radius
@@ -74,7 +76,7 @@ class WorldKernel:
         return s
 
     def _potentials(self, s: WorldState, active: Tensor) -> Tensor:
-        return probe_potentials(s.position, s.heading, s.goal, s.centers, s.radii, active, self.offsets, self.size, self.apf)
+        return self._probe(s.position, s.heading, s.goal, s.centers, s.radii, active, self.offsets, self.size, self.apf)
 
     def observation(self, s: WorldState) -> Tensor:
         """The 33 numbers of ``make_env``'s ``"observation"``."""

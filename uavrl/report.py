@@ -29,6 +29,8 @@ METRICS = [
     ("length_gap", "gap to shortest", "{:+.1%}"),
     ("planning_seconds", "M_t batch 1 (s)", "{:.4f}"),
     ("seconds_per_trajectory_batched", "M_t batched (s)", "{:.5f}"),
+    ("crash_rate", "crash", "{:.1%}"),
+    ("range_exceeded_rate", "range exceeded", "{:.1%}"),
 ]
 
 
