@@ -2,9 +2,10 @@
 rows stop costing), and the single-trajectory planning time M_t at batch 1.
 
 The episodes must last as long as real routes, so the benchmark's policy pays for a
-3 x 512 actor network every step while the route is flown by the APF planner's
+3 x 512 actor network every step while the route is flown by a trained policy's
 command (a fresh 3 x 512 network would crash within ~70 steps and flatter the
-numbers). The learned quick-recipe policy is timed beside it when a model is given.
+numbers): by default the newest model of ``benchmarks/quick_recipe.py``
+(``outputs/bench-quick/*/model.pt``), else the APF planner.
 
     python benchmarks/evaluate_speed.py [--episodes 10000] [--model outputs/.../model.pt]
 """
@@ -13,15 +14,14 @@ from __future__ import annotations
 
 import argparse
 import time
+from pathlib import Path
 
 import torch
 from torch import nn
 
 from uavrl.algos import make_algorithm
 from uavrl.evaluate import episode_metrics, load_policy, planning_time, run_episodes
-from uavrl.kernel import WorldKernel
 from uavrl.nets import deterministic_action_fn
-from uavrl.physics import OUTCOME
 from uavrl.planners import APFPlanner
 from uavrl.recipes import load_recipe
 from uavrl.stack import make_env
@@ -30,41 +30,23 @@ SCENARIO = "test_sudden_threat"
 
 
 class CostlyActor(nn.Module):
-    """Runs the 3 x 512 actor every step (its cost is paid), flies the APF planner's command."""
+    """Runs the 3 x 512 actor every step (its cost is paid), flies the pilot's command."""
 
-    def __init__(self, actor: nn.Module, planner: APFPlanner) -> None:
+    def __init__(self, actor: nn.Module, pilot: nn.Module) -> None:
         super().__init__()
-        self.actor, self.planner = actor, planner
+        self.actor, self.pilot = actor, pilot
         self.net = deterministic_action_fn(actor)
 
     def forward(self, td):
         a_net = self.net(td["observation"])
-        td = self.planner(td)
+        td = self.pilot(td)
         td.set("action", td["action"] + 0.0 * a_net)
         return td
 
 
-def single_trajectory_seconds(actor: nn.Module, planner: APFPlanner, runs: int = 5) -> tuple[float, float, int]:
-    env = make_env(SCENARIO, batch_size=1, seed=0)
-    kernel = WorldKernel(env.base_env)
-    act = deterministic_action_fn(actor)
-    times, steps = [], 0
-    with torch.no_grad():
-        for _ in range(runs):
-            td = env.reset()
-            t0 = time.perf_counter()
-            s = kernel.state_from(td)
-            n = 0
-            while True:
-                a_net = act(kernel.observation(s))
-                a = planner.choose(s.position, s.heading, s.goal, s.centers, s.radii, s.appear_at, s.steps) + 0.0 * a_net
-                s, _, outcome = kernel.step(s, a)
-                n += 1
-                if int(outcome) != OUTCOME["flying"]:
-                    break
-            times.append(time.perf_counter() - t0)
-            steps = n
-    return sorted(times)[len(times) // 2], sorted(times)[len(times) // 2] / steps, steps
+def newest_quick_model() -> str | None:
+    found = sorted(Path("outputs/bench-quick").glob("*/model.pt"), key=lambda p: p.stat().st_mtime)
+    return str(found[-1]) if found else None
 
 
 def main() -> None:
@@ -76,37 +58,47 @@ def main() -> None:
     torch.manual_seed(0)
     recipe = load_recipe("recipes/sac.yaml")  # 3 x 512
     actor = make_algorithm(recipe, make_env("train_open").action_spec_unbatched, "cpu").actor
-    planner = APFPlanner((300.0, 300.0))
-    policy = CostlyActor(actor, planner)
+    model = args.model or newest_quick_model()
+    if model:
+        pilot, pilot_recipe = load_policy(model)
+        pilot_name = f"the trained policy `{model}` ({pilot_recipe.algorithm.name}, {pilot_recipe.network.actor})"
+    else:
+        pilot, pilot_name = APFPlanner((300.0, 300.0)), "the APF planner"
+    policy = CostlyActor(actor, pilot)
     t0 = time.perf_counter()
     ep = run_episodes(policy, SCENARIO, episodes=args.episodes, seed=0)
     batched = time.perf_counter() - t0
     m = episode_metrics(ep.outcome, ep.returns, ep.turn, ep.steps)
     steps_mean = float(ep.steps.double().mean())
-    single, per_step, n_steps = single_trajectory_seconds(actor, planner)
+    # Batch 1: the per-step cost of observe-act-step does not depend on the weights, so the
+    # fresh 3 x 512 actor's short trajectories give it; M_t for a route is that times its steps.
+    eager = planning_time(actor, SCENARIO, trajectories=20)
+    fused = planning_time(actor, SCENARIO, trajectories=20, compile=True)
+    route = 414  # steps of a test-II route (the paper's SAC: M_l = 413.68)
     lines = [
         "## Evaluation speed",
         "",
         f"`{SCENARIO}`, {args.episodes:,} episodes at once, a 3 × 512 actor evaluated every step (routes flown by "
-        f"the APF planner's command so that episodes last as long as routes: mean {steps_mean:.0f} steps, outcome "
+        f"{pilot_name}'s command so that episodes last as long as routes: mean {steps_mean:.0f} steps, outcome "
         f"{m['success_rate']:.0%} success / {m['crash_rate']:.0%} crash / {m['range_exceeded_rate']:.0%} range exceeded), CPU, "
         f"torch threads {torch.get_num_threads()}.",
         "",
         "| what | time | target |",
         "|---|---:|---:|",
         f"| {args.episodes:,} episodes, batched (finished rows compacted away) | {batched:.1f} s ({batched / args.episodes * 1000:.2f} ms per trajectory) | < 120 s |",
-        f"| one trajectory at batch 1, step by step (M_t as on board), {n_steps} steps | {single:.3f} s ({per_step * 1000:.3f} ms per step) | < 0.1 s |",
+        f"| one trajectory at batch 1, step by step (M_t as on board), eager: {eager['planning_seconds_per_step'] * 1000:.3f} ms per step, so a {route}-step test-II route | {eager['planning_seconds_per_step'] * route:.3f} s | < 0.1 s |",
+        f"| the same with observe-act-step fused by `torch.compile` (`--compile-planner`; compiled once in {fused['planning_compile_seconds']:.0f} s): {fused['planning_seconds_per_step'] * 1000:.3f} ms per step, so a {route}-step route | {fused['planning_seconds_per_step'] * route:.3f} s | < 0.1 s |",
         "| the paper's M_t | 0.57 s per trajectory | |",
     ]
-    if args.model:
-        learned, lrec = load_policy(args.model)
-        t = planning_time(learned, SCENARIO, lrec.env, trajectories=5)
+    if model:
+        learned, lrec = pilot, pilot_recipe
+        t = planning_time(learned, SCENARIO, lrec.env, trajectories=5, compile=True)
         t0 = time.perf_counter()
         ep2 = run_episodes(learned, SCENARIO, episodes=args.episodes, env_section=lrec.env, seed=0)
         b2 = time.perf_counter() - t0
         m2 = episode_metrics(ep2.outcome, ep2.returns, ep2.turn, ep2.steps)
         lines.append(
-            f"| learned policy `{args.model}` ({lrec.network.actor}): {args.episodes:,} episodes batched "
+            f"| the trained policy alone ({lrec.network.actor}): {args.episodes:,} episodes batched "
             f"(success {m2['success_rate']:.0%}) / one trajectory at batch 1 | {b2:.1f} s / {t['planning_seconds']:.3f} s | |"
         )
     text = "\n".join(lines)

@@ -12,6 +12,7 @@ evaluation:
   modes: [deterministic, stochastic]
   jitter: {radius: 5, heading_deg: 10}
   planning_trajectories: 5
+  compile_planner: true
 yardsticks: true
 tracking:
   experiment: uavrl-studies

@@ -89,6 +89,16 @@ def test_kernel_matches_make_env():
         td = step_mdp(td)
 
 
+def Straightish(actor):
+    """The actor with its output layer zeroed: it flies straight (tanh(0) = 0)."""
+    mlp = actor.module[0].module[0]
+    last = [m for m in mlp.modules() if isinstance(m, torch.nn.Linear)][-1]
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias.zero_()
+    return actor
+
+
 def test_planning_time_runs_at_batch_1():
     from uavrl.algos import make_algorithm
     from uavrl.recipes import load_recipe
@@ -97,6 +107,12 @@ def test_planning_time_runs_at_batch_1():
     algo = make_algorithm(r, make_env("train_open").action_spec_unbatched, "cpu")
     t = planning_time(algo.actor, "test_unfamiliar", trajectories=2)
     assert t["planning_seconds_per_step"] > 0 and t["planning_trajectories"] == 2
+    # The fused (torch.compile) step flies the same trajectory.
+    sc = Scenario(start=Start(position=(10.0, 150.0), heading_deg=0.0), target=Target(position=(60.0, 150.0)))
+    eager = planning_time(Straightish(algo.actor), sc, trajectories=1)
+    fused = planning_time(Straightish(algo.actor), sc, trajectories=1, compile=True)
+    assert eager["planning_successes"] == fused["planning_successes"] == 1
+    assert fused["planning_compile_seconds"] > 0
 
 
 def test_shortest_path_closed_form_one_obstacle():

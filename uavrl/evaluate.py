@@ -212,13 +212,17 @@ def planning_time(
     jitter_heading_deg: float = 0.0,
     device: str | torch.device = "cpu",
     seed: int = 0,
+    compile: bool = False,
 ) -> dict[str, float]:
     """``M_t`` as on board: one trajectory at batch 1, observe-act-step until it ends.
 
-    Each trajectory is timed from its reset to its last step; the mean is over the
-    successful ones (NaN when none), and the mean time per step over all.
+    Each trajectory is timed from its first observation to its last step; the mean
+    is over the successful ones (NaN when none), and the mean time per step over
+    all. ``compile=True`` fuses observe-act-step with ``torch.compile`` first (its
+    compilation, once per actor and map, is reported apart, not in ``M_t``): at
+    batch 1 the cost is the number of small tensor operations, which fusing cuts.
     """
-    from uavrl.kernel import WorldKernel
+    from uavrl.kernel import WorldKernel, WorldState
     from uavrl.nets import deterministic_action_fn
 
     sc = with_start_jitter(resolve_scenario(scenario), jitter_radius, jitter_heading_deg)
@@ -226,15 +230,30 @@ def planning_time(
     env = make_env(sc, batch_size=1, device=device, seed=seed, **_env_kwargs(es))
     kernel = WorldKernel(env.base_env, es.apf, es.reward_baseline)
     act = deterministic_action_fn(actor)
+
+    def plan_step(position, heading, goal, centers, radii, appear_at, steps, potential):
+        state = WorldState(position, heading, goal, centers, radii, appear_at, steps, potential)
+        nxt, _, outcome = kernel.step(state, act(kernel.observation(state)))
+        return nxt.position, nxt.heading, nxt.steps, nxt.potential, outcome
+
+    compile_seconds = 0.0
+    step_fn = plan_step
+    if compile:
+        step_fn = torch.compile(plan_step, dynamic=False)
+        s = kernel.state_from(env.reset())
+        t0 = time.perf_counter()
+        step_fn(s.position, s.heading, s.goal, s.centers, s.radii, s.appear_at, s.steps, s.potential)
+        compile_seconds = time.perf_counter() - t0
     times, per_step, ok = [], [], []
     for _ in range(trajectories):
-        td = env.reset()
-        t0 = time.perf_counter()
-        state = kernel.state_from(td)
+        s = kernel.state_from(env.reset())
+        pos, heading, steps, potential = s.position, s.heading, s.steps, s.potential
         n = 0
+        t0 = time.perf_counter()
         while True:
-            action = act(kernel.observation(state))
-            state, _, outcome = kernel.step(state, action)
+            pos, heading, steps, potential, outcome = step_fn(
+                pos, heading, s.goal, s.centers, s.radii, s.appear_at, steps, potential
+            )
             n += 1
             if int(outcome) != OUTCOME["flying"]:
                 break
@@ -242,12 +261,13 @@ def planning_time(
         times.append(dt)
         per_step.append(dt / n)
         ok.append(int(outcome) == OUTCOME["success"])
-    good = [t for t, s in zip(times, ok, strict=True) if s]
+    good = [t for t, s_ok in zip(times, ok, strict=True) if s_ok]
     return {
         "planning_seconds": sum(good) / len(good) if good else math.nan,
         "planning_seconds_per_step": sum(per_step) / len(per_step),
         "planning_trajectories": trajectories,
         "planning_successes": sum(ok),
+        "planning_compile_seconds": compile_seconds,
     }
 
 
@@ -296,6 +316,7 @@ def evaluate_scenarios(
     planning_trajectories: int = 3,
     record_routes: int = 0,
     label: str = "policy",
+    compile_planner: bool = False,
 ) -> list[dict[str, Any]]:
     """One row of metrics per scenario, with the mode, N, M_t both ways and the length bound."""
     from uavrl.planners import shortest_path_length
@@ -310,7 +331,8 @@ def evaluate_scenarios(
         row.update(episode_metrics(ep.outcome, ep.returns, ep.turn, ep.steps, es.world.step_length, es.world.turn_limit_deg))
         row["seconds_per_trajectory_batched"] = ep.seconds / episodes
         if planning_trajectories:  # learned actors only (see planning_time)
-            row.update(planning_time(policy, sc, es, planning_trajectories, jitter_radius, jitter_heading_deg, device, seed))
+            row.update(planning_time(policy, sc, es, planning_trajectories, jitter_radius, jitter_heading_deg, device, seed,
+                                     compile=compile_planner))
         if sc.target.position is not None:
             bound = shortest_path_length(sc)
             row["shortest_length"] = bound

@@ -56,6 +56,7 @@ class StudyEvaluation:
     modes: list[Literal["deterministic", "stochastic"]] = field(default_factory=lambda: ["deterministic", "stochastic"])
     jitter: JitterSection | None = field(default_factory=JitterSection)
     planning_trajectories: int = 5
+    compile_planner: bool = False
     routes: int = 1
 
     def __post_init__(self) -> None:
@@ -193,7 +194,7 @@ def _run_child(study, label, recipe, seed, parent_id, client, exp_id, uri, train
     rows = []
     for row_label, mode, jr, jh in _mode_rows(study):
         for r in evaluate_scenarios(actor, ev.scenarios, ev.episodes, mode, jr, jh, trained.env, "cpu", seed * 101,
-                                    ev.planning_trajectories, ev.routes, label):
+                                    ev.planning_trajectories, ev.routes, label, ev.compile_planner):
             r["row"] = row_label
             rows.append(r)
             metrics = _flat_metrics(f"eval/{r['scenario']}/{row_label}", r)
