@@ -87,7 +87,7 @@ def main() -> None:
         "|---|---:|---:|",
         f"| {args.episodes:,} episodes, batched (finished rows compacted away) | {batched:.1f} s ({batched / args.episodes * 1000:.2f} ms per trajectory) | < 120 s |",
         f"| one trajectory at batch 1, step by step (M_t as on board), eager: {eager['planning_seconds_per_step'] * 1000:.3f} ms per step, so a {route}-step test-II route | {eager['planning_seconds_per_step'] * route:.3f} s | < 0.1 s |",
-        f"| the same with observe-act-step fused by `torch.compile` (`--compile-planner`; compiled once in {fused['planning_compile_seconds']:.0f} s): {fused['planning_seconds_per_step'] * 1000:.3f} ms per step, so a {route}-step route | {fused['planning_seconds_per_step'] * route:.3f} s | < 0.1 s |",
+        f"| the same with observe-act-step fused by `torch.compile` (the default of `uavrl evaluate`; compiled once in {fused['planning_compile_seconds']:.0f} s): {fused['planning_seconds_per_step'] * 1000:.3f} ms per step, so a {route}-step route | {fused['planning_seconds_per_step'] * route:.3f} s | < 0.1 s |",
         "| the paper's M_t | 0.57 s per trajectory | |",
     ]
     if model:

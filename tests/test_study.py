@@ -28,7 +28,7 @@ def test_small_study_end_to_end(tmp_path, monkeypatch):
         f"name: tiny\nalgorithms: {{SAC: {ROOT}/recipes/quick.yaml, PPO: {ROOT}/recipes/quick-ppo.yaml, "
         f"TD3: {ROOT}/recipes/quick-td3.yaml}}\nseeds: [0, 1]\n"
         "evaluation: {scenarios: [test_unfamiliar, test_sudden_threat], episodes: 12, modes: [deterministic, stochastic], "
-        "jitter: {radius: 5, heading_deg: 10}, planning_trajectories: 1}\n"
+        "jitter: {radius: 5, heading_deg: 10}, planning_trajectories: 1, compile_planner: false}\n"
     )
     parent = run_study(study, TINY)
     client = MlflowClient(uri)
@@ -65,7 +65,7 @@ def test_small_study_end_to_end(tmp_path, monkeypatch):
     child = next(k for k in kids if k.data.tags["study_label"] == "SAC")
     out_json = tmp_path / "eval.json"
     assert main(["evaluate", child.info.run_id, "--episodes", "6", "--scenario", "test_unfamiliar", "--mode", "deterministic",
-                 "--mode", "stochastic", "--planning-trajectories", "1", "--out", str(out_json)]) == 0
+                 "--mode", "stochastic", "--planning-trajectories", "1", "--eager-planner", "--out", str(out_json)]) == 0
     import json
 
     rows = json.loads(out_json.read_text())

@@ -97,7 +97,7 @@ def _evaluate(args: argparse.Namespace) -> int:
                 return 2
             rows += evaluate_scenarios(actor, scenarios, args.episodes, mode, args.jitter_radius, args.jitter_heading,
                                        recipe.env, args.device, args.seed, args.planning_trajectories, 1, recipe.algorithm.name,
-                                       compile_planner=args.compile_planner)
+                                       compile_planner=not args.eager_planner)
     print(evaluation_table(rows))
     if args.out:
         from pathlib import Path
@@ -175,8 +175,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--jitter-radius", type=float, default=0.0, help="start offset radius")
     ev.add_argument("--jitter-heading", type=float, default=0.0, help="start heading spread, ± degrees")
     ev.add_argument("--planning-trajectories", type=int, default=5, help="batch-1 trajectories timed for M_t")
-    ev.add_argument("--compile-planner", action="store_true",
-                    help="fuse the batch-1 planning step with torch.compile before timing M_t (compiles once, ~10 s)")
+    ev.add_argument("--eager-planner", action="store_true",
+                    help="time M_t on the eager batch-1 step (default: fused by torch.compile first, compiled once in seconds)")
     ev.add_argument("--device", default="cpu")
     ev.add_argument("--seed", type=int, default=0)
     ev.add_argument("--out", help="write the rows as JSON")

@@ -238,11 +238,18 @@ def planning_time(
 
     compile_seconds = 0.0
     step_fn = plan_step
+    compiled = False
     if compile:
-        step_fn = torch.compile(plan_step, dynamic=False)
         s = kernel.state_from(env.reset())
         t0 = time.perf_counter()
-        step_fn(s.position, s.heading, s.goal, s.centers, s.radii, s.appear_at, s.steps, s.potential)
+        try:
+            fused = torch.compile(plan_step, dynamic=False)
+            fused(s.position, s.heading, s.goal, s.centers, s.radii, s.appear_at, s.steps, s.potential)
+            step_fn, compiled = fused, True
+        except Exception as exc:  # noqa: BLE001 - no C++ compiler, unsupported op: plan eagerly
+            import warnings
+
+            warnings.warn(f"torch.compile of the planning step failed ({exc}); timing M_t eagerly", stacklevel=2)
         compile_seconds = time.perf_counter() - t0
     times, per_step, ok = [], [], []
     for _ in range(trajectories):
@@ -268,6 +275,7 @@ def planning_time(
         "planning_trajectories": trajectories,
         "planning_successes": sum(ok),
         "planning_compile_seconds": compile_seconds,
+        "planning_compiled": float(compiled),
     }
 
 

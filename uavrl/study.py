@@ -56,7 +56,7 @@ class StudyEvaluation:
     modes: list[Literal["deterministic", "stochastic"]] = field(default_factory=lambda: ["deterministic", "stochastic"])
     jitter: JitterSection | None = field(default_factory=JitterSection)
     planning_trajectories: int = 5
-    compile_planner: bool = False
+    compile_planner: bool = True
     routes: int = 1
 
     def __post_init__(self) -> None:
