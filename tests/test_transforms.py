@@ -219,3 +219,15 @@ def test_transforms_work_on_a_foreign_env():
     u0 = math.dist((0, 0), (5, 5)) + 0.2 * math.exp(-0.24 * (math.dist((0, 0), (2, 2)) - 1 - 15))
     assert out["reward"][0, 0].item() == pytest.approx(u0 - u, abs=1e-4)
     assert out["target_body"][0].tolist() == pytest.approx([-0.5, 0.49], abs=1e-5)  # heading +x: the goal is 4.9 ahead, 5 to the left
+
+
+def test_turn_penalty_charges_the_commanded_turn():
+    plain = make_env("test_unfamiliar", batch_size=4, seed=0)
+    penal = make_env("test_unfamiliar", batch_size=4, seed=0, turn_penalty=0.3)
+    a = torch.tensor([[0.0], [0.5], [-1.0], [3.0]])
+    r = []
+    for env in (plain, penal):
+        td = env.reset()
+        td["action"] = a
+        r.append(env.step(td)["next", "reward"])
+    assert (r[0] - r[1]).squeeze(-1).tolist() == pytest.approx([0.0, 0.15, 0.3, 0.3], abs=1e-5)

@@ -333,7 +333,28 @@ class MapPosition(_ObservationTransform):
         return Bounded(0.0, 1.0, (*batch_shape, 2), dtype=like.dtype, device=like.device)
 
 
-class PotentialReward(Transform):
+class _RewardTerm(Transform):
+    """A term added to the reward on ``step``, computed from the step's input and output."""
+
+    def _term(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> Tensor:  # pragma: no cover
+        raise NotImplementedError
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        key = self.out_keys[0]
+        reward = next_tensordict.get(key)
+        next_tensordict.set(key, reward + self._term(tensordict, next_tensordict).to(reward.dtype))
+        return next_tensordict
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        return next_tensordict
+
+    forward = _call
+
+    def transform_reward_spec(self, reward_spec: TensorSpec) -> TensorSpec:
+        return reward_spec
+
+
+class PotentialReward(_RewardTerm):
     """Eqs. 23-24: ``reward += (U_t - U_{t+1}) - R_0``.
 
     ``U`` is ``potential_key[..., index]`` (by default the probe at the UAV's own
@@ -359,22 +380,11 @@ class PotentialReward(Transform):
         u = td.get(self.in_keys[0])
         return u[..., self.index : self.index + 1] if self.index is not None else u
 
-    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        shaping = self.scale * (self._potential(tensordict) - self._potential(next_tensordict)) - self.baseline
-        key = self.out_keys[0]
-        next_tensordict.set(key, next_tensordict.get(key) + shaping.to(next_tensordict.get(key).dtype))
-        return next_tensordict
-
-    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        return next_tensordict
-
-    forward = _call
-
-    def transform_reward_spec(self, reward_spec: TensorSpec) -> TensorSpec:
-        return reward_spec
+    def _term(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> Tensor:
+        return self.scale * (self._potential(tensordict) - self._potential(next_tensordict)) - self.baseline
 
 
-class TurnPenalty(Transform):
+class TurnPenalty(_RewardTerm):
     """An optional smoothness term: ``reward -= coef * |action|`` (not in the paper).
 
     Nothing in the paper's reward discourages chattering between left and right;
@@ -387,20 +397,8 @@ class TurnPenalty(Transform):
             raise ValueError(f"coef: expected a number >= 0, got {coef!r}")
         self.coef = float(coef)
 
-    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        a = tensordict.get(self.in_keys[0]).clamp(-1.0, 1.0).abs().sum(-1, keepdim=True)
-        key = self.out_keys[0]
-        r = next_tensordict.get(key)
-        next_tensordict.set(key, r - (self.coef * a).to(r.dtype))
-        return next_tensordict
-
-    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        return next_tensordict
-
-    forward = _call
-
-    def transform_reward_spec(self, reward_spec: TensorSpec) -> TensorSpec:
-        return reward_spec
+    def _term(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> Tensor:
+        return -self.coef * tensordict.get(self.in_keys[0]).clamp(-1.0, 1.0).abs().sum(-1, keepdim=True)
 
 
 class CatBoundedTensors(CatTensors):
