@@ -47,8 +47,6 @@ class NullTracker:
     def log_artifact(self, path: str | Path, artifact_path: str | None = None) -> None: ...
     def log_dict(self, data: Any, name: str) -> None: ...
     def finish(self, status: str = "FINISHED") -> None: ...
-    def get_tag(self, key: str) -> str | None:
-        return None
 
 
 class Tracker:
@@ -102,9 +100,6 @@ class Tracker:
         from mlflow.entities import RunTag
 
         self.client.log_batch(self.run_id, tags=[RunTag(str(k), str(v)) for k, v in tags.items()])
-
-    def get_tag(self, key: str) -> str | None:
-        return self.client.get_run(self.run_id).data.tags.get(key)
 
     # -- metrics ---------------------------------------------------------------
     def log_metrics(self, metrics: Mapping[str, float], step: int) -> None:

@@ -394,7 +394,6 @@ def _off_policy_stage(recipe: Recipe, k: int, env, algo: Algorithm, buffer, stat
             state.stage_frames += frames
             _record_episodes(batch, state)
             buffer.extend(batch.reshape(-1).select(*TRANSITION_KEYS))
-            algo.after_collect(frames)
             if state.total_frames >= a.learning_starts and len(buffer) >= a.batch_size:
                 credit += frames * a.updates_per_step
                 n_updates, credit = int(credit), credit - int(credit)

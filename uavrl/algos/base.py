@@ -50,9 +50,6 @@ class Algorithm:
     def update(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def after_collect(self, frames: int) -> None:
-        """Hook after each collected batch (exploration schedules)."""
-
     def state_dict(self) -> dict[str, Any]:
         return {
             "loss": self.loss.state_dict(),
@@ -73,7 +70,3 @@ class Algorithm:
 
     def load_extra_state(self, state: dict[str, Any]) -> None:
         pass
-
-    def load_parameters_from(self, other: Algorithm) -> None:
-        """Curriculum transfer: every learned parameter and target (and the temperature)."""
-        self.loss.load_state_dict(other.loss.state_dict())
