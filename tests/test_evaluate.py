@@ -134,12 +134,20 @@ def test_apf_planner_one_obstacle_and_local_minimum():
     sc = Scenario(start=Start(position=(20.0, 150.0), heading_deg=0.0), target=Target(position=(200.0, 150.0)))
     m = evaluate_policy(APFPlanner((300.0, 300.0)), sc, episodes=2)
     assert m["success_rate"] == 1.0 and m["length"] == 176.0 and m["smoothness"] == 0.0
-    # One obstacle on the line: it goes round (slightly longer than the shortest path) or gets stuck.
-    sc = Scenario(start=Start(position=(20.0, 150.0), heading_deg=0.0), target=Target(position=(280.0, 150.0)),
-                  obstacles=(Obstacle((150.0, 150.0), 30.0),))
-    ep = run_episodes(APFPlanner((300.0, 300.0)), sc, episodes=1)
+    # One obstacle dead ahead on the start-goal line: by symmetry every candidate pair
+    # left/right ties, the planner keeps straight and flies into it (the classic APF failure).
+    def one_obstacle(y0):
+        return Scenario(start=Start(position=(20.0, y0), heading_deg=0.0), target=Target(position=(280.0, 150.0)),
+                        obstacles=(Obstacle((150.0, 150.0), 30.0),))
+
+    head_on = run_episodes(APFPlanner((300.0, 300.0)), one_obstacle(150.0), episodes=1)
+    assert head_on.outcome[0] == OUTCOME["crash"]
+    # Offset by 10: the repulsion breaks the symmetry and it goes round, no shorter than
+    # the closed-form bound and within 10% of it, never inside the circle.
+    sc = one_obstacle(140.0)
+    ep = run_episodes(APFPlanner((300.0, 300.0)), sc, episodes=1, record_routes=1)
     bound = shortest_path_length(sc)
-    if ep.outcome[0] == OUTCOME["success"]:
-        assert ep.steps[0].item() >= bound
-    else:
-        assert ep.outcome[0] in (OUTCOME["crash"], OUTCOME["range_exceeded"])
+    assert ep.outcome[0] == OUTCOME["success"]
+    assert bound <= ep.steps[0].item() <= 1.1 * bound
+    route = torch.as_tensor(ep.routes[0])
+    assert (torch.linalg.vector_norm(route - torch.tensor([150.0, 150.0]), dim=-1) >= 30.0).all()
