@@ -23,13 +23,13 @@ def run_sb3(timesteps: int, hidden: list[int], learning_starts: int, seed: int) 
 
     import uavrl  # noqa: F401 - registers the env
 
+    t0 = time.perf_counter()  # construction included, as uavrl's train() includes its own
     env = gymnasium.make("uavrl/RoutePlanning-v0", scenario="train_open")
     model = SAC(
         "MlpPolicy", env, learning_rate=3e-4, buffer_size=1_000_000, learning_starts=learning_starts,
         batch_size=256, tau=0.005, gamma=0.99, train_freq=1, gradient_steps=1,
         policy_kwargs={"net_arch": list(hidden)}, seed=seed, device="cpu", verbose=0,
     )
-    t0 = time.perf_counter()
     model.learn(total_timesteps=timesteps)
     return timesteps / (time.perf_counter() - t0)
 
@@ -63,6 +63,7 @@ def main() -> None:
         "Stable-Baselines3 SAC (gymnasium view)": lambda s: run_sb3(args.timesteps, args.hidden, args.learning_starts, s),
         "uavrl sac_v2 (recipe)": lambda s: run_uavrl(args.timesteps, args.hidden, args.learning_starts, s, []),
         "uavrl sac_v2, training.precision=bf16": lambda s: run_uavrl(args.timesteps, args.hidden, args.learning_starts, s, ["training.precision=bf16"]),
+        "uavrl sac_v2, training.compile=true": lambda s: run_uavrl(args.timesteps, args.hidden, args.learning_starts, s, ["training.compile=true"]),
     }
     res: dict[str, list[float]] = {k: [] for k in cases}
     for r in range(args.rounds):
@@ -77,14 +78,16 @@ def main() -> None:
         "",
         f"SAC on `train_open`, {args.timesteps:,} timesteps, networks {args.hidden}, batch 256, learning starts "
         f"{args.learning_starts}, one gradient update per timestep, one UAV (no parallel envs), CPU, torch threads "
-        f"{torch.get_num_threads()}; the whole `learn` / `train` call is timed (the uavrl run includes its end-of-run "
-        f"outputs). Medians of {args.rounds} round(s).",
+        f"{torch.get_num_threads()}. Each run is timed whole, construction to end: SB3's `SAC(...)` and `learn`, "
+        f"uavrl's `train(recipe)` (env, networks, end-of-run model and plots; with compile, the compilation too). "
+        f"Medians of {args.rounds} interleaved rounds (per-round values in brackets).",
         "",
         "| run | timesteps/s | vs SB3 |",
         "|---|---:|---:|",
     ]
     for k, v in med.items():
-        lines.append(f"| {k} | {v:.1f} | {v / sb3:.2f}x |")
+        rounds = ", ".join(f"{x:.1f}" for x in res[k])
+        lines.append(f"| {k} | {v:.1f} ({rounds}) | {v / sb3:.2f}x |")
     text = "\n".join(lines)
     print(text)
     if not args.no_write:

@@ -50,14 +50,15 @@ def mlp(inp: int, out: int, hidden: list[int]) -> nn.Sequential:
 class PlainSAC:
     """SAC (v2 form) written out in plain torch: the yardstick."""
 
-    def __init__(self, hidden: list[int], lr: float = 3e-4, gamma: float = 0.99, tau: float = 0.005):
+    def __init__(self, hidden: list[int], lr: float = 3e-4, gamma: float = 0.99, tau: float = 0.005, fused: bool = False):
         self.actor = mlp(OBS, 2 * ACT, hidden)
         self.q = nn.ModuleList([mlp(OBS + ACT, 1, hidden) for _ in range(2)])
         self.q_target = copy.deepcopy(self.q)
         self.log_alpha = torch.zeros((), requires_grad=True)
-        self.opt_actor = torch.optim.Adam(self.actor.parameters(), lr=lr)
-        self.opt_q = torch.optim.Adam(self.q.parameters(), lr=lr)
-        self.opt_alpha = torch.optim.Adam([self.log_alpha], lr=lr)
+        kw = {"fused": True} if fused else {}  # default: what a hand-written update would use
+        self.opt_actor = torch.optim.Adam(self.actor.parameters(), lr=lr, **kw)
+        self.opt_q = torch.optim.Adam(self.q.parameters(), lr=lr, **kw)
+        self.opt_alpha = torch.optim.Adam([self.log_alpha], lr=lr, **kw)
         self.gamma, self.tau, self.target_entropy = gamma, tau, -float(ACT)
 
     def sample(self, obs):
@@ -128,6 +129,7 @@ def main() -> None:
         ("uavrl sac, paper form (SACLoss + V)", "sac.yaml", []),
         ("uavrl td3 (TD3Loss)", "td3.yaml", []),
         ("uavrl sac_v2, bf16 autocast", "sac-v2.yaml", ["training.precision=bf16"]),
+        ("uavrl sac_v2, training.compile", "sac-v2.yaml", ["training.compile=true"]),
     ]:
         r = load_recipe(root + recipe_file, [f"network.actor={hidden}", f"network.critic={hidden}", *extra])
         algo = make_algorithm(r, spec, "cpu")
@@ -135,6 +137,8 @@ def main() -> None:
         cases[label] = (algo.update, (lambda bs=bs: batch(bs, gen)), bs)
     plain = PlainSAC(hidden)
     cases["plain torch SAC (v2 form)"] = (plain.update, lambda: batch(256, gen), 256)
+    plain_fused = PlainSAC(hidden, fused=True)
+    cases["plain torch SAC, fused Adam"] = (plain_fused.update, lambda: batch(256, gen), 256)
     ppo_r = load_recipe(root + "ppo.yaml", [f"network.actor={hidden}", f"network.critic={hidden}", "algorithm.ppo.epochs=1"])
     ppo = make_algorithm(ppo_r, spec, "cpu")
 
@@ -166,7 +170,9 @@ def main() -> None:
         "",
         f"Gradient updates per second, networks {hidden}, each algorithm at its Table 1 batch size, "
         f"random batches (no env), CPU, medians of {args.rounds} interleaved rounds of {args.seconds:g} s. "
-        "Time ratio = plain-torch update rate / this rate (the target for uavrl's SAC: at most 1.3).",
+        "Time ratio = plain-torch update rate / this rate (the target for uavrl's SAC: at most 1.3). "
+        "uavrl's optimisers are torch's fused Adam; the plain-torch yardstick uses the default Adam, "
+        "and a second plain row the fused one.",
         "",
         "| update | batch | updates/s | time vs plain-torch SAC |",
         "|---|---:|---:|---:|",

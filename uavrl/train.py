@@ -341,9 +341,11 @@ def _record_episodes(batch, state: TrainState) -> None:
 
 
 def _check_finite(metrics: dict[str, torch.Tensor], frames: int) -> None:
-    for k, v in metrics.items():
-        if not bool(torch.isfinite(v).all()):
-            raise NonFiniteLoss(f"{k} became {float(v)} at timestep {frames}: training stopped")
+    # One host sync per update (not one per metric); the names only when one is bad.
+    if metrics and not bool(torch.isfinite(torch.stack([v.float().reshape(()) for v in metrics.values()])).all()):
+        for k, v in metrics.items():
+            if not bool(torch.isfinite(v).all()):
+                raise NonFiniteLoss(f"{k} became {float(v)} at timestep {frames}: training stopped")
 
 
 def _log(recipe, state: TrainState, tracker, losses: dict[str, list[torch.Tensor]], fps: float, stage: int, bar) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+from collections.abc import Iterable
 from typing import Any
 
 import torch
@@ -20,6 +21,17 @@ TRANSITION_KEYS = (
     ("next", "done"),
     ("next", "terminated"),
 )
+
+
+def make_adam(params: Iterable[torch.Tensor], lr: float, device: torch.device) -> torch.optim.Adam:
+    """Adam, with torch's fused kernel where it has one (CPU, CUDA).
+
+    The same update rule as the default (foreach) Adam, in one pass over each
+    parameter instead of about ten: at 3 x 512 on 2 CPU cores a step over SAC's
+    1.6 M parameters takes 1.1 ms instead of 5 ms (``benchmarks/update_throughput.py``).
+    """
+    fused = torch.device(device).type in ("cpu", "cuda")
+    return torch.optim.Adam(list(params), lr=lr, fused=fused or None)
 
 
 class Algorithm:
@@ -46,6 +58,20 @@ class Algorithm:
         self._autocast = (
             (lambda: torch.autocast(self.device.type, dtype=torch.bfloat16)) if bf16 else contextlib.nullcontext
         )
+        self._compiled_loss: nn.Module | None = None
+
+    def compute_loss(self, batch: TensorDictBase) -> TensorDictBase:
+        """The loss module's forward on ``batch``, under the recipe's precision.
+
+        With ``training.compile: true`` the forward (and its backward, through
+        AOTAutograd) runs through ``torch.compile``, compiled on the first call: it
+        removes TorchRL's per-call Python and TensorDict overhead, which dominates
+        the update of small networks (``benchmarks/update_throughput.py``).
+        """
+        if self._compiled_loss is None:
+            self._compiled_loss = torch.compile(self.loss) if self.recipe.training.compile else self.loss
+        with self._autocast():
+            return self._compiled_loss(batch)
 
     def update(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:  # pragma: no cover - abstract
         raise NotImplementedError

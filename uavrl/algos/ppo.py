@@ -8,7 +8,7 @@ from torchrl.data import TensorSpec
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
-from uavrl.algos.base import Algorithm
+from uavrl.algos.base import Algorithm, make_adam
 from uavrl.nets import make_stochastic_actor, make_v_critic
 from uavrl.recipes import Recipe
 
@@ -33,7 +33,7 @@ class PPO(Algorithm):
             critic_coeff=a.ppo.critic_coef,
             loss_critic_type=a.loss_function,
         )
-        self.optimisers = {"all": torch.optim.Adam(self.loss.parameters(), lr=a.lr)}
+        self.optimisers = {"all": make_adam(self.loss.parameters(), a.lr, self.device)}
 
     def update_rollout(self, rollout: TensorDictBase, generator: torch.Generator) -> dict[str, torch.Tensor]:
         """All epochs of minibatch updates on one on-policy rollout ``[N, T]``."""
@@ -48,8 +48,7 @@ class PPO(Algorithm):
             order = torch.randperm(n, generator=generator, device="cpu").to(flat.device)
             for start in range(0, n - mb + 1, mb):
                 batch = flat[order[start : start + mb]]
-                with self._autocast():
-                    out = self.loss(batch)
+                out = self.compute_loss(batch)
                 total = out["loss_objective"] + out["loss_critic"] + out.get("loss_entropy", 0.0)
                 opt = self.optimisers["all"]
                 opt.zero_grad(set_to_none=True)

@@ -15,7 +15,7 @@ from tensordict import TensorDictBase
 from torchrl.data import TensorSpec
 from torchrl.objectives import SACLoss, SoftUpdate
 
-from uavrl.algos.base import Algorithm
+from uavrl.algos.base import Algorithm, make_adam
 from uavrl.nets import make_q_critic, make_stochastic_actor, make_v_critic
 from uavrl.recipes import Recipe
 
@@ -48,15 +48,14 @@ class SAC(Algorithm):
         if paper:
             critic_params += list(self.loss.value_network_params.flatten_keys().values())
         self.optimisers = {
-            "actor": torch.optim.Adam(self.loss.actor_network_params.flatten_keys().values(), lr=a.lr),
-            "critic": torch.optim.Adam(critic_params, lr=a.lr),
+            "actor": make_adam(self.loss.actor_network_params.flatten_keys().values(), a.lr, self.device),
+            "critic": make_adam(critic_params, a.lr, self.device),
         }
         if not a.sac.fixed_alpha:
-            self.optimisers["alpha"] = torch.optim.Adam([self.loss.log_alpha], lr=a.sac.alpha_lr or a.lr)
+            self.optimisers["alpha"] = make_adam([self.loss.log_alpha], a.sac.alpha_lr or a.lr, self.device)
 
     def update(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:
-        with self._autocast():
-            out = self.loss(batch)
+        out = self.compute_loss(batch)
         total = out["loss_actor"] + out["loss_qvalue"] + out.get("loss_value", 0.0)
         if "alpha" in self.optimisers:
             total = total + out["loss_alpha"]

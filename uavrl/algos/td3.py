@@ -14,7 +14,7 @@ from torchrl.data import TensorSpec
 from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import SoftUpdate, TD3Loss
 
-from uavrl.algos.base import Algorithm
+from uavrl.algos.base import Algorithm, make_adam
 from uavrl.nets import make_deterministic_actor, make_q_critic
 from uavrl.recipes import Recipe
 
@@ -46,14 +46,13 @@ class TD3(Algorithm):
         self.loss.make_value_estimator(gamma=a.gamma)
         self.target_updater = SoftUpdate(self.loss, tau=a.tau)
         self.optimisers = {
-            "actor": torch.optim.Adam(self.loss.actor_network_params.flatten_keys().values(), lr=a.lr),
-            "critic": torch.optim.Adam(self.loss.qvalue_network_params.flatten_keys().values(), lr=a.lr),
+            "actor": make_adam(self.loss.actor_network_params.flatten_keys().values(), a.lr, self.device),
+            "critic": make_adam(self.loss.qvalue_network_params.flatten_keys().values(), a.lr, self.device),
         }
         self.delay = a.td3.policy_delay
 
     def update(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:
-        with self._autocast():
-            out = self.loss(batch)
+        out = self.compute_loss(batch)
         update_actor = self.updates % self.delay == 0
         for o in self.optimisers.values():
             o.zero_grad(set_to_none=True)
