@@ -1,7 +1,7 @@
 """Gradient updates per second of each uavrl loss at the paper's network and batch sizes,
 beside a hand-written plain-torch SAC update of the same networks.
 
-    python benchmarks/update_throughput.py [--seconds 5] [--hidden 512 512 512]
+    python benchmarks/update_throughput.py [--updates 100] [--hidden 512 512 512]
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ import time
 import torch
 from tensordict import TensorDict
 from torch import nn
+from tqdm import tqdm
 
 from uavrl.algos import make_algorithm
 from uavrl.recipes import load_recipe
@@ -101,20 +102,44 @@ class PlainSAC:
                 pt.lerp_(p, self.tau)
 
 
-def rate(update, make_batch, seconds: float) -> float:
-    for _ in range(3):
-        update(make_batch())
-    n, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds or n < 5:
-        update(make_batch())
-        n += 1
-    return n / (time.perf_counter() - t0)
+def _sb3_update(hidden: list[int]):
+    """One gradient step of Stable-Baselines3's SAC (same networks, batch 256), when the
+    optional ``.[bench]`` dependencies are installed; None otherwise."""
+    try:
+        import gymnasium
+        from stable_baselines3 import SAC
+    except ImportError:
+        return None
+    import uavrl  # noqa: F401 - registers the env
+
+    env = gymnasium.make("uavrl/RoutePlanning-v0", scenario="train_open")
+    model = SAC("MlpPolicy", env, learning_starts=300, batch_size=256, policy_kwargs={"net_arch": list(hidden)},
+                seed=0, device="cpu", verbose=0)
+    model.learn(300)  # fills the replay buffer, no update yet
+    return lambda _batch: model.train(gradient_steps=1, batch_size=256)
+
+
+def interleaved_rates(cases: dict, updates: int) -> dict[str, float]:
+    """Updates per second of each case, from the median time of single updates taken in
+    turn (case 1, case 2, ..., case 1, ...): on a shared, noisy machine every case sees
+    the same background load, which blocks of seconds per case do not give."""
+    batches = {label: [mk() for _ in range(8)] for label, (_, mk, _) in cases.items()}
+    for label, (fn, _, _) in cases.items():  # warm-up (and compilation, where asked)
+        for b in batches[label][:3]:
+            fn(b)
+    times: dict[str, list[float]] = {label: [] for label in cases}
+    for i in tqdm(range(updates), desc="interleaved updates", leave=False):
+        for label, (fn, _, _) in cases.items():
+            b = batches[label][i % 8]
+            t0 = time.perf_counter()
+            fn(b)
+            times[label].append(time.perf_counter() - t0)
+    return {label: 1.0 / statistics.median(v) for label, v in times.items()}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--seconds", type=float, default=5.0)
-    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--updates", type=int, default=100, help="timed updates per case, taken in turn")
     ap.add_argument("--hidden", type=int, nargs="+", default=[512, 512, 512])
     ap.add_argument("--no-write", action="store_true")
     args = ap.parse_args()
@@ -139,6 +164,9 @@ def main() -> None:
     cases["plain torch SAC (v2 form)"] = (plain.update, lambda: batch(256, gen), 256)
     plain_fused = PlainSAC(hidden, fused=True)
     cases["plain torch SAC, fused Adam"] = (plain_fused.update, lambda: batch(256, gen), 256)
+    sb3 = _sb3_update(hidden)
+    if sb3 is not None:
+        cases["Stable-Baselines3 SAC train() step"] = (sb3, lambda: None, 256)
     ppo_r = load_recipe(root + "ppo.yaml", [f"network.actor={hidden}", f"network.critic={hidden}", "algorithm.ppo.epochs=1"])
     ppo = make_algorithm(ppo_r, spec, "cpu")
 
@@ -157,19 +185,15 @@ def main() -> None:
         return td
 
     cases["uavrl ppo minibatch (ClipPPOLoss)"] = (ppo_minibatch_update, ppo_batch, 64)
-    results: dict[str, list[float]] = {k: [] for k in cases}
-    for r_i in range(args.rounds):
-        for label, (fn, mk, _) in cases.items():
-            v = rate(fn, mk, args.seconds)
-            results[label].append(v)
-            print(f"round {r_i + 1} {label:40s} {v:8.1f} updates/s", flush=True)
-    med = {k: statistics.median(v) for k, v in results.items()}
+    med = interleaved_rates(cases, args.updates)
+    for label, v in med.items():
+        print(f"{label:40s} {v:8.1f} updates/s", flush=True)
     plain_rate = med["plain torch SAC (v2 form)"]
     lines = [
         "## Update throughput",
         "",
         f"Gradient updates per second, networks {hidden}, each algorithm at its Table 1 batch size, "
-        f"random batches (no env), CPU, medians of {args.rounds} interleaved rounds of {args.seconds:g} s. "
+        f"random batches (no env), CPU; the median of {args.updates} single updates per case, the cases taken in turn. "
         "Time ratio = plain-torch update rate / this rate (the target for uavrl's SAC: at most 1.3). "
         "uavrl's optimisers are torch's fused Adam; the plain-torch yardstick uses the default Adam, "
         "and a second plain row the fused one.",
