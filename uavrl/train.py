@@ -1,8 +1,9 @@
 """Training: curriculum stages, the collect/update loop, tracking, checkpoints and resume.
 
 Read top to bottom: ``train`` builds the run (tracker, algorithm, state), then
-each stage makes its env and collector and runs ``_off_policy_stage`` (SAC, TD3)
-or ``_on_policy_stage`` (PPO). Stage k+1 starts from all of stage k's learned
+each stage makes its env and collector and runs ``_run_stage``: collect, learn
+(``_replay_learner`` for SAC and TD3, ``_rollout_learner`` for PPO), log,
+checkpoint. Stage k+1 starts from all of stage k's learned
 parameters (the same modules carry on), and from its replay buffer when
 ``training.carry_buffer`` is set.
 """
@@ -14,6 +15,7 @@ import signal
 import sys
 import time
 from collections import deque
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -291,8 +293,7 @@ def train(
             stage = recipe.curriculum[k]
             tracker.set_tags({"stage": f"{k}:{stage.label}"})
             env = make_train_env(recipe, stage, seed=t.seed * 1000 + k)
-            run_stage = _off_policy_stage if algo.off_policy else _on_policy_stage
-            run_stage(recipe, k, env, algo, buffer, state, tracker, bar, checkpoint)
+            _run_stage(recipe, k, env, algo, buffer, state, tracker, bar, checkpoint)
             checkpoint()  # end of stage
             env.close()
         evaluation = _final_evaluation(recipe, algo, tracker, state)
@@ -377,77 +378,78 @@ def _log(recipe, state: TrainState, tracker, losses: dict[str, list[torch.Tensor
     state.last_log = state.total_frames
 
 
-def _off_policy_stage(recipe: Recipe, k: int, env, algo: Algorithm, buffer, state: TrainState, tracker, bar, checkpoint) -> None:
+def _replay_learner(recipe: Recipe, algo: Algorithm, buffer, state: TrainState):
+    """SAC, TD3: every collected batch goes into the replay buffer; once past
+    ``learning_starts``, ``updates_per_step`` updates per timestep (fractions carried
+    over), each on a fresh sample."""
+    a = recipe.algorithm
+    credit = 0.0
+
+    def learn(batch) -> Iterator[dict[str, torch.Tensor]]:
+        nonlocal credit
+        buffer.extend(batch.reshape(-1).select(*TRANSITION_KEYS))
+        if state.total_frames < a.learning_starts or len(buffer) < a.batch_size:
+            return
+        credit += batch.numel() * a.updates_per_step
+        n_updates, credit = int(credit), credit - int(credit)
+        for _ in range(n_updates):
+            yield algo.update(buffer.sample())
+
+    return learn
+
+
+def _rollout_learner(recipe: Recipe, k: int, algo: Algorithm):
+    """PPO: all epochs of minibatch updates on each on-policy rollout, then discard it."""
+    gen = torch.Generator().manual_seed(recipe.training.seed * 7919 + k)
+
+    def learn(batch) -> Iterator[dict[str, torch.Tensor]]:
+        yield algo.update_rollout(batch, gen)
+
+    return learn
+
+
+def _run_stage(recipe: Recipe, k: int, env, algo: Algorithm, buffer, state: TrainState, tracker, bar, checkpoint) -> None:
+    """Collect, learn, log, checkpoint until stage ``k`` has its timesteps."""
     t, a = recipe.training, recipe.algorithm
-    stage = recipe.curriculum[k]
-    fpb = env.batch_size[0]
-    remaining = stage.timesteps - state.stage_frames
+    remaining = recipe.curriculum[k].timesteps - state.stage_frames
     if remaining <= 0:
         return
-    init_random = max(0, a.learning_starts - state.total_frames)
+    n = env.batch_size[0]
+    if algo.off_policy:  # one env step of all UAVs per batch
+        fpb, init_random = n, max(0, a.learning_starts - state.total_frames)
+        learn = _replay_learner(recipe, algo, buffer, state)
+    else:  # a rollout of about frames_per_batch timesteps
+        fpb, init_random = math.ceil(a.ppo.frames_per_batch / n) * n, 0
+        learn = _rollout_learner(recipe, k, algo)
     collector = make_collector(env, algo.policy, fpb, math.ceil(remaining / fpb) * fpb, init_random)
     losses: dict[str, list[torch.Tensor]] = {}
-    credit = 0.0
     tick, tick_frames = time.perf_counter(), state.total_frames
+
+    def log() -> None:
+        nonlocal tick, tick_frames
+        now = time.perf_counter()
+        _log(recipe, state, tracker, losses, (state.total_frames - tick_frames) / max(now - tick, 1e-9), k, bar)
+        tick, tick_frames = now, state.total_frames
+
     try:
         for batch in collector:
             frames = batch.numel()
             state.total_frames += frames
             state.stage_frames += frames
             _record_episodes(batch, state)
-            buffer.extend(batch.reshape(-1).select(*TRANSITION_KEYS))
-            if state.total_frames >= a.learning_starts and len(buffer) >= a.batch_size:
-                credit += frames * a.updates_per_step
-                n_updates, credit = int(credit), credit - int(credit)
-                for _ in range(n_updates):
-                    m = algo.update(buffer.sample())
-                    _check_finite(m, state.total_frames)
-                    for name, v in m.items():
-                        losses.setdefault(name, []).append(v)
+            for m in learn(batch):
+                _check_finite(m, state.total_frames)
+                for name, v in m.items():
+                    losses.setdefault(name, []).append(v)
             bar.update(frames)
             if state.total_frames - state.last_log >= t.log_every:
-                now = time.perf_counter()
-                _log(recipe, state, tracker, losses, (state.total_frames - tick_frames) / max(now - tick, 1e-9), k, bar)
-                tick, tick_frames = now, state.total_frames
+                log()
             if state.total_frames - state.last_checkpoint >= t.checkpoint_every:
                 checkpoint()
             collector.update_policy_weights_()
             _stop_point()
         if state.total_frames > state.last_log:  # the stage's last point
-            now = time.perf_counter()
-            _log(recipe, state, tracker, losses, (state.total_frames - tick_frames) / max(now - tick, 1e-9), k, bar)
-    finally:
-        collector.shutdown()
-
-
-def _on_policy_stage(recipe: Recipe, k: int, env, algo: Algorithm, buffer, state: TrainState, tracker, bar, checkpoint) -> None:
-    t, p = recipe.training, recipe.algorithm.ppo
-    stage = recipe.curriculum[k]
-    n = env.batch_size[0]
-    fpb = math.ceil(p.frames_per_batch / n) * n
-    remaining = stage.timesteps - state.stage_frames
-    if remaining <= 0:
-        return
-    collector = make_collector(env, algo.policy, fpb, math.ceil(remaining / fpb) * fpb, 0)
-    gen = torch.Generator().manual_seed(recipe.training.seed * 7919 + k)
-    tick, tick_frames = time.perf_counter(), state.total_frames
-    try:
-        for batch in collector:
-            frames = batch.numel()
-            state.total_frames += frames
-            state.stage_frames += frames
-            _record_episodes(batch, state)
-            m = algo.update_rollout(batch, gen)
-            _check_finite(m, state.total_frames)
-            losses = {name: [v] for name, v in m.items()}
-            bar.update(frames)
-            now = time.perf_counter()
-            _log(recipe, state, tracker, losses, (state.total_frames - tick_frames) / max(now - tick, 1e-9), k, bar)
-            tick, tick_frames = now, state.total_frames
-            if state.total_frames - state.last_checkpoint >= t.checkpoint_every:
-                checkpoint()
-            collector.update_policy_weights_()
-            _stop_point()
+            log()
     finally:
         collector.shutdown()
 
