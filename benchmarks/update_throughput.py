@@ -137,9 +137,35 @@ def interleaved_rates(cases: dict, updates: int) -> dict[str, float]:
     return {label: 1.0 / statistics.median(v) for label, v in times.items()}
 
 
+def _small_network_table(hidden: list[int], spec, updates: int, gen: torch.Generator) -> list[str]:
+    """Eager against ``training.compile`` where TorchRL's per-call overhead, not the
+    matmuls, dominates the update: small networks (quick.yaml's)."""
+    cases = {}
+    for label, extra in [("uavrl sac_v2, eager", []), ("uavrl sac_v2, training.compile", ["training.compile=true"]),
+                         ("uavrl td3, eager", []), ("uavrl td3, training.compile", ["training.compile=true"])]:
+        name = "td3.yaml" if "td3" in label else "sac-v2.yaml"
+        r = load_recipe("recipes/" + name, [f"network.actor={hidden}", f"network.critic={hidden}", "algorithm.batch_size=256", *extra])
+        algo = make_algorithm(r, spec, "cpu")
+        cases[label] = (algo.update, lambda: batch(256, gen), 256)
+    plain = PlainSAC(hidden)
+    cases["plain torch SAC (v2 form)"] = (plain.update, lambda: batch(256, gen), 256)
+    med = interleaved_rates(cases, updates)
+    out = [
+        f"Small networks {hidden}, batch 256, the same method: here TorchRL's per-call Python overhead, "
+        "not the matmuls, sets the update time, and `training.compile` removes most of it.",
+        "",
+        "| update | updates/s | time vs plain-torch SAC |",
+        "|---|---:|---:|",
+    ]
+    for label in cases:
+        out.append(f"| {label} | {med[label]:.1f} | {med['plain torch SAC (v2 form)'] / med[label]:.2f} |")
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--updates", type=int, default=100, help="timed updates per case, taken in turn")
+    ap.add_argument("--small", type=int, nargs="*", default=[64, 64], help="small-network table ('--small' alone: none)")
     ap.add_argument("--hidden", type=int, nargs="+", default=[512, 512, 512])
     ap.add_argument("--no-write", action="store_true")
     args = ap.parse_args()
@@ -203,6 +229,8 @@ def main() -> None:
     ]
     for label, (_, _, bs) in cases.items():
         lines.append(f"| {label} | {bs} | {med[label]:.1f} | {plain_rate / med[label]:.2f} |")
+    if args.small:
+        lines += ["", *_small_network_table(args.small, spec, args.updates, gen)]
     text = "\n".join(lines)
     print(text)
     if not args.no_write:

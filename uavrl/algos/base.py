@@ -27,8 +27,8 @@ def make_adam(params: Iterable[torch.Tensor], lr: float, device: torch.device) -
     """Adam, with torch's fused kernel where it has one (CPU, CUDA).
 
     The same update rule as the default (foreach) Adam, in one pass over each
-    parameter instead of about ten: at 3 x 512 on 2 CPU cores a step over SAC's
-    1.6 M parameters takes 1.1 ms instead of 5 ms (``benchmarks/update_throughput.py``).
+    parameter instead of several; the update of a plain-torch SAC at 3 x 512 with
+    it is in ``benchmarks/update_throughput.py``.
     """
     fused = torch.device(device).type in ("cpu", "cuda")
     return torch.optim.Adam(list(params), lr=lr, fused=fused or None)
