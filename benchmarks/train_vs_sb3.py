@@ -17,17 +17,22 @@ import torch
 ROOT_RECIPE = "recipes/sac-v2.yaml"
 
 
-def run_sb3(timesteps: int, hidden: list[int], learning_starts: int, seed: int) -> float:
+def run_sb3(timesteps: int, hidden: list[int], learning_starts: int, seed: int, n_envs: int = 1) -> float:
     import gymnasium
     from stable_baselines3 import SAC
 
     import uavrl  # noqa: F401 - registers the env
 
     t0 = time.perf_counter()  # construction included, as uavrl's train() includes its own
-    env = gymnasium.make("uavrl/RoutePlanning-v0", scenario="train_open")
+    if n_envs == 1:
+        env = gymnasium.make("uavrl/RoutePlanning-v0", scenario="train_open")
+    else:  # SB3's vectorised form: one env step of n_envs envs, then n_envs updates (-1)
+        from stable_baselines3.common.env_util import make_vec_env
+
+        env = make_vec_env("uavrl/RoutePlanning-v0", n_envs=n_envs, seed=seed, env_kwargs={"scenario": "train_open"})
     model = SAC(
         "MlpPolicy", env, learning_rate=3e-4, buffer_size=1_000_000, learning_starts=learning_starts,
-        batch_size=256, tau=0.005, gamma=0.99, train_freq=1, gradient_steps=1,
+        batch_size=256, tau=0.005, gamma=0.99, train_freq=1, gradient_steps=1 if n_envs == 1 else -1,
         policy_kwargs={"net_arch": list(hidden)}, seed=seed, device="cpu", verbose=0,
     )
     model.learn(total_timesteps=timesteps)
@@ -58,6 +63,8 @@ def main() -> None:
     ap.add_argument("--hidden", type=int, nargs="+", default=[512, 512, 512])
     ap.add_argument("--rounds", type=int, default=1)
     ap.add_argument("--no-write", action="store_true")
+    ap.add_argument("--parallel", type=int, default=0,
+                    help="also run both with this many envs (UAVs) per env step, one update per timestep kept")
     args = ap.parse_args()
     cases = {
         "Stable-Baselines3 SAC (gymnasium view)": lambda s: run_sb3(args.timesteps, args.hidden, args.learning_starts, s),
@@ -65,6 +72,12 @@ def main() -> None:
         "uavrl sac_v2, training.precision=bf16": lambda s: run_uavrl(args.timesteps, args.hidden, args.learning_starts, s, ["training.precision=bf16"]),
         "uavrl sac_v2, training.compile=true": lambda s: run_uavrl(args.timesteps, args.hidden, args.learning_starts, s, ["training.compile=true"]),
     }
+    if args.parallel > 1:
+        n = args.parallel
+        cases[f"Stable-Baselines3 SAC, {n} envs (DummyVecEnv)"] = lambda s: run_sb3(
+            args.timesteps, args.hidden, args.learning_starts, s, n_envs=n)
+        cases[f"uavrl sac_v2, {n} UAVs per env step"] = lambda s: run_uavrl(
+            args.timesteps, args.hidden, args.learning_starts, s, [f"env.num_envs={n}"])
     res: dict[str, list[float]] = {k: [] for k in cases}
     for r in range(args.rounds):
         for name, fn in cases.items():
@@ -74,10 +87,10 @@ def main() -> None:
     med = {k: statistics.median(v) for k, v in res.items()}
     sb3 = med["Stable-Baselines3 SAC (gymnasium view)"]
     lines = [
-        "## Training speed beside Stable-Baselines3",
+        "## Training speed beside Stable-Baselines3" + ("" if args.hidden == [512, 512, 512] else f", networks {args.hidden}"),
         "",
         f"SAC on `train_open`, {args.timesteps:,} timesteps, networks {args.hidden}, batch 256, learning starts "
-        f"{args.learning_starts}, one gradient update per timestep, one UAV (no parallel envs), CPU, torch threads "
+        f"{args.learning_starts}, one gradient update per timestep, one UAV (no parallel envs) unless a row says so, CPU, torch threads "
         f"{torch.get_num_threads()}. Each run is timed whole, construction to end: SB3's `SAC(...)` and `learn`, "
         f"uavrl's `train(recipe)` (env, networks, end-of-run model and plots; with compile, the compilation too). "
         f"Medians of {args.rounds} interleaved rounds (per-round values in brackets).",
@@ -93,7 +106,9 @@ def main() -> None:
     if not args.no_write:
         from _report import write_section
 
-        write_section("train_vs_sb3", text)
+        # The issue's setting (3 x 512) has its own section; other sizes get theirs.
+        section = "train_vs_sb3" if args.hidden == [512, 512, 512] else "train_vs_sb3_" + "x".join(map(str, args.hidden))
+        write_section(section, text)
 
 
 if __name__ == "__main__":
