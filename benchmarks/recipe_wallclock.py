@@ -1,11 +1,14 @@
 """Wall-clock time of a recipe's first N timesteps (its first curriculum stage, cut to N).
 
-    python benchmarks/recipe_wallclock.py [--recipe recipes/sac.yaml] [--timesteps 10000]
+    python benchmarks/recipe_wallclock.py [--recipe recipes/sac.yaml] [--timesteps 10000] [key=value ...]
+
+With overrides (e.g. ``training.precision=bf16``) the result gets a section of its own.
 """
 
 from __future__ import annotations
 
 import argparse
+import re
 import time
 from pathlib import Path
 
@@ -39,7 +42,9 @@ def main() -> None:
         "",
         f"`{Path(args.recipe).name}` ({a.name}, networks {recipe.network.actor}, batch {a.batch_size}, "
         f"{a.updates_per_step:g} update per timestep after {a.learning_starts} random steps, "
-        f"{recipe.env.num_envs} UAV(s), stage `{first.scenario}`), CPU, torch threads {torch.get_num_threads()}: "
+        f"{recipe.env.num_envs} UAV(s), stage `{first.scenario}`"
+        + (f", overrides `{' '.join(args.overrides)}`" if args.overrides else "")
+        + f"), CPU, torch threads {torch.get_num_threads()}, one seed: "
         f"**{seconds / 60:.1f} minutes** for {result.total_frames:,} timesteps "
         f"({result.total_frames / seconds:.1f} timesteps/s); training success over the last 50 episodes "
         f"{result.final_success_rate:.0%}.",
@@ -48,7 +53,8 @@ def main() -> None:
     if not args.no_write:
         from _report import write_section
 
-        write_section(f"wallclock_{Path(args.recipe).stem}", text)
+        suffix = "".join("_" + re.sub(r"[^A-Za-z0-9]+", "-", o) for o in args.overrides)
+        write_section(f"wallclock_{Path(args.recipe).stem}{suffix}", text)
 
 
 if __name__ == "__main__":
