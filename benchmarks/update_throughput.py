@@ -9,7 +9,9 @@ from __future__ import annotations
 import argparse
 import copy
 import math
+import os
 import statistics
+import tempfile
 import time
 
 import torch
@@ -119,14 +121,18 @@ def _sb3_update(hidden: list[int]):
     return lambda _batch: model.train(gradient_steps=1, batch_size=256)
 
 
-def interleaved_rates(cases: dict, updates: int) -> dict[str, float]:
+def interleaved_rates(cases: dict, updates: int) -> tuple[dict[str, float], dict[str, float]]:
     """Updates per second of each case, from the median time of single updates taken in
     turn (case 1, case 2, ..., case 1, ...): on a shared, noisy machine every case sees
-    the same background load, which blocks of seconds per case do not give."""
+    the same background load, which blocks of seconds per case do not give. Also the
+    seconds of each case's first 3 updates (where ``torch.compile`` compiles)."""
     batches = {label: [mk() for _ in range(8)] for label, (_, mk, _) in cases.items()}
-    for label, (fn, _, _) in cases.items():  # warm-up (and compilation, where asked)
+    warmup: dict[str, float] = {}
+    for label, (fn, _, _) in cases.items():
+        t0 = time.perf_counter()
         for b in batches[label][:3]:
             fn(b)
+        warmup[label] = time.perf_counter() - t0
     times: dict[str, list[float]] = {label: [] for label in cases}
     for i in tqdm(range(updates), desc="interleaved updates", leave=False):
         for label, (fn, _, _) in cases.items():
@@ -134,7 +140,7 @@ def interleaved_rates(cases: dict, updates: int) -> dict[str, float]:
             t0 = time.perf_counter()
             fn(b)
             times[label].append(time.perf_counter() - t0)
-    return {label: 1.0 / statistics.median(v) for label, v in times.items()}
+    return {label: 1.0 / statistics.median(v) for label, v in times.items()}, warmup
 
 
 def _small_network_table(hidden: list[int], spec, updates: int, gen: torch.Generator) -> list[str]:
@@ -149,16 +155,16 @@ def _small_network_table(hidden: list[int], spec, updates: int, gen: torch.Gener
         cases[label] = (algo.update, lambda: batch(256, gen), 256)
     plain = PlainSAC(hidden)
     cases["plain torch SAC (v2 form)"] = (plain.update, lambda: batch(256, gen), 256)
-    med = interleaved_rates(cases, updates)
+    med, warmup = interleaved_rates(cases, updates)
     out = [
         f"Small networks {hidden}, batch 256, the same method: here TorchRL's per-call Python overhead, "
         "not the matmuls, sets the update time, and `training.compile` removes most of it.",
         "",
-        "| update | updates/s | time vs plain-torch SAC |",
-        "|---|---:|---:|",
+        "| update | updates/s | time vs plain-torch SAC | first 3 updates (s) |",
+        "|---|---:|---:|---:|",
     ]
     for label in cases:
-        out.append(f"| {label} | {med[label]:.1f} | {med['plain torch SAC (v2 form)'] / med[label]:.2f} |")
+        out.append(f"| {label} | {med[label]:.1f} | {med['plain torch SAC (v2 form)'] / med[label]:.2f} | {warmup[label]:.1f} |")
     return out
 
 
@@ -169,6 +175,8 @@ def main() -> None:
     ap.add_argument("--hidden", type=int, nargs="+", default=[512, 512, 512])
     ap.add_argument("--no-write", action="store_true")
     args = ap.parse_args()
+    # A fresh inductor cache: the "first 3 updates" column shows a first run's compile time.
+    os.environ["TORCHINDUCTOR_CACHE_DIR"] = tempfile.mkdtemp(prefix="uavrl-bench-inductor-")
     torch.manual_seed(0)
     gen = torch.Generator().manual_seed(0)
     hidden = args.hidden
@@ -211,7 +219,7 @@ def main() -> None:
         return td
 
     cases["uavrl ppo minibatch (ClipPPOLoss)"] = (ppo_minibatch_update, ppo_batch, 64)
-    med = interleaved_rates(cases, args.updates)
+    med, warmup = interleaved_rates(cases, args.updates)
     for label, v in med.items():
         print(f"{label:40s} {v:8.1f} updates/s", flush=True)
     plain_rate = med["plain torch SAC (v2 form)"]
@@ -222,13 +230,14 @@ def main() -> None:
         f"random batches (no env), CPU; the median of {args.updates} single updates per case, the cases taken in turn. "
         "Time ratio = plain-torch update rate / this rate (the target for uavrl's SAC: at most 1.3). "
         "uavrl's optimisers are torch's fused Adam; the plain-torch yardstick uses the default Adam, "
-        "and a second plain row the fused one.",
+        "and a second plain row the fused one. *First 3 updates*: their seconds, with a cold compile cache "
+        "(where `training.compile` compiles).",
         "",
-        "| update | batch | updates/s | time vs plain-torch SAC |",
-        "|---|---:|---:|---:|",
+        "| update | batch | updates/s | time vs plain-torch SAC | first 3 updates (s) |",
+        "|---|---:|---:|---:|---:|",
     ]
     for label, (_, _, bs) in cases.items():
-        lines.append(f"| {label} | {bs} | {med[label]:.1f} | {plain_rate / med[label]:.2f} |")
+        lines.append(f"| {label} | {bs} | {med[label]:.1f} | {plain_rate / med[label]:.2f} | {warmup[label]:.1f} |")
     if args.small:
         lines += ["", *_small_network_table(args.small, spec, args.updates, gen)]
     text = "\n".join(lines)
