@@ -21,7 +21,7 @@ curriculum:
 training:
   seed: 0
   device: cpu
-  carry_buffer: true
+  carry_buffer: false     # the paper migrates the parameters, not stage I's transitions
   checkpoint_every: 10000
   log_every: 1000
 evaluation:

@@ -1,5 +1,8 @@
-"""The update step's speed options keep its meaning: fused Adam is Adam, a compiled loss
-computes what the eager one does, bf16 autocast really runs the networks in bf16."""
+"""The algorithms do what their names claim, and the update step's speed options keep its
+meaning: each loss reaches only its own networks, targets move at their cadence, PPO's
+step count, the deterministic action, the temperature, stochastic evaluation per
+algorithm; fused Adam is Adam, a compiled loss computes what the eager one does, bf16
+autocast really runs the networks in bf16."""
 
 import pytest
 import torch
@@ -103,3 +106,299 @@ def test_bf16_precision_runs_the_networks_in_bf16_and_stays_close_to_float32():
     for key in ("loss_qvalue", "loss_actor"):
         assert torch.isfinite(got[key])
         torch.testing.assert_close(got[key].float(), want[key], rtol=0.05, atol=0.05)
+
+
+# ---------------------------------------------------------------------------
+# What the algorithms do: each loss reaches only its own networks, targets move
+# at their cadence, PPO's step count, the deterministic action, the temperature,
+# and what "stochastic" evaluation means for each algorithm.
+
+TINY = ["network.actor=[8, 8]", "network.critic=[8, 8]"]
+
+
+def _tiny(name: str, *overrides: str, recipe: str = "quick"):
+    """An algorithm of ``recipes/{recipe}.yaml`` with [8, 8] networks (``name``: algorithm.name)."""
+    torch.manual_seed(0)
+    r = load_recipe(f"recipes/{recipe}.yaml", [*TINY, f"algorithm.name={name}", "algorithm.batch_size=32", *overrides])
+    return make_algorithm(r, SPEC, "cpu")
+
+
+def _leaves(params) -> list[torch.Tensor]:
+    return list(params.flatten_keys().values())
+
+
+def _groups(algo) -> dict[str, list[torch.Tensor]]:
+    """The loss module's parameter groups by name (targets included), each as its leaves."""
+    loss, out = algo.loss, {}
+    if algo.name == "ppo":
+        return {"actor": _leaves(loss.actor_network_params), "critic": _leaves(loss.critic_network_params)}
+    for name in ("actor_network_params", "qvalue_network_params", "value_network_params",
+                 "target_actor_network_params", "target_qvalue_network_params", "target_value_network_params"):
+        params = loss._modules.get(name)
+        if params is not None:
+            out[name.removesuffix("_network_params")] = _leaves(params)
+    if hasattr(loss, "log_alpha"):
+        out["log_alpha"] = [loss.log_alpha]
+    return out
+
+
+def _reached(groups: dict[str, list[torch.Tensor]]) -> set[str]:
+    """The groups with a non-zero gradient somewhere."""
+    return {g for g, ps in groups.items() if any(p.grad is not None and bool(p.grad.abs().sum() > 0) for p in ps)}
+
+
+def _ppo_rollout(algo, n: int = 4, t: int = 25):
+    env = make_env("train_open", batch_size=n, seed=0)
+    with torch.no_grad():
+        return env.rollout(t, algo.policy, break_when_any_done=False)
+
+
+LOSS_TERMS = {
+    "sac": {"loss_actor": {"actor"}, "loss_qvalue": {"qvalue"}, "loss_value": {"value"}, "loss_alpha": {"log_alpha"}},
+    "sac_v2": {"loss_actor": {"actor"}, "loss_qvalue": {"qvalue"}, "loss_alpha": {"log_alpha"}},
+    "td3": {"loss_actor": {"actor"}, "loss_qvalue": {"qvalue"}},
+    "ppo": {"loss_objective": {"actor"}, "loss_critic": {"critic"}},
+}
+
+
+@pytest.mark.parametrize("name", list(LOSS_TERMS))
+def test_each_loss_term_reaches_only_its_own_networks(name):
+    algo = _tiny(name)
+    groups = _groups(algo)
+    if name == "ppo":
+        rollout = _ppo_rollout(algo)
+        with torch.no_grad():
+            algo.advantage(rollout)
+        batch = rollout.reshape(-1)[:32]
+    else:
+        batch = _batch(32)
+    targets = {g for g in groups if g.startswith("target_")}
+    assert targets == {"sac": {"target_value"}, "sac_v2": {"target_qvalue"}, "td3": {"target_actor", "target_qvalue"},
+                       "ppo": set()}[name]
+    assert all(not p.requires_grad for g in targets for p in groups[g])  # targets are buffers
+    out = algo.compute_loss(batch.clone())
+    assert set(LOSS_TERMS[name]) <= set(out.keys())
+    for term, own in LOSS_TERMS[name].items():
+        algo.loss.zero_grad(set_to_none=True)
+        for ps in groups.values():
+            for p in ps:
+                p.grad = None
+        out = algo.compute_loss(batch.clone())
+        out[term].backward()
+        assert _reached(groups) == own, f"{name}.{term}"
+
+
+def test_paper_sac_trains_each_q_net_on_its_half_of_the_batch():
+    # TorchRL's v1 loss splits the batch between the Q nets (docs/training.md).
+    algo = _tiny("sac")
+    batch = _batch(32)
+    grads = []
+    for shift in (0.0, 5.0):
+        b = batch.clone()
+        b["next", "reward"][16:] += shift  # only the second half's targets change
+        algo.loss.zero_grad(set_to_none=True)
+        q = algo.loss.qvalue_network_params
+        for p in _leaves(q):
+            p.grad = None
+        algo.compute_loss(b)["loss_qvalue"].backward()
+        grads.append([p.grad.clone() for p in _leaves(q)])
+    for g0, g1 in zip(*grads, strict=True):
+        torch.testing.assert_close(g0[0], g1[0])  # Q1 saw rows 0-15 only
+        assert not torch.allclose(g0[1], g1[1])  # Q2 saw rows 16-31
+
+
+def _snapshot(params) -> list[torch.Tensor]:
+    return [p.detach().clone() for p in _leaves(params)]
+
+
+def _changed(before: list[torch.Tensor], params) -> bool:
+    return any(not torch.equal(b, a) for b, a in zip(before, _leaves(params), strict=True))
+
+
+def _assert_soft_update(target_before: list[torch.Tensor], online_after, target_after, tau: float) -> None:
+    for t0, o, t1 in zip(target_before, _leaves(online_after), _leaves(target_after), strict=True):
+        torch.testing.assert_close(t1, (1 - tau) * t0 + tau * o.detach(), rtol=1e-6, atol=1e-7)
+    assert _changed(target_before, target_after)
+
+
+def test_td3_moves_its_actor_and_targets_every_second_update_only():
+    algo = _tiny("td3", "algorithm.tau=0.1")
+    loss, tau = algo.loss, 0.1
+    assert algo.delay == 2
+    for k in range(5):
+        before = {n: _snapshot(loss._modules[n]) for n in
+                  ("actor_network_params", "qvalue_network_params", "target_actor_network_params", "target_qvalue_network_params")}
+        algo.update(_batch(32, seed=k))
+        assert algo.updates == k + 1
+        assert _changed(before["qvalue_network_params"], loss.qvalue_network_params)  # the critic: every update
+        delayed = k % 2 == 0  # updates 0, 2, 4: as Algorithm.update counts them
+        assert _changed(before["actor_network_params"], loss.actor_network_params) == delayed, k
+        for online, target in (("actor", "target_actor"), ("qvalue", "target_qvalue")):
+            t_before, t_params = before[f"{target}_network_params"], loss._modules[f"{target}_network_params"]
+            if delayed:
+                _assert_soft_update(t_before, loss._modules[f"{online}_network_params"], t_params, tau)
+            else:
+                assert not _changed(t_before, t_params), (k, target)
+
+
+@pytest.mark.parametrize("name", ["sac", "sac_v2"])
+def test_sac_targets_move_by_tau_every_update(name):
+    algo = _tiny(name, "algorithm.tau=0.1")
+    loss = algo.loss
+    if name == "sac":  # the paper's form: a V net and its target; no target Qs
+        assert loss.value_network_params is not None and loss._modules.get("target_qvalue_network_params") is None
+        online, target = "value_network_params", "target_value_network_params"
+    else:  # no V net at all; target Qs
+        assert loss.value_network_params is None and loss._modules.get("target_value_network_params") is None
+        online, target = "qvalue_network_params", "target_qvalue_network_params"
+    for k in range(3):
+        before = _snapshot(loss._modules[target])
+        algo.update(_batch(32, seed=k))
+        _assert_soft_update(before, loss._modules[online], loss._modules[target], 0.1)
+
+
+def test_ppo_iteration_makes_epochs_times_whole_minibatches_steps():
+    algo = _tiny("ppo", "algorithm.ppo.epochs=3")
+    rollout = _ppo_rollout(algo, 4, 25)  # 100 frames, minibatch 32: 3 whole minibatches, 4 left out
+    opt = algo.optimisers["all"]
+    steps = []
+    real_step = opt.step
+    opt.step = lambda *a, **kw: (steps.append(1), real_step(*a, **kw))[1]
+    before = _snapshot(algo.loss.actor_network_params)
+    metrics = algo.update_rollout(rollout, torch.Generator().manual_seed(0))
+    assert len(steps) == 3 * 3 and algo.updates == 9
+    assert _changed(before, algo.loss.actor_network_params)
+    assert {"loss_objective", "loss_critic"} <= set(metrics)
+
+
+def _random_weights(actor) -> None:
+    """Non-zero, not-too-small weights everywhere (biases included), so that tanh saturates in places."""
+    g = torch.Generator().manual_seed(7)
+    with torch.no_grad():
+        for p in actor.parameters():
+            p.copy_(torch.randn(p.shape, generator=g) * 0.7)
+
+
+@pytest.mark.parametrize("name", ["sac", "sac_v2", "ppo", "td3"])
+def test_deterministic_action_fn_equals_the_policy_deterministic_action(name):
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from uavrl.nets import deterministic_action_fn
+
+    actor = _tiny(name).actor
+    _random_weights(actor)
+    obs = torch.randn(512, 33, generator=torch.Generator().manual_seed(1)) * 3
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        want = actor(TensorDict({"observation": obs}, [512]))["action"]
+        got = deterministic_action_fn(actor)(obs)
+    assert want.abs().max() > 0.9 and want.std() > 0.1  # not a trivial case
+    torch.testing.assert_close(got, want, rtol=0, atol=2e-6)
+
+
+@pytest.mark.parametrize("name", ["sac", "sac_v2"])
+def test_a_fixed_alpha_stays_fixed_and_has_no_optimiser(name):
+    import math
+
+    algo = _tiny(name, "algorithm.sac.alpha=0.3")
+    assert "alpha" not in algo.optimisers and set(algo.optimisers) == {"actor", "critic"}
+    assert not algo.loss.log_alpha.requires_grad
+    assert algo.loss.log_alpha not in set(algo.loss.parameters())
+    for k in range(3):
+        m = algo.update(_batch(32, seed=k))
+        assert m["alpha"].item() == pytest.approx(0.3, rel=1e-6)
+    assert algo.loss.log_alpha.item() == pytest.approx(math.log(0.3), rel=1e-6)
+
+
+@pytest.mark.parametrize("name", ["sac", "sac_v2"])
+def test_auto_alpha_is_learned_from_alpha_init(name):
+    import math
+
+    algo = _tiny(name, "algorithm.sac.alpha=auto", "algorithm.sac.alpha_init=0.5", "algorithm.lr=0.01")
+    assert "alpha" in algo.optimisers and algo.loss.log_alpha.requires_grad
+    assert algo.loss.log_alpha.item() == pytest.approx(math.log(0.5))
+    for k in range(3):
+        algo.update(_batch(32, seed=k))
+    assert abs(algo.loss.log_alpha.item() - math.log(0.5)) > 1e-3
+
+
+def _obs_batch(n: int, seed: int = 1) -> TensorDict:
+    return TensorDict({"observation": torch.randn(n, 33, generator=torch.Generator().manual_seed(seed))}, [n])
+
+
+def test_td3_stochastic_evaluation_adds_its_exploration_noise_clipped_to_the_bounds():
+    from uavrl.evaluate import evaluation_policy
+
+    actor = _tiny("td3", "algorithm.td3.exploration_noise=0.1").actor
+    assert actor.exploration_noise == 0.1
+    td = _obs_batch(20_000)
+    with torch.no_grad():
+        det = evaluation_policy(actor, "deterministic")(td.clone())["action"]
+        noisy = evaluation_policy(actor, "stochastic", generator=torch.Generator().manual_seed(0))(td.clone())["action"]
+        again = evaluation_policy(actor, "stochastic", generator=torch.Generator().manual_seed(0))(td.clone())["action"]
+    torch.testing.assert_close(again, noisy, rtol=0, atol=0)  # seeded: reproducible
+    inside = det.abs() < 0.5  # far from the bounds: no clipping at 5 sigma
+    assert inside.float().mean() > 0.5
+    diff = (noisy - det)[inside]
+    assert diff.std().item() == pytest.approx(0.1, rel=0.05)
+    assert abs(diff.mean().item()) < 0.005
+    # A large sigma: clipped to [-1, 1], with some actions on the bounds.
+    with torch.no_grad():
+        wide = evaluation_policy(actor, "stochastic", exploration_noise=2.0,
+                                 generator=torch.Generator().manual_seed(0))(td.clone())["action"]
+    assert wide.min() == -1.0 and wide.max() == 1.0
+    assert (wide.abs() == 1.0).float().mean() > 0.3
+
+
+@pytest.mark.parametrize("name", ["sac", "ppo"])
+def test_tanh_gaussian_stochastic_evaluation_samples_the_policy(name):
+    from uavrl.evaluate import evaluation_policy
+
+    actor = _tiny(name).actor
+    td = _obs_batch(20_000)
+    with torch.no_grad():
+        params = actor.module[0](td.clone())
+        loc, scale = params["loc"], params["scale"]
+        det = evaluation_policy(actor, "deterministic")(td.clone())["action"]
+        sample = evaluation_policy(actor, "stochastic", generator=torch.Generator().manual_seed(0))(td.clone())["action"]
+    torch.testing.assert_close(det, torch.tanh(loc), rtol=0, atol=2e-6)
+    assert not torch.allclose(sample, det)
+    ok = sample.abs() < 0.999  # atanh is exact enough away from the bounds
+    eps = ((torch.atanh(sample) - loc) / scale)[ok]
+    assert ok.float().mean() > 0.95
+    assert eps.mean().item() == pytest.approx(0.0, abs=0.02) and eps.std().item() == pytest.approx(1.0, rel=0.03)
+
+
+def test_stochastic_episodes_of_td3_differ_from_deterministic_also_from_a_saved_model(tmp_path):
+    from uavrl.checkpoint import save_checkpoint
+    from uavrl.env import WorldParams
+    from uavrl.evaluate import load_policy, run_episodes
+    from uavrl.recipes import EnvSection, recipe_to_dict
+
+    algo = _tiny("td3", "algorithm.td3.exploration_noise=0.3")
+    # As training saves it (uavrl/train.py): the actor's state, the recipe, the algorithm's name.
+    path = tmp_path / "model.pt"
+    save_checkpoint({"recipe": recipe_to_dict(algo.recipe), "actor": algo.actor.state_dict(), "algorithm": "td3"}, path)
+    actor, recipe = load_policy(path)
+    assert recipe.algorithm.td3.exploration_noise == 0.3 and actor.exploration_noise == 0.3
+    es = EnvSection(world=WorldParams(max_steps=20))
+    runs = {mode: run_episodes(actor, "test_unfamiliar", 16, mode, env_section=es, seed=3) for mode in ("deterministic", "stochastic")}
+    det, sto = runs["deterministic"], runs["stochastic"]
+    assert torch.allclose(det.turn, det.turn[0].expand(16))  # one route, 16 times
+    assert not torch.allclose(sto.turn, det.turn) and sto.turn.std() > 0
+    again = run_episodes(actor, "test_unfamiliar", 16, "stochastic", env_section=es, seed=3)
+    torch.testing.assert_close(again.turn, sto.turn, rtol=0, atol=0)  # the evaluation's seed fixes the noise
+
+
+@pytest.mark.parametrize("name", ["td3", "sac"])
+def test_stochastic_evaluation_runs_on_cuda(name, cuda_device):
+    from uavrl.env import WorldParams
+    from uavrl.evaluate import run_episodes
+    from uavrl.recipes import EnvSection
+
+    spec = make_env("train_open", device=cuda_device).action_spec_unbatched
+    algo = make_algorithm(load_recipe("recipes/quick.yaml", [*TINY, f"algorithm.name={name}"]), spec, cuda_device)
+    es = EnvSection(world=WorldParams(max_steps=20))
+    det, sto, again = (run_episodes(algo.actor, "test_unfamiliar", 16, mode, env_section=es, device=cuda_device, seed=3)
+                       for mode in ("deterministic", "stochastic", "stochastic"))
+    assert not torch.allclose(sto.turn, det.turn)
+    torch.testing.assert_close(again.turn, sto.turn, rtol=0, atol=0)

@@ -109,3 +109,77 @@ def test_cli_exit_status_in_a_real_process(tmp_path):
     assert r.returncode == 2
     assert "algorithm.tau: expected a number in (0, 1]" in r.stderr
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("name", ["sac", "sac-v2", "td3", "ppo"])
+def test_paper_recipes_carry_parameters_not_the_buffer(name):
+    # The paper migrates the model parameters between curriculum stages, not stage I's transitions.
+    assert load_recipe(RECIPES / f"{name}.yaml").training.carry_buffer is False
+
+
+@pytest.mark.parametrize("name", ["quick", "quick-td3", "quick-ppo"])
+def test_quick_recipes_keep_the_default_carry_buffer(name):
+    assert load_recipe(RECIPES / f"{name}.yaml").training.carry_buffer is True
+
+
+def test_sac_alpha_auto_or_a_number():
+    def sac(*overrides):
+        return load_recipe(RECIPES / "sac.yaml", list(overrides)).algorithm.sac
+
+    default = sac()
+    assert default.learns_alpha and default.initial_alpha == 1.0
+    auto = sac("algorithm.sac.alpha=auto", "algorithm.sac.alpha_init=0.5")
+    assert auto.alpha == "auto" and auto.learns_alpha and auto.initial_alpha == 0.5
+    fixed = sac("algorithm.sac.alpha=0.2")
+    assert fixed.alpha == 0.2 and not fixed.learns_alpha and fixed.initial_alpha == 0.2
+    assert sac("algorithm.sac.alpha=1e-2").initial_alpha == 0.01  # YAML 1.1 reads 1e-2 as a string
+    assert not sac("algorithm.sac.alpha=0.2", "algorithm.sac.fixed_alpha=true", "algorithm.sac.alpha_init=0.2").learns_alpha
+    # Older recipes: fixed_alpha fixes the temperature at alpha_init.
+    legacy = sac("algorithm.sac.fixed_alpha=true", "algorithm.sac.alpha_init=0.3")
+    assert not legacy.learns_alpha and legacy.initial_alpha == 0.3
+
+
+def test_sac_alpha_round_trips_and_old_saved_recipes_load():
+    from uavrl.recipes import recipe_from_mapping
+
+    r = load_recipe(RECIPES / "sac.yaml", ["algorithm.sac.alpha=0.2"])
+    assert recipe_from_mapping(recipe_to_dict(r)) == r
+    old = recipe_to_dict(load_recipe(RECIPES / "sac.yaml"))
+    old["algorithm"]["sac"] = {"alpha_init": 0.4, "fixed_alpha": False, "target_entropy": None, "alpha_lr": None}
+    s = recipe_from_mapping(old, "model.pt").algorithm.sac
+    assert s.learns_alpha and s.initial_alpha == 0.4
+    old["algorithm"]["sac"]["fixed_alpha"] = True
+    s = recipe_from_mapping(old, "model.pt").algorithm.sac
+    assert not s.learns_alpha and s.initial_alpha == 0.4
+
+
+BAD_ALPHA = [
+    (["algorithm.sac.alpha=-1"], "algorithm.sac.alpha: expected 'auto' or a number > 0, got -1.0"),
+    (["algorithm.sac.alpha=0"], "algorithm.sac.alpha: expected 'auto' or a number > 0, got 0.0"),
+    (["algorithm.sac.alpha=foo"], "algorithm.sac.alpha: expected a number or one of 'auto' or null, got 'foo'"),
+    (["algorithm.sac.alpha=true"], "algorithm.sac.alpha: expected a number or one of 'auto' or null, got True"),
+    (["algorithm.sac.alpha=0.2", "algorithm.sac.fixed_alpha=false"],
+     "algorithm.sac.fixed_alpha: expected true or null with alpha: 0.2 (a number fixes the temperature), got False"),
+    (["algorithm.sac.alpha=0.2", "algorithm.sac.alpha_init=0.5"], "algorithm.sac.alpha_init: expected null or 0.2 with alpha: 0.2"),
+    (["algorithm.sac.alpha=auto", "algorithm.sac.fixed_alpha=true"],
+     "algorithm.sac.fixed_alpha: expected false or null with alpha: auto (a learned temperature), got True"),
+    (["algorithm.sac.alpha_init=-2"], "algorithm.sac.alpha_init: expected a number > 0 or null, got -2.0"),
+]
+
+
+@pytest.mark.parametrize("overrides, message", BAD_ALPHA)
+def test_bad_sac_alpha_names_the_key(overrides, message):
+    with pytest.raises(RecipeError) as err:
+        load_recipe(RECIPES / "sac.yaml", overrides)
+    assert message in str(err.value)
+    assert str(err.value).startswith("command line (")
+
+
+def test_bad_sac_alpha_in_a_file_names_the_file(tmp_path):
+    f = tmp_path / "mine.yaml"
+    f.write_text(f"extends: {RECIPES / 'sac.yaml'}\nalgorithm:\n  sac: {{alpha: 0.1, alpha_init: 0.7}}\n")
+    with pytest.raises(RecipeError, match=rf"^{f}:algorithm.sac.alpha_init: expected null or 0.1 with alpha: 0.1"):
+        load_recipe(f)
+    f.write_text(f"extends: {RECIPES / 'sac.yaml'}\nalgorithm:\n  sac: {{alpha: automatic}}\n")
+    with pytest.raises(RecipeError, match=rf"^{f}:algorithm.sac.alpha: expected a number or one of 'auto' or null"):
+        load_recipe(f)

@@ -15,6 +15,11 @@ Over ``N`` episodes, ``N_s`` successful:
 plus ``crash_rate`` and ``range_exceeded_rate``. Every episode of a batch is its
 row's first episode; rows that finish stop costing (the batch is compacted as it
 empties, which the stateless env allows: its state is the tensordict's).
+
+The modes (:func:`evaluation_policy`): ``deterministic`` is the actor's mean action
+(tanh of the Gaussian's mean for SAC and PPO, TD3's action); ``stochastic`` samples
+the tanh-Gaussian policy (SAC, PPO) or adds TD3's exploration noise ``N(0, sigma)``
+clipped to the bounds, drawn from a generator seeded by the evaluation's seed.
 """
 
 from __future__ import annotations
@@ -29,7 +34,8 @@ from typing import Any
 
 import numpy as np
 import torch
-from tensordict.nn import InteractionType, set_interaction_type
+from tensordict import TensorDictBase
+from tensordict.nn import InteractionType, ProbabilisticTensorDictSequential, set_interaction_type
 from torch import nn
 from torchrl.envs.utils import step_mdp
 
@@ -40,6 +46,8 @@ from uavrl.stack import make_env
 
 __all__ = [
     "MODES",
+    "EvaluationPolicy",
+    "evaluation_policy",
     "Episodes",
     "episode_metrics",
     "with_start_jitter",
@@ -50,6 +58,95 @@ __all__ = [
 ]
 
 MODES = ("deterministic", "stochastic")
+
+
+class EvaluationPolicy(nn.Module):
+    """``actor`` acting in an evaluation mode: writes ``"action"`` for the whole batch.
+
+    - ``deterministic``: the actor under ``InteractionType.DETERMINISTIC`` (tanh of
+      the Gaussian's mean for the tanh-Gaussian actors of SAC and PPO; TD3's action).
+    - ``stochastic``: a probabilistic actor (SAC, PPO) samples its own distribution,
+      ``tanh(loc + scale * eps)`` for the tanh-Gaussian, ``eps ~ N(0, 1)``; an actor
+      with an exploration noise ``sigma`` (TD3) adds ``N(0, sigma)`` to its action and
+      clips to the action bounds; any other policy runs under ``InteractionType.RANDOM``.
+
+    The noise is drawn on the action's device from ``generator`` (the global RNG when
+    None).
+    """
+
+    def __init__(
+        self,
+        actor: nn.Module,
+        mode: str,
+        exploration_noise: float | None = None,
+        generator: torch.Generator | None = None,
+    ) -> None:
+        super().__init__()
+        if mode not in MODES:
+            raise ValueError(f"mode: expected one of {MODES}, got {mode!r}")
+        if exploration_noise is None:
+            exploration_noise = getattr(actor, "exploration_noise", None)
+        if exploration_noise is not None and not exploration_noise >= 0:
+            raise ValueError(f"exploration_noise: expected a number >= 0 or None, got {exploration_noise!r}")
+        self.actor = actor
+        self.mode = mode
+        self.exploration_noise = exploration_noise
+        self.generator = generator
+
+    def _randn(self, like: torch.Tensor) -> torch.Tensor:
+        return torch.randn(like.shape, generator=self.generator, device=like.device, dtype=like.dtype)
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        if self.mode == "deterministic":
+            with set_interaction_type(InteractionType.DETERMINISTIC):
+                return self.actor(td)
+        if isinstance(self.actor, ProbabilisticTensorDictSequential):
+            dist = self.actor.get_dist(td)
+            base = getattr(dist, "root_dist", None)
+            if isinstance(base, torch.distributions.Normal) and isinstance(dist, torch.distributions.TransformedDistribution):
+                # The distribution's own sampler, with the noise from our generator.
+                action = base.loc + base.scale * self._randn(base.loc)
+                for t in dist.transforms:
+                    action = t(action)
+            else:  # pragma: no cover - the actors of uavrl.nets are tanh-Gaussian
+                action = dist.sample()
+            td.set((getattr(self.actor, "dist_sample_keys", None) or ["action"])[0], action)
+            return td
+        if self.exploration_noise is not None:
+            from uavrl.nets import action_bounds
+
+            with set_interaction_type(InteractionType.DETERMINISTIC):
+                td = self.actor(td)
+            action = td["action"]
+            try:
+                low, high = action_bounds(self.actor)
+            except TypeError:
+                low, high = torch.tensor(-1.0), torch.tensor(1.0)
+            low, high = low.to(action), high.to(action)
+            td["action"] = torch.minimum(torch.maximum(action + self.exploration_noise * self._randn(action), low), high)
+            return td
+        with set_interaction_type(InteractionType.RANDOM):
+            return self.actor(td)
+
+
+def evaluation_policy(
+    actor: nn.Module,
+    mode: str,
+    exploration_noise: float | None = None,
+    generator: torch.Generator | None = None,
+) -> EvaluationPolicy:
+    """``actor`` in evaluation ``mode`` (:class:`EvaluationPolicy`).
+
+    ``exploration_noise`` (TD3's ``sigma``) defaults to the actor's own attribute of
+    that name, which :class:`uavrl.algos.td3.TD3` sets from the recipe's
+    ``algorithm.td3.exploration_noise`` (also for an actor :func:`load_policy` rebuilds).
+    """
+    return EvaluationPolicy(actor, mode, exploration_noise, generator)
+
+
+def policy_seed(seed: int) -> int:
+    """The seed of the policy's noise in an evaluation seeded ``seed`` (another stream than the env's)."""
+    return (int(seed) * 6364136223846793005 + 1442695040888963407) % 2**63
 
 
 def with_start_jitter(scenario: Scenario, radius: float, heading_deg: float) -> Scenario:
@@ -127,16 +224,22 @@ def run_episodes(
     """Run ``episodes`` episodes at once; each row's first episode counts.
 
     The reward is the paper's (no turn penalty), so returns compare across recipes.
-    ``record_routes`` keeps the positions of the first k episodes.
+    ``record_routes`` keeps the positions of the first k episodes. ``policy`` acts
+    through :func:`evaluation_policy` in ``mode``, its noise drawn from a generator
+    seeded by ``seed`` (a policy already wrapped in :class:`EvaluationPolicy` is used
+    as it is, its mode must be ``mode``).
     """
     if mode not in MODES:
         raise ValueError(f"mode: expected one of {MODES}, got {mode!r}")
+    if isinstance(policy, EvaluationPolicy) and policy.mode != mode:
+        raise ValueError(f"mode: {mode!r}, but the policy is an EvaluationPolicy in mode {policy.mode!r}")
     sc = with_start_jitter(resolve_scenario(scenario), jitter_radius, jitter_heading_deg)
     es = env_section or EnvSection()
     kw = _env_kwargs(es)
     env = make_env(sc, batch_size=episodes, device=device, seed=seed, **kw)
     dev = env.device
-    interaction = InteractionType.DETERMINISTIC if mode == "deterministic" else InteractionType.RANDOM
+    if not isinstance(policy, EvaluationPolicy):
+        policy = evaluation_policy(policy, mode, generator=torch.Generator(device=dev).manual_seed(policy_seed(seed)))
     ids = torch.arange(episodes, device=dev)  # which episode each live row is
     outcome = torch.zeros(episodes, dtype=torch.long, device=dev)
     returns = torch.zeros(episodes, device=dev)
@@ -146,35 +249,34 @@ def run_episodes(
     td = env.reset()
     routes = [[p] for p in td["position"][:record_routes].cpu().numpy()] if record_routes else []
     live = torch.ones(episodes, dtype=torch.bool, device=dev)  # rows still in their first episode
-    with set_interaction_type(interaction):
-        for _ in range(es.world.max_steps + 1):
-            td = policy(td)
-            td = env.step(td)
-            nxt = td["next"]
-            alive = ids[live]
-            returns.index_add_(0, alive, nxt["reward"].squeeze(-1)[live].to(returns.dtype))
-            turn.index_add_(0, alive, td["action"].clamp(-1.0, 1.0).abs().sum(-1)[live].to(turn.dtype))
-            steps[alive] += 1
-            if record_routes:
-                rows = (live & (ids < record_routes)).nonzero().squeeze(-1).tolist()
-                if rows:
-                    pos = nxt["position"][rows].cpu().numpy()
-                    for k, row in enumerate(rows):
-                        routes[int(ids[row])].append(pos[k])
-            newly = nxt["done"].squeeze(-1) & live
-            if bool(newly.any()):
-                outcome[ids[newly]] = nxt["outcome"].squeeze(-1)[newly]
-                live = live & ~newly
-                if not bool(live.any()):
-                    break
-            td = step_mdp(td)
-            # Finished rows ride along uncounted until few are left, then the batch is
-            # compacted onto a smaller env (the state is all in the tensordict).
-            if float(live.float().mean()) < compact_below:
-                keep = live.nonzero().squeeze(-1)
-                ids, td = ids[keep], td[keep]
-                live = torch.ones(keep.numel(), dtype=torch.bool, device=dev)
-                env = make_env(sc, batch_size=int(keep.numel()), device=device, seed=seed, **kw)
+    for _ in range(es.world.max_steps + 1):
+        td = policy(td)
+        td = env.step(td)
+        nxt = td["next"]
+        alive = ids[live]
+        returns.index_add_(0, alive, nxt["reward"].squeeze(-1)[live].to(returns.dtype))
+        turn.index_add_(0, alive, td["action"].clamp(-1.0, 1.0).abs().sum(-1)[live].to(turn.dtype))
+        steps[alive] += 1
+        if record_routes:
+            rows = (live & (ids < record_routes)).nonzero().squeeze(-1).tolist()
+            if rows:
+                pos = nxt["position"][rows].cpu().numpy()
+                for k, row in enumerate(rows):
+                    routes[int(ids[row])].append(pos[k])
+        newly = nxt["done"].squeeze(-1) & live
+        if bool(newly.any()):
+            outcome[ids[newly]] = nxt["outcome"].squeeze(-1)[newly]
+            live = live & ~newly
+            if not bool(live.any()):
+                break
+        td = step_mdp(td)
+        # Finished rows ride along uncounted until few are left, then the batch is
+        # compacted onto a smaller env (the state is all in the tensordict).
+        if float(live.float().mean()) < compact_below:
+            keep = live.nonzero().squeeze(-1)
+            ids, td = ids[keep], td[keep]
+            live = torch.ones(keep.numel(), dtype=torch.bool, device=dev)
+            env = make_env(sc, batch_size=int(keep.numel()), device=device, seed=seed, **kw)
     seconds = time.perf_counter() - t0
     names = {v: k for k, v in OUTCOME.items()}
     return Episodes(

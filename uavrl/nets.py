@@ -2,8 +2,15 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
-from tensordict.nn import InteractionType, NormalParamExtractor, TensorDictModule
+from tensordict.nn import (
+    InteractionType,
+    NormalParamExtractor,
+    TensorDictModule,
+    TensorDictSequential,
+)
 from torch import nn
 from torchrl.data import TensorSpec
 from torchrl.modules import MLP, ProbabilisticActor, TanhModule, TanhNormal, ValueOperator
@@ -11,7 +18,14 @@ from torchrl.modules import MLP, ProbabilisticActor, TanhModule, TanhNormal, Val
 from uavrl.recipes import NetworkSection
 from uavrl.stack import OBSERVATION_SIZE
 
-__all__ = ["make_stochastic_actor", "make_deterministic_actor", "make_q_critic", "make_v_critic"]
+__all__ = [
+    "make_stochastic_actor",
+    "make_deterministic_actor",
+    "make_q_critic",
+    "make_v_critic",
+    "action_bounds",
+    "deterministic_action_fn",
+]
 
 _ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
 
@@ -45,15 +59,23 @@ def make_stochastic_actor(net: NetworkSection, action_spec: TensorSpec, device: 
     )
 
 
-def make_deterministic_actor(net: NetworkSection, action_spec: TensorSpec, device: torch.device) -> TensorDictModule:
-    """A deterministic tanh policy (TD3)."""
-    dim = action_spec.shape[-1]
-    from tensordict.nn import TensorDictSequential
+def make_deterministic_actor(
+    net: NetworkSection, action_spec: TensorSpec, device: torch.device, exploration_noise: float = 0.0
+) -> TensorDictSequential:
+    """A deterministic tanh policy (TD3).
 
-    return TensorDictSequential(
+    ``exploration_noise`` (TD3's sigma) rides along as the actor's attribute of that
+    name: stochastic evaluation adds ``N(0, sigma)`` to the action, clipped to the
+    bounds (:func:`uavrl.evaluate.evaluation_policy`), also for an actor rebuilt
+    from a saved recipe. It is not a parameter and not in the state dict.
+    """
+    dim = action_spec.shape[-1]
+    actor = TensorDictSequential(
         TensorDictModule(_mlp(OBSERVATION_SIZE, dim, net.actor, net.activation, device), in_keys=["observation"], out_keys=["param"]),
         TanhModule(in_keys=["param"], out_keys=["action"], spec=action_spec),
     )
+    actor.exploration_noise = float(exploration_noise)
+    return actor
 
 
 def make_q_critic(net: NetworkSection, device: torch.device, action_dim: int = 1) -> ValueOperator:
@@ -66,17 +88,27 @@ def make_v_critic(net: NetworkSection, device: torch.device) -> ValueOperator:
     return ValueOperator(_mlp(OBSERVATION_SIZE, 1, net.critic, net.activation, device), in_keys=["observation"])
 
 
-def deterministic_action_fn(actor: torch.nn.Module):
+def action_bounds(actor: nn.Module) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(low, high)`` of an actor built here (tanh-Gaussian or deterministic tanh)."""
+    if isinstance(actor, ProbabilisticActor):
+        kw = actor.module[1].distribution_kwargs
+        return kw["low"], kw["high"]
+    if isinstance(actor, TensorDictSequential) and isinstance(actor[-1], TanhModule):
+        return actor[-1].action_low, actor[-1].action_high
+    raise TypeError(f"action_bounds: expected an actor of uavrl.nets, got {type(actor).__name__}")
+
+
+def deterministic_action_fn(actor: nn.Module) -> Callable[[torch.Tensor], torch.Tensor]:
     """``observation -> deterministic action`` as plain tensor calls (no TensorDict), for
     planning one trajectory at batch 1, where TensorDict overhead would dominate.
 
-    Works for the actors built here (tanh-Gaussian and deterministic tanh) with
-    bounds [-1, 1]; equality with the TensorDict path is tested.
+    Works for the actors built here (tanh-Gaussian: tanh of the mean; deterministic
+    tanh); it equals the TensorDict policy under ``ExplorationType.DETERMINISTIC``
+    (``tests/test_algos.py``).
     """
+    low, high = action_bounds(actor)
     if isinstance(actor, ProbabilisticActor):
         mlp = actor.module[0].module[0]
-        low = actor.module[1].distribution_kwargs["low"]
-        high = actor.module[1].distribution_kwargs["high"]
         dim = low.shape[-1]
 
         def act(obs: torch.Tensor) -> torch.Tensor:
@@ -85,8 +117,6 @@ def deterministic_action_fn(actor: torch.nn.Module):
 
         return act
     mlp = actor[0].module
-    tanh = actor[1]
-    low, high = tanh.action_low, tanh.action_high
 
     def act_det(obs: torch.Tensor) -> torch.Tensor:
         return low + (high - low) * (torch.tanh(mlp(obs)) + 1) / 2

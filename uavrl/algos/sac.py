@@ -3,9 +3,13 @@
 - ``sac`` (the paper, Haarnoja et al. 2018): actor, two Q critics, a V critic and
   its target V (``value_network=``). ``delay_qvalue=False``: the Q nets are trained
   against ``r + gamma * V_target(s')`` and the V target uses the online Qs, as in
-  the paper's eqs. 2-10. Each Q net trains on its own half of the batch.
+  the paper's eqs. 2-10. Each Q net trains on its own half of the batch (TorchRL's
+  v1 loss), and the temperature is learned as in the 2019 form (docs/training.md).
 - ``sac_v2`` (Haarnoja et al. 2019, the common default): no V net; target Q nets,
   learned temperature.
+
+Both: ``algorithm.sac.alpha: auto`` learns the temperature (an ``alpha`` optimiser);
+a number fixes it (``SACLoss(fixed_alpha=True)``, no ``alpha`` optimiser).
 """
 
 from __future__ import annotations
@@ -34,8 +38,8 @@ class SAC(Algorithm):
             value_network=make_v_critic(net, self.device) if paper else None,
             num_qvalue_nets=2,
             loss_function=a.loss_function,
-            alpha_init=a.sac.alpha_init,
-            fixed_alpha=a.sac.fixed_alpha,
+            alpha_init=a.sac.initial_alpha,
+            fixed_alpha=not a.sac.learns_alpha,
             target_entropy=a.sac.target_entropy if a.sac.target_entropy is not None else "auto",
             action_spec=action_spec,
             delay_actor=False,
@@ -51,7 +55,7 @@ class SAC(Algorithm):
             "actor": make_adam(self.loss.actor_network_params.flatten_keys().values(), a.lr, self.device),
             "critic": make_adam(critic_params, a.lr, self.device),
         }
-        if not a.sac.fixed_alpha:
+        if a.sac.learns_alpha:
             self.optimisers["alpha"] = make_adam([self.loss.log_alpha], a.sac.alpha_lr or a.lr, self.device)
 
     def update(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:

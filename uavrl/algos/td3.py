@@ -24,8 +24,9 @@ class TD3(Algorithm):
         super().__init__(recipe, device)
         a, net = recipe.algorithm, recipe.network
         self.name = "td3"
-        self.actor = make_deterministic_actor(net, action_spec, self.device)
         noise = a.td3.exploration_noise
+        # The actor carries sigma for stochastic evaluation; the collector's policy adds it.
+        self.actor = make_deterministic_actor(net, action_spec, self.device, exploration_noise=noise)
         self.policy = TensorDictSequential(
             self.actor,
             AdditiveGaussianModule(
