@@ -54,17 +54,19 @@ def nearest_point(q, obstacles, t, size):
     return point
 
 
-def probes(q, heading):
+def probes(q, heading, spacing=1.0):
+    """The UAV's own position, then 5 directions from -90 to +90 degrees, 5 points each at
+    ``spacing`` (the step length l) apart."""
     pts = [tuple(q)]
     for deg in (-90, -45, 0, 45, 90):
         a = heading + math.radians(deg)
         for d in range(1, 6):
-            pts.append((q[0] + d * math.cos(a), q[1] + d * math.sin(a)))
+            pts.append((q[0] + d * spacing * math.cos(a), q[1] + d * spacing * math.sin(a)))
     return pts
 
 
-def observation(q, heading, goal, obstacles, t, size, max_steps=800):
-    u = [potential(p, goal, obstacles, t, size) for p in probes(q, heading)]
+def observation(q, heading, goal, obstacles, t, size, max_steps=800, spacing=1.0):
+    u = [potential(p, goal, obstacles, t, size) for p in probes(q, heading, spacing)]
     lo, hi = min(u), max(u)
     uf = [0.0 if hi == lo else (v - lo) / (hi - lo) for v in u]
     pa = [min(1.0, max(0.0, q[0] / size[0])), min(1.0, max(0.0, q[1] / size[1]))]

@@ -2,6 +2,7 @@
 
 import math
 
+import numpy as np
 import pytest
 import torch
 from hypothesis import given, settings
@@ -36,9 +37,15 @@ def fly(env, actions):
 
 @pytest.mark.parametrize("name", PAPER)
 @pytest.mark.parametrize("n", [1, 64])
-def test_check_env_specs_world_and_stack(name, n):
-    check_env_specs(UAVWorldEnv(name, batch_size=n, seed=0))
-    check_env_specs(make_env(name, batch_size=n, seed=0))
+@pytest.mark.parametrize("form", [int, list])
+def test_check_env_specs_world_and_stack(name, n, form):
+    batch = n if form is int else [n]  # TorchRL's form, batch_size=[N]
+    world = UAVWorldEnv(name, batch_size=batch, seed=0)
+    assert world.batch_size == torch.Size([n])
+    check_env_specs(world)
+    env = make_env(name, batch_size=batch, seed=0)
+    assert env.batch_size == torch.Size([n])
+    check_env_specs(env)
 
 
 def test_zero_action_moves_exactly_one_per_step():
@@ -92,6 +99,35 @@ def test_range_exceeded_is_termination_at_max_steps():
     assert last["range_used"].item() == 1.0
 
 
+def test_success_and_crash_beat_range_exceeded_on_the_last_step():
+    from uavrl import WorldParams
+
+    params = WorldParams(max_steps=10)
+    # x = 10 + k: inside the target (|x - 24| < 5) first at k = 10, the last step.
+    env = UAVWorldEnv(straight(0.0, target=(24.0, 150.0)), params=params, seed=0)
+    s = fly(env, [0.0] * 10)
+    assert not s[8]["done"].item() and s[9]["steps"].item() == 10
+    assert s[9]["outcome"].item() == OUTCOME["success"] and s[9]["reward"].item() == 100.0
+    # Inside a circle first at k = 10 (|x - 24| < 5 at x = 20).
+    env = UAVWorldEnv(straight(0.0, obstacles=[Obstacle((24.0, 150.0), 5.0)]), params=params, seed=0)
+    s = fly(env, [0.0] * 10)
+    assert not s[8]["done"].item() and s[9]["done"].item()
+    assert s[9]["outcome"].item() == OUTCOME["crash"] and s[9]["reward"].item() == -100.0
+    # On the wall (x = 0) at k = 10.
+    env = UAVWorldEnv(straight(180.0, start=(10.0, 150.0)), params=params, seed=0)
+    s = fly(env, [0.0] * 10)
+    assert not s[8]["done"].item() and s[9]["outcome"].item() == OUTCOME["crash"]
+    # All three at once at k = 10: (20, 150) is inside the circle (20, 153) r 3.1 and the
+    # target; (19, 150) is in neither.
+    sc = straight(0.0, target=(24.0, 150.0), obstacles=[Obstacle((20.0, 153.0), 3.1)])
+    s = fly(UAVWorldEnv(sc, params=params, seed=0), [0.0] * 10)
+    assert not s[8]["done"].item()
+    assert s[9]["outcome"].item() == OUTCOME["crash"] and s[9]["reward"].item() == -100.0
+    # Neither: range exceeded.
+    s = fly(UAVWorldEnv(straight(0.0), params=params, seed=0), [0.0] * 10)
+    assert s[9]["outcome"].item() == OUTCOME["range_exceeded"]
+
+
 def test_crash_beats_success():
     # A circle overlapping the target: one long step lands inside both.
     from uavrl import WorldParams
@@ -104,11 +140,20 @@ def test_crash_beats_success():
 
 
 def test_emergent_obstacle_appears_at_its_step():
+    # x = 10 + k crosses the disc |x - 30| < 5 at k = 16..24, long before step 210.
     sc = straight(0.0, start=(10.0, 150.0), obstacles=[Obstacle((30.0, 150.0), 5.0, appear_at=210)])
     env = UAVWorldEnv(sc, seed=0)
-    s = fly(env, [0.0] * 5)
-    assert not any(x["done"].item() for x in s)  # flies through it before it appears
-    assert not s[-1]["obstacle_active"][0, 0].item()
+    s = fly(env, [0.0] * 30)
+    inside = [abs(x["position"][0, 0].item() - 30.0) < 5.0 for x in s]
+    assert sum(inside) == 9 and inside[15] and inside[23]  # it flew through the disc...
+    assert not any(x["done"].item() for x in s)  # ...and did not crash
+    assert not any(x["obstacle_active"][0, 0].item() for x in s)
+    # The same circle present from step 10: the same flight crashes on entering it.
+    sc = straight(0.0, start=(10.0, 150.0), obstacles=[Obstacle((30.0, 150.0), 5.0, appear_at=10)])
+    s = fly(UAVWorldEnv(sc, seed=0), [0.0] * 30)
+    first = next(i for i, x in enumerate(s) if x["done"].item())
+    assert first == 15 and s[first]["position"][0, 0].item() == 26.0
+    assert s[first]["obstacle_active"][0, 0].item() and s[first]["outcome"].item() == OUTCOME["crash"]
     # Circle around, then be inside when it appears: crash at exactly step 210.
     sc = straight(90.0, start=(100.0, 100.0), obstacles=[Obstacle((100.0, 100.0), 30.0, appear_at=210)])
     env = UAVWorldEnv(sc, seed=0)
@@ -197,9 +242,26 @@ def test_observation_layout_and_bounds():
     assert sum(sl.stop - sl.start for _, sl, *_ in OBSERVATION_LAYOUT) == 33
 
 
-def test_bad_batch_size():
-    with pytest.raises(ValueError, match="batch_size"):
-        UAVWorldEnv("train_open", batch_size=0)
+@pytest.mark.parametrize("batch", [4, [4], (4,), torch.Size([4]), np.int64(4)])
+def test_batch_size_int_or_torchrl_form(batch):
+    assert UAVWorldEnv("train_open", batch_size=batch, seed=0).batch_size == torch.Size([4])
+    env = make_env("test_unfamiliar", batch_size=batch, seed=0)
+    assert env.reset()["observation"].shape == (4, 33)
+
+
+def test_batch_size_readme_example():
+    env = make_env("test_unfamiliar", batch_size=[4096], seed=0)
+    assert env.batch_size == torch.Size([4096]) and env.reset()["observation"].shape == (4096, 33)
+
+
+@pytest.mark.parametrize(
+    "batch", [0, -1, [0], [-3], [2, 3], (2, 3), torch.Size([2, 3]), [], 1.5, [1.5], 4.0, True, [True], "4", None]
+)
+def test_bad_batch_size(batch):
+    with pytest.raises(ValueError, match=r"batch_size: expected an integer >= 1, got "):
+        UAVWorldEnv("train_open", batch_size=batch)
+    with pytest.raises(ValueError, match=r"batch_size: expected an integer >= 1, got "):
+        make_env("train_open", batch_size=batch)
 
 
 @pytest.mark.cuda

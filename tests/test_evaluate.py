@@ -72,31 +72,80 @@ def test_rows_finish_at_different_times_and_are_counted_once():
     assert len(ep.routes) == 3 and len(ep.routes[0]) == ep.steps[0].item() + 1
 
 
-def test_kernel_matches_make_env():
-    env = make_env("test_sudden_threat", batch_size=16, seed=0)
+def steer(td, aims, k, gen):
+    """A batched waypoint follower with noise: row i flies at ``aims[i, k[i]]`` and moves
+    on to the next once within 12. Returns the action ``[N, 1]`` and the new ``k``."""
+    pos, heading = td["position"], td["heading"][:, 0]
+    rows = torch.arange(pos.shape[0])
+    close = torch.linalg.vector_norm(pos - aims[rows, k], dim=-1) < 12.0
+    k = (k + close.long()).clamp(max=aims.shape[1] - 1)
+    d = aims[rows, k] - pos
+    err = torch.remainder(torch.atan2(d[:, 1], d[:, 0]) - heading + math.pi, 2 * math.pi) - math.pi
+    noise = 0.3 * (torch.rand(pos.shape[0], generator=gen) * 2 - 1)
+    return ((err / math.radians(15.0)).clamp(-1.0, 1.0) + noise).unsqueeze(-1), k
+
+
+def test_kernel_matches_make_env_through_the_sudden_threat():
+    # Round (80, 80), through the gap at (145, 145), then at the emergent circle (175, 175)
+    # r 20 (from step 210), each row aiming a little off its centre: the rows meet it at
+    # different steps, after it appears, and crash into it or graze it.
+    n = 16
+    env = make_env("test_sudden_threat", batch_size=n, seed=0)
+    calm = make_env("test_unfamiliar", batch_size=n, seed=0)  # the same map without it
     kernel = WorldKernel(env.base_env)
-    td = env.reset()
+    td, td_calm = env.reset(), calm.reset()
     state = kernel.state_from(td)
     gen = torch.Generator().manual_seed(0)
-    for _ in range(230):
-        torch.testing.assert_close(kernel.observation(state), td["observation"], rtol=0, atol=0)
-        a = torch.rand(16, 1, generator=gen) * 2 - 1
-        td["action"] = a
-        td = env.step(td)
+    offset = torch.linspace(-12.0, 12.0, n).unsqueeze(-1) * torch.tensor([1.0, -1.0])
+    aims = torch.stack((torch.tensor([40.0, 120.0]).expand(n, 2), torch.tensor([145.0, 145.0]).expand(n, 2),
+                        torch.tensor([175.0, 175.0]) + offset), 1)
+    aim = torch.zeros(n, dtype=torch.long)
+    live = torch.ones(n, dtype=torch.bool)
+    changed, compared_after, ends = set(), 0, []
+    for t in range(300):
+        # Compare only rows still in their episode; finished rows fly on but mean nothing.
+        obs = td["observation"]
+        torch.testing.assert_close(kernel.observation(state)[live], obs[live], rtol=0, atol=0)
+        differs = (obs != td_calm["observation"]).any(-1) & live
+        if t < 210:
+            assert not differs.any()  # before it appears the emergent circle changes nothing
+        else:
+            compared_after += int(live.sum())
+            assert td["obstacle_active"][live, 4].all()
+            changed.update(differs.nonzero().squeeze(-1).tolist())
+        a, aim = steer(td, aims, aim, gen)
+        td["action"], td_calm["action"] = a, a.clone()
+        td, td_calm = env.step(td), calm.step(td_calm)
         state, reward, outcome = kernel.step(state, a)
+        nxt = td["next"]
+        torch.testing.assert_close(reward[live], nxt["reward"][live], rtol=0, atol=1e-5)
+        assert torch.equal(outcome[live], nxt["outcome"][live])
+        ends += [(t + 1, int(o)) for o in nxt["outcome"][live & nxt["done"][:, 0], 0]]
+        live = live & ~nxt["done"][:, 0]
+        td, td_calm = step_mdp(td), step_mdp(td_calm)
+        if not live.any():
+            break
+    assert compared_after > 20 * n  # rows flew on with it present for many steps
+    assert len(changed) == n  # and it showed in every row's observation
+    crashes = [t for t, o in ends if o == OUTCOME["crash"]]
+    assert crashes and min(crashes) > 210 and len(set(crashes)) > 1
+
+
+def test_kernel_probes_follow_the_step_length():
+    env = make_env("test_sudden_threat", batch_size=4, seed=0, world={"step_length": 2.0})
+    kernel = WorldKernel(env.base_env)
+    assert torch.equal(kernel.offsets, env.transform[0].offsets)
+    dist = torch.linalg.vector_norm(kernel.offsets, dim=-1)
+    assert dist[:6].tolist() == pytest.approx([0.0, 2.0, 4.0, 6.0, 8.0, 10.0])
+    td = env.reset()
+    state = kernel.state_from(td)
+    for _ in range(20):
+        torch.testing.assert_close(kernel.observation(state), td["observation"], rtol=0, atol=0)
+        td["action"] = torch.full((4, 1), 0.3)
+        td = env.step(td)
+        state, reward, _ = kernel.step(state, td["action"])
         torch.testing.assert_close(reward, td["next", "reward"], rtol=0, atol=1e-5)
-        assert torch.equal(outcome, td["next", "outcome"])
         td = step_mdp(td)
-
-
-def Straightish(actor):
-    """The actor with its output layer zeroed: it flies straight (tanh(0) = 0)."""
-    mlp = actor.module[0].module[0]
-    last = [m for m in mlp.modules() if isinstance(m, torch.nn.Linear)][-1]
-    with torch.no_grad():
-        last.weight.zero_()
-        last.bias.zero_()
-    return actor
 
 
 def test_planning_time_runs_at_batch_1():
@@ -106,13 +155,59 @@ def test_planning_time_runs_at_batch_1():
     r = load_recipe("recipes/quick.yaml")
     algo = make_algorithm(r, make_env("train_open").action_spec_unbatched, "cpu")
     t = planning_time(algo.actor, "test_unfamiliar", trajectories=2)
-    assert t["planning_seconds_per_step"] > 0 and t["planning_trajectories"] == 2
-    # The fused (torch.compile) step flies the same trajectory.
-    sc = Scenario(start=Start(position=(10.0, 150.0), heading_deg=0.0), target=Target(position=(60.0, 150.0)))
-    eager = planning_time(Straightish(algo.actor), sc, trajectories=1)
-    fused = planning_time(Straightish(algo.actor), sc, trajectories=1, compile=True)
-    assert eager["planning_successes"] == fused["planning_successes"] == 1
-    assert fused["planning_compile_seconds"] > 0
+    assert t["planning_trajectories"] == 2 and t["planning_compiled"] == 0.0
+    assert math.isfinite(t["planning_seconds_per_step"]) and 0 <= t["planning_successes"] <= 2
+
+
+def test_planning_compiled_flies_the_eager_route(monkeypatch):
+    """planning_time(compile=True) really compiles, and the fused step flies the eager route.
+
+    A tiny actor with its random initial weights (its turn depends on the observation,
+    unlike a zeroed output layer); the routes are read off the kernel's steps (eager)
+    and off the compiled function's outputs.
+    """
+    from uavrl.env import WorldParams
+    from uavrl.nets import make_stochastic_actor
+    from uavrl.recipes import EnvSection, NetworkSection
+
+    torch.manual_seed(0)
+    spec = make_env("train_open").action_spec_unbatched
+    actor = make_stochastic_actor(NetworkSection(actor=[16, 16], critic=[16]), spec, torch.device("cpu"))
+    sc = Scenario(start=Start(position=(30.0, 150.0), heading_deg=0.0), target=Target(position=(200.0, 200.0)))
+    section = EnvSection(world=WorldParams(max_steps=300))
+    eager, fused = [], []
+    with monkeypatch.context() as m:
+        step = WorldKernel.step
+
+        def recorded(self, s, a):
+            nxt, reward, outcome = step(self, s, a)
+            eager.append(nxt.position.clone())
+            return nxt, reward, outcome
+
+        m.setattr(WorldKernel, "step", recorded)
+        e = planning_time(actor, sc, section, trajectories=1)
+    with monkeypatch.context() as m:
+        compile_ = torch.compile
+
+        def recording_compile(fn, **kwargs):
+            compiled = compile_(fn, **kwargs)
+
+            def run(*args):
+                out = compiled(*args)
+                fused.append(out[0].clone())
+                return out
+
+            return run
+
+        m.setattr(torch, "compile", recording_compile)
+        f = planning_time(actor, sc, section, trajectories=1, compile=True)
+    assert e["planning_compiled"] == 0.0 and f["planning_compiled"] == 1.0
+    assert e["planning_successes"] == f["planning_successes"]
+    route_e, route_f = torch.cat(eager), torch.cat(fused[1:])  # fused[0]: the warm-up call
+    assert route_e.shape == route_f.shape == (300, 2)  # the whole route, to range exceeded
+    turned = torch.atan2(*(route_e[1:] - route_e[:-1]).T.flip(0))
+    assert turned.max() - turned.min() > 1.0  # it curves: the actor acts
+    torch.testing.assert_close(route_f, route_e, rtol=0, atol=1e-2)
 
 
 def test_shortest_path_closed_form_one_obstacle():

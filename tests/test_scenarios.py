@@ -1,17 +1,24 @@
 """Scenarios: the paper's four, YAML loading, validation, the generators."""
 
+import dataclasses
 import math
+import warnings
 
 import pytest
 import torch
 import yaml
-from hypothesis import given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
+from uavrl import UAVWorldEnv
+from uavrl.env import NEVER
 from uavrl.scenarios import (
     PAPER_SCENARIOS,
+    Obstacle,
     RandomObstacles,
+    Scenario,
     ScenarioError,
+    Start,
     Target,
     generate_scenario,
     get_scenario,
@@ -121,7 +128,8 @@ def test_random_layouts_and_targets_obey_the_rules(seed, count, clearance):
             for cj, rj in live[:k]:
                 assert torch.dist(ck, cj) - rk - rj >= clearance - 1e-3
     target = Target(clearance=10.0)
-    goals = sample_targets(c, r, placed, start, (300.0, 300.0), target, gen)
+    goals, drawn = sample_targets(c, r, placed, start, (300.0, 300.0), target, gen)
+    assert drawn.all()
     for row in range(16):
         g = goals[row]
         assert (g >= 10 - 1e-4).all() and (g <= 290 + 1e-4).all()
@@ -129,3 +137,214 @@ def test_random_layouts_and_targets_obey_the_rules(seed, count, clearance):
         for k in range(count):
             if placed[row, k]:
                 assert torch.dist(g, c[row, k]) - r[row, k] >= 10 - 1e-3
+
+
+# ---------------------------------------------------------------------------
+# Random maps keep every documented rule (docs/environment.md, "Starting state")
+
+
+def _norm(x):
+    return torch.linalg.vector_norm(x, dim=-1)
+
+
+def broken_rules(td, sc, eps=1e-3):
+    """Per rule, how many (row, circle) or (row, circle, circle) cases of a reset break it."""
+    k0, lay, t = len(sc.obstacles), sc.random_obstacles, sc.target
+    c, r = td["obstacle_center"].double(), td["obstacle_radius"].double()
+    exists = td["obstacle_appear_at"] != NEVER
+    goal, pos = td["goal"].double(), td["position"].double()
+    W, H = sc.size
+    out = {}
+    if lay is not None:
+        rc, rr, placed = c[:, k0:], r[:, k0:], exists[:, k0:]
+        g, (lo, hi) = lay.clearance, lay.radius
+        x, y = rc[..., 0], rc[..., 1]
+        start = torch.tensor(sc.start.position, dtype=torch.float64)
+        out["radius in range"] = placed & ((rr < lo - eps) | (rr > hi + eps))
+        out["walls"] = placed & ((x - rr < g - eps) | (x + rr > W - g + eps) | (y - rr < g - eps) | (y + rr > H - g + eps))
+        out["start beyond its jitter"] = placed & (_norm(rc - start) - rr < sc.start.jitter_radius + g - eps)
+        out["the row's start"] = placed & (_norm(rc - pos[:, None]) - rr < g - eps)
+        out["target disc"] = placed & (_norm(rc - goal[:, None]) - rr < t.radius + t.clearance + g - eps)
+        gap = _norm(rc[:, :, None] - c[:, None, :k0]) - rr[:, :, None] - r[:, None, :k0]
+        out["fixed obstacles"] = placed[:, :, None] & (gap < g - eps)
+        gap = _norm(rc[:, :, None] - rc[:, None]) - rr[:, :, None] - rr[:, None]
+        other = ~torch.eye(rc.shape[1], dtype=torch.bool)
+        out["each other"] = placed[:, :, None] & placed[:, None] & other & (gap < g - eps)
+    if t.random:
+        ct = t.clearance
+        out["target walls"] = (goal < ct - eps).any(-1) | (goal[:, 0] > W - ct + eps) | (goal[:, 1] > H - ct + eps)
+        out["target from start"] = _norm(goal - pos) < t.min_start_distance - eps
+        out["target from obstacles"] = exists & (_norm(goal[:, None] - c) - r < t.clearance - eps)
+    return {k: int(v.sum()) for k, v in out.items() if int(v.sum())}
+
+
+def head_on_rows(td, sc, tol=1e-3):
+    """``[N]`` bool: the row's first random circle is centred on its start-to-goal line."""
+    k0 = len(sc.obstacles)
+    c = td["obstacle_center"][:, k0].double()
+    placed = td["obstacle_appear_at"][:, k0] != NEVER
+    start = torch.tensor(sc.start.position, dtype=torch.float64)
+    d, v = td["goal"].double() - start, c - start
+    return placed & ((d[:, 0] * v[:, 1] - d[:, 1] * v[:, 0]).abs() / _norm(d) < tol)
+
+
+def resets(sc, n=64, times=2, seed=0):
+    env = UAVWorldEnv(sc, batch_size=n, seed=seed)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # crowded maps leave circles out
+        return [env.reset() for _ in range(times)]
+
+
+def paper_like(head_on, target=None):
+    return Scenario(
+        start=Start(position=(10.0, 10.0), heading_deg=45.0),
+        target=target or Target(position=(280.0, 280.0)),
+        obstacles=(Obstacle((80.0, 80.0), 30.0), Obstacle((220.0, 220.0), 30.0)),
+        random_obstacles=RandomObstacles(count=3, radius=(20.0, 35.0), clearance=10.0, head_on=head_on),
+    )
+
+
+@pytest.mark.parametrize("target", [Target(position=(280.0, 280.0)), Target()], ids=["fixed", "random"])
+def test_head_on_keeps_every_rule_on_the_paper_like_map(target):
+    # The reviewer's case: 512 rows x 4 resets; today's head-on circles overlapped the
+    # fixed ones 926 times and the other random ones 1,928 times.
+    sc = paper_like(1.0, target).validate()
+    tds = resets(sc, n=512, times=4)
+    for td in tds:
+        assert broken_rules(td, sc) == {}
+    on_line = sum(int(head_on_rows(td, sc).sum()) for td in tds)
+    if not target.random:
+        assert on_line == 2048  # with this fixed target it never fails (docs/environment.md)
+    else:
+        assert 0.2 * 2048 < on_line < 0.8 * 2048  # often the random target leaves no room
+    assert sum(int(head_on_rows(td, sc).sum()) for td in resets(paper_like(0.0), n=512)) == 0
+
+
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    size=st.tuples(st.floats(120, 400), st.floats(120, 400)),
+    n_fixed=st.integers(0, 4),
+    count=st.integers(1, 6),
+    low=st.floats(3, 30),
+    spread=st.floats(0, 20),
+    clearance=st.floats(0, 15),
+    head_on=st.sampled_from([0.0, 0.5, 1.0]),
+    random_target=st.booleans(),
+    jitter=st.floats(0, 6),
+)
+def test_random_maps_keep_every_rule(seed, size, n_fixed, count, low, spread, clearance, head_on, random_target, jitter):
+    """Unseen maps (sizes, fixed circles, counts, radii, clearances), head-on included:
+    every placed circle keeps every rule against every other thing, pairwise."""
+    gen = torch.Generator().manual_seed(seed)
+    W, H = size
+
+    def u(lo, hi):
+        return lo + (hi - lo) * torch.rand((), generator=gen, dtype=torch.float64).item()
+
+    start = (u(jitter + 2, 0.3 * W), u(jitter + 2, 0.3 * H))
+    goal = None if random_target else (u(0.6 * W, W - 6), u(0.6 * H, H - 6))
+    fixed = []
+    for _ in range(n_fixed):
+        o = Obstacle((u(1, W - 1), u(1, H - 1)), u(5, 40), appear_at=int(u(0, 1) < 0.3) * 40)
+        if math.dist(o.center, start) > o.radius + jitter + 1 and (goal is None or math.dist(o.center, goal) > o.radius + 1):
+            fixed.append(o)
+    sc = Scenario(
+        size=size,
+        start=Start(position=start, heading_deg=u(-180, 180), jitter_radius=jitter, jitter_heading_deg=10.0),
+        target=Target(position=goal, clearance=u(0, 12), min_start_distance=u(0, 60)),
+        obstacles=tuple(fixed),
+        random_obstacles=RandomObstacles(count=count, radius=(low, low + spread), clearance=clearance, head_on=head_on),
+    )
+    try:
+        sc.validate()
+    except ScenarioError:
+        assume(False)
+    for td in resets(sc, seed=seed):
+        assert broken_rules(td, sc) == {}
+
+
+def test_head_on_when_it_fits_and_never_when_off():
+    sc = Scenario(
+        size=(260.0, 180.0),
+        start=Start(position=(20.0, 30.0), heading_deg=0.0, jitter_radius=3.0),
+        target=Target(position=(230.0, 150.0)),
+        random_obstacles=RandomObstacles(count=4, radius=(15.0, 25.0), clearance=8.0, head_on=1.0),
+    ).validate()
+    td = resets(sc, n=256, times=1)[0]
+    assert broken_rules(td, sc) == {} and head_on_rows(td, sc).all()
+    r = td["obstacle_radius"][:, 0]
+    assert ((r >= 15.0) & (r <= 25.0)).all()  # the radius never shrinks below its range
+    off = dataclasses.replace(sc, random_obstacles=dataclasses.replace(sc.random_obstacles, head_on=0.0))
+    assert not head_on_rows(resets(off, n=256, times=1)[0], off).any()
+
+
+def test_crowded_map_leaves_circles_out_and_says_so_once():
+    sc = Scenario(
+        target=Target(position=(280.0, 280.0)),
+        random_obstacles=RandomObstacles(count=10, radius=(30.0, 40.0), clearance=10.0, head_on=0.5),
+    ).validate()
+    env = UAVWorldEnv(sc, batch_size=64, seed=0)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        tds = [env.reset() for _ in range(3)]
+        mask = torch.zeros(64, 1, dtype=torch.bool)
+        mask[::3] = True
+        tds.append(env.reset(tds[-1].set("_reset", mask)))
+    said = [w for w in caught if issubclass(w.category, RuntimeWarning)]
+    assert len(said) == 1 and "random_obstacles" in str(said[0].message)
+    placed = (tds[0]["obstacle_appear_at"] != NEVER).sum(-1)
+    assert (placed < 10).any() and (placed >= 1).all()
+    for td in tds:
+        assert broken_rules(td, sc) == {}
+
+
+def test_random_target_in_a_sliver_of_free_space_never_raises():
+    # Free targets only in [149.5, 150.5]^2: rejection sampling mostly fails (today it
+    # raised ScenarioError at reset); the rows take a free grid point, said once.
+    sc = Scenario(target=Target(clearance=149.5)).validate()
+    env = UAVWorldEnv(sc, batch_size=8, seed=0)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        tds = [env.reset() for _ in range(2)]
+    said = [w for w in caught if issubclass(w.category, RuntimeWarning)]
+    assert len(said) == 1 and "target" in str(said[0].message)
+    for td in tds:
+        assert broken_rules(td, sc) == {}
+    gen = torch.Generator().manual_seed(0)
+    start = torch.full((16, 2), 10.0)
+    none = torch.zeros(16, 0, 2)
+    goals, drawn = sample_targets(none, none[..., 0], none[..., 0].bool(), start, sc.size, sc.target, gen, 1, 1)
+    assert goals.shape == (16, 2) and not drawn.all()
+
+
+UNPLACEABLE = {
+    # A circle of radius 20 needs its centre in [30, 70]^2 and 60 from (50, 50): nowhere.
+    "random_obstacles.radius": """
+size: [100, 100]
+start: {position: [10, 10], heading_deg: 45}
+target: {position: [90, 90], radius: 5}
+obstacles:
+  - {center: [50, 50], radius: 30}
+random_obstacles: {count: 2, radius: [20, 25], clearance: 10}
+""",
+    # Every point 10 inside the walls is within 10 of the big circle or 50 of the start.
+    "target": """
+size: [100, 100]
+start: {position: [10, 10], heading_deg: 45}
+target: {random: true, clearance: 10}
+obstacles:
+  - {center: [60, 60], radius: 50}
+""",
+}
+
+
+@pytest.mark.parametrize("field", sorted(UNPLACEABLE))
+def test_unplaceable_random_parts_are_refused_at_load(tmp_path, field):
+    path = tmp_path / "crowded.yaml"
+    path.write_text(UNPLACEABLE[field])
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(path)
+    assert str(err.value).startswith(f"{path}: {field}: ")
+    with pytest.raises(ScenarioError, match=field):
+        UAVWorldEnv(str(path))

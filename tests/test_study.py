@@ -73,3 +73,91 @@ def test_small_study_end_to_end(tmp_path, monkeypatch):
     assert main(["evaluate", "--planner", "apf", "--episodes", "3", "--scenario", "test_unfamiliar"]) == 0
     assert main(["evaluate", "no-such-run", "--episodes", "3"]) == 2
     assert main(["evaluate", "--planner", "apf", "--scenario", "atlantis"]) == 2
+
+
+def _one_cell_study(tmp_path, timesteps=(240, 160)) -> Path:
+    study = tmp_path / "study.yaml"
+    study.write_text(
+        f"name: one\nalgorithms: {{SAC: {ROOT}/recipes/quick.yaml}}\nseeds: [0]\nyardsticks: false\n"
+        f"output_dir: {tmp_path / 'studies'}\n"
+        "evaluation: {scenarios: [test_unfamiliar], episodes: 4, modes: [deterministic], jitter: null, "
+        "planning_trajectories: 1, compile_planner: false}\n"
+    )
+    return study
+
+
+def _children(client, parent):
+    exp = client.get_run(parent).info.experiment_id
+    return client.search_runs([exp], filter_string=f"tags.`mlflow.parentRunId` = '{parent}'")
+
+
+def test_child_stopped_before_its_first_checkpoint_trains_again_in_the_same_run(tmp_path, monkeypatch, capsys):
+    import pytest
+
+    import uavrl.train as tr
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    monkeypatch.chdir(tmp_path)
+    study = _one_cell_study(tmp_path)
+    real = tr._Run.checkpoint
+
+    def dies_before_writing(self, complete=False):
+        raise RuntimeError("the machine went down")
+
+    monkeypatch.setattr(tr._Run, "checkpoint", dies_before_writing)
+    with pytest.raises(RuntimeError, match="went down"):
+        run_study(study, [*TINY, "training.log_every=40"])
+    client = MlflowClient(uri)
+    (child,) = client.search_runs([client.get_experiment_by_name("uavrl-studies").experiment_id],
+                                  filter_string="tags.study_label = 'SAC'")
+    assert not Path(child.data.tags["uavrl.checkpoint"]).exists()
+    assert client.get_metric_history(child.info.run_id, "train/stage")  # partial points were logged
+
+    monkeypatch.setattr(tr._Run, "checkpoint", real)
+    parent = run_study(study, [*TINY, "training.log_every=40"])
+    assert "has no checkpoint; training it again from the start in the same run" in capsys.readouterr().err
+    (again,) = _children(client, parent)
+    assert again.info.run_id == child.info.run_id and again.info.status == "FINISHED"
+    assert again.data.tags["uavrl.evaluated"] == "1"
+    for key in again.data.metrics:
+        steps = [m.step for m in client.get_metric_history(again.info.run_id, key)]
+        assert len(steps) == len(set(steps)), key
+
+
+def test_sigterm_marks_the_study_killed_and_a_rerun_resumes_it(tmp_path):
+    import signal
+    import time
+
+    from uavrl.checkpoint import load_checkpoint
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    env = dict(os.environ, MLFLOW_TRACKING_URI=uri, MLFLOW_DISABLE_TELEMETRY="true", PYTHONUNBUFFERED="1")
+    study = _one_cell_study(tmp_path)
+    args = [sys.executable, "-m", "uavrl.cli", "study", str(study), *TINY, "curriculum.0.timesteps=2000",
+            "training.checkpoint_every=200"]
+    proc = subprocess.Popen(args, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True, start_new_session=True)
+    t0 = time.monotonic()
+    while not list((tmp_path / "studies").glob("one/runs/*/checkpoint.pt")):
+        assert proc.poll() is None, proc.stdout.read()[-3000:]
+        assert time.monotonic() - t0 < 600, "no checkpoint within the cap"
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGTERM)
+    out, _ = proc.communicate(timeout=600)
+    assert proc.returncode == 130, out[-3000:]
+    client = MlflowClient(uri)
+    (parent,) = client.search_runs([client.get_experiment_by_name("uavrl-studies").experiment_id],
+                                   filter_string="tags.`uavrl.study` = 'one'")
+    assert parent.info.status == "KILLED"
+    (child,) = _children(client, parent.info.run_id)
+    assert child.info.status == "KILLED"
+    stopped_at = load_checkpoint(child.data.tags["uavrl.checkpoint"])["state"]["total_frames"]
+    assert 0 < stopped_at < 2160
+
+    r = subprocess.run(args, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert client.get_run(parent.info.run_id).info.status == "FINISHED"
+    (done,) = _children(client, parent.info.run_id)
+    assert done.info.run_id == child.info.run_id and done.info.status == "FINISHED"
+    assert max(m.step for m in client.get_metric_history(done.info.run_id, "train/stage")) == 2160

@@ -3,7 +3,6 @@ NaN guard, reproducibility, and tracking against a real mlflow server."""
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -73,6 +72,9 @@ def test_each_algorithm_trains_and_is_tracked(tmp_path, algo):
     assert run.data.tags["algorithm"] == algo and run.data.tags["seed"] == "0"
     assert "git_commit" in run.data.tags and run.data.tags["stage"].startswith("1:")
     assert "train/success_rate_ma50" in run.data.metrics and "perf/steps_per_second" in run.data.metrics
+    # Where the time goes: TorchRL's timeit sections, seconds per logged interval.
+    assert {"time/collect", "time/update", "time/log"} <= set(run.data.metrics)
+    assert ("time/buffer" in run.data.metrics) == (algo != "ppo")
     assert any(k.startswith("loss/") for k in run.data.metrics)
     assert "eval/test_unfamiliar/success_rate" in run.data.metrics
     history = client.get_metric_history(result.run_id, "perf/steps_per_second")
@@ -80,6 +82,13 @@ def test_each_algorithm_trains_and_is_tracked(tmp_path, algo):
     artifacts = {a.path for a in client.list_artifacts(result.run_id)}
     assert {"recipe.yaml", "model"} <= artifacts
     assert any(a.path.endswith(".png") for a in client.list_artifacts(result.run_id, "plots")) or algo == "ppo"
+
+
+def test_progress_bar_names_each_stage(tmp_path, capsys):
+    train(small(tmp_path, "tracking.enabled=false", "training.progress=true"))
+    err = capsys.readouterr().err
+    assert "open 1/2" in err and "obstacles 2/2" in err
+    assert "600/600" in err and "304/304" in err  # each bar counts its own stage (to a whole batch)
 
 
 def test_same_seed_same_result_bit_for_bit(tmp_path):
@@ -129,20 +138,19 @@ def _spawn(args, tmp_path):
     )
 
 
-def _wait_checkpoint_frames(path: Path, frames: int, proc, timeout=120):
+CAP = 600  # seconds: a generous cap on waiting for an event, not a timing assertion
+
+
+def _wait_checkpoint_frames(path: Path, frames: int, proc) -> None:
     from uavrl.checkpoint import load_checkpoint
 
-    t0 = time.time()
-    while time.time() - t0 < timeout:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < CAP:
         assert proc.poll() is None, proc.stdout.read()
-        if path.exists():
-            try:
-                if load_checkpoint(path)["state"]["total_frames"] >= frames:
-                    return
-            except Exception:  # noqa: BLE001 - being replaced right now
-                pass
+        if path.exists() and load_checkpoint(path)["state"]["total_frames"] >= frames:
+            return  # (written by rename: never seen half-written)
         time.sleep(0.2)
-    raise TimeoutError
+    raise TimeoutError(f"no checkpoint at {frames} timesteps within {CAP} s")
 
 
 def _overrides(tmp_path, steps):
@@ -151,97 +159,80 @@ def _overrides(tmp_path, steps):
             f"training.output_dir={tmp_path / 'outputs'}", f"tracking.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}"]
 
 
-def test_sigkill_then_resume_same_run_same_timesteps(tmp_path):
-    steps = (1200, 800)
-    proc = _spawn([str(QUICK), *_overrides(tmp_path, steps)], tmp_path)
+def _checkpoint_of_first_run(tmp_path, proc) -> tuple[str, Path]:
     client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
-    t0 = time.time()
-    while True:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < CAP:
+        assert proc.poll() is None, proc.stdout.read()
         exp = client.get_experiment_by_name("uavrl") if (tmp_path / "mlflow.db").exists() else None
         runs = client.search_runs([exp.experiment_id]) if exp else []
         if runs and "uavrl.checkpoint" in runs[0].data.tags:
-            break
-        assert time.time() - t0 < 60 and proc.poll() is None
+            return runs[0].info.run_id, Path(runs[0].data.tags["uavrl.checkpoint"])
         time.sleep(0.2)
-    run_id = runs[0].info.run_id
-    ckpt = Path(client.get_run(run_id).data.tags["uavrl.checkpoint"])
-    _wait_checkpoint_frames(ckpt, 800, proc)
-    os.killpg(proc.pid, signal.SIGKILL)
-    proc.wait()
-    r = subprocess.run(
-        [sys.executable, "-m", "uavrl.cli", "train", "--resume", run_id],
-        cwd=tmp_path, capture_output=True, text=True, env=dict(os.environ, MLFLOW_DISABLE_TELEMETRY="true"),
-    )
-    assert r.returncode == 0, r.stderr[-3000:]
-    assert "finished 2000 timesteps" in r.stdout
-    run = client.get_run(run_id)
-    assert run.info.status == "FINISHED"
-    assert len(client.search_runs([runs[0].info.experiment_id])) == 1
-    steps_logged = [m.step for m in client.get_metric_history(run_id, "perf/steps_per_second")]
-    assert max(steps_logged) == 2000 and min(steps_logged) <= 800
+    raise TimeoutError
 
 
-def test_ctrl_c_writes_checkpoint_and_marks_run_killed(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_ctrl_c_or_sigterm_writes_checkpoint_and_marks_run_killed(tmp_path, sig):
     proc = _spawn([str(QUICK), *_overrides(tmp_path, (4000, 800))], tmp_path)
-    client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
-    ckpt = None
-    t0 = time.time()
-    while ckpt is None:
-        exp = client.get_experiment_by_name("uavrl") if (tmp_path / "mlflow.db").exists() else None
-        runs = client.search_runs([exp.experiment_id]) if exp else []
-        if runs and "uavrl.checkpoint" in runs[0].data.tags:
-            ckpt = Path(runs[0].data.tags["uavrl.checkpoint"])
-        assert time.time() - t0 < 60
-        time.sleep(0.2)
+    run_id, ckpt = _checkpoint_of_first_run(tmp_path, proc)
     _wait_checkpoint_frames(ckpt, 400, proc)
-    os.killpg(proc.pid, signal.SIGINT)
-    out, _ = proc.communicate(timeout=60)
+    os.killpg(proc.pid, sig)
+    out, _ = proc.communicate(timeout=CAP)
     assert proc.returncode == 130, out[-2000:]
     assert "resume with: uavrl train --resume" in out
-    assert client.get_run(runs[0].info.run_id).info.status == "KILLED"
+    client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    assert client.get_run(run_id).info.status == "KILLED"
     from uavrl.checkpoint import load_checkpoint
 
-    assert load_checkpoint(ckpt)["state"]["total_frames"] >= 400
+    state = load_checkpoint(ckpt)
+    assert state["state"]["total_frames"] >= 400 and state["stage_state"] is not None
     assert not list(ckpt.parent.glob(".*tmp*"))
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+def test_second_ctrl_c_during_the_checkpoint_write_leaves_a_whole_checkpoint(tmp_path, monkeypatch):
+    """Two Ctrl-C while a checkpoint is being written: the write completes, the run
+    stops at once (no second, mid-batch checkpoint), and resuming from that file
+    ends where a run left alone does, weight for weight."""
+    import uavrl.train as tr
+    from uavrl.checkpoint import load_checkpoint
+
+    def recipe(where):
+        return small(where, "tracking.enabled=false", "training.checkpoint_every=400")
+
+    alone = train(recipe(tmp_path / "alone"))
+    real_save = tr.save_checkpoint
+    writes = {"n": 0}
+
+    def save_with_two_ctrl_c(payload, path):
+        writes["n"] += 1
+        if writes["n"] == 2:  # the second checkpoint (600: the end of stage 1)
+            os.kill(os.getpid(), signal.SIGINT)
+            os.kill(os.getpid(), signal.SIGINT)
+        return real_save(payload, path)
+
+    monkeypatch.setattr(tr, "save_checkpoint", save_with_two_ctrl_c)
+    with pytest.raises(SystemExit) as stopped:
+        train(recipe(tmp_path / "stopped"))
+    assert stopped.value.code == 130
+    monkeypatch.setattr(tr, "save_checkpoint", real_save)
+    (out,) = (tmp_path / "stopped" / "outputs").iterdir()
+    ckpt = load_checkpoint(out / "checkpoint.pt")
+    assert ckpt["state"]["total_frames"] == 600 and not ckpt["complete"]
+    assert not list(out.glob(".*tmp*"))
+    resumed = train(None, resume=out)
+    a = load_checkpoint(alone.output_dir / "model.pt")["actor"]
+    b = load_checkpoint(resumed.output_dir / "model.pt")["actor"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
 
 
 @pytest.fixture
 def mlflow_server(tmp_path):
-    port = _free_port()
-    env = dict(os.environ, MLFLOW_SERVER_ENABLE_JOB_EXECUTION="false", MLFLOW_DISABLE_TELEMETRY="true")
-    env.pop("MLFLOW_TRACKING_URI", None)
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "mlflow", "server", "--host", "127.0.0.1", "--port", str(port), "--workers", "1",
-         "--backend-store-uri", f"sqlite:///{tmp_path / 'server.db'}", "--artifacts-destination", str(tmp_path / "artifacts")],
-        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
-    )
-    import urllib.request
+    from mlflow_server import MlflowServer
 
-    url = f"http://127.0.0.1:{port}"
-    t0 = time.time()
-    while True:
-        try:
-            with urllib.request.urlopen(f"{url}/health", timeout=1) as r:
-                if r.status == 200:
-                    break
-        except OSError:
-            pass
-        if time.time() - t0 > 90 or proc.poll() is not None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            pytest.fail("mlflow server did not start")
-        time.sleep(0.5)
-    yield url
-    os.killpg(proc.pid, signal.SIGTERM)
-    try:
-        proc.wait(timeout=10)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
+    server = MlflowServer(tmp_path).start()
+    yield server.url
+    server.stop()
 
 
 def test_tracking_against_a_real_mlflow_server(tmp_path, mlflow_server, monkeypatch):

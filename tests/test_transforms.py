@@ -39,6 +39,28 @@ def test_probe_order_and_geometry():
     assert pts[6].tolist() == pytest.approx([math.sqrt(0.5), math.sqrt(0.5)], abs=1e-6)  # -45 deg
 
 
+def test_probe_spacing_follows_the_step_length():
+    """Probes lie at l, 2l, ..., 5l along each direction (paper-spec section 3), l the
+    world's step length, in make_env as in apf_transforms."""
+    from uavrl import WorldParams, apf_transforms
+
+    probes = apf_transforms((300.0, 300.0), probe_spacing=2.0)[0]
+    assert torch.linalg.vector_norm(probes.offsets, dim=-1)[:6].tolist() == pytest.approx([0, 2, 4, 6, 8, 10])
+    sc = Scenario(start=Start(position=(100.0, 150.0), heading_deg=30.0), target=Target(position=(280.0, 280.0)),
+                  obstacles=(Obstacle((112.0, 160.0), 4.0),))
+    env = make_env(sc, world=WorldParams(step_length=2.0), seed=0)
+    td = env.reset()
+    q, h = (100.0, 150.0), math.radians(30.0)
+    pts = probe_points(td["position"], td["heading"], env.transform[0].offsets)[0]
+    ahead = [math.dist(q, p) for p in pts[11:16].tolist()]  # 0 deg: 2, 4, 6, 8, 10 ahead
+    assert ahead == pytest.approx([2.0, 4.0, 6.0, 8.0, 10.0], abs=1e-4)
+    obstacles = [(112.0, 160.0, 4.0, 0)]
+    expected = [reference.potential(p, (280.0, 280.0), obstacles, 0, (300.0, 300.0)) for p in reference.probes(q, h, 2.0)]
+    np.testing.assert_allclose(td["probe_potential"][0].numpy(), expected, rtol=1e-5)
+    ref_obs = reference.observation(q, h, (280.0, 280.0), obstacles, 0, (300.0, 300.0), spacing=2.0)
+    np.testing.assert_allclose(td["observation"][0].numpy(), ref_obs, atol=2e-4)
+
+
 def test_minmax_normalise():
     u = torch.tensor([[2.0, 4.0, 3.0], [5.0, 5.0, 5.0]])
     assert minmax_normalise(u).tolist() == [[0.0, 1.0, 0.5], [0.0, 0.0, 0.0]]

@@ -34,11 +34,12 @@ def _train(args: argparse.Namespace) -> int:
     except RecipeError as exc:
         print(f"uavrl train: {exc}", file=sys.stderr)
         return 2
+    from uavrl.tracking import TrackingUnavailable
     from uavrl.train import NonFiniteLoss, train
 
     try:
         result = train(recipe, resume=args.resume)
-    except FileNotFoundError as exc:
+    except (FileNotFoundError, TrackingUnavailable) as exc:
         print(f"uavrl train: {exc}", file=sys.stderr)
         return 2
     except NonFiniteLoss:
@@ -46,10 +47,13 @@ def _train(args: argparse.Namespace) -> int:
     print(f"finished {result.total_frames} timesteps; training success (last 50 episodes) {result.final_success_rate:.2f}")
     for name, r in result.evaluation.items():
         print(f"  eval {name}: success {r['success_rate']:.2%}, return {r['return']:.1f}, length {r['length']:.1f}")
-    if result.run_id:
+    if result.run_id and result.url:
+        print(f"MLflow run {result.run_id}: {result.url}")
+    elif result.run_id:
         from uavrl.tracking import default_tracking_uri
 
-        print(f"MLflow run {result.run_id}; see it with: mlflow ui --backend-store-uri {default_tracking_uri(recipe.tracking.tracking_uri if recipe else None)}")
+        uri = default_tracking_uri(recipe.tracking.tracking_uri if recipe else None)
+        print(f"MLflow run {result.run_id}; see it with: mlflow ui --backend-store-uri {uri}")
     print(f"outputs in {result.output_dir}")
     return 0
 
@@ -120,7 +124,13 @@ def _study(args: argparse.Namespace) -> int:
     except RecipeError as exc:
         print(f"uavrl study: {exc}", file=sys.stderr)
         return 2
-    parent = run_study(args.recipe, args.overrides)
+    from uavrl.tracking import TrackingUnavailable
+
+    try:
+        parent = run_study(args.recipe, args.overrides)
+    except TrackingUnavailable as exc:
+        print(f"uavrl study: {exc}", file=sys.stderr)
+        return 2
     print(f"study finished: MLflow parent run {parent}; build its report with: uavrl report {parent}")
     return 0
 

@@ -34,6 +34,9 @@ key                    shape        meaning
 from __future__ import annotations
 
 import math
+import numbers
+import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -45,13 +48,13 @@ from torchrl.envs import EnvBase
 from uavrl.physics import OUTCOME, crashed, fly, outcome_of, reached, wrap_angle
 from uavrl.scenarios import (
     Scenario,
-    place_head_on,
+    _free_target_points,
     resolve_scenario,
     sample_obstacles,
     sample_targets,
 )
 
-__all__ = ["WorldParams", "UAVWorldEnv", "NEVER"]
+__all__ = ["WorldParams", "UAVWorldEnv", "NEVER", "batch_count"]
 
 #: ``obstacle_appear_at`` of padding slots: they never appear.
 NEVER = torch.iinfo(torch.int64).max
@@ -81,23 +84,35 @@ class WorldParams:
         return self.max_steps * self.step_length
 
 
+def batch_count(batch_size: int | Sequence[int] | torch.Size) -> int:
+    """``N`` from ``N``, ``[N]``, ``(N,)`` or ``torch.Size([N])`` (TorchRL's form); ``N >= 1``."""
+    n = batch_size[0] if isinstance(batch_size, (list, tuple)) and len(batch_size) == 1 else batch_size
+    if isinstance(n, bool) or not isinstance(n, numbers.Integral) or n < 1:
+        raise ValueError(f"batch_size: expected an integer >= 1, got {batch_size!r}")
+    return int(n)
+
+
 class UAVWorldEnv(EnvBase):
-    """N fixed-wing UAVs flying one scenario at once (see the module docstring)."""
+    """N fixed-wing UAVs flying one scenario at once (see the module docstring).
+
+    ``batch_size`` is ``N`` or TorchRL's ``[N]``. A reset that cannot place every
+    random circle of a row (a crowded map) leaves it out, and one whose random
+    target finds no free point in its draws takes a free point of a precomputed
+    grid; either is reported once per env with a ``RuntimeWarning``.
+    """
 
     batch_locked = True
 
     def __init__(
         self,
         scenario: str | Scenario | dict[str, Any] = "train_open",
-        batch_size: int = 1,
+        batch_size: int | Sequence[int] | torch.Size = 1,
         device: str | torch.device = "cpu",
         params: WorldParams | None = None,
         seed: int | None = None,
         dtype: torch.dtype = torch.float32,
     ) -> None:
-        if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
-            raise ValueError(f"batch_size: expected an integer >= 1, got {batch_size!r}")
-        super().__init__(device=device, batch_size=torch.Size([batch_size]))
+        super().__init__(device=device, batch_size=torch.Size([batch_count(batch_size)]))
         self.scenario = resolve_scenario(scenario)
         self.params = params or WorldParams()
         self.dtype = dtype
@@ -119,6 +134,7 @@ class UAVWorldEnv(EnvBase):
         self._start_position = torch.tensor(s.start.position, **f)
         self._start_heading = math.radians(s.start.heading_deg)
         self._goal = None if s.target.random else torch.tensor(s.target.position, **f)
+        self._warned: set[str] = set()
         self._make_specs()
         if seed is None:
             seed = int(torch.empty((), dtype=torch.int64).random_().item())
@@ -203,37 +219,48 @@ class UAVWorldEnv(EnvBase):
             heading = heading + (2 * torch.rand(m, 1, generator=gen, **f) - 1) * spread
         heading = wrap_angle(heading)
 
+        # The target first (clear of the fixed obstacles), then the random circles,
+        # which keep clear of it, of the fixed obstacles and of each other.
         centers = self._fixed_center.expand(m, -1, -1).clone()
         radii = self._fixed_radius.expand(m, -1).clone()
         appear = self._fixed_appear.expand(m, -1).clone()
+        if self._goal is None:
+            goal, drawn = sample_targets(centers, radii, appear != NEVER, position, self.size, s.target, gen)
+            if not bool(drawn.all()):
+                # Rare (a map whose free space is a sliver): a free grid point instead.
+                free = _free_target_points(s, 1e-3, 4096).to(**f)
+                rows = (~drawn).nonzero().squeeze(-1)
+                goal[rows] = free[torch.randint(free.shape[0], (rows.numel(),), generator=gen, device=self.device)]
+                self._warn_once(
+                    "target",
+                    f"{s.name}: target: {rows.numel()} of {m} rows found no free point for their "
+                    "random target in their draws and took one of a grid of free points",
+                )
+        else:
+            goal = self._goal.expand(m, 2).clone()
         layout = s.random_obstacles
         if layout is not None:
             k0 = self.n_fixed
             c, r, placed = sample_obstacles(
                 layout,
-                position,
-                0.0,
+                self._start_position.expand(m, 2),
+                s.start.jitter_radius,
                 self.size,
                 gen,
                 fixed_centers=self._fixed_center[:k0],
                 fixed_radii=self._fixed_radius[:k0],
-                goal=self._goal,
+                goal=goal,
                 goal_keepout=s.target.radius + s.target.clearance,
             )
             centers[:, k0:], radii[:, k0:] = c, r
             appear[:, k0:] = torch.where(placed, 0, NEVER)
-        exists = appear != NEVER
-        if self._goal is None:
-            goal = sample_targets(centers, radii, exists, position, self.size, s.target, gen)
-        else:
-            goal = self._goal.expand(m, 2).clone()
-        if layout is not None and layout.head_on > 0:
-            k0 = self.n_fixed
-            c, r = centers[:, k0:].clone(), radii[:, k0:].clone()
-            placed = appear[:, k0:] != NEVER
-            place_head_on(c, r, placed, position, goal, layout, s.target, 0.0, gen)
-            centers[:, k0:], radii[:, k0:] = c, r
-            appear[:, k0:] = torch.where(placed, 0, NEVER)
+            if "random_obstacles" not in self._warned and not bool(placed.all()):
+                self._warn_once(
+                    "random_obstacles",
+                    f"{s.name}: random_obstacles: {int((~placed).sum())} of {placed.numel()} circles "
+                    f"of this reset found no free place and were left out (a crowded map: count "
+                    f"{layout.count}, radius {list(layout.radius)}, clearance {layout.clearance})",
+                )
         steps = torch.zeros(m, 1, dtype=torch.int64, device=self.device)
         false = torch.zeros(m, 1, dtype=torch.bool, device=self.device)
         return TensorDict(
@@ -253,6 +280,12 @@ class UAVWorldEnv(EnvBase):
             batch_size=[m],
             device=self.device,
         )
+
+    def _warn_once(self, key: str, message: str) -> None:
+        """Warn about ``key`` the first time only (per env)."""
+        if key not in self._warned:
+            self._warned.add(key)
+            warnings.warn(message + "; reported once per env", RuntimeWarning, stacklevel=3)
 
     # -- step ----------------------------------------------------------------
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:

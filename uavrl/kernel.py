@@ -62,7 +62,8 @@ class WorldKernel:
         self.baseline = float(reward_baseline)
         self.turn_penalty = float(turn_penalty)
         self.dtype = world.dtype
-        self.offsets = probe_offsets().to(device=world.device, dtype=world.dtype)
+        # The env's probes: spaced by the step length (make_env's PotentialProbes).
+        self.offsets = probe_offsets(spacing=self.params.step_length).to(device=world.device, dtype=world.dtype)
         self.diagonal = math.hypot(*self.size)
         self.size_t = torch.tensor(self.size, device=world.device, dtype=world.dtype)
 

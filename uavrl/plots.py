@@ -112,10 +112,22 @@ def plot_scenario(
 
 
 def plot_training_curves(
-    curves: Mapping[str, Sequence[tuple[int, float, float]]], title: str | None = None
+    curves: Mapping[str, Sequence[tuple[int, float, float]]],
+    title: str | None = None,
+    stages: Sequence[tuple[int, str]] = (),
 ) -> Figure:
-    """Return and success rate (50-episode moving averages) against timesteps, by run label."""
+    """Return and success rate (50-episode moving averages) against timesteps, by run label.
+
+    ``stages``: (timestep, label) where each curriculum stage starts, drawn as a
+    dashed line with the stage's name (a change of map explains a dip).
+    """
     fig, (ax_r, ax_s) = plt.subplots(1, 2, figsize=(10, 3.8), dpi=110)
+    for i, (start, label) in enumerate(stages):
+        for ax in (ax_r, ax_s):
+            if i > 0:
+                ax.axvline(start, color="0.4", linestyle="--", linewidth=0.9)
+            ax.annotate(f"{i + 1}: {label}", xy=(start, 1.0), xycoords=("data", "axes fraction"),
+                        xytext=(3, -3), textcoords="offset points", va="top", fontsize=7, color="0.3")
     for label, points in curves.items():
         pts = np.asarray(points, dtype=float)
         if pts.size == 0:

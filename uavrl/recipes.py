@@ -91,14 +91,46 @@ class Stage:
 
 @dataclass(frozen=True)
 class SacSection:
-    alpha_init: float = 1.0
-    fixed_alpha: bool = False
+    """The temperature: ``alpha: auto`` (the default) learns it from ``alpha_init``
+    towards ``target_entropy``; ``alpha: <number>`` fixes it at that value.
+
+    ``fixed_alpha: true`` (older recipes) fixes it at ``alpha_init``, the same as
+    ``alpha: <alpha_init>``. ``null`` in ``alpha``, ``alpha_init`` and ``fixed_alpha``
+    means not set (``alpha`` auto, ``alpha_init`` 1.0, ``fixed_alpha`` false), so
+    that a contradiction between them can be told from a default.
+    """
+
+    alpha: float | Literal["auto"] | None = None  # None: auto (unless the legacy fixed_alpha)
+    alpha_init: float | None = None  # None: 1.0 (or alpha's number)
+    fixed_alpha: bool | None = None  # legacy; None: false (or true with a number in alpha)
     target_entropy: float | None = None  # None: -dim(action)
     alpha_lr: float | None = None  # None: algorithm.lr
 
     def __post_init__(self) -> None:
-        _check(self.alpha_init > 0, "alpha_init", "a number > 0", self.alpha_init)
+        _check(self.alpha in (None, "auto") or self.alpha > 0, "alpha", "'auto' or a number > 0", self.alpha)
+        _check(self.alpha_init is None or self.alpha_init > 0, "alpha_init", "a number > 0 or null", self.alpha_init)
         _check(self.alpha_lr is None or self.alpha_lr > 0, "alpha_lr", "a number > 0 or null", self.alpha_lr)
+        if isinstance(self.alpha, float):
+            _check(self.fixed_alpha is not False, "fixed_alpha",
+                   f"true or null with alpha: {self.alpha:g} (a number fixes the temperature)", self.fixed_alpha)
+            _check(self.alpha_init is None or self.alpha_init == self.alpha, "alpha_init",
+                   f"null or {self.alpha:g} with alpha: {self.alpha:g} (a fixed temperature has no separate "
+                   "initial value; alpha_init is where alpha: auto starts)", self.alpha_init)
+        elif self.alpha == "auto":
+            _check(not self.fixed_alpha, "fixed_alpha", "false or null with alpha: auto (a learned temperature)",
+                   self.fixed_alpha)
+
+    @property
+    def learns_alpha(self) -> bool:
+        """Whether the temperature is learned (an alpha optimiser exists)."""
+        return self.alpha in (None, "auto") and not self.fixed_alpha
+
+    @property
+    def initial_alpha(self) -> float:
+        """The temperature's value at the start (the fixed value when not learned)."""
+        if isinstance(self.alpha, float):
+            return self.alpha
+        return 1.0 if self.alpha_init is None else self.alpha_init
 
 
 @dataclass(frozen=True)
@@ -184,7 +216,7 @@ class TrainingSection:
     device: str = "cpu"
     carry_buffer: bool = True  # the replay buffer carries over to the next stage
     checkpoint_every: int = 10_000  # timesteps
-    checkpoint_buffer: bool = False  # save the replay buffer in checkpoints
+    checkpoint_buffer: bool = True  # save the replay buffer (its filled part) in checkpoints
     log_every: int = 1000  # timesteps
     precision: Literal["float32", "bf16"] = "float32"
     compile: bool = False
@@ -222,6 +254,12 @@ class TrackingSection:
     experiment: str = "uavrl"
     run_name: str | None = None
     tracking_uri: str | None = None  # None: $MLFLOW_TRACKING_URI, else sqlite:///mlflow.db
+    # Seconds the end of a run waits for an unreachable server before it keeps the
+    # undelivered points on disk (``uavrl train --resume`` delivers them).
+    drain_timeout: float = 30.0
+
+    def __post_init__(self) -> None:
+        _check(self.drain_timeout >= 0, "drain_timeout", "a number of seconds >= 0", self.drain_timeout)
 
 
 @dataclass(frozen=True)

@@ -21,6 +21,7 @@ The YAML form (every key but ``size`` is optional)::
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
@@ -79,7 +80,8 @@ class Target:
 
     Random targets are uniform over the points at least ``clearance`` from every
     obstacle boundary (emergent ones included) and wall, and at least
-    ``min_start_distance`` from the start.
+    ``min_start_distance`` from the start. They are drawn before the random
+    obstacles, which keep clear of them.
     """
 
     position: tuple[float, float] | None = None
@@ -96,11 +98,14 @@ class Target:
 class RandomObstacles:
     """A fresh layout of up to ``count`` circles per episode.
 
-    Centres are uniform over the map; a candidate is kept when it lies at least
-    ``clearance`` from the walls, from the start (beyond its jitter) and from the
-    circles already placed. With probability ``head_on``, one circle is put on the
-    straight line from the start to the target (the case a policy trained on
-    random targets rarely sees).
+    Radii are uniform in ``radius``, centres uniform over the map; a candidate is
+    kept when it lies at least ``clearance`` from the walls, from the start (beyond
+    its jitter), from the target's disc (``target.radius + target.clearance``),
+    from every fixed obstacle (emergent ones included) and from the circles already
+    placed. With probability ``head_on``, the first circle is put across the
+    straight line from the start to the target (the case a policy trained on random
+    targets rarely sees), under the same rules; where no such place obeys them, it
+    is drawn like the others. A circle that finds no place is left out.
     """
 
     count: int
@@ -407,32 +412,135 @@ def _validate(s: Scenario, source: str) -> None:
                 f"{source}: random_obstacles.radius: {list(r.radius)} with clearance {r.clearance} "
                 f"leaves no room in the map {list(s.size)}"
             )
-    if s.target.random and not _has_free_target_space(s):
+        largest, spacing = _largest_random_circle(s)
+        # The grid can miss the best centre by at most half a cell's diagonal.
+        if largest + spacing * math.sqrt(0.5) < r.radius[0]:
+            raise ScenarioError(
+                f"{source}: random_obstacles.radius: no circle of radius {r.radius[0]} with clearance "
+                f"{r.clearance} fits anywhere in this map, clear of the walls, the start, the target "
+                f"and the fixed obstacles (the largest that fits has radius {max(largest, 0.0):.1f})"
+            )
+    if s.target.random and _free_target_points(s, 0.0, 1).shape[0] == 0:
         raise ScenarioError(
             f"{source}: target: random target with clearance {s.target.clearance} and "
-            f"min_start_distance {s.target.min_start_distance} has no free space in this map"
+            f"min_start_distance {s.target.min_start_distance} (start jitter radius "
+            f"{s.start.jitter_radius}) has no free space in this map"
         )
 
 
-def _has_free_target_space(s: Scenario) -> bool:
-    """Whether some point on a fine grid satisfies the random-target rules."""
-    xs = torch.linspace(0.0, s.size[0], int(s.size[0]) * 2 + 1, dtype=torch.float64)
-    ys = torch.linspace(0.0, s.size[1], int(s.size[1]) * 2 + 1, dtype=torch.float64)
+#: Points per axis of the grids that check a map's free space at load time.
+_GRID_MIN, _GRID_MAX = 201, 1201
+_GRID_CHUNK = 1 << 16
+
+
+def _grid(size: tuple[float, float]) -> tuple[Tensor, float]:
+    """A grid over the map (spacing 1, 201 to 1201 points an axis): ``[P, 2]`` float64, spacing."""
+    nx = min(_GRID_MAX, max(_GRID_MIN, int(size[0]) + 1))
+    ny = min(_GRID_MAX, max(_GRID_MIN, int(size[1]) + 1))
+    xs = torch.linspace(0.0, size[0], nx, dtype=torch.float64)
+    ys = torch.linspace(0.0, size[1], ny, dtype=torch.float64)
     grid = torch.stack(torch.meshgrid(xs, ys, indexing="ij"), -1).reshape(-1, 2)
+    return grid, max(size[0] / (nx - 1), size[1] / (ny - 1))
+
+
+def _fixed_circles(s: Scenario) -> tuple[Tensor, Tensor]:
     centers = torch.tensor([o.center for o in s.obstacles], dtype=torch.float64).reshape(-1, 2)
     radii = torch.tensor([o.radius for o in s.obstacles], dtype=torch.float64)
+    return centers, radii
+
+
+@functools.lru_cache(maxsize=64)
+def _free_target_points(s: Scenario, margin: float = 0.0, max_points: int | None = None) -> Tensor:
+    """Grid points (float64 ``[P, 2]``) where a random target obeys its rules from any jittered start.
+
+    The obstacles are the fixed ones (emergent included). ``margin`` tightens every
+    rule (so that the points stay valid in float32); ``max_points`` thins the set
+    evenly (keep it small: results are cached per scenario; do not modify them).
+    """
+    grid, _ = _grid(s.size)
+    centers, radii = _fixed_circles(s)
+    present = torch.ones_like(radii, dtype=torch.bool)
     start = torch.tensor(s.start.position, dtype=torch.float64)
-    ok = _target_ok(grid, centers, radii, torch.ones_like(radii, dtype=torch.bool), s.size, start, s.target)
-    return bool(ok.any())
+    rule = replace(
+        s.target,
+        clearance=s.target.clearance + margin,
+        min_start_distance=s.target.min_start_distance + s.start.jitter_radius + margin,
+    )
+    keep = torch.cat(
+        [_target_ok(chunk, centers, radii, present, s.size, start, rule) for chunk in grid.split(_GRID_CHUNK)]
+    )
+    points = grid[keep]
+    if max_points is not None and points.shape[0] > max_points:
+        points = points[torch.linspace(0, points.shape[0] - 1, max_points).long()]
+    return points
+
+
+@functools.lru_cache(maxsize=64)
+def _largest_random_circle(s: Scenario) -> tuple[float, float]:
+    """The largest radius a random circle can have at some grid point, and the grid spacing.
+
+    Its rules: ``clearance`` from the walls, from the start beyond its jitter, from
+    every fixed obstacle and from a fixed target's disc (``radius + clearance``).
+    """
+    r = s.random_obstacles
+    assert r is not None
+    grid, spacing = _grid(s.size)
+    centers, radii = _fixed_circles(s)
+    start = torch.tensor(s.start.position, dtype=torch.float64)
+    goal = None if s.target.random else torch.tensor(s.target.position, dtype=torch.float64)
+    best = -math.inf
+    for p in grid.split(_GRID_CHUNK):
+        x, y = p[:, 0], p[:, 1]
+        room = torch.minimum(torch.minimum(x, s.size[0] - x), torch.minimum(y, s.size[1] - y))
+        room = torch.minimum(room, _norm(p - start) - s.start.jitter_radius)
+        if centers.shape[0] > 0:
+            room = torch.minimum(room, (_norm(p.unsqueeze(-2) - centers) - radii).amin(-1))
+        if goal is not None:
+            room = torch.minimum(room, _norm(p - goal) - s.target.radius - s.target.clearance)
+        best = max(best, float(room.max()) - r.clearance)
+    return best, spacing
 
 
 # ---------------------------------------------------------------------------
 # Batched samplers shared by the generator and the env's per-episode draws
 
+#: Where on the start-to-goal line a head-on circle's centre may lie (fractions).
+HEAD_ON_FRACTION = (0.35, 0.65)
+
 
 def _uniform(shape: tuple[int, ...], low: Tensor | float, high: Tensor | float, gen: torch.Generator, like: Tensor) -> Tensor:
     u = torch.rand(shape, generator=gen, device=like.device, dtype=like.dtype)
     return low + (high - low) * u
+
+
+def _norm(x: Tensor) -> Tensor:
+    return torch.linalg.vector_norm(x, dim=-1)
+
+
+def _target_margin(
+    points: Tensor,
+    centers: Tensor,
+    radii: Tensor,
+    present: Tensor,
+    size: tuple[float, float],
+    start: Tensor,
+    target: Target,
+) -> Tensor:
+    """How far ``points [..., M, 2]`` are inside the random-target rules (>= 0: they obey them).
+
+    The smallest slack of: ``clearance`` from each wall, ``min_start_distance``
+    from ``start [..., 2]``, ``clearance`` from each present circle
+    (``centers [..., K, 2]``, ``radii [..., K]``, ``present [..., K]``).
+    """
+    c = target.clearance
+    x, y = points[..., 0], points[..., 1]
+    margin = torch.minimum(torch.minimum(x, size[0] - x), torch.minimum(y, size[1] - y)) - c
+    margin = torch.minimum(margin, _norm(points - start.unsqueeze(-2)) - target.min_start_distance)
+    if centers.shape[-2] > 0:
+        gap = _norm(points.unsqueeze(-2) - centers.unsqueeze(-3)) - radii.unsqueeze(-2) - c
+        gap = gap.masked_fill(~present.unsqueeze(-2), math.inf)
+        margin = torch.minimum(margin, gap.amin(-1))
+    return margin
 
 
 def _target_ok(
@@ -445,20 +553,7 @@ def _target_ok(
     target: Target,
 ) -> Tensor:
     """Which ``points [..., M, 2]`` obey the random-target rules (``centers [..., K, 2]``)."""
-    c = target.clearance
-    walls_ok = (
-        (points[..., 0] >= c)
-        & (points[..., 0] <= size[0] - c)
-        & (points[..., 1] >= c)
-        & (points[..., 1] <= size[1] - c)
-    )
-    far_from_start = torch.linalg.vector_norm(points - start.unsqueeze(-2), dim=-1) >= target.min_start_distance
-    ok = walls_ok & far_from_start
-    if centers.shape[-2] > 0:
-        gap = torch.linalg.vector_norm(points.unsqueeze(-2) - centers.unsqueeze(-3), dim=-1) - radii.unsqueeze(-2)
-        clear = (gap >= c) | ~present.unsqueeze(-2)
-        ok = ok & clear.all(-1)
-    return ok
+    return _target_margin(points, centers, radii, present, size, start, target) >= 0
 
 
 def sample_targets(
@@ -471,18 +566,24 @@ def sample_targets(
     generator: torch.Generator,
     candidates: int = 64,
     max_rounds: int = 200,
-) -> Tensor:
-    """One uniform random target per row (``centers [n, K, 2]``, ``start [n, 2]``) -> ``[n, 2]``.
+) -> tuple[Tensor, Tensor]:
+    """One uniform random target per row (``centers [n, K, 2]``, ``start [n, 2]``).
 
-    Rejection sampling, ``candidates`` per row and round, all rows at once.
+    Rejection sampling, ``candidates`` per row and round, all rows at once. Returns
+    ``(goals [n, 2], drawn [n])``. It never raises: a row with no valid draw in
+    ``max_rounds * candidates`` gets the best candidate it saw (the largest rule
+    margin, which breaks a rule) and ``drawn`` False, for the caller to replace
+    (the env takes a free grid point).
     """
     n = start.shape[0]
+    dev = start.device
     out = torch.zeros_like(start)
-    todo = torch.ones(n, dtype=torch.bool, device=start.device)
+    best = torch.full((n,), -math.inf, dtype=start.dtype, device=dev)
+    todo = torch.ones(n, dtype=torch.bool, device=dev)
     for _ in range(max_rounds):
         idx = todo.nonzero().squeeze(-1)
         if idx.numel() == 0:
-            return out
+            break
         m = idx.numel()
         pts = torch.stack(
             (
@@ -491,19 +592,20 @@ def sample_targets(
             ),
             -1,
         )
-        ok = _target_ok(pts, centers[idx], radii[idx], present[idx], size, start[idx], target)
+        margin = _target_margin(pts, centers[idx], radii[idx], present[idx], size, start[idx], target)
+        ok = margin >= 0
         found = ok.any(-1)
-        first = ok.to(torch.int8).argmax(-1)
-        chosen = pts[torch.arange(m, device=start.device), first]
-        hit = idx[found]
-        out[hit] = chosen[found]
-        todo[hit] = False
-    if todo.any():
-        raise ScenarioError(
-            f"target: no free point for a random target found in {max_rounds * candidates} draws "
-            f"(clearance {target.clearance}); the map is too crowded"
-        )
-    return out
+        # The first valid candidate keeps the draw uniform; failing rows remember
+        # their best candidate so far.
+        top, arg = margin.max(-1)
+        pick = torch.where(found, ok.to(torch.int8).argmax(-1), arg)
+        score = torch.where(found, math.inf, top)
+        better = score > best[idx]
+        rows = idx[better]
+        out[rows] = pts[torch.arange(m, device=dev), pick][better]
+        best[rows] = score[better]
+        todo[idx[found]] = False
+    return out, ~todo
 
 
 def sample_obstacles(
@@ -517,69 +619,75 @@ def sample_obstacles(
     goal: Tensor | None = None,
     goal_keepout: float = 0.0,
     candidates: int = 32,
+    head_on_candidates: int = 16,
 ) -> tuple[Tensor, Tensor, Tensor]:
     """Draw up to ``layout.count`` circles per row: ``centers [n, C, 2], radii [n, C], placed [n, C]``.
 
-    The loop runs over the ``C`` slots (a handful), each slot drawing ``candidates``
-    per row at once; a slot with no valid candidate stays empty (``placed`` false).
-    ``fixed_centers [K, 2]`` are the scenario's own circles, which new ones keep clear of;
-    a fixed ``goal [2]`` is kept ``goal_keepout + clearance`` away from every circle.
+    Every placed circle has its radius in ``layout.radius`` and keeps
+    ``layout.clearance`` from the walls, from ``start [n, 2]`` beyond
+    ``start_keepout`` (the start's jitter radius), from every fixed circle
+    (``fixed_centers [K, 2]``, ``fixed_radii [K]``, emergent ones included), from
+    the circles placed before it and, with a ``goal`` (``[2]`` or ``[n, 2]``), from
+    the disc of radius ``goal_keepout`` around it.
+
+    With a ``goal`` and ``layout.head_on > 0``, slot 0 of a row is, with probability
+    ``head_on``, first tried across the start-to-goal line: ``head_on_candidates``
+    centres on the line (fractions :data:`HEAD_ON_FRACTION`) with radii in range;
+    the first that obeys every rule is kept, and where none does the slot is drawn
+    like the others. The loop runs over the ``C`` slots (a handful), each drawing
+    its candidates for every row at once; a slot with no valid candidate stays
+    empty (``placed`` false).
     """
     n, C = start.shape[0], layout.count
     like = start
-    centers = torch.zeros(n, C, 2, dtype=like.dtype, device=like.device)
-    radii = torch.zeros(n, C, dtype=like.dtype, device=like.device)
-    placed = torch.zeros(n, C, dtype=torch.bool, device=like.device)
+    dev = like.device
+    centers = torch.zeros(n, C, 2, dtype=like.dtype, device=dev)
+    radii = torch.zeros(n, C, dtype=like.dtype, device=dev)
+    placed = torch.zeros(n, C, dtype=torch.bool, device=dev)
     lo, hi = layout.radius
     gap = layout.clearance
-    rows = torch.arange(n, device=like.device)
+    rows = torch.arange(n, device=dev)
+    goal_n = None if goal is None else goal.to(device=dev, dtype=like.dtype).expand(n, 2)
+    has_fixed = fixed_centers is not None and fixed_centers.numel() > 0
+
+    def valid(cand: Tensor, r: Tensor, k: int) -> Tensor:
+        """Which candidates (``cand [n, M, 2]``, ``r [n, M]``) obey every rule in slot ``k``."""
+        x, y = cand[..., 0], cand[..., 1]
+        ok = (x - r >= gap) & (x + r <= size[0] - gap) & (y - r >= gap) & (y + r <= size[1] - gap)
+        ok = ok & (_norm(cand - start.unsqueeze(-2)) - r >= start_keepout + gap)
+        if k > 0:
+            d = _norm(cand.unsqueeze(-2) - centers[:, None, :k])
+            clear = (d - r.unsqueeze(-1) - radii[:, None, :k] >= gap) | ~placed[:, None, :k]
+            ok = ok & clear.all(-1)
+        if has_fixed:
+            d = _norm(cand.unsqueeze(-2) - fixed_centers.to(like.dtype))
+            ok = ok & (d - r.unsqueeze(-1) - fixed_radii.to(like.dtype) >= gap).all(-1)
+        if goal_n is not None:
+            ok = ok & (_norm(cand - goal_n.unsqueeze(-2)) - r >= goal_keepout + gap)
+        return ok
+
+    head_on = goal_n is not None and layout.head_on > 0 and head_on_candidates > 0
     for k in range(C):
         r = _uniform((n, candidates), lo, hi, generator, like)
         cx = _uniform((n, candidates), 0.0, 1.0, generator, like) * (size[0] - 2 * (r + gap)) + r + gap
         cy = _uniform((n, candidates), 0.0, 1.0, generator, like) * (size[1] - 2 * (r + gap)) + r + gap
         cand = torch.stack((cx, cy), -1)
-        ok = torch.linalg.vector_norm(cand - start.unsqueeze(-2), dim=-1) - r >= start_keepout + gap
-        if k > 0:
-            d = torch.linalg.vector_norm(cand.unsqueeze(-2) - centers[:, None, :k], dim=-1)
-            clear = (d - r.unsqueeze(-1) - radii[:, None, :k] >= gap) | ~placed[:, None, :k]
-            ok = ok & clear.all(-1)
-        if fixed_centers is not None and fixed_centers.numel() > 0:
-            d = torch.linalg.vector_norm(cand.unsqueeze(-2) - fixed_centers, dim=-1)
-            ok = ok & (d - r.unsqueeze(-1) - fixed_radii >= gap).all(-1)
-        if goal is not None:
-            ok = ok & (torch.linalg.vector_norm(cand - goal, dim=-1) - r >= goal_keepout + gap)
+        if k == 0 and head_on:
+            pick = torch.rand(n, generator=generator, device=dev, dtype=like.dtype) < layout.head_on
+            frac = _uniform((n, head_on_candidates), *HEAD_ON_FRACTION, generator, like)
+            line = start.unsqueeze(-2) + frac.unsqueeze(-1) * (goal_n - start).unsqueeze(-2)
+            cand = torch.cat((line, cand), -2)
+            r = torch.cat((_uniform((n, head_on_candidates), lo, hi, generator, like), r), -1)
+            ok = valid(cand, r, k)
+            ok[:, :head_on_candidates] &= pick.unsqueeze(-1)
+        else:
+            ok = valid(cand, r, k)
         found = ok.any(-1)
         first = ok.to(torch.int8).argmax(-1)
         centers[:, k] = cand[rows, first]
         radii[:, k] = r[rows, first]
         placed[:, k] = found
     return centers, radii, placed
-
-
-def place_head_on(
-    centers: Tensor,
-    radii: Tensor,
-    placed: Tensor,
-    start: Tensor,
-    goal: Tensor,
-    layout: RandomObstacles,
-    target: Target,
-    start_keepout: float,
-    generator: torch.Generator,
-) -> None:
-    """With probability ``layout.head_on``, move slot 0 onto the start-to-goal line, in place."""
-    n = start.shape[0]
-    pick = torch.rand(n, generator=generator, device=start.device) < layout.head_on
-    frac = _uniform((n,), 0.35, 0.65, generator, start)
-    center = start + frac.unsqueeze(-1) * (goal - start)
-    r = _uniform((n,), layout.radius[0], layout.radius[1], generator, start)
-    room_start = torch.linalg.vector_norm(center - start, dim=-1) - start_keepout - layout.clearance
-    room_goal = torch.linalg.vector_norm(center - goal, dim=-1) - target.radius - target.clearance
-    r = torch.minimum(r, torch.minimum(room_start, room_goal))
-    pick = pick & (r >= layout.radius[0] * 0.5)
-    centers[:, 0] = torch.where(pick.unsqueeze(-1), center, centers[:, 0])
-    radii[:, 0] = torch.where(pick, r, radii[:, 0])
-    placed[:, 0] = placed[:, 0] | pick
 
 
 def generate_scenario(

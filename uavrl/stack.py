@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import torch
@@ -42,12 +42,18 @@ def apf_transforms(
     reward_baseline: float = 0.5,
     compile_probes: bool = False,
     keep_parts: bool = False,
+    *,
+    probe_spacing: float = 1.0,
 ) -> Compose:
-    """The paper's transform stack for a world of ``map_size``."""
+    """The paper's transform stack for a world of ``map_size``.
+
+    ``probe_spacing`` is the distance between probes along each direction: the
+    paper's step length ``l`` (``make_env`` passes ``WorldParams.step_length``).
+    """
     diagonal = math.hypot(*map_size)
     parts = [name for name, *_ in OBSERVATION_LAYOUT]
     return Compose(
-        PotentialProbes(map_size, apf, compile=compile_probes),
+        PotentialProbes(map_size, apf, spacing=probe_spacing, compile=compile_probes),
         PotentialReward(baseline=reward_baseline),
         PotentialFieldNorm(),
         NearestObstacle(map_size),
@@ -60,7 +66,7 @@ def apf_transforms(
 
 def make_env(
     scenario: str | Scenario | Mapping[str, Any] = "train_open",
-    batch_size: int = 1,
+    batch_size: int | Sequence[int] | torch.Size = 1,
     device: str | torch.device = "cpu",
     *,
     seed: int | None = None,
@@ -76,11 +82,12 @@ def make_env(
     Args:
         scenario: a paper scenario name, a :class:`~uavrl.scenarios.Scenario`, a
             mapping in the YAML form, or a path to a YAML file.
-        batch_size: number of UAVs stepped at once.
+        batch_size: number of UAVs stepped at once: ``N`` or TorchRL's ``[N]``.
         device: where every tensor lives.
         seed: seed of the env's own generator.
         apf: potential-field parameters (an ``ApfParams`` or its fields as a mapping).
-        world: vehicle and episode constants (a ``WorldParams`` or a mapping).
+        world: vehicle and episode constants (a ``WorldParams`` or a mapping); its
+            ``step_length`` is also the probes' spacing.
         reward_baseline: ``R_0``, subtracted every step.
         compile_probes: run the probe-potential kernel through ``torch.compile``.
         keep_parts: keep the observation's parts (``goal_body``...) beside it.
@@ -91,7 +98,13 @@ def make_env(
     if isinstance(world, Mapping):
         world = WorldParams(**world)
     base = UAVWorldEnv(scenario, batch_size=batch_size, device=device, params=world, seed=seed)
-    env = TransformedEnv(base, apf_transforms(base.size, apf, reward_baseline, compile_probes, keep_parts))
+    env = TransformedEnv(
+        base,
+        apf_transforms(
+            base.size, apf, reward_baseline, compile_probes, keep_parts,
+            probe_spacing=base.params.step_length,
+        ),
+    )
     if turn_penalty > 0:
         env.append_transform(TurnPenalty(turn_penalty))
     return env

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import math
+import signal
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -144,6 +145,9 @@ def run_study(path: str | Path, overrides: list[str] | None = None) -> str:
         state_file.write_text(json.dumps({"parent_run_id": parent.run_id, "tracking_uri": uri}))
     exp_id = client.get_run(parent.run_id).info.experiment_id
     status = "FAILED"
+    # SIGTERM stops a study as Ctrl-C does (inside training, train's own handler
+    # takes both and stops at a checkpoint).
+    old_term = signal.signal(signal.SIGTERM, _raise_interrupt) if _main_thread() else None
     try:
         for label, recipe in recipes.items():
             for seed in study.seeds:
@@ -151,13 +155,27 @@ def run_study(path: str | Path, overrides: list[str] | None = None) -> str:
         if study.yardsticks:
             _yardsticks(study, parent, recipes, evaluate_scenarios)
         status = "FINISHED"
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, SystemExit) as exc:
+        if isinstance(exc, SystemExit) and exc.code != 130:
+            raise
         status = "KILLED"
         print(f"\nstudy interrupted; run it again to resume (parent run {parent.run_id})", file=sys.stderr)
         raise SystemExit(130) from None
     finally:
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
         parent.finish(status)
     return parent.run_id
+
+
+def _raise_interrupt(signum, frame):  # noqa: ARG001
+    raise KeyboardInterrupt
+
+
+def _main_thread() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
 
 
 def _run_child(study, label, recipe, seed, parent_id, client, exp_id, uri, train, evaluate_scenarios) -> None:
@@ -172,6 +190,7 @@ def _run_child(study, label, recipe, seed, parent_id, client, exp_id, uri, train
         print(f"study {study.name}: {label} seed {seed} already done ({done[0].info.run_id}); skipped", file=sys.stderr)
         return
     from uavrl.recipes import recipe_from_mapping, recipe_to_dict
+    from uavrl.train import CHECKPOINT_TAG
 
     data = recipe_to_dict(recipe)
     data["training"]["seed"] = seed
@@ -182,8 +201,14 @@ def _run_child(study, label, recipe, seed, parent_id, client, exp_id, uri, train
     data["training"]["output_dir"] = str(Path(study.output_dir) / study.name / "runs")
     child_recipe = recipe_from_mapping(data, f"study {study.name}:{label}")
     if found and found[0].info.status != "FINISHED":
-        result = train(child_recipe, resume=found[0].info.run_id)
-        run_id = result.run_id
+        run_id = found[0].info.run_id
+        ckpt = found[0].data.tags.get(CHECKPOINT_TAG)
+        if ckpt and Path(ckpt).is_file():
+            train(child_recipe, resume=run_id)
+        else:  # killed before its first checkpoint: train it again in the same run
+            print(f"study {study.name}: {label} seed {seed} ({run_id}) has no checkpoint; "
+                  "training it again from the start in the same run", file=sys.stderr)
+            train(child_recipe, parent_run_id=parent_id, tags={"study_label": label}, run_id=run_id)
     elif found:
         run_id = found[0].info.run_id
     else:

@@ -2,27 +2,96 @@
 
 Written on ``mlflow.MlflowClient`` rather than torchrl's ``MLFlowLogger``, which
 makes no nested runs, cannot resume a run and needs omegaconf for its params.
-Metrics are buffered and sent with ``log_batch`` (one ``log_metric`` call costs
-milliseconds; training logs thousands of points).
+
+A run is created (or reopened) synchronously, after a quick check that the
+tracking server answers; everything logged afterwards goes through an ordered
+queue that one background thread delivers (:class:`_Sender`), so a tracking
+server that goes away costs the training loop no time: the points wait and reach
+the server when it is back. MLflow's own asynchronous logging
+(``log_batch(synchronous=False)``) falls short here: it drops a batch once
+MLflow's HTTP retries are spent, and it cannot hand what is still undelivered to
+a checkpoint or to a file on disk. What is undelivered when a run ends is written
+to ``spool_path`` and delivered by ``uavrl train --resume RUN``.
 """
 
 from __future__ import annotations
 
+import json
+import logging
+import math
 import os
 import subprocess
+import sys
+import threading
 import time
-from collections.abc import Mapping
+import urllib.error
+import urllib.request
+from collections import deque
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-__all__ = ["Tracker", "NullTracker", "make_tracker", "default_tracking_uri", "git_commit"]
+__all__ = [
+    "Tracker",
+    "NullTracker",
+    "TrackingUnavailable",
+    "check_tracking_server",
+    "make_tracker",
+    "default_tracking_uri",
+    "git_commit",
+    "run_url",
+]
 
 DEFAULT_URI = "sqlite:///mlflow.db"
+
+#: An operation on the run: ``[kind, payload]``, JSON-able (it goes into checkpoints
+#: and the spool file). Kinds: ``metrics`` ([key, value, timestamp_ms, step] rows),
+#: ``tags`` ({key: value}), ``artifact`` ([local path, artifact dir]), ``dict``
+#: ([data, artifact file]), ``terminate`` (status).
+Op = list
+
+
+class TrackingUnavailable(RuntimeError):
+    """The tracking server does not answer; the message is one line naming the URI."""
 
 
 def default_tracking_uri(explicit: str | None = None) -> str:
     """``explicit``, else ``$MLFLOW_TRACKING_URI``, else a SQLite store in the working folder."""
     return explicit or os.environ.get("MLFLOW_TRACKING_URI") or DEFAULT_URI
+
+
+def _is_http(uri: str) -> bool:
+    return uri.startswith(("http://", "https://"))
+
+
+def check_tracking_server(uri: str, timeout: float = 5.0) -> None:
+    """Raise :class:`TrackingUnavailable` unless an ``http(s)`` tracking server answers ``/health``.
+
+    One request with a short timeout, instead of MLflow's retries (minutes); local
+    stores (``sqlite:``, folders) are not checked.
+    """
+    if not _is_http(uri):
+        return
+    try:
+        with urllib.request.urlopen(f"{uri.rstrip('/')}/health", timeout=timeout) as r:
+            if r.status == 200:
+                return
+            reason = f"HTTP {r.status}"
+    except urllib.error.HTTPError as exc:
+        reason = f"HTTP {exc.code}"
+    except (OSError, ValueError) as exc:
+        reason = str(getattr(exc, "reason", exc))
+    raise TrackingUnavailable(
+        f"tracking server {uri} does not answer ({reason}): start it (mlflow server --host ... --port ...) "
+        "or point MLFLOW_TRACKING_URI / tracking.tracking_uri at one that runs"
+    )
+
+
+def run_url(uri: str, experiment_id: str, run_id: str) -> str | None:
+    """The run's page in the MLflow UI of an ``http(s)`` tracking server; None for local stores."""
+    if not _is_http(uri):
+        return None
+    return f"{uri.rstrip('/')}/#/experiments/{experiment_id}/runs/{run_id}"
 
 
 def git_commit() -> str:
@@ -39,18 +108,109 @@ class NullTracker:
     """Tracking turned off: every call does nothing."""
 
     run_id: str | None = None
+    uri: str | None = None
+    experiment_id: str | None = None
 
     def log_params(self, params: Mapping[str, Any]) -> None: ...
-    def set_tags(self, tags: Mapping[str, Any]) -> None: ...
+    def set_tags(self, tags: Mapping[str, Any], now: bool = False) -> None: ...
     def log_metrics(self, metrics: Mapping[str, float], step: int) -> None: ...
     def flush(self) -> None: ...
     def log_artifact(self, path: str | Path, artifact_path: str | None = None) -> None: ...
     def log_dict(self, data: Any, name: str) -> None: ...
-    def finish(self, status: str = "FINISHED") -> None: ...
+    def pending(self) -> list[Op]:
+        return []
+    def replay(self, ops: Iterable[Op]) -> None: ...
+    def skip_logged_points(self) -> int:
+        return 0
+    def finish(self, status: str = "FINISHED", timeout: float = 0.0) -> bool:
+        return True
+    def url(self) -> str | None:
+        return None
+
+
+class _Sender:
+    """Delivers ops to MLflow in order, from one daemon thread; retries until delivered.
+
+    ``send(op)`` raises on failure; the op stays first in the queue and is tried
+    again after a backoff (1 s doubling to 10 s). MLflow's own HTTP retries
+    (``MLFLOW_HTTP_REQUEST_MAX_RETRIES``...) run inside each try.
+    """
+
+    def __init__(self, send, describe: str) -> None:
+        self._send = send
+        self._describe = describe
+        self._ops: deque[Op] = deque()
+        self._cond = threading.Condition()
+        self._closed = False
+        self.down_since: float | None = None
+        self._thread = threading.Thread(target=self._loop, name="uavrl-tracking", daemon=True)
+        self._thread.start()
+
+    def put(self, op: Op) -> None:
+        with self._cond:
+            self._ops.append(op)
+            self._cond.notify_all()
+
+    def snapshot(self) -> list[Op]:
+        with self._cond:
+            return [list(op) for op in self._ops]
+
+    def wait(self, timeout: float) -> bool:
+        """Wait until every op is delivered (True) or ``timeout`` seconds pass (False)."""
+        with self._cond:
+            return self._cond.wait_for(lambda: not self._ops, timeout=timeout)
+
+    def close(self) -> None:
+        with self._cond:
+            self._closed = True
+            self._cond.notify_all()
+
+    def _loop(self) -> None:
+        backoff = 1.0
+        while True:
+            with self._cond:
+                self._cond.wait_for(lambda: self._ops or self._closed)
+                if not self._ops:
+                    return
+                op = self._ops[0]
+            try:
+                self._send(op)
+            except Exception as exc:  # noqa: BLE001 - any failure to deliver: keep the op, try again
+                if self.down_since is None:
+                    self.down_since = time.monotonic()
+                    print(
+                        f"\ntracking: {self._describe} unreachable ({type(exc).__name__}); training goes on, "
+                        "metric points wait for it",
+                        file=sys.stderr,
+                    )
+                time.sleep(backoff)
+                backoff = min(2 * backoff, 10.0)
+                continue
+            backoff = 1.0
+            with self._cond:
+                self._ops.popleft()
+                left = len(self._ops)
+                self._cond.notify_all()
+            if self.down_since is not None:
+                print(
+                    f"\ntracking: {self._describe} is back after {time.monotonic() - self.down_since:.0f} s; "
+                    f"{left} operations still to send",
+                    file=sys.stderr,
+                )
+                self.down_since = None
 
 
 class Tracker:
-    """One MLflow run: created, or resumed by id; optionally nested under a parent."""
+    """One MLflow run: created, or resumed by id; optionally nested under a parent.
+
+    Args:
+        experiment: experiment name (created if missing).
+        run_name: name of a new run.
+        tracking_uri: the store; default :func:`default_tracking_uri`.
+        run_id: reopen this run instead of creating one.
+        parent_run_id: nest a new run under this one.
+        spool_path: where :meth:`finish` writes what it could not deliver.
+    """
 
     def __init__(
         self,
@@ -59,17 +219,17 @@ class Tracker:
         tracking_uri: str | None = None,
         run_id: str | None = None,
         parent_run_id: str | None = None,
-        flush_every: int = 200,
+        spool_path: str | Path | None = None,
     ) -> None:
         os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
-        import mlflow
         from mlflow.tracking import MlflowClient
 
-        self._mlflow = mlflow
         self.uri = default_tracking_uri(tracking_uri)
+        check_tracking_server(self.uri)
         self.client = MlflowClient(tracking_uri=self.uri)
-        self._buffer: list[Any] = []
-        self._flush_every = flush_every
+        self.spool_path = Path(spool_path) if spool_path else None
+        self._points: list[list[Any]] = []
+        self._skip: dict[str, int] = {}
         if run_id is not None:
             run = self.client.get_run(run_id)
             self.run_id = run.info.run_id
@@ -85,8 +245,13 @@ class Tracker:
             tags = {"mlflow.parentRunId": parent_run_id} if parent_run_id else {}
             run = self.client.create_run(exp_id, run_name=run_name, tags=tags)
             self.run_id = run.info.run_id
+        self.experiment_id = run.info.experiment_id
+        # MLflow's HTTP client logs every retry through urllib3; during an outage the
+        # sender says so once instead.
+        logging.getLogger("urllib3.connectionpool").setLevel(logging.ERROR)
+        self._sender = _Sender(self._deliver, f"tracking server {self.uri}")
 
-    # -- params and tags -------------------------------------------------------
+    # -- params (synchronous: only at the start of a run) ----------------------
     def log_params(self, params: Mapping[str, Any]) -> None:
         from mlflow.entities import Param
 
@@ -96,39 +261,124 @@ class Tracker:
         for i in range(0, len(items), 100):
             self.client.log_batch(self.run_id, params=items[i : i + 100])
 
-    def set_tags(self, tags: Mapping[str, Any]) -> None:
-        from mlflow.entities import RunTag
+    # -- everything else goes through the queue ---------------------------------
+    def set_tags(self, tags: Mapping[str, Any], now: bool = False) -> None:
+        """Queue ``tags``; with ``now``, send them before returning (the run's identity:
+        what a study or ``--resume`` looks the run up by)."""
+        op = ["tags", {str(k): str(v) for k, v in tags.items()}]
+        if now:
+            self._deliver(op)
+        else:
+            self._sender.put(op)
 
-        self.client.log_batch(self.run_id, tags=[RunTag(str(k), str(v)) for k, v in tags.items()])
-
-    # -- metrics ---------------------------------------------------------------
     def log_metrics(self, metrics: Mapping[str, float], step: int) -> None:
-        from mlflow.entities import Metric
-
+        """Hold ``metrics`` at ``step`` until :meth:`flush` (NaN and infinities dropped)."""
         now = int(time.time() * 1000)
         for k, v in metrics.items():
-            self._buffer.append(Metric(k, float(v), now, int(step)))
-        if len(self._buffer) >= self._flush_every:
-            self.flush()
+            v = float(v)
+            if math.isfinite(v) and int(step) > self._skip.get(k, -1):
+                self._points.append([k, v, now, int(step)])
 
     def flush(self) -> None:
-        while self._buffer:
-            chunk, self._buffer = self._buffer[:1000], self._buffer[1000:]
-            self.client.log_batch(self.run_id, metrics=chunk)
+        """Queue the held points for delivery (one ``log_batch`` per 1000)."""
+        while self._points:
+            chunk, self._points = self._points[:1000], self._points[1000:]
+            self._sender.put(["metrics", chunk])
 
-    # -- artifacts -------------------------------------------------------------
     def log_artifact(self, path: str | Path, artifact_path: str | None = None) -> None:
-        self.client.log_artifact(self.run_id, str(path), artifact_path)
+        self._sender.put(["artifact", [str(Path(path).resolve()), artifact_path]])
 
     def log_dict(self, data: Any, name: str) -> None:
-        self.client.log_dict(self.run_id, data, name)
+        self._sender.put(["dict", [json.loads(json.dumps(data, default=float)), name]])
 
-    def finish(self, status: str = "FINISHED") -> None:
-        """Flush and end the run as FINISHED, FAILED or KILLED."""
-        try:
-            self.flush()
-        finally:
-            self.client.set_terminated(self.run_id, status=status)
+    def _deliver(self, op: Op) -> None:
+        from mlflow.entities import Metric, RunTag
+
+        kind, payload = op
+        if kind == "metrics":
+            # The same (key, value, timestamp, step) twice is stored once by MLflow's
+            # SQL store, so a batch sent again after a lost answer is harmless.
+            self.client.log_batch(self.run_id, metrics=[Metric(k, v, t, s) for k, v, t, s in payload])
+        elif kind == "tags":
+            self.client.log_batch(self.run_id, tags=[RunTag(k, v) for k, v in payload.items()])
+        elif kind == "artifact":
+            self.client.log_artifact(self.run_id, payload[0], payload[1])
+        elif kind == "dict":
+            self.client.log_dict(self.run_id, payload[0], payload[1])
+        elif kind == "terminate":
+            self.client.set_terminated(self.run_id, status=payload)
+        else:  # pragma: no cover - ops are made here
+            raise ValueError(f"unknown tracking op {kind!r}")
+
+    # -- what is not delivered yet -------------------------------------------
+    def pending(self) -> list[Op]:
+        """The ops not yet delivered (held points included), JSON-able, oldest first."""
+        ops = self._sender.snapshot()
+        if self._points:
+            ops.append(["metrics", [list(p) for p in self._points]])
+        return ops
+
+    def replay(self, ops: Iterable[Op]) -> None:
+        """Queue ops saved by :meth:`pending` (a checkpoint's or a spool file's), points
+        already in MLflow left out."""
+        for kind, payload in ops:
+            if kind == "metrics":
+                payload = [p for p in payload if p[3] > self._skip.get(p[0], -1)]
+                if not payload:
+                    continue
+            self._sender.put([kind, payload])
+
+    def skip_logged_points(self) -> int:
+        """From now on, drop points at steps this run already has in MLflow.
+
+        For a resumed (or restarted) run that repeats the same steps exactly: the
+        points its earlier process delivered after its last checkpoint come again
+        with the same values; each (key, step) stays in MLflow once. Returns how
+        many keys the run already has.
+        """
+        run = self.client.get_run(self.run_id)
+        for key in run.data.metrics:
+            history = self.client.get_metric_history(self.run_id, key)
+            if history:
+                self._skip[key] = max(m.step for m in history)
+        return len(self._skip)
+
+    def url(self) -> str | None:
+        return run_url(self.uri, self.experiment_id, self.run_id)
+
+    def finish(self, status: str = "FINISHED", timeout: float = 30.0) -> bool:
+        """End the run as FINISHED, FAILED or KILLED once everything queued is delivered.
+
+        Waits at most ``timeout`` seconds. Returns False when the server could not
+        be reached by then: what is left is written to ``spool_path`` (if set) for
+        ``uavrl train --resume`` to deliver.
+        """
+        self.flush()
+        self._sender.put(["terminate", status])
+        delivered = self._sender.wait(timeout)
+        self._sender.close()
+        if delivered:
+            if self.spool_path is not None and self.spool_path.exists():
+                self.spool_path.unlink()
+            return True
+        if self.spool_path is not None:
+            write_spool(self.spool_path, self.pending())
+        return False
+
+
+def write_spool(path: Path, ops: list[Op]) -> None:
+    """Write undelivered ops atomically (temp file, fsync, rename)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "w") as f:
+        json.dump({"ops": ops}, f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def read_spool(path: Path) -> list[Op]:
+    return json.loads(Path(path).read_text())["ops"] if Path(path).is_file() else []
 
 
 def make_tracker(enabled: bool, **kwargs: Any) -> Tracker | NullTracker:

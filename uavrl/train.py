@@ -1,11 +1,19 @@
 """Training: curriculum stages, the collect/update loop, tracking, checkpoints and resume.
 
-Read top to bottom: ``train`` builds the run (tracker, algorithm, state), then
-each stage makes its env and collector and runs ``_run_stage``: collect, learn
-(``_replay_learner`` for SAC and TD3, ``_rollout_learner`` for PPO), log,
-checkpoint. Stage k+1 starts from all of stage k's learned
-parameters (the same modules carry on), and from its replay buffer when
-``training.carry_buffer`` is set.
+Read top to bottom: ``train`` sets the run up (tracker, algorithm, buffer, state,
+or all of them from a checkpoint), then :class:`_Run` runs each stage: make its
+env and collector, then collect, learn (:class:`ReplayLearner` for SAC and TD3,
+:class:`RolloutLearner` for PPO), log, checkpoint. Stage k+1 starts from all of
+stage k's learned parameters (the same modules carry on), and from its replay
+buffer when ``training.carry_buffer`` is set.
+
+A resumed run is the same run: a checkpoint holds everything random that the env
+and the loop own (the global generator, the env's generator, PPO's shuffling
+generator), the episodes in flight (the collector's carried tensordict), the
+filled part of the replay buffer, the learner's counters, and the tracking
+operations not yet delivered. On resume the run repeats the steps after its last
+checkpoint exactly, and the points its earlier process had already logged for
+them are left out (:meth:`uavrl.tracking.Tracker.skip_logged_points`).
 """
 
 from __future__ import annotations
@@ -21,11 +29,19 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from torchrl._utils import timeit
 from tqdm.auto import tqdm
 
 from uavrl.algos import Algorithm, make_algorithm
 from uavrl.algos.base import TRANSITION_KEYS
-from uavrl.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from uavrl.checkpoint import (
+    buffer_state,
+    load_buffer_state,
+    load_checkpoint,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+)
 from uavrl.physics import OUTCOME
 from uavrl.recipes import (
     Recipe,
@@ -36,11 +52,30 @@ from uavrl.recipes import (
     stage_scenario,
 )
 from uavrl.stack import make_env
-from uavrl.tracking import NullTracker, default_tracking_uri, git_commit, make_tracker
+from uavrl.tracking import (
+    NullTracker,
+    check_tracking_server,
+    default_tracking_uri,
+    git_commit,
+    make_tracker,
+    read_spool,
+)
 
-__all__ = ["NonFiniteLoss", "TrainResult", "train", "make_train_env", "make_replay_buffer", "find_checkpoint"]
+__all__ = [
+    "NonFiniteLoss",
+    "TrainResult",
+    "train",
+    "make_train_env",
+    "make_replay_buffer",
+    "find_checkpoint",
+    "ReplayLearner",
+    "RolloutLearner",
+]
 
 CHECKPOINT_TAG = "uavrl.checkpoint"
+SPOOL_NAME = "tracking-pending.json"
+#: The sections timed with TorchRL's ``timeit`` and logged as ``time/<name>``.
+TIMED = ("collect", "buffer", "update", "log", "checkpoint")
 
 
 class NonFiniteLoss(RuntimeError):
@@ -79,6 +114,7 @@ class TrainState:
     last_log: int = 0
     window: EpisodeWindow = field(default_factory=EpisodeWindow)
     curve: list[tuple[int, float, float]] = field(default_factory=list)  # (step, return_ma50, success_ma50)
+    stage_starts: list[int] = field(default_factory=list)  # total_frames where each stage began
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -89,6 +125,7 @@ class TrainState:
             "last_log": self.last_log,
             "window": {"returns": list(self.window.returns), "outcomes": list(self.window.outcomes), "episodes": self.window.episodes},
             "curve": self.curve,
+            "stage_starts": self.stage_starts,
         }
 
     @classmethod
@@ -97,7 +134,8 @@ class TrainState:
         w.returns.extend(d["window"]["returns"])
         w.outcomes.extend(d["window"]["outcomes"])
         w.episodes = d["window"]["episodes"]
-        return cls(d["stage"], d["stage_frames"], d["total_frames"], d["last_checkpoint"], d["last_log"], w, [tuple(x) for x in d["curve"]])
+        return cls(d["stage"], d["stage_frames"], d["total_frames"], d["last_checkpoint"], d["last_log"], w,
+                   [tuple(x) for x in d["curve"]], list(d.get("stage_starts", [])))
 
 
 @dataclass
@@ -107,6 +145,8 @@ class TrainResult:
     final_success_rate: float
     output_dir: Path
     evaluation: dict[str, dict[str, float]]
+    url: str | None = None  # the run's page on a tracking server
+    delivered: bool = True  # False: tracking was unreachable at the end; see output_dir / SPOOL_NAME
 
 
 # ---------------------------------------------------------------------------
@@ -155,7 +195,68 @@ def make_collector(env, policy, frames_per_batch: int, total_frames: int, init_r
 
 
 # ---------------------------------------------------------------------------
-# The run
+# Learners: what happens to each collected batch
+
+
+class ReplayLearner:
+    """SAC, TD3: every collected batch goes into the replay buffer; once past
+    ``learning_starts``, ``updates_per_step`` updates per timestep (fractions carried
+    over), each on a fresh sample.
+
+    ``warmup_until``: no updates before this many timesteps; set on a resume whose
+    buffer was not checkpointed, so the first updates sample ``learning_starts``
+    fresh transitions, as at the start of the run.
+    """
+
+    def __init__(self, recipe: Recipe, algo: Algorithm, buffer, state: TrainState) -> None:
+        self.a, self.algo, self.buffer, self.state = recipe.algorithm, algo, buffer, state
+        self.credit = 0.0
+        self.warmup_until = 0
+
+    def learn(self, batch) -> Iterator[dict[str, torch.Tensor]]:
+        a, buffer = self.a, self.buffer
+        with timeit("buffer"):
+            buffer.extend(batch.reshape(-1).select(*TRANSITION_KEYS))
+        frames = self.state.total_frames
+        if frames < a.learning_starts or frames < self.warmup_until or len(buffer) < a.batch_size:
+            return
+        self.credit += batch.numel() * a.updates_per_step
+        n_updates, self.credit = int(self.credit), self.credit - int(self.credit)
+        for _ in range(n_updates):
+            with timeit("buffer"):
+                sample = buffer.sample()
+            with timeit("update"):
+                metrics = self.algo.update(sample)
+            yield metrics
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"credit": self.credit, "warmup_until": self.warmup_until}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.credit, self.warmup_until = float(state["credit"]), int(state["warmup_until"])
+
+
+class RolloutLearner:
+    """PPO: all epochs of minibatch updates on each on-policy rollout, then discard it."""
+
+    def __init__(self, recipe: Recipe, k: int, algo: Algorithm) -> None:
+        self.algo = algo
+        self.generator = torch.Generator().manual_seed(recipe.training.seed * 7919 + k)
+
+    def learn(self, batch) -> Iterator[dict[str, torch.Tensor]]:
+        with timeit("update"):
+            metrics = self.algo.update_rollout(batch, self.generator)
+        yield metrics
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"generator": self.generator.get_state()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.generator.set_state(state["generator"])
+
+
+# ---------------------------------------------------------------------------
+# Finding a run
 
 
 def _output_dir(recipe: Recipe, run_id: str | None) -> Path:
@@ -164,7 +265,7 @@ def _output_dir(recipe: Recipe, run_id: str | None) -> Path:
 
 
 def find_checkpoint(run: str, tracking_uri: str | None = None) -> Path:
-    """A checkpoint path, or the MLflow run id whose tag points at one."""
+    """A checkpoint path, a run folder, or the MLflow run id whose tag points at one."""
     p = Path(run)
     if p.is_file():
         return p
@@ -173,8 +274,10 @@ def find_checkpoint(run: str, tracking_uri: str | None = None) -> Path:
     from mlflow.exceptions import MlflowException
     from mlflow.tracking import MlflowClient
 
+    uri = default_tracking_uri(tracking_uri)
+    check_tracking_server(uri)
     try:
-        path = MlflowClient(default_tracking_uri(tracking_uri)).get_run(run).data.tags.get(CHECKPOINT_TAG)
+        path = MlflowClient(uri).get_run(run).data.tags.get(CHECKPOINT_TAG)
     except MlflowException:
         path = None
     if not path or not Path(path).is_file():
@@ -182,11 +285,18 @@ def find_checkpoint(run: str, tracking_uri: str | None = None) -> Path:
     return Path(path)
 
 
+# ---------------------------------------------------------------------------
+# Signals: Ctrl-C and SIGTERM ask the loop to stop after the batch in hand (a signal
+# raised inside a vmapped loss would surface as an unrelated error); the loop then
+# writes a checkpoint and exits cleanly. A second Ctrl-C interrupts at once, except
+# while a checkpoint is being written: then it waits for the write to end.
+
+
 class _Interrupted(Exception):
     pass
 
 
-_STOP = {"requested": False}
+_STOP = {"requested": False, "writing": False, "hard": False}
 
 
 def _stop_point() -> None:
@@ -194,134 +304,13 @@ def _stop_point() -> None:
         raise _Interrupted
 
 
-def train(
-    recipe: Recipe | None,
-    resume: str | Path | None = None,
-    parent_run_id: str | None = None,
-    tags: dict[str, str] | None = None,
-) -> TrainResult:
-    """Train ``recipe`` through its curriculum (or resume a checkpoint); returns a summary."""
-    ckpt = None
-    if resume is not None:
-        ckpt = load_checkpoint(find_checkpoint(str(resume), recipe.tracking.tracking_uri if recipe else None), "cpu")
-        # The checkpoint's recipe is the run's; a recipe given beside --resume is not used.
-        recipe = recipe_from_mapping(ckpt["recipe"], f"checkpoint {resume}")
-    t = recipe.training
-    device = torch.device(t.device)
-    torch.manual_seed(t.seed)
-
-    tracker = make_tracker(
-        recipe.tracking.enabled,
-        experiment=recipe.tracking.experiment,
-        run_name=recipe.tracking.run_name or recipe.name,
-        tracking_uri=recipe.tracking.tracking_uri,
-        run_id=ckpt["run_id"] if ckpt and ckpt.get("run_id") else None,
-        parent_run_id=parent_run_id,
-    )
-    out_dir = Path(ckpt["output_dir"]) if ckpt else _output_dir(recipe, tracker.run_id)
-    ckpt_path = out_dir / "checkpoint.pt"
-    if ckpt is None:
-        resolved = recipe_to_dict(recipe)
-        tracker.set_tags(
-            {
-                "algorithm": recipe.algorithm.name,
-                "scenario": " -> ".join(s.label for s in recipe.curriculum),
-                "seed": t.seed,
-                "git_commit": git_commit(),
-                "recipe": recipe.name,
-                CHECKPOINT_TAG: str(ckpt_path.resolve()),
-                **(tags or {}),
-            }
-        )
-        tracker.log_params(flatten(resolved))
-        tracker.log_dict(resolved, "recipe.yaml")
-
-    probe = make_train_env(recipe, recipe.curriculum[0], seed=0)
-    algo = make_algorithm(recipe, probe.action_spec_unbatched, device)
-    del probe
-    state = TrainState()
-    buffer = make_replay_buffer(recipe) if algo.off_policy else None
-    if ckpt:
-        algo.load_state_dict(ckpt["algorithm"])
-        state = TrainState.from_dict(ckpt["state"])
-        set_rng_state(ckpt["rng"])
-        if buffer is not None and ckpt.get("buffer") is not None:
-            buffer.load_state_dict(ckpt["buffer"])
-
-    def checkpoint() -> None:
-        payload = {
-            "recipe": recipe_to_dict(recipe),
-            "run_id": tracker.run_id,
-            "output_dir": str(out_dir),
-            "algorithm": algo.state_dict(),
-            "state": state.as_dict(),
-            "rng": rng_state(),
-            "buffer": buffer.state_dict() if (buffer is not None and t.checkpoint_buffer) else None,
-        }
-        save_checkpoint(payload, ckpt_path)
-        state.last_checkpoint = state.total_frames
-
-    # Ctrl-C and SIGTERM ask the loop to stop after the batch in hand (a signal raised
-    # inside a vmapped loss would surface as an unrelated error); the loop then writes a
-    # checkpoint and exits cleanly. A second Ctrl-C interrupts at once.
-    _STOP["requested"] = False
-
-    def on_signal(signum, frame):  # noqa: ARG001
-        if _STOP["requested"] and signum == signal.SIGINT:
-            raise KeyboardInterrupt
-        _STOP["requested"] = True
-
-    old_handlers = (
-        {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)} if _main_thread() else {}
-    )
-    bar = tqdm(
-        total=recipe.total_timesteps,
-        initial=state.total_frames,
-        disable=not t.progress,
-        unit="step",
-        dynamic_ncols=True,
-        file=sys.stderr,
-        mininterval=0.5 if sys.stderr.isatty() else 15.0,
-    )
-    evaluation: dict[str, dict[str, float]] = {}
-    try:
-        for k in range(state.stage, len(recipe.curriculum)):
-            if k != state.stage:
-                state.stage, state.stage_frames = k, 0
-                if buffer is not None and not t.carry_buffer:
-                    buffer.empty()
-            stage = recipe.curriculum[k]
-            tracker.set_tags({"stage": f"{k}:{stage.label}"})
-            env = make_train_env(recipe, stage, seed=t.seed * 1000 + k)
-            _run_stage(recipe, k, env, algo, buffer, state, tracker, bar, checkpoint)
-            checkpoint()  # end of stage
-            env.close()
-        evaluation = _final_evaluation(recipe, algo, tracker, state)
-        _save_outputs(recipe, algo, state, tracker, out_dir)
-    except (KeyboardInterrupt, _Interrupted):
-        checkpoint()
-        bar.close()
-        tracker.finish("KILLED")
-        print(
-            f"\ninterrupted: checkpoint at {state.total_frames} timesteps in {ckpt_path}; "
-            f"resume with: uavrl train --resume {tracker.run_id or ckpt_path}",
-            file=sys.stderr,
-        )
-        raise SystemExit(130) from None
-    except BaseException as exc:
-        bar.close()
-        if isinstance(exc, NonFiniteLoss):
-            tracker.set_tags({"failure": str(exc)})
-            print(f"\n{exc}; the last good checkpoint ({state.last_checkpoint} timesteps) is kept at {ckpt_path}", file=sys.stderr)
-        tracker.finish("FAILED")
-        raise
-    else:
-        bar.close()
-        tracker.finish("FINISHED")
-    finally:
-        for sig, handler in old_handlers.items():
-            signal.signal(sig, handler)
-    return TrainResult(tracker.run_id, state.total_frames, state.window.rate("success"), out_dir, evaluation)
+def _on_signal(signum, frame) -> None:  # noqa: ARG001
+    if _STOP["requested"] and signum == signal.SIGINT:
+        if _STOP["writing"]:
+            _STOP["hard"] = True
+            return
+        raise KeyboardInterrupt
+    _STOP["requested"] = True
 
 
 def _main_thread() -> bool:
@@ -331,7 +320,328 @@ def _main_thread() -> bool:
 
 
 # ---------------------------------------------------------------------------
-# Stages
+# The run
+
+
+def train(
+    recipe: Recipe | None,
+    resume: str | Path | None = None,
+    parent_run_id: str | None = None,
+    tags: dict[str, str] | None = None,
+    run_id: str | None = None,
+) -> TrainResult:
+    """Train ``recipe`` through its curriculum, or resume a checkpoint; returns a summary.
+
+    Args:
+        recipe: the run's recipe (ignored with ``resume``: the checkpoint's is used).
+        resume: an MLflow run id, a run folder or a checkpoint file.
+        parent_run_id: nest a new MLflow run under this one.
+        tags: extra tags of a new run.
+        run_id: start from scratch inside this existing MLflow run (a study child
+            killed before its first checkpoint); its earlier points are superseded.
+    """
+    ckpt = None
+    if resume is not None:
+        ckpt = load_checkpoint(find_checkpoint(str(resume), recipe.tracking.tracking_uri if recipe else None), "cpu")
+        # The checkpoint's recipe is the run's; a recipe given beside --resume is not used.
+        recipe = recipe_from_mapping(ckpt["recipe"], f"checkpoint {resume}")
+        run_id = ckpt.get("run_id")
+    t = recipe.training
+    device = torch.device(t.device)
+    torch.manual_seed(t.seed)
+
+    tracker = make_tracker(
+        recipe.tracking.enabled,
+        experiment=recipe.tracking.experiment,
+        run_name=recipe.tracking.run_name or recipe.name,
+        tracking_uri=recipe.tracking.tracking_uri,
+        run_id=run_id,
+        parent_run_id=parent_run_id,
+    )
+    out_dir = Path(ckpt["output_dir"]) if ckpt else _output_dir(recipe, tracker.run_id)
+    tracker.spool_path = out_dir / SPOOL_NAME
+    ckpt_path = out_dir / "checkpoint.pt"
+    if run_id is not None:
+        tracker.skip_logged_points()
+        if ckpt is None:
+            print(f"run {run_id}: no checkpoint was written; training it again from the start "
+                  "(its earlier points are superseded by the same steps)", file=sys.stderr)
+    if ckpt is None:
+        resolved = recipe_to_dict(recipe)
+        tracker.log_params(flatten(resolved))
+        tracker.set_tags(
+            {
+                "algorithm": recipe.algorithm.name,
+                "scenario": " -> ".join(s.label for s in recipe.curriculum),
+                "seed": t.seed,
+                "git_commit": git_commit(),
+                "recipe": recipe.name,
+                CHECKPOINT_TAG: str(ckpt_path.resolve()),
+                **(tags or {}),
+            },
+            now=True,
+        )
+        tracker.log_dict(resolved, "recipe.yaml")
+    else:
+        spool = read_spool(out_dir / SPOOL_NAME)
+        tracker.replay(spool or ckpt.get("tracking", []))
+
+    probe = make_train_env(recipe, recipe.curriculum[0], seed=0)
+    algo = make_algorithm(recipe, probe.action_spec_unbatched, device)
+    del probe
+    run = _Run(recipe, algo, tracker, out_dir, ckpt)
+    return run.go()
+
+
+class _Run:
+    """One training run: its stages, checkpoints, and its end."""
+
+    def __init__(self, recipe: Recipe, algo: Algorithm, tracker, out_dir: Path, ckpt: dict[str, Any] | None) -> None:
+        self.recipe, self.algo, self.tracker, self.out_dir = recipe, algo, tracker, out_dir
+        self.ckpt_path = out_dir / "checkpoint.pt"
+        self.state = TrainState()
+        self.buffer = make_replay_buffer(recipe) if algo.off_policy else None
+        self.stage_resume: dict[str, Any] | None = None  # the stage in flight at the checkpoint
+        self.live: tuple[int, Any, Any, Any] | None = None  # (stage, env, collector, learner)
+        self.complete = False
+        self.evaluation: dict[str, dict[str, float]] = {}
+        self.buffer_restored = True
+        if ckpt:
+            algo.load_state_dict(ckpt["algorithm"])
+            self.state = TrainState.from_dict(ckpt["state"])
+            set_rng_state(ckpt["rng"])
+            self.stage_resume = ckpt.get("stage_state")
+            self.complete = bool(ckpt.get("complete"))
+            self.evaluation = ckpt.get("evaluation") or {}
+            self.rng_at_checkpoint = ckpt["rng"]
+            if self.buffer is not None:
+                if ckpt.get("buffer") is not None:
+                    load_buffer_state(self.buffer, ckpt["buffer"])
+                else:
+                    self.buffer_restored = False
+
+    # -- checkpoints -----------------------------------------------------------
+    def checkpoint(self, complete: bool = False) -> None:
+        t, state = self.recipe.training, self.state
+        with timeit("checkpoint"):
+            stage_state = None
+            if self.live is not None:
+                k, env, collector, learner = self.live
+                stage_state = {
+                    "stage": k,
+                    # TorchRL's Collector.state_dict leaves out the env's runtime state
+                    # ("not generally serializable"); this env keeps all of it in the
+                    # carried tensordict, so the episodes in flight are saved whole.
+                    "carrier": collector._carrier.clone(),
+                    "env_rng": env.base_env.rng.get_state(),
+                    "learner": learner.state_dict(),
+                }
+            payload = {
+                "version": 2,
+                "recipe": recipe_to_dict(self.recipe),
+                "run_id": self.tracker.run_id,
+                "output_dir": str(self.out_dir),
+                "algorithm": self.algo.state_dict(),
+                "state": state.as_dict(),
+                "rng": rng_state(),
+                "buffer": buffer_state(self.buffer) if (self.buffer is not None and t.checkpoint_buffer) else None,
+                "stage_state": stage_state,
+                "tracking": self.tracker.pending(),
+                "complete": complete,
+                "evaluation": self.evaluation,
+            }
+            _STOP["writing"] = True
+            try:
+                save_checkpoint(payload, self.ckpt_path)
+            finally:
+                _STOP["writing"] = False
+            state.last_checkpoint = state.total_frames
+        if _STOP["hard"]:
+            raise KeyboardInterrupt
+
+    # -- the whole run -----------------------------------------------------------
+    def go(self) -> TrainResult:
+        recipe, tracker, state = self.recipe, self.tracker, self.state
+        _STOP.update(requested=False, writing=False, hard=False)
+        old_handlers = (
+            {sig: signal.signal(sig, _on_signal) for sig in (signal.SIGINT, signal.SIGTERM)} if _main_thread() else {}
+        )
+        timeit.erase()
+        delivered = True
+        try:
+            if not self.complete:
+                for k in range(state.stage, len(recipe.curriculum)):
+                    self.run_stage(k)
+                self.evaluation = _final_evaluation(recipe, self.algo, tracker, state)
+                _save_outputs(recipe, self.algo, state, tracker, self.out_dir)
+                self.checkpoint(complete=True)
+        except _Interrupted:  # raised right after a checkpoint
+            self._stopped(f"checkpoint at {state.total_frames} timesteps in {self.ckpt_path}")
+        except KeyboardInterrupt:
+            self._stopped(f"stopped at once; the last checkpoint ({state.last_checkpoint} timesteps) is kept in {self.ckpt_path}")
+        except BaseException as exc:
+            if isinstance(exc, NonFiniteLoss):
+                tracker.set_tags({"failure": str(exc)})
+                print(f"\n{exc}; the last good checkpoint ({state.last_checkpoint} timesteps) is kept at {self.ckpt_path}",
+                      file=sys.stderr)
+            self._finish("FAILED")
+            raise
+        else:
+            delivered = self._finish("FINISHED")
+        finally:
+            for sig, handler in old_handlers.items():
+                signal.signal(sig, handler)
+        return TrainResult(tracker.run_id, state.total_frames, state.window.rate("success"), self.out_dir,
+                           self.evaluation, tracker.url(), delivered)
+
+    def _stopped(self, what: str) -> None:
+        self._finish("KILLED")
+        print(f"\ninterrupted: {what}; resume with: uavrl train --resume {self.tracker.run_id or self.out_dir}",
+              file=sys.stderr)
+        raise SystemExit(130) from None
+
+    def _finish(self, status: str) -> bool:
+        delivered = self.tracker.finish(status, timeout=self.recipe.tracking.drain_timeout)
+        if not delivered:
+            print(
+                f"\ntracking: {self.tracker.uri} did not answer; the run's undelivered points, tags and model "
+                f"are kept in {self.out_dir} ({SPOOL_NAME}); deliver them later with: "
+                f"uavrl train --resume {self.out_dir}",
+                file=sys.stderr,
+            )
+        return delivered
+
+    # -- one stage -------------------------------------------------------------------
+    def run_stage(self, k: int) -> None:
+        """Collect, learn, log, checkpoint until stage ``k`` has its timesteps."""
+        recipe, state, tracker = self.recipe, self.state, self.tracker
+        t = recipe.training
+        if k != state.stage:
+            state.stage, state.stage_frames = k, 0
+            if self.buffer is not None and not t.carry_buffer:
+                self.buffer.empty()
+        stage = recipe.curriculum[k]
+        if len(state.stage_starts) <= k:
+            state.stage_starts.append(state.total_frames)
+            tracker.set_tags({"stage": f"{k}:{stage.label}"})
+        remaining = stage.timesteps - state.stage_frames
+        if remaining > 0:
+            env = make_train_env(recipe, stage, seed=t.seed * 1000 + k)
+            try:
+                self._collect_and_learn(k, env, remaining)
+            finally:
+                self.live = None
+                env.close()
+        self.checkpoint()  # end of stage
+        _stop_point()
+
+    def _collect_and_learn(self, k: int, env, remaining: int) -> None:
+        recipe, algo, state = self.recipe, self.algo, self.state
+        t, a = recipe.training, recipe.algorithm
+        n = env.batch_size[0]
+        if algo.off_policy:  # one env step of all UAVs per batch
+            fpb, init_random = n, max(0, a.learning_starts - state.total_frames)
+            learner = ReplayLearner(recipe, algo, self.buffer, state)
+            if not self.buffer_restored:
+                learner.warmup_until = state.total_frames + a.learning_starts
+                print(f"resume: the replay buffer was not checkpointed; no updates for the next "
+                      f"{a.learning_starts} timesteps (algorithm.learning_starts) while it refills", file=sys.stderr)
+                self.buffer_restored = True
+        else:  # a rollout of about frames_per_batch timesteps
+            fpb, init_random = math.ceil(a.ppo.frames_per_batch / n) * n, 0
+            learner = RolloutLearner(recipe, k, algo)
+        to_collect = math.ceil(remaining / fpb) * fpb
+        collector = make_collector(env, algo.policy, fpb, to_collect, init_random)
+        resumed = self.stage_resume
+        if resumed is not None and resumed["stage"] == k:
+            # Back to the moment of the checkpoint: the episodes in flight, the env's
+            # generator, the learner's counters; the global generator last, since
+            # building the collector may have drawn from it.
+            collector._carrier = resumed["carrier"].to(collector._carrier.device)
+            env.base_env.rng.set_state(resumed["env_rng"])
+            learner.load_state_dict(resumed["learner"])
+            set_rng_state(self.rng_at_checkpoint)
+        self.stage_resume = None
+        self.live = (k, env, collector, learner)
+        labels = f"{recipe.curriculum[k].label} {k + 1}/{len(recipe.curriculum)}"
+        bar = tqdm(
+            total=state.stage_frames + to_collect,
+            initial=state.stage_frames,
+            desc=labels,
+            disable=not t.progress,
+            unit="step",
+            dynamic_ncols=True,
+            file=sys.stderr,
+            mininterval=0.5 if sys.stderr.isatty() else 15.0,
+        )
+        losses: dict[str, list[torch.Tensor]] = {}
+        tick = [time.perf_counter(), state.total_frames]
+        try:
+            batches = iter(collector)
+            while True:
+                with timeit("collect"):
+                    batch = next(batches, None)
+                if batch is None:
+                    break
+                frames = batch.numel()
+                state.total_frames += frames
+                state.stage_frames += frames
+                _record_episodes(batch, state)
+                for m in learner.learn(batch):
+                    _check_finite(m, state.total_frames)
+                    for name, v in m.items():
+                        losses.setdefault(name, []).append(v)
+                bar.update(frames)
+                if state.total_frames - state.last_log >= t.log_every:
+                    self._log(losses, tick, k, bar)
+                if state.total_frames - state.last_checkpoint >= t.checkpoint_every:
+                    self.checkpoint()
+                collector.update_policy_weights_()
+                if _STOP["requested"]:  # Ctrl-C or SIGTERM: a checkpoint of this very point, then stop
+                    self.checkpoint()
+                    raise _Interrupted
+            if state.total_frames > state.last_log:  # the stage's last point
+                self._log(losses, tick, k, bar)
+        finally:
+            bar.close()
+            collector.shutdown()
+
+    def _log(self, losses: dict[str, list[torch.Tensor]], tick: list, stage: int, bar) -> None:
+        state, tracker = self.state, self.tracker
+        with timeit("log"):
+            now = time.perf_counter()
+            fps = (state.total_frames - tick[1]) / max(now - tick[0], 1e-9)
+            tick[:] = [now, state.total_frames]
+            w = state.window
+            metrics = {
+                "train/return_ma50": w.mean_return(),
+                "train/success_rate_ma50": w.rate("success"),
+                "train/crash_rate_ma50": w.rate("crash"),
+                "train/range_exceeded_rate_ma50": w.rate("range_exceeded"),
+                "train/episodes": w.episodes,
+                "train/stage": stage,
+                "perf/steps_per_second": fps,
+            }
+            if w.returns:
+                metrics["train/episode_return"] = w.returns[-1]
+                metrics["train/success_rate"] = float(w.outcomes[-1] == OUTCOME["success"])
+            for k, v in losses.items():
+                if v:
+                    metrics[f"loss/{k}" if k.startswith("loss") else f"train/{k}"] = float(torch.stack(v).mean())
+            # Where the time of this interval went (seconds), from TorchRL's timeit. Its
+            # registry is process-wide and erase() keeps names at 0: sections this run
+            # did not enter in the interval are left out.
+            spent = timeit.todict(percall=False)
+            metrics.update({f"time/{name}": spent[name] for name in TIMED if spent.get(name, 0.0) > 0})
+            timeit.erase()
+            tracker.log_metrics(metrics, step=state.total_frames)
+            # One queued log_batch per logged point: the run shows live.
+            tracker.flush()
+            if w.returns:
+                state.curve.append((state.total_frames, w.mean_return(), w.rate("success")))
+            bar.set_postfix(ret=f"{w.mean_return():.1f}", succ=f"{w.rate('success'):.2f}", sps=f"{fps:.0f}", refresh=False)
+            losses.clear()
+            state.last_log = state.total_frames
 
 
 def _record_episodes(batch, state: TrainState) -> None:
@@ -347,111 +657,6 @@ def _check_finite(metrics: dict[str, torch.Tensor], frames: int) -> None:
         for k, v in metrics.items():
             if not bool(torch.isfinite(v).all()):
                 raise NonFiniteLoss(f"{k} became {float(v)} at timestep {frames}: training stopped")
-
-
-def _log(recipe, state: TrainState, tracker, losses: dict[str, list[torch.Tensor]], fps: float, stage: int, bar) -> None:
-    w = state.window
-    metrics = {
-        "train/return_ma50": w.mean_return(),
-        "train/success_rate_ma50": w.rate("success"),
-        "train/crash_rate_ma50": w.rate("crash"),
-        "train/range_exceeded_rate_ma50": w.rate("range_exceeded"),
-        "train/episodes": w.episodes,
-        "train/stage": stage,
-        "perf/steps_per_second": fps,
-    }
-    if w.returns:
-        metrics["train/episode_return"] = w.returns[-1]
-        metrics["train/success_rate"] = float(w.outcomes[-1] == OUTCOME["success"])
-    for k, v in losses.items():
-        if v:
-            metrics[f"loss/{k}" if k.startswith("loss") else f"train/{k}"] = float(torch.stack(v).mean())
-    metrics = {k: v for k, v in metrics.items() if not (isinstance(v, float) and math.isnan(v))}
-    tracker.log_metrics(metrics, step=state.total_frames)
-    # One log_batch call per logged point (a few ms every log_every timesteps): the
-    # run shows live, and a SIGKILL loses no point before it.
-    tracker.flush()
-    if w.returns:
-        state.curve.append((state.total_frames, w.mean_return(), w.rate("success")))
-    bar.set_postfix(ret=f"{w.mean_return():.1f}", succ=f"{w.rate('success'):.2f}", sps=f"{fps:.0f}", refresh=False)
-    losses.clear()
-    state.last_log = state.total_frames
-
-
-def _replay_learner(recipe: Recipe, algo: Algorithm, buffer, state: TrainState):
-    """SAC, TD3: every collected batch goes into the replay buffer; once past
-    ``learning_starts``, ``updates_per_step`` updates per timestep (fractions carried
-    over), each on a fresh sample."""
-    a = recipe.algorithm
-    credit = 0.0
-
-    def learn(batch) -> Iterator[dict[str, torch.Tensor]]:
-        nonlocal credit
-        buffer.extend(batch.reshape(-1).select(*TRANSITION_KEYS))
-        if state.total_frames < a.learning_starts or len(buffer) < a.batch_size:
-            return
-        credit += batch.numel() * a.updates_per_step
-        n_updates, credit = int(credit), credit - int(credit)
-        for _ in range(n_updates):
-            yield algo.update(buffer.sample())
-
-    return learn
-
-
-def _rollout_learner(recipe: Recipe, k: int, algo: Algorithm):
-    """PPO: all epochs of minibatch updates on each on-policy rollout, then discard it."""
-    gen = torch.Generator().manual_seed(recipe.training.seed * 7919 + k)
-
-    def learn(batch) -> Iterator[dict[str, torch.Tensor]]:
-        yield algo.update_rollout(batch, gen)
-
-    return learn
-
-
-def _run_stage(recipe: Recipe, k: int, env, algo: Algorithm, buffer, state: TrainState, tracker, bar, checkpoint) -> None:
-    """Collect, learn, log, checkpoint until stage ``k`` has its timesteps."""
-    t, a = recipe.training, recipe.algorithm
-    remaining = recipe.curriculum[k].timesteps - state.stage_frames
-    if remaining <= 0:
-        return
-    n = env.batch_size[0]
-    if algo.off_policy:  # one env step of all UAVs per batch
-        fpb, init_random = n, max(0, a.learning_starts - state.total_frames)
-        learn = _replay_learner(recipe, algo, buffer, state)
-    else:  # a rollout of about frames_per_batch timesteps
-        fpb, init_random = math.ceil(a.ppo.frames_per_batch / n) * n, 0
-        learn = _rollout_learner(recipe, k, algo)
-    collector = make_collector(env, algo.policy, fpb, math.ceil(remaining / fpb) * fpb, init_random)
-    losses: dict[str, list[torch.Tensor]] = {}
-    tick, tick_frames = time.perf_counter(), state.total_frames
-
-    def log() -> None:
-        nonlocal tick, tick_frames
-        now = time.perf_counter()
-        _log(recipe, state, tracker, losses, (state.total_frames - tick_frames) / max(now - tick, 1e-9), k, bar)
-        tick, tick_frames = now, state.total_frames
-
-    try:
-        for batch in collector:
-            frames = batch.numel()
-            state.total_frames += frames
-            state.stage_frames += frames
-            _record_episodes(batch, state)
-            for m in learn(batch):
-                _check_finite(m, state.total_frames)
-                for name, v in m.items():
-                    losses.setdefault(name, []).append(v)
-            bar.update(frames)
-            if state.total_frames - state.last_log >= t.log_every:
-                log()
-            if state.total_frames - state.last_checkpoint >= t.checkpoint_every:
-                checkpoint()
-            collector.update_policy_weights_()
-            _stop_point()
-        if state.total_frames > state.last_log:  # the stage's last point
-            log()
-    finally:
-        collector.shutdown()
 
 
 # ---------------------------------------------------------------------------
@@ -478,6 +683,7 @@ def _final_evaluation(recipe: Recipe, algo: Algorithm, tracker, state: TrainStat
         )
         results[name] = r
         tracker.log_metrics({f"eval/{name}/{k}": v for k, v in r.items() if not math.isnan(v)}, step=state.total_frames)
+    tracker.flush()
     return results
 
 
@@ -488,9 +694,9 @@ def _save_outputs(recipe: Recipe, algo: Algorithm, state: TrainState, tracker, o
     save_checkpoint({"recipe": recipe_to_dict(recipe), "actor": algo.actor.state_dict(), "algorithm": recipe.algorithm.name}, model)
     tracker.log_artifact(model, "model")
     if state.curve:
-        fig = plot_training_curves({recipe.algorithm.name: state.curve}, title=recipe.name)
+        stages = [(start, s.label) for start, s in zip(state.stage_starts, recipe.curriculum, strict=False)]
+        fig = plot_training_curves({recipe.algorithm.name: state.curve}, title=recipe.name, stages=stages)
         png = save_figure(fig, out_dir / "training_curves.png")
         tracker.log_artifact(png, "plots")
-    if isinstance(tracker, NullTracker):
-        return
-    tracker.flush()
+    if not isinstance(tracker, NullTracker):
+        tracker.flush()

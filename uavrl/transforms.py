@@ -214,6 +214,9 @@ class PotentialProbes(_ObservationTransform):
         map_size: ``(M_x, M_y)`` for wall repulsion; ``None`` for no walls.
         params: the potential field (:class:`uavrl.apf.ApfParams`).
         in_keys: position, heading, goal, obstacle centres, radii, active mask.
+        directions_deg, points_per_direction: the probe rays (Figure 5: 5 x 5).
+        spacing: distance between probes along a ray, the paper's step length ``l``
+            (``make_env`` passes ``WorldParams.step_length``).
         compile: run the probe kernel through ``torch.compile``.
     """
 

@@ -1,0 +1,178 @@
+"""A resumed run is the same run: SIGKILL at a random moment, ``uavrl train --resume``,
+then bit-identical weights and the same metric history as a run left alone, each
+(metric, step) in MLflow once. Real subprocesses, a real SQLite store."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import pytest
+import torch
+from mlflow.tracking import MlflowClient
+
+from uavrl.checkpoint import load_checkpoint
+
+ROOT = Path(__file__).resolve().parent.parent
+CAP = 600  # seconds: a generous cap on waits for events, not a timing assertion
+# Wall-clock values (these, and eval/*/seconds_*) differ between any two runs; they are
+# checked for "once per step" only.
+TIMING = ("perf/", "time/")
+
+
+def _args(tmp: Path, recipe: str, extra: list[str]) -> list[str]:
+    return [
+        str(ROOT / "recipes" / recipe),
+        "training.progress=false",
+        f"training.output_dir={tmp / 'outputs'}",
+        f"tracking.tracking_uri=sqlite:///{tmp / 'mlflow.db'}",
+        *extra,
+    ]
+
+
+def _env() -> dict[str, str]:
+    return dict(os.environ, MLFLOW_DISABLE_TELEMETRY="true", PYTHONUNBUFFERED="1")
+
+
+def _train(tmp: Path, args: list[str]) -> subprocess.CompletedProcess:
+    r = subprocess.run([sys.executable, "-m", "uavrl.cli", "train", *args], cwd=tmp, env=_env(),
+                       capture_output=True, text=True, timeout=CAP)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return r
+
+
+def _only_run(client: MlflowClient):
+    exp = client.get_experiment_by_name("uavrl")
+    (run,) = client.search_runs([exp.experiment_id])
+    return run
+
+
+def _history(client: MlflowClient, run_id: str) -> dict[str, list[tuple[int, float]]]:
+    run = client.get_run(run_id)
+    return {k: sorted((m.step, m.value) for m in client.get_metric_history(run_id, k)) for k in run.data.metrics}
+
+
+def _wait_for_step(client: MlflowClient, db: Path, step: int, proc: subprocess.Popen) -> str:
+    """Block until the run has logged ``train/stage`` at ``step`` or later; its run id."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < CAP:
+        assert proc.poll() is None, proc.stdout.read()[-3000:]
+        if db.exists():
+            exp = client.get_experiment_by_name("uavrl")
+            runs = client.search_runs([exp.experiment_id]) if exp else []
+            if runs:
+                hist = client.get_metric_history(runs[0].info.run_id, "train/stage")
+                if hist and max(m.step for m in hist) >= step:
+                    return runs[0].info.run_id
+        time.sleep(0.1)
+    raise TimeoutError(f"no point at step {step} within {CAP} s")
+
+
+def _kill_and_resume(tmp: Path, args: list[str], kill_after: int) -> tuple[str, MlflowClient]:
+    tmp.mkdir(parents=True, exist_ok=True)
+    proc = subprocess.Popen([sys.executable, "-m", "uavrl.cli", "train", *args], cwd=tmp, env=_env(),
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    client = MlflowClient(f"sqlite:///{tmp / 'mlflow.db'}")
+    try:
+        run_id = _wait_for_step(client, tmp / "mlflow.db", kill_after, proc)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    ckpt = load_checkpoint(client.get_run(run_id).data.tags["uavrl.checkpoint"])
+    assert ckpt["state"]["total_frames"] < kill_after, "killed after a checkpoint at the kill point: nothing to replay"
+    _train(tmp, ["--resume", run_id])
+    return run_id, client
+
+
+def _same_run(a: Path, b: Path, run_a: str, run_b: str, client_a: MlflowClient, client_b: MlflowClient) -> None:
+    wa = load_checkpoint(next((a / "outputs").iterdir()) / "model.pt")["actor"]
+    wb = load_checkpoint(next((b / "outputs").iterdir()) / "model.pt")["actor"]
+    assert wa.keys() == wb.keys() and all(torch.equal(wa[k], wb[k]) for k in wa), "weights differ"
+    ca = load_checkpoint(next((a / "outputs").iterdir()) / "checkpoint.pt")["algorithm"]["loss"]
+    cb = load_checkpoint(next((b / "outputs").iterdir()) / "checkpoint.pt")["algorithm"]["loss"]
+    assert all(torch.equal(ca[k], cb[k]) for k in ca), "critics, targets or temperature differ"
+    ha, hb = _history(client_a, run_a), _history(client_b, run_b)
+    assert ha.keys() == hb.keys()
+    for key, points in hb.items():
+        steps = Counter(s for s, _ in points)
+        assert max(steps.values()) == 1, f"{key}: steps logged twice: {[s for s, c in steps.items() if c > 1]}"
+        assert [s for s, _ in points] == [s for s, _ in ha[key]], key
+        if not key.startswith(TIMING) and "seconds" not in key:
+            assert points == ha[key], f"{key}: values differ from the run left alone"
+    assert client_b.get_run(run_b).info.status == "FINISHED"
+
+
+CASES = {
+    # The reviewer's case, shrunk to CI size: two stages, killed between two
+    # checkpoints (SAC: at 1000 and 1400; PPO: at 1024 and 1792) after a logged point.
+    "sac": ("quick.yaml", ["network.actor=[32, 32]", "network.critic=[32, 32]", "env.world.max_steps=100",
+                           "curriculum.0.timesteps=600", "curriculum.1.timesteps=1000", "algorithm.learning_starts=200",
+                           "training.checkpoint_every=400", "training.log_every=100",
+                           "evaluation.episodes=5", "evaluation.scenarios=[test_unfamiliar]"], 1100),
+    "ppo": ("quick-ppo.yaml", ["network.actor=[32, 32]", "network.critic=[32, 32]", "env.world.max_steps=100",
+                               "curriculum.0.timesteps=1024", "curriculum.1.timesteps=1024",
+                               "algorithm.ppo.frames_per_batch=256", "algorithm.ppo.epochs=2",
+                               "training.checkpoint_every=600", "training.log_every=256",
+                               "evaluation.episodes=5", "evaluation.scenarios=[test_unfamiliar]"], 1280),
+}
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_sigkill_then_resume_is_the_same_run(tmp_path, case):
+    recipe, extra, kill_after = CASES[case]
+    a, b = tmp_path / "left_alone", tmp_path / "killed"
+    a.mkdir()
+    _train(a, _args(a, recipe, extra))
+    client_a = MlflowClient(f"sqlite:///{a / 'mlflow.db'}")
+    run_a = _only_run(client_a).info.run_id
+    run_b, client_b = _kill_and_resume(b, _args(b, recipe, extra), kill_after)
+    _same_run(a, b, run_a, run_b, client_a, client_b)
+
+
+def test_resume_without_a_checkpointed_buffer_waits_learning_starts_again(tmp_path, monkeypatch):
+    import uavrl.train as tr
+    from uavrl.recipes import load_recipe
+
+    recipe = load_recipe(ROOT / "recipes" / "quick.yaml", [
+        "network.actor=[16, 16]", "network.critic=[16, 16]", "training.progress=false", "tracking.enabled=false",
+        f"training.output_dir={tmp_path}", "curriculum=[{scenario: train_open, timesteps: 1000}]",
+        "evaluation.scenarios=[]", "algorithm.learning_starts=400", "training.checkpoint_buffer=false",
+        "training.checkpoint_every=100000", "algorithm.updates_per_step=1.0",
+    ])
+    real_record = tr._record_episodes
+
+    def stop_at_400(batch, state):  # as a Ctrl-C would, at timestep 400
+        real_record(batch, state)
+        if state.total_frames == 400:
+            tr._STOP["requested"] = True
+
+    monkeypatch.setattr(tr, "_record_episodes", stop_at_400)
+    with pytest.raises(SystemExit) as stopped:
+        tr.train(recipe)
+    assert stopped.value.code == 130
+    (out,) = tmp_path.iterdir()
+    ckpt = load_checkpoint(out / "checkpoint.pt")
+    assert ckpt["state"]["total_frames"] == 400 and ckpt["buffer"] is None
+    monkeypatch.setattr(tr, "_record_episodes", real_record)
+
+    update_frames = []
+    real_learn = tr.ReplayLearner.learn
+
+    def learn(self, batch):
+        for m in real_learn(self, batch):
+            update_frames.append(self.state.total_frames)
+            yield m
+
+    monkeypatch.setattr(tr.ReplayLearner, "learn", learn)
+    result = tr.train(None, resume=out)
+    assert result.total_frames == 1000
+    # No update until the empty buffer has refilled learning_starts transitions; without
+    # the warm-up the first would come once it holds a batch (256), at 656.
+    first = 400 + 400
+    assert min(update_frames) == first
+    assert len(update_frames) == 8 * len(range(first, 1001, 8))  # 8 UAVs, one update per timestep

@@ -1,0 +1,171 @@
+"""A tracking server that is down or goes away, with a real ``mlflow server`` on 127.0.0.1:
+absent at the start (one line, exit 2, nothing created), killed and restarted in the
+middle of a run (training goes on, no point lost or doubled), and still away at the
+end (points and model kept on disk, delivered by ``uavrl train --resume``)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import pytest
+from mlflow.tracking import MlflowClient
+from mlflow_server import MlflowServer, free_port
+
+from uavrl.checkpoint import load_checkpoint
+
+ROOT = Path(__file__).resolve().parent.parent
+CAP = 600  # seconds: a generous cap on waiting for an event, not a timing assertion
+TINY = [
+    "network.actor=[16, 16]", "network.critic=[16, 16]", "training.progress=false", "env.world.max_steps=100",
+    "algorithm.learning_starts=200", "evaluation.episodes=4", "evaluation.scenarios=[test_unfamiliar]",
+    "training.log_every=100", "training.checkpoint_every=200",
+]
+
+
+def _env(uri: str) -> dict[str, str]:
+    # Short MLflow HTTP retries, so the test sees the server come back within seconds;
+    # uavrl's own sender keeps retrying after MLflow's retries give up.
+    return dict(os.environ, MLFLOW_TRACKING_URI=uri, MLFLOW_DISABLE_TELEMETRY="true", PYTHONUNBUFFERED="1",
+                MLFLOW_HTTP_REQUEST_MAX_RETRIES="1", MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR="1")
+
+
+def _spawn(tmp: Path, uri: str, *args: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "uavrl.cli", "train", *args], cwd=tmp, env=_env(uri),
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+
+
+def _wait(cond, proc: subprocess.Popen | None = None, what: str = "event"):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < CAP:
+        value = cond()
+        if value:
+            return value
+        if proc is not None and proc.poll() is not None:
+            raise AssertionError(f"training exited before {what}: {proc.stdout.read()[-3000:]}")
+        time.sleep(0.2)
+    raise TimeoutError(what)
+
+
+def _checkpoint_frames(tmp: Path) -> int:
+    found = list((tmp / "outputs").glob("*/checkpoint.pt"))
+    return load_checkpoint(found[0])["state"]["total_frames"] if found else -1
+
+
+def _log_steps(client: MlflowClient, run_id: str, key: str = "train/stage") -> list[int]:
+    return sorted(m.step for m in client.get_metric_history(run_id, key))
+
+
+def _expected_log_steps(timesteps: int, every: int = 100, batch: int = 8) -> list[int]:
+    """The timesteps of the logged points: each batch of ``batch`` UAV steps, a point once
+    ``every`` have passed since the last one, and one at the end."""
+    steps, last, frames = [], 0, 0
+    while frames < timesteps:
+        frames += batch
+        if frames - last >= every:
+            steps.append(frames)
+            last = frames
+    return steps if steps[-1] == frames else [*steps, frames]
+
+
+def _run_id(client: MlflowClient) -> str | None:
+    exp = client.get_experiment_by_name("uavrl")
+    runs = client.search_runs([exp.experiment_id]) if exp else []
+    return runs[0].info.run_id if runs else None
+
+
+def _no_step_twice(client: MlflowClient, run_id: str) -> None:
+    for key in client.get_run(run_id).data.metrics:
+        steps = Counter(m.step for m in client.get_metric_history(run_id, key))
+        assert max(steps.values()) == 1, key
+
+
+def test_absent_server_fails_at_once_with_one_line_and_creates_nothing(tmp_path):
+    uri = f"http://127.0.0.1:{free_port()}"  # nothing listens there
+    r = subprocess.run([sys.executable, "-m", "uavrl.cli", "train", str(ROOT / "recipes" / "quick.yaml"),
+                        f"training.output_dir={tmp_path / 'outputs'}"],
+                       cwd=tmp_path, env=_env(uri), capture_output=True, text=True,
+                       timeout=120)  # a cap: MLflow's own retries would take about 4 minutes
+    assert r.returncode == 2, r.stderr[-2000:]
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and uri in lines[0] and "does not answer" in lines[0], r.stderr
+    assert "Traceback" not in r.stderr
+    assert not (tmp_path / "outputs").exists() and not list(tmp_path.glob("*.db"))
+
+
+def _start_run_then_kill_server(tmp_path: Path, timesteps: int, *extra: str):
+    """A server, a run against it, and the server SIGKILLed once the run's first point is in."""
+    server = MlflowServer(tmp_path / "server").start()
+    proc = _spawn(tmp_path, server.url, str(ROOT / "recipes" / "quick.yaml"), *TINY,
+                  f"curriculum=[{{scenario: train_open, timesteps: {timesteps}}}]",
+                  f"training.output_dir={tmp_path / 'outputs'}", *extra)
+    client = MlflowClient(server.url)
+    try:
+        run_id = _wait(lambda: _run_id(client), proc, "the run")
+        _wait(lambda: _log_steps(client, run_id), proc, "a first point")
+    except BaseException:
+        proc.kill()
+        server.stop()
+        raise
+    server.kill()
+    return server, proc, client, run_id
+
+
+def _complete(client: MlflowClient, run_id: str, timesteps: int) -> None:
+    run = client.get_run(run_id)
+    assert run.info.status == "FINISHED"
+    assert _log_steps(client, run_id) == _expected_log_steps(timesteps)
+    _no_step_twice(client, run_id)
+    assert "eval/test_unfamiliar/success_rate" in run.data.metrics
+    assert {a.path for a in client.list_artifacts(run_id)} >= {"recipe.yaml", "model"}
+
+
+def test_server_killed_and_restarted_mid_run_costs_no_point(tmp_path):
+    timesteps = 2400
+    server, proc, client, run_id = _start_run_then_kill_server(tmp_path, timesteps)
+    try:
+        down_at = _checkpoint_frames(tmp_path)
+        # Training goes on while the server is away: checkpoints keep coming.
+        _wait(lambda: _checkpoint_frames(tmp_path) >= down_at + 600, proc, "training progress with the server down")
+        server.start()  # the same port and store
+        out, _ = proc.communicate(timeout=CAP)
+        assert proc.returncode == 0, out[-3000:]
+        assert "unreachable" in out and "is back" in out
+        _complete(client, run_id, timesteps)
+        assert f"{server.url}/#/experiments/" in out and run_id in out  # the run's URL, not an `mlflow ui` hint
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        server.stop()
+
+
+def test_server_still_away_at_the_end_keeps_everything_for_resume(tmp_path):
+    timesteps = 1200
+    server, proc, client, run_id = _start_run_then_kill_server(tmp_path, timesteps, "tracking.drain_timeout=3")
+    try:
+        out, _ = proc.communicate(timeout=CAP)
+        assert proc.returncode == 0, out[-3000:]
+        assert "did not answer" in out and "tracking-pending.json" in out
+        (folder,) = (tmp_path / "outputs").iterdir()
+        assert (folder / "tracking-pending.json").is_file() and (folder / "model.pt").is_file()
+        server.start()
+        r = subprocess.run([sys.executable, "-m", "uavrl.cli", "train", "--resume", str(folder)], cwd=tmp_path,
+                           env=_env(server.url), capture_output=True, text=True, timeout=CAP)
+        assert r.returncode == 0, r.stderr[-3000:]
+        assert not (folder / "tracking-pending.json").exists()
+        _complete(client, run_id, timesteps)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        server.stop()
+
+
+@pytest.mark.parametrize("uri", ["sqlite:///x.db", "file:///tmp/mlruns"])
+def test_local_stores_are_not_probed(uri):
+    from uavrl.tracking import check_tracking_server
+
+    check_tracking_server(uri)  # no server to ask: nothing raised
