@@ -65,30 +65,32 @@ def test_every_optimiser_of_an_algorithm_is_fused_on_cpu(name):
     assert all(o.defaults["fused"] for o in algo.optimisers.values())
 
 
-def test_compiled_loss_computes_what_the_eager_loss_does(monkeypatch):
+def test_compiled_loss_computes_what_the_eager_loss_does():
     # Inductor draws its own random numbers unless told to use eager's: with
     # fallback_random the compiled and eager SAC losses see the same samples.
     import torch._inductor.config as inductor_config
 
-    monkeypatch.setattr(inductor_config, "fallback_random", True)
-    eager, compiled = _algo("sac-v2"), _algo("sac-v2", "training.compile=true")
-    compiled.loss.load_state_dict(eager.loss.state_dict())
-    batch = _batch(64)
-    torch.manual_seed(1)
-    want = eager.compute_loss(batch.clone())
-    torch.manual_seed(1)
-    got = compiled.compute_loss(batch.clone())
-    assert type(compiled._compiled_loss).__name__ == "OptimizedModule"
-    assert eager._compiled_loss is eager.loss
-    for key in ("loss_actor", "loss_qvalue", "loss_alpha", "entropy"):
-        torch.testing.assert_close(got[key], want[key], rtol=1e-4, atol=1e-5)
-    # and the gradients through the compiled backward match too
-    for algo, out in ((eager, want), (compiled, got)):
-        algo.loss.zero_grad(set_to_none=True)
-        (out["loss_actor"] + out["loss_qvalue"]).backward()
-    for (k, a), (_, b) in zip(eager.loss.named_parameters(), compiled.loss.named_parameters(), strict=True):
-        if a.grad is not None:
-            torch.testing.assert_close(b.grad, a.grad, rtol=1e-3, atol=1e-5, msg=k)
+    # inductor's config is a module with __getattr__: monkeypatch.setattr would
+    # delattr it on undo and break every later compile; its own patch restores it.
+    with inductor_config.patch(fallback_random=True):
+        eager, compiled = _algo("sac-v2"), _algo("sac-v2", "training.compile=true")
+        compiled.loss.load_state_dict(eager.loss.state_dict())
+        batch = _batch(64)
+        torch.manual_seed(1)
+        want = eager.compute_loss(batch.clone())
+        torch.manual_seed(1)
+        got = compiled.compute_loss(batch.clone())
+        assert type(compiled._compiled_loss).__name__ == "OptimizedModule"
+        assert eager._compiled_loss is eager.loss
+        for key in ("loss_actor", "loss_qvalue", "loss_alpha", "entropy"):
+            torch.testing.assert_close(got[key], want[key], rtol=1e-4, atol=1e-5)
+        # and the gradients through the compiled backward match too
+        for algo, out in ((eager, want), (compiled, got)):
+            algo.loss.zero_grad(set_to_none=True)
+            (out["loss_actor"] + out["loss_qvalue"]).backward()
+        for (k, a), (_, b) in zip(eager.loss.named_parameters(), compiled.loss.named_parameters(), strict=True):
+            if a.grad is not None:
+                torch.testing.assert_close(b.grad, a.grad, rtol=1e-3, atol=1e-5, msg=k)
 
 
 def test_bf16_precision_runs_the_networks_in_bf16_and_stays_close_to_float32():

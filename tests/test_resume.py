@@ -46,6 +46,14 @@ def _train(tmp: Path, args: list[str]) -> subprocess.CompletedProcess:
     return r
 
 
+def _train_here(tmp: Path, recipe: str, extra: list[str]) -> None:
+    """The run left alone, in this process (the same code as ``uavrl train``)."""
+    from uavrl.recipes import load_recipe
+    from uavrl.train import train
+
+    train(load_recipe(ROOT / "recipes" / recipe, _args(tmp, recipe, extra)[1:]))
+
+
 def _only_run(client: MlflowClient):
     exp = client.get_experiment_by_name("uavrl")
     (run,) = client.search_runs([exp.experiment_id])
@@ -73,18 +81,36 @@ def _wait_for_step(client: MlflowClient, db: Path, step: int, proc: subprocess.P
     raise TimeoutError(f"no point at step {step} within {CAP} s")
 
 
-def _kill_and_resume(tmp: Path, args: list[str], kill_after: int) -> tuple[str, MlflowClient]:
+def _wait_for_checkpoint(tmp: Path, frames: int, proc: subprocess.Popen) -> None:
+    """Block until the run's checkpoint holds ``frames`` timesteps or more."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < CAP:
+        assert proc.poll() is None, proc.stdout.read()[-3000:]
+        found = list((tmp / "outputs").glob("*/checkpoint.pt"))
+        if found and load_checkpoint(found[0])["state"]["total_frames"] >= frames:
+            return
+        time.sleep(0.05)
+    raise TimeoutError(f"no checkpoint at {frames} within {CAP} s")
+
+
+def _kill_and_resume(tmp: Path, args: list[str], kill: tuple[str, int], total: int) -> tuple[str, MlflowClient]:
+    """SIGKILL the run once it has logged a point at ``kill[1]`` (``("point", step)``)
+    or written a checkpoint there (``("checkpoint", step)``), then resume it."""
     tmp.mkdir(parents=True, exist_ok=True)
     proc = subprocess.Popen([sys.executable, "-m", "uavrl.cli", "train", *args], cwd=tmp, env=_env(),
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
     client = MlflowClient(f"sqlite:///{tmp / 'mlflow.db'}")
     try:
-        run_id = _wait_for_step(client, tmp / "mlflow.db", kill_after, proc)
+        if kill[0] == "point":
+            _wait_for_step(client, tmp / "mlflow.db", kill[1], proc)
+        else:
+            _wait_for_checkpoint(tmp, kill[1], proc)
     finally:
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait()
+    run_id = _only_run(client).info.run_id
     ckpt = load_checkpoint(client.get_run(run_id).data.tags["uavrl.checkpoint"])
-    assert ckpt["state"]["total_frames"] < kill_after, "killed after a checkpoint at the kill point: nothing to replay"
+    assert ckpt["state"]["total_frames"] < total, "killed after the end: nothing to resume"
     _train(tmp, ["--resume", run_id])
     return run_id, client
 
@@ -108,29 +134,33 @@ def _same_run(a: Path, b: Path, run_a: str, run_b: str, client_a: MlflowClient, 
 
 
 CASES = {
-    # The reviewer's case, shrunk to CI size: two stages, killed between two
-    # checkpoints (SAC: at 1000 and 1400; PPO: at 1024 and 1792) after a logged point.
-    "sac": ("quick.yaml", ["network.actor=[32, 32]", "network.critic=[32, 32]", "env.world.max_steps=100",
-                           "curriculum.0.timesteps=600", "curriculum.1.timesteps=1000", "algorithm.learning_starts=200",
-                           "training.checkpoint_every=400", "training.log_every=100",
-                           "evaluation.episodes=5", "evaluation.scenarios=[test_unfamiliar]"], 1100),
-    "ppo": ("quick-ppo.yaml", ["network.actor=[32, 32]", "network.critic=[32, 32]", "env.world.max_steps=100",
-                               "curriculum.0.timesteps=1024", "curriculum.1.timesteps=1024",
+    # The reviewer's case, shrunk to CI size: two stages, killed between two checkpoints.
+    # SAC: checkpoints at 304, 400 (stage end), 704, 1000 (end); points every 104
+    # timesteps and at 400: killed as the checkpoint at 704 lands, between the points at
+    # 608 and 712 (the losses of 608-704 are in the checkpoint, the rest is done again).
+    "sac": ("quick.yaml", ["network.actor=[16, 16]", "network.critic=[16, 16]", "env.world.max_steps=100",
+                           "curriculum.0.timesteps=400", "curriculum.1.timesteps=600", "algorithm.learning_starts=200",
+                           "training.checkpoint_every=300", "training.log_every=100",
+                           "evaluation.episodes=5", "evaluation.scenarios=[test_unfamiliar]"], ("checkpoint", 704), 1000),
+    # PPO: checkpoints at 512 (stage end), 1280, 1536 (end); a point every 256: killed
+    # once the point at 768 is in MLflow (the points after 512 come again, each logged once).
+    "ppo": ("quick-ppo.yaml", ["network.actor=[16, 16]", "network.critic=[16, 16]", "env.world.max_steps=100",
+                               "curriculum.0.timesteps=512", "curriculum.1.timesteps=1024",
                                "algorithm.ppo.frames_per_batch=256", "algorithm.ppo.epochs=2",
-                               "training.checkpoint_every=600", "training.log_every=256",
-                               "evaluation.episodes=5", "evaluation.scenarios=[test_unfamiliar]"], 1280),
+                               "training.checkpoint_every=700", "training.log_every=256",
+                               "evaluation.episodes=5", "evaluation.scenarios=[test_unfamiliar]"], ("point", 768), 1536),
 }
 
 
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_sigkill_then_resume_is_the_same_run(tmp_path, case):
-    recipe, extra, kill_after = CASES[case]
+    recipe, extra, kill, total = CASES[case]
     a, b = tmp_path / "left_alone", tmp_path / "killed"
     a.mkdir()
-    _train(a, _args(a, recipe, extra))
+    _train_here(a, recipe, extra)
     client_a = MlflowClient(f"sqlite:///{a / 'mlflow.db'}")
     run_a = _only_run(client_a).info.run_id
-    run_b, client_b = _kill_and_resume(b, _args(b, recipe, extra), kill_after)
+    run_b, client_b = _kill_and_resume(b, _args(b, recipe, extra), kill, total)
     _same_run(a, b, run_a, run_b, client_a, client_b)
 
 

@@ -134,7 +134,7 @@ def test_sigterm_marks_the_study_killed_and_a_rerun_resumes_it(tmp_path):
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     env = dict(os.environ, MLFLOW_TRACKING_URI=uri, MLFLOW_DISABLE_TELEMETRY="true", PYTHONUNBUFFERED="1")
     study = _one_cell_study(tmp_path)
-    args = [sys.executable, "-m", "uavrl.cli", "study", str(study), *TINY, "curriculum.0.timesteps=2000",
+    args = [sys.executable, "-m", "uavrl.cli", "study", str(study), *TINY, "curriculum.0.timesteps=1000",
             "training.checkpoint_every=200"]
     proc = subprocess.Popen(args, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True, start_new_session=True)
@@ -153,11 +153,11 @@ def test_sigterm_marks_the_study_killed_and_a_rerun_resumes_it(tmp_path):
     (child,) = _children(client, parent.info.run_id)
     assert child.info.status == "KILLED"
     stopped_at = load_checkpoint(child.data.tags["uavrl.checkpoint"])["state"]["total_frames"]
-    assert 0 < stopped_at < 2160
+    assert 0 < stopped_at < 1160
 
     r = subprocess.run(args, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
     assert client.get_run(parent.info.run_id).info.status == "FINISHED"
     (done,) = _children(client, parent.info.run_id)
     assert done.info.run_id == child.info.run_id and done.info.status == "FINISHED"
-    assert max(m.step for m in client.get_metric_history(done.info.run_id, "train/stage")) == 2160
+    assert max(m.step for m in client.get_metric_history(done.info.run_id, "train/stage")) == 1160

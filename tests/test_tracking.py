@@ -6,6 +6,7 @@ end (points and model kept on disk, delivered by ``uavrl train --resume``)."""
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -94,7 +95,23 @@ def test_absent_server_fails_at_once_with_one_line_and_creates_nothing(tmp_path)
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and uri in lines[0] and "does not answer" in lines[0], r.stderr
     assert "Traceback" not in r.stderr
-    assert not (tmp_path / "outputs").exists() and not list(tmp_path.glob("*.db"))
+    assert not list(tmp_path.iterdir())  # no outputs, no store
+
+
+@pytest.mark.parametrize("command", [
+    ["train", "--resume", "0123456789abcdef0123456789abcdef"],
+    ["study", str(ROOT / "recipes" / "study-quick.yaml")],
+], ids=["resume", "study"])
+def test_absent_server_stops_resume_and_study_the_same_way(tmp_path, monkeypatch, capsys, command):
+    from uavrl.cli import main
+
+    uri = f"http://127.0.0.1:{free_port()}"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    monkeypatch.chdir(tmp_path)
+    assert main(command) == 2
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and uri in lines[0] and "does not answer" in lines[0]
+    assert not list(tmp_path.iterdir())
 
 
 def _start_run_then_kill_server(tmp_path: Path, timesteps: int, *extra: str):
@@ -125,12 +142,12 @@ def _complete(client: MlflowClient, run_id: str, timesteps: int) -> None:
 
 
 def test_server_killed_and_restarted_mid_run_costs_no_point(tmp_path):
-    timesteps = 2400
+    timesteps = 1600
     server, proc, client, run_id = _start_run_then_kill_server(tmp_path, timesteps)
     try:
         down_at = _checkpoint_frames(tmp_path)
         # Training goes on while the server is away: checkpoints keep coming.
-        _wait(lambda: _checkpoint_frames(tmp_path) >= down_at + 600, proc, "training progress with the server down")
+        _wait(lambda: _checkpoint_frames(tmp_path) >= down_at + 400, proc, "training progress with the server down")
         server.start()  # the same port and store
         out, _ = proc.communicate(timeout=CAP)
         assert proc.returncode == 0, out[-3000:]
@@ -144,7 +161,7 @@ def test_server_killed_and_restarted_mid_run_costs_no_point(tmp_path):
 
 
 def test_server_still_away_at_the_end_keeps_everything_for_resume(tmp_path):
-    timesteps = 1200
+    timesteps = 800
     server, proc, client, run_id = _start_run_then_kill_server(tmp_path, timesteps, "tracking.drain_timeout=3")
     try:
         out, _ = proc.communicate(timeout=CAP)
@@ -152,12 +169,15 @@ def test_server_still_away_at_the_end_keeps_everything_for_resume(tmp_path):
         assert "did not answer" in out and "tracking-pending.json" in out
         (folder,) = (tmp_path / "outputs").iterdir()
         assert (folder / "tracking-pending.json").is_file() and (folder / "model.pt").is_file()
+        (folder / "training_curves.png").unlink()  # a file gone meanwhile: that artifact alone is dropped
         server.start()
         r = subprocess.run([sys.executable, "-m", "uavrl.cli", "train", "--resume", str(folder)], cwd=tmp_path,
                            env=_env(server.url), capture_output=True, text=True, timeout=CAP)
         assert r.returncode == 0, r.stderr[-3000:]
+        assert "artifact dropped" in r.stderr
         assert not (folder / "tracking-pending.json").exists()
         _complete(client, run_id, timesteps)
+        assert not client.list_artifacts(run_id, "plots")
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -169,3 +189,27 @@ def test_local_stores_are_not_probed(uri):
     from uavrl.tracking import check_tracking_server
 
     check_tracking_server(uri)  # no server to ask: nothing raised
+
+
+def test_run_killed_during_an_outage_loses_no_point(tmp_path):
+    """The checkpoints written while the server is away carry the undelivered points;
+    a resume once it is back sends them, and the run ends with every point once."""
+    timesteps = 1200
+    server, proc, client, run_id = _start_run_then_kill_server(tmp_path, timesteps)
+    try:
+        down_at = _checkpoint_frames(tmp_path)
+        _wait(lambda: _checkpoint_frames(tmp_path) >= down_at + 400, proc, "checkpoints during the outage")
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+        (ckpt,) = (tmp_path / "outputs").glob("*/checkpoint.pt")
+        held = load_checkpoint(ckpt)["tracking"]
+        assert any(kind == "metrics" for kind, _ in held)  # undelivered points went into the checkpoint
+        server.start()
+        r = subprocess.run([sys.executable, "-m", "uavrl.cli", "train", "--resume", run_id], cwd=tmp_path,
+                           env=_env(server.url), capture_output=True, text=True, timeout=CAP)
+        assert r.returncode == 0, r.stderr[-3000:]
+        _complete(client, run_id, timesteps)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        server.stop()

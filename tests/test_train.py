@@ -198,7 +198,7 @@ def test_second_ctrl_c_during_the_checkpoint_write_leaves_a_whole_checkpoint(tmp
     from uavrl.checkpoint import load_checkpoint
 
     def recipe(where):
-        return small(where, "tracking.enabled=false", "training.checkpoint_every=400")
+        return small(where, "tracking.enabled=false", "training.checkpoint_every=400", "evaluation.scenarios=[]")
 
     alone = train(recipe(tmp_path / "alone"))
     real_save = tr.save_checkpoint

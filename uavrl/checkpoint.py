@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from torchrl.data import ReplayBuffer
 
 __all__ = [
     "save_checkpoint",
@@ -71,7 +72,7 @@ def set_rng_state(state: dict[str, Any]) -> None:
         torch.cuda.set_rng_state_all([s.cpu() for s in state["cuda"]])
 
 
-def buffer_state(buffer) -> dict[str, Any]:
+def buffer_state(buffer: ReplayBuffer) -> dict[str, Any]:
     """A TorchRL replay buffer's ``state_dict()`` holding only the filled part of its storage.
 
     ``LazyTensorStorage`` allocates all of ``max_size`` at the first write, and its
@@ -91,16 +92,19 @@ def buffer_state(buffer) -> dict[str, Any]:
     return state
 
 
-def load_buffer_state(buffer, state: dict[str, Any]) -> None:
-    """Restore :func:`buffer_state` into a new buffer of the same kind and size."""
+def load_buffer_state(buffer: ReplayBuffer, state: dict[str, Any]) -> None:
+    """Restore :func:`buffer_state` into a new buffer of the same kind and size, on the
+    device of the buffer's storage (a checkpoint is read onto the CPU)."""
     from tensordict import TensorDict
 
     storage = state["_storage"]
     if "max_size" in storage:
         data = TensorDict().load_state_dict(storage["_storage"], strict=False)
         size = storage["max_size"]
-        full = data.apply(lambda x: x.new_zeros((size, *x.shape[1:])), batch_size=[size])
-        full[: data.shape[0]] = data
+        device = getattr(buffer.storage, "device", None)
+        device = None if device in (None, "auto") else device
+        full = data.apply(lambda x: x.new_zeros((size, *x.shape[1:]), device=device), batch_size=[size], device=device)
+        full[: data.shape[0]] = data.to(device) if device is not None else data
         storage = {k: v for k, v in storage.items() if k != "max_size"}
         storage["_storage"] = full.state_dict()
         state = {**state, "_storage": storage}

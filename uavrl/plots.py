@@ -122,18 +122,19 @@ def plot_training_curves(
     dashed line with the stage's name (a change of map explains a dip).
     """
     fig, (ax_r, ax_s) = plt.subplots(1, 2, figsize=(10, 3.8), dpi=110)
-    for i, (start, label) in enumerate(stages):
-        for ax in (ax_r, ax_s):
-            if i > 0:
-                ax.axvline(start, color="0.4", linestyle="--", linewidth=0.9)
-            ax.annotate(f"{i + 1}: {label}", xy=(start, 1.0), xycoords=("data", "axes fraction"),
-                        xytext=(3, -3), textcoords="offset points", va="top", fontsize=7, color="0.3")
     for label, points in curves.items():
         pts = np.asarray(points, dtype=float)
         if pts.size == 0:
             continue
         ax_r.plot(pts[:, 0], pts[:, 1], label=label)
         ax_s.plot(pts[:, 0], pts[:, 2], label=label)
+    for i, (start, label) in enumerate(stages):
+        for ax in (ax_r, ax_s):
+            if i > 0:
+                ax.axvline(start, color="0.4", linestyle="--", linewidth=0.9)
+            ax.text(start, 0.98, f" {i + 1}: {label}", transform=ax.get_xaxis_transform(), va="top",
+                    fontsize=7, color="0.3", clip_on=True)
+            ax.set_xlim(left=0)
     ax_r.set_xlabel("timesteps")
     ax_r.set_ylabel("episode return (MA 50)")
     ax_s.set_xlabel("timesteps")
@@ -141,7 +142,7 @@ def plot_training_curves(
     ax_s.set_ylim(-0.02, 1.02)
     for ax in (ax_r, ax_s):
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        ax.legend(fontsize=8, loc="lower right")
     if title:
         fig.suptitle(title)
     fig.tight_layout()

@@ -122,11 +122,18 @@ def run_study(path: str | Path, overrides: list[str] | None = None) -> str:
     from mlflow.tracking import MlflowClient
 
     from uavrl.evaluate import evaluate_scenarios
-    from uavrl.tracking import Tracker, default_tracking_uri, git_commit
+    from uavrl.tracking import (
+        Tracker,
+        check_tracking_server,
+        default_tracking_uri,
+        git_commit,
+        read_spool,
+    )
     from uavrl.train import train
 
     study, recipes = load_study(path, overrides)
     uri = default_tracking_uri(study.tracking.tracking_uri)
+    check_tracking_server(uri)  # before anything is created
     client = MlflowClient(uri)
     out_dir = Path(study.output_dir) / study.name
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -136,9 +143,16 @@ def run_study(path: str | Path, overrides: list[str] | None = None) -> str:
         saved = json.loads(state_file.read_text())
         if saved.get("tracking_uri") == uri:
             parent_id = saved["parent_run_id"]
-    parent = Tracker(study.tracking.experiment, run_name=study.name, tracking_uri=uri, run_id=parent_id)
+    spool = out_dir / "tracking-pending.json"
+    parent = Tracker(study.tracking.experiment, run_name=study.name, tracking_uri=uri, run_id=parent_id,
+                     spool_path=spool)
+    if parent_id is not None:  # a rerun: what an outage held back, and no point twice
+        parent.skip_logged_points()
+        held = read_spool(spool)
+        if held:
+            parent.replay(held["ops"])
     if parent_id is None:
-        parent.set_tags({STUDY_TAG: study.name, "git_commit": git_commit(), "kind": "study"})
+        parent.set_tags({STUDY_TAG: study.name, "git_commit": git_commit(), "kind": "study"}, now=True)
         parent.log_params({"algorithms": ",".join(study.algorithms), "seeds": ",".join(map(str, study.seeds)),
                            "episodes": study.evaluation.episodes, "scenarios": ",".join(map(str, study.evaluation.scenarios)),
                            "modes": ",".join(r[0] for r in _mode_rows(study))})
@@ -164,7 +178,9 @@ def run_study(path: str | Path, overrides: list[str] | None = None) -> str:
     finally:
         if old_term is not None:
             signal.signal(signal.SIGTERM, old_term)
-        parent.finish(status)
+        if not parent.finish(status):
+            print(f"study {study.name}: {uri} did not answer; the parent run's last points wait in {spool} "
+                  "for the next run of the study", file=sys.stderr)
     return parent.run_id
 
 
@@ -214,27 +230,28 @@ def _run_child(study, label, recipe, seed, parent_id, client, exp_id, uri, train
     else:
         result = train(child_recipe, parent_run_id=parent_id, tags={"study_label": label})
         run_id = result.run_id
-    actor, trained = load_policy(run_id, uri)
+    from uavrl.tracking import Tracker
+
+    local = Path(child_recipe.training.output_dir) / run_id / "model.pt"
+    actor, trained = load_policy(local if local.is_file() else run_id, uri)
     ev = study.evaluation
+    # The child's evaluation goes through a Tracker too: queued, and each (metric, step)
+    # once even when a rerun evaluates a child again (interrupted mid-evaluation).
+    tracker = Tracker(study.tracking.experiment, tracking_uri=uri, run_id=run_id)
+    tracker.skip_logged_points()
     rows = []
     for row_label, mode, jr, jh in _mode_rows(study):
         for r in evaluate_scenarios(actor, ev.scenarios, ev.episodes, mode, jr, jh, trained.env, "cpu", seed * 101,
                                     ev.planning_trajectories, ev.routes, label, ev.compile_planner):
             r["row"] = row_label
             rows.append(r)
-            metrics = _flat_metrics(f"eval/{r['scenario']}/{row_label}", r)
-            client.log_batch(run_id, metrics=[_metric(k, v) for k, v in metrics.items()])
-    client.log_dict(run_id, rows, "evaluation.json")
-    client.set_tag(run_id, "uavrl.evaluated", "1")
-    client.set_terminated(run_id, "FINISHED")
-
-
-def _metric(key: str, value: float):
-    import time
-
-    from mlflow.entities import Metric
-
-    return Metric(key, value, int(time.time() * 1000), 0)
+            tracker.log_metrics(_flat_metrics(f"eval/{r['scenario']}/{row_label}", r), step=0)
+    tracker.flush()
+    tracker.log_dict(rows, "evaluation.json")
+    tracker.set_tags({"uavrl.evaluated": "1"})
+    if not tracker.finish("FINISHED"):
+        print(f"study {study.name}: the evaluation of {label} seed {seed} did not reach {uri}; "
+              "the next run of the study evaluates it again", file=sys.stderr)
 
 
 def _yardsticks(study: StudyRecipe, parent, recipes, evaluate_scenarios) -> None:

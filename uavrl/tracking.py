@@ -27,7 +27,7 @@ import time
 import urllib.error
 import urllib.request
 from collections import deque
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -122,10 +122,29 @@ class NullTracker:
     def replay(self, ops: Iterable[Op]) -> None: ...
     def skip_logged_points(self) -> int:
         return 0
-    def finish(self, status: str = "FINISHED", timeout: float = 0.0) -> bool:
+    def finish(self, status: str = "FINISHED", timeout: float = 0.0, after_checkpoint: str = "") -> bool:
         return True
     def url(self) -> str | None:
         return None
+
+
+def _permanent(exc: BaseException) -> bool:
+    """Whether a failed delivery would fail again however often it is tried.
+
+    A missing local file, or an answer of the server in 4xx (but 429, too many
+    requests): permanent. A connection that fails, a timeout, a 5xx, a locked
+    SQLite file: transient (MLflow wraps failed connections as INTERNAL_ERROR, 500).
+    """
+    from mlflow.exceptions import MlflowException, RestException
+
+    if isinstance(exc, (FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError)):
+        return True
+    if isinstance(exc, RestException):
+        status = exc.get_http_status_code()
+        return 400 <= status < 500 and status != 429
+    if isinstance(exc, MlflowException):  # a local store's refusals
+        return exc.error_code in ("INVALID_PARAMETER_VALUE", "RESOURCE_DOES_NOT_EXIST", "BAD_REQUEST", "INVALID_STATE")
+    return False
 
 
 class _Sender:
@@ -136,7 +155,7 @@ class _Sender:
     (``MLFLOW_HTTP_REQUEST_MAX_RETRIES``...) run inside each try.
     """
 
-    def __init__(self, send, describe: str) -> None:
+    def __init__(self, send: Callable[[Op], None], describe: str) -> None:
         self._send = send
         self._describe = describe
         self._ops: deque[Op] = deque()
@@ -175,7 +194,15 @@ class _Sender:
                 op = self._ops[0]
             try:
                 self._send(op)
-            except Exception as exc:  # noqa: BLE001 - any failure to deliver: keep the op, try again
+            except Exception as exc:  # noqa: BLE001 - every failure is sorted below
+                if _permanent(exc):
+                    # Sending it again cannot help (a removed file, a request the server
+                    # refuses): drop it rather than hold back everything queued behind it.
+                    print(f"\ntracking: {op[0]} dropped, the server refuses it: {str(exc)[:300]}", file=sys.stderr)
+                    with self._cond:
+                        self._ops.popleft()
+                        self._cond.notify_all()
+                    continue
                 if self.down_since is None:
                     self.down_since = time.monotonic()
                     print(
@@ -246,8 +273,9 @@ class Tracker:
             run = self.client.create_run(exp_id, run_name=run_name, tags=tags)
             self.run_id = run.info.run_id
         self.experiment_id = run.info.experiment_id
-        # MLflow's HTTP client logs every retry through urllib3; during an outage the
-        # sender says so once instead.
+        # MLflow's HTTP client logs every retry through urllib3 (a warning a second
+        # during an outage); the sender says so once instead. Process-wide, as the
+        # logger is.
         logging.getLogger("urllib3.connectionpool").setLevel(logging.ERROR)
         self._sender = _Sender(self._deliver, f"tracking server {self.uri}")
 
@@ -320,8 +348,11 @@ class Tracker:
 
     def replay(self, ops: Iterable[Op]) -> None:
         """Queue ops saved by :meth:`pending` (a checkpoint's or a spool file's), points
-        already in MLflow left out."""
+        already in MLflow left out, and the earlier process's end of the run too (the
+        run goes on)."""
         for kind, payload in ops:
+            if kind == "terminate":
+                continue
             if kind == "metrics":
                 payload = [p for p in payload if p[3] > self._skip.get(p[0], -1)]
                 if not payload:
@@ -346,12 +377,13 @@ class Tracker:
     def url(self) -> str | None:
         return run_url(self.uri, self.experiment_id, self.run_id)
 
-    def finish(self, status: str = "FINISHED", timeout: float = 30.0) -> bool:
+    def finish(self, status: str = "FINISHED", timeout: float = 30.0, after_checkpoint: str = "") -> bool:
         """End the run as FINISHED, FAILED or KILLED once everything queued is delivered.
 
         Waits at most ``timeout`` seconds. Returns False when the server could not
         be reached by then: what is left is written to ``spool_path`` (if set) for
-        ``uavrl train --resume`` to deliver.
+        ``uavrl train --resume`` to deliver, stamped with ``after_checkpoint`` (the id
+        of the last checkpoint, whose undelivered ops it contains).
         """
         self.flush()
         self._sender.put(["terminate", status])
@@ -362,23 +394,27 @@ class Tracker:
                 self.spool_path.unlink()
             return True
         if self.spool_path is not None:
-            write_spool(self.spool_path, self.pending())
+            write_spool(self.spool_path, self.pending(), after_checkpoint)
         return False
 
 
-def write_spool(path: Path, ops: list[Op]) -> None:
-    """Write undelivered ops atomically (temp file, fsync, rename)."""
+def write_spool(path: Path, ops: list[Op], after_checkpoint: str = "") -> None:
+    """Write undelivered ops atomically (temp file, fsync, rename, fsync of the folder)."""
+    from uavrl.checkpoint import _fsync_dir
+
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     with open(tmp, "w") as f:
-        json.dump({"ops": ops}, f)
+        json.dump({"after_checkpoint": after_checkpoint, "ops": ops}, f)
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
+    _fsync_dir(path.parent)
 
 
-def read_spool(path: Path) -> list[Op]:
-    return json.loads(Path(path).read_text())["ops"] if Path(path).is_file() else []
+def read_spool(path: Path) -> dict[str, Any] | None:
+    """A spool file's ``{"after_checkpoint": id, "ops": [...]}``, or None where there is none."""
+    return json.loads(Path(path).read_text()) if Path(path).is_file() else None
 
 
 def make_tracker(enabled: bool, **kwargs: Any) -> Tracker | NullTracker:

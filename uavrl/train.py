@@ -22,6 +22,7 @@ import math
 import signal
 import sys
 import time
+import uuid
 from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -29,7 +30,10 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from tensordict import TensorDictBase
 from torchrl._utils import timeit
+from torchrl.data import TensorDictReplayBuffer
+from torchrl.envs import TransformedEnv
 from tqdm.auto import tqdm
 
 from uavrl.algos import Algorithm, make_algorithm
@@ -73,6 +77,8 @@ __all__ = [
 ]
 
 CHECKPOINT_TAG = "uavrl.checkpoint"
+#: 2: episodes in flight, generators, learner state, tracking ops and an id are in it.
+CHECKPOINT_VERSION = 2
 SPOOL_NAME = "tracking-pending.json"
 #: The sections timed with TorchRL's ``timeit`` and logged as ``time/<name>``.
 TIMED = ("collect", "buffer", "update", "log", "checkpoint")
@@ -115,6 +121,9 @@ class TrainState:
     window: EpisodeWindow = field(default_factory=EpisodeWindow)
     curve: list[tuple[int, float, float]] = field(default_factory=list)  # (step, return_ma50, success_ma50)
     stage_starts: list[int] = field(default_factory=list)  # total_frames where each stage began
+    # No off-policy updates before this timestep: set on a resume whose buffer was
+    # not checkpointed, so the first updates sample ``learning_starts`` fresh transitions.
+    warmup_until: int = 0
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -126,6 +135,7 @@ class TrainState:
             "window": {"returns": list(self.window.returns), "outcomes": list(self.window.outcomes), "episodes": self.window.episodes},
             "curve": self.curve,
             "stage_starts": self.stage_starts,
+            "warmup_until": self.warmup_until,
         }
 
     @classmethod
@@ -135,7 +145,7 @@ class TrainState:
         w.outcomes.extend(d["window"]["outcomes"])
         w.episodes = d["window"]["episodes"]
         return cls(d["stage"], d["stage_frames"], d["total_frames"], d["last_checkpoint"], d["last_log"], w,
-                   [tuple(x) for x in d["curve"]], list(d.get("stage_starts", [])))
+                   [tuple(x) for x in d["curve"]], list(d.get("stage_starts", [])), int(d.get("warmup_until", 0)))
 
 
 @dataclass
@@ -153,7 +163,7 @@ class TrainResult:
 # Factories
 
 
-def make_train_env(recipe: Recipe, stage: Stage, seed: int):
+def make_train_env(recipe: Recipe, stage: Stage, seed: int) -> TransformedEnv:
     from torchrl.envs import RewardSum
 
     e = recipe.env
@@ -172,7 +182,7 @@ def make_train_env(recipe: Recipe, stage: Stage, seed: int):
     return env
 
 
-def make_replay_buffer(recipe: Recipe):
+def make_replay_buffer(recipe: Recipe) -> TensorDictReplayBuffer:
     from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
     return TensorDictReplayBuffer(
@@ -201,24 +211,19 @@ def make_collector(env, policy, frames_per_batch: int, total_frames: int, init_r
 class ReplayLearner:
     """SAC, TD3: every collected batch goes into the replay buffer; once past
     ``learning_starts``, ``updates_per_step`` updates per timestep (fractions carried
-    over), each on a fresh sample.
-
-    ``warmup_until``: no updates before this many timesteps; set on a resume whose
-    buffer was not checkpointed, so the first updates sample ``learning_starts``
-    fresh transitions, as at the start of the run.
+    over), each on a fresh sample; none before ``state.warmup_until``.
     """
 
-    def __init__(self, recipe: Recipe, algo: Algorithm, buffer, state: TrainState) -> None:
+    def __init__(self, recipe: Recipe, algo: Algorithm, buffer: TensorDictReplayBuffer, state: TrainState) -> None:
         self.a, self.algo, self.buffer, self.state = recipe.algorithm, algo, buffer, state
         self.credit = 0.0
-        self.warmup_until = 0
 
-    def learn(self, batch) -> Iterator[dict[str, torch.Tensor]]:
+    def learn(self, batch: TensorDictBase) -> Iterator[dict[str, torch.Tensor]]:
         a, buffer = self.a, self.buffer
         with timeit("buffer"):
             buffer.extend(batch.reshape(-1).select(*TRANSITION_KEYS))
         frames = self.state.total_frames
-        if frames < a.learning_starts or frames < self.warmup_until or len(buffer) < a.batch_size:
+        if frames < a.learning_starts or frames < self.state.warmup_until or len(buffer) < a.batch_size:
             return
         self.credit += batch.numel() * a.updates_per_step
         n_updates, self.credit = int(self.credit), self.credit - int(self.credit)
@@ -230,10 +235,10 @@ class ReplayLearner:
             yield metrics
 
     def state_dict(self) -> dict[str, Any]:
-        return {"credit": self.credit, "warmup_until": self.warmup_until}
+        return {"credit": self.credit}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.credit, self.warmup_until = float(state["credit"]), int(state["warmup_until"])
+        self.credit = float(state["credit"])
 
 
 class RolloutLearner:
@@ -243,7 +248,7 @@ class RolloutLearner:
         self.algo = algo
         self.generator = torch.Generator().manual_seed(recipe.training.seed * 7919 + k)
 
-    def learn(self, batch) -> Iterator[dict[str, torch.Tensor]]:
+    def learn(self, batch: TensorDictBase) -> Iterator[dict[str, torch.Tensor]]:
         with timeit("update"):
             metrics = self.algo.update_rollout(batch, self.generator)
         yield metrics
@@ -364,8 +369,8 @@ def train(
     if run_id is not None:
         tracker.skip_logged_points()
         if ckpt is None:
-            print(f"run {run_id}: no checkpoint was written; training it again from the start "
-                  "(its earlier points are superseded by the same steps)", file=sys.stderr)
+            print(f"run {run_id}: no checkpoint was written; training it again from the start in the same "
+                  "run (the points it has keep their values; the same steps are not logged again)", file=sys.stderr)
     if ckpt is None:
         resolved = recipe_to_dict(recipe)
         tracker.log_params(flatten(resolved))
@@ -383,8 +388,11 @@ def train(
         )
         tracker.log_dict(resolved, "recipe.yaml")
     else:
+        # A spool written after this very checkpoint holds all its undelivered ops and
+        # the later ones; an older one (its run resumed and checkpointed since) does not.
         spool = read_spool(out_dir / SPOOL_NAME)
-        tracker.replay(spool or ckpt.get("tracking", []))
+        fresh = spool is not None and spool.get("after_checkpoint") == ckpt.get("id")
+        tracker.replay(spool["ops"] if fresh else ckpt.get("tracking", []))
 
     probe = make_train_env(recipe, recipe.curriculum[0], seed=0)
     algo = make_algorithm(recipe, probe.action_spec_unbatched, device)
@@ -405,8 +413,13 @@ class _Run:
         self.live: tuple[int, Any, Any, Any] | None = None  # (stage, env, collector, learner)
         self.complete = False
         self.evaluation: dict[str, dict[str, float]] = {}
-        self.buffer_restored = True
+        self.losses: dict[str, list[torch.Tensor]] = {}  # per update, since the last logged point
+        self.checkpoint_id = ""
         if ckpt:
+            if ckpt.get("version") != CHECKPOINT_VERSION:
+                print(f"resume: a checkpoint of an older uavrl (version {ckpt.get('version')}); it resumes, "
+                      "but not exactly where it stopped (episodes in flight and generators are not in it)",
+                      file=sys.stderr)
             algo.load_state_dict(ckpt["algorithm"])
             self.state = TrainState.from_dict(ckpt["state"])
             set_rng_state(ckpt["rng"])
@@ -414,14 +427,31 @@ class _Run:
             self.complete = bool(ckpt.get("complete"))
             self.evaluation = ckpt.get("evaluation") or {}
             self.rng_at_checkpoint = ckpt["rng"]
+            self.checkpoint_id = ckpt.get("id", "")
             if self.buffer is not None:
                 if ckpt.get("buffer") is not None:
                     load_buffer_state(self.buffer, ckpt["buffer"])
-                else:
-                    self.buffer_restored = False
+                elif self._buffer_would_hold_data():
+                    a = recipe.algorithm
+                    self.state.warmup_until = max(self.state.warmup_until, self.state.total_frames + a.learning_starts)
+                    print(f"resume: the replay buffer was not checkpointed (training.checkpoint_buffer: false); "
+                          f"no updates for the next {a.learning_starts} timesteps (algorithm.learning_starts) "
+                          "while it refills", file=sys.stderr)
+
+    def _buffer_would_hold_data(self) -> bool:
+        """Whether the run left alone would have transitions in its buffer at this point
+        (not when the next stage empties it anyway)."""
+        state, recipe = self.state, self.recipe
+        if self.complete:
+            return False
+        stage_done = state.stage_frames >= recipe.curriculum[state.stage].timesteps
+        last = state.stage + 1 >= len(recipe.curriculum)
+        return not (stage_done and not last and not recipe.training.carry_buffer)
 
     # -- checkpoints -----------------------------------------------------------
-    def checkpoint(self, complete: bool = False) -> None:
+    def checkpoint(self, complete: bool = False, cadence: bool = True) -> None:
+        """Write the checkpoint; ``cadence=False`` (a stop on request) leaves the
+        ``checkpoint_every`` schedule where it was, as in a run that never stopped."""
         t, state = self.recipe.training, self.state
         with timeit("checkpoint"):
             stage_state = None
@@ -435,9 +465,12 @@ class _Run:
                     "carrier": collector._carrier.clone(),
                     "env_rng": env.base_env.rng.get_state(),
                     "learner": learner.state_dict(),
+                    "losses": {name: torch.stack(v) for name, v in self.losses.items() if v},
                 }
+            self.checkpoint_id = uuid.uuid4().hex
             payload = {
-                "version": 2,
+                "version": CHECKPOINT_VERSION,
+                "id": self.checkpoint_id,  # a spool file written after it names it
                 "recipe": recipe_to_dict(self.recipe),
                 "run_id": self.tracker.run_id,
                 "output_dir": str(self.out_dir),
@@ -455,7 +488,8 @@ class _Run:
                 save_checkpoint(payload, self.ckpt_path)
             finally:
                 _STOP["writing"] = False
-            state.last_checkpoint = state.total_frames
+            if cadence:
+                state.last_checkpoint = state.total_frames
         if _STOP["hard"]:
             raise KeyboardInterrupt
 
@@ -473,6 +507,7 @@ class _Run:
                 for k in range(state.stage, len(recipe.curriculum)):
                     self.run_stage(k)
                 self.evaluation = _final_evaluation(recipe, self.algo, tracker, state)
+                _stop_point()
                 _save_outputs(recipe, self.algo, state, tracker, self.out_dir)
                 self.checkpoint(complete=True)
         except _Interrupted:  # raised right after a checkpoint
@@ -488,6 +523,10 @@ class _Run:
             raise
         else:
             delivered = self._finish("FINISHED")
+            if _STOP["requested"]:  # a stop asked for while the last checkpoint was written
+                print(f"\ninterrupted: the run had just finished ({self.tracker.run_id or self.out_dir})",
+                      file=sys.stderr)
+                raise SystemExit(130)
         finally:
             for sig, handler in old_handlers.items():
                 signal.signal(sig, handler)
@@ -501,7 +540,8 @@ class _Run:
         raise SystemExit(130) from None
 
     def _finish(self, status: str) -> bool:
-        delivered = self.tracker.finish(status, timeout=self.recipe.tracking.drain_timeout)
+        delivered = self.tracker.finish(status, timeout=self.recipe.tracking.drain_timeout,
+                                        after_checkpoint=self.checkpoint_id)
         if not delivered:
             print(
                 f"\ntracking: {self.tracker.uri} did not answer; the run's undelivered points, tags and model "
@@ -532,6 +572,8 @@ class _Run:
             finally:
                 self.live = None
                 env.close()
+        if self.buffer is not None and not t.carry_buffer and k + 1 < len(recipe.curriculum):
+            self.buffer.empty()  # the next stage starts on its own map's transitions
         self.checkpoint()  # end of stage
         _stop_point()
 
@@ -542,11 +584,6 @@ class _Run:
         if algo.off_policy:  # one env step of all UAVs per batch
             fpb, init_random = n, max(0, a.learning_starts - state.total_frames)
             learner = ReplayLearner(recipe, algo, self.buffer, state)
-            if not self.buffer_restored:
-                learner.warmup_until = state.total_frames + a.learning_starts
-                print(f"resume: the replay buffer was not checkpointed; no updates for the next "
-                      f"{a.learning_starts} timesteps (algorithm.learning_starts) while it refills", file=sys.stderr)
-                self.buffer_restored = True
         else:  # a rollout of about frames_per_batch timesteps
             fpb, init_random = math.ceil(a.ppo.frames_per_batch / n) * n, 0
             learner = RolloutLearner(recipe, k, algo)
@@ -560,6 +597,7 @@ class _Run:
             collector._carrier = resumed["carrier"].to(collector._carrier.device)
             env.base_env.rng.set_state(resumed["env_rng"])
             learner.load_state_dict(resumed["learner"])
+            self.losses = {name: list(v.unbind(0)) for name, v in resumed.get("losses", {}).items()}
             set_rng_state(self.rng_at_checkpoint)
         self.stage_resume = None
         self.live = (k, env, collector, learner)
@@ -574,7 +612,7 @@ class _Run:
             file=sys.stderr,
             mininterval=0.5 if sys.stderr.isatty() else 15.0,
         )
-        losses: dict[str, list[torch.Tensor]] = {}
+        losses = self.losses
         tick = [time.perf_counter(), state.total_frames]
         try:
             batches = iter(collector)
@@ -598,7 +636,7 @@ class _Run:
                     self.checkpoint()
                 collector.update_policy_weights_()
                 if _STOP["requested"]:  # Ctrl-C or SIGTERM: a checkpoint of this very point, then stop
-                    self.checkpoint()
+                    self.checkpoint(cadence=False)
                     raise _Interrupted
             if state.total_frames > state.last_log:  # the stage's last point
                 self._log(losses, tick, k, bar)
@@ -628,11 +666,12 @@ class _Run:
             for k, v in losses.items():
                 if v:
                     metrics[f"loss/{k}" if k.startswith("loss") else f"train/{k}"] = float(torch.stack(v).mean())
-            # Where the time of this interval went (seconds), from TorchRL's timeit. Its
-            # registry is process-wide and erase() keeps names at 0: sections this run
-            # did not enter in the interval are left out.
+            # Where the time of this interval went (seconds), from TorchRL's timeit (its
+            # registry is process-wide); every section of this algorithm at every point,
+            # 0 where it was not entered (a first point has no earlier log to time).
             spent = timeit.todict(percall=False)
-            metrics.update({f"time/{name}": spent[name] for name in TIMED if spent.get(name, 0.0) > 0})
+            names = TIMED if self.algo.off_policy else tuple(n for n in TIMED if n != "buffer")
+            metrics.update({f"time/{name}": spent.get(name, 0.0) for name in names})
             timeit.erase()
             tracker.log_metrics(metrics, step=state.total_frames)
             # One queued log_batch per logged point: the run shows live.
@@ -669,6 +708,7 @@ def _final_evaluation(recipe: Recipe, algo: Algorithm, tracker, state: TrainStat
     ev = recipe.evaluation
     results = {}
     for i, scenario in enumerate(ev.scenarios):
+        _stop_point()  # a stop asked for now resumes from the end-of-training checkpoint
         name = scenario if isinstance(scenario, str) else f"scenario{i}"
         r = evaluate_policy(
             algo.actor,
