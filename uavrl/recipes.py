@@ -32,6 +32,7 @@ __all__ = [
     "SacSection",
     "TD3Section",
     "PPOSection",
+    "SmoothnessSection",
     "AlgorithmSection",
     "NetworkSection",
     "TrainingSection",
@@ -165,6 +166,30 @@ class PPOSection:
 
 
 @dataclass(frozen=True)
+class SmoothnessSection:
+    """Smooth policies by regularising the actor (CAPS, Mysore et al. 2021), any algorithm.
+
+    Added to the actor's loss: ``temporal * |pi(s_t) - pi(s_t+1)|`` (consecutive
+    states of a transition) and ``spatial * |pi(s) - pi(s + eps)|`` with
+    ``eps ~ N(0, spatial_sigma^2)`` per observation number; ``pi`` is the
+    deterministic action. 0 and 0: the paper's losses.
+    """
+
+    temporal: float = 0.0
+    spatial: float = 0.0
+    spatial_sigma: float = 0.05
+
+    def __post_init__(self) -> None:
+        _check(self.temporal >= 0, "temporal", "a number >= 0", self.temporal)
+        _check(self.spatial >= 0, "spatial", "a number >= 0", self.spatial)
+        _check(self.spatial_sigma > 0, "spatial_sigma", "a number > 0", self.spatial_sigma)
+
+    @property
+    def enabled(self) -> bool:
+        return self.temporal > 0 or self.spatial > 0
+
+
+@dataclass(frozen=True)
 class AlgorithmSection:
     """``sac``: the paper's 2018 form (V net + target V); ``sac_v2``: twin target Qs,
     learned temperature; ``td3``; ``ppo``. Table 1's values are the defaults of sac."""
@@ -181,6 +206,7 @@ class AlgorithmSection:
     sac: SacSection = field(default_factory=SacSection)
     td3: TD3Section = field(default_factory=TD3Section)
     ppo: PPOSection = field(default_factory=PPOSection)
+    smoothness: SmoothnessSection = field(default_factory=SmoothnessSection)
 
     def __post_init__(self) -> None:
         _check(self.lr > 0, "lr", "a number > 0", self.lr)

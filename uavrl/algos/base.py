@@ -59,6 +59,7 @@ class Algorithm:
             (lambda: torch.autocast(self.device.type, dtype=torch.bfloat16)) if bf16 else contextlib.nullcontext
         )
         self._compiled_loss: nn.Module | None = None
+        self._mean_action = None  # the actor's deterministic action, for smoothness terms
 
     def compute_loss(self, batch: TensorDictBase) -> TensorDictBase:
         """The loss module's forward on ``batch``, under the recipe's precision.
@@ -72,6 +73,37 @@ class Algorithm:
             self._compiled_loss = torch.compile(self.loss) if self.recipe.training.compile else self.loss
         with self._autocast():
             return self._compiled_loss(batch)
+
+    def smoothness_loss(self, batch: TensorDictBase) -> tuple[torch.Tensor | float, dict[str, torch.Tensor]]:
+        """CAPS's temporal and spatial terms on ``batch`` (``algorithm.smoothness``):
+        ``(weighted sum to add to the actor's loss, {name: unweighted term})``.
+
+        TorchRL's loss modules have no hook for a regulariser of the policy, so the
+        terms are computed here on the actor's deterministic action
+        (:func:`uavrl.nets.deterministic_action_fn`, the same parameters the actor
+        optimiser steps) and added to the actor loss by each ``update``.
+        """
+        s = self.recipe.algorithm.smoothness
+        if not s.enabled:
+            return 0.0, {}
+        if self._mean_action is None:
+            from uavrl.nets import deterministic_action_fn
+
+            self._mean_action = deterministic_action_fn(self.actor)
+        obs = batch["observation"]
+        terms: dict[str, torch.Tensor] = {}
+        total: torch.Tensor | float = 0.0
+        with self._autocast():
+            action = self._mean_action(obs)
+            if s.temporal > 0:
+                nxt = self._mean_action(batch["next", "observation"])
+                terms["loss_smooth_temporal"] = torch.linalg.vector_norm(action - nxt, dim=-1).mean()
+                total = total + s.temporal * terms["loss_smooth_temporal"]
+            if s.spatial > 0:
+                noisy = self._mean_action(obs + s.spatial_sigma * torch.randn_like(obs))
+                terms["loss_smooth_spatial"] = torch.linalg.vector_norm(action - noisy, dim=-1).mean()
+                total = total + s.spatial * terms["loss_smooth_spatial"]
+        return total, terms
 
     def update(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:  # pragma: no cover - abstract
         raise NotImplementedError

@@ -49,7 +49,8 @@ class PPO(Algorithm):
             for start in range(0, n - mb + 1, mb):
                 batch = flat[order[start : start + mb]]
                 out = self.compute_loss(batch)
-                total = out["loss_objective"] + out["loss_critic"] + out.get("loss_entropy", 0.0)
+                smooth, smooth_terms = self.smoothness_loss(batch)
+                total = out["loss_objective"] + smooth + out["loss_critic"] + out.get("loss_entropy", 0.0)
                 opt = self.optimisers["all"]
                 opt.zero_grad(set_to_none=True)
                 total.backward()
@@ -59,4 +60,6 @@ class PPO(Algorithm):
                 for k in ("loss_objective", "loss_critic", "loss_entropy", "entropy"):
                     if k in out:
                         totals.setdefault(k, []).append(out[k].detach())
+                for k, v in smooth_terms.items():
+                    totals.setdefault(k, []).append(v.detach())
         return {k: torch.stack(v).mean() for k, v in totals.items()}

@@ -60,7 +60,8 @@ class SAC(Algorithm):
 
     def update(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:
         out = self.compute_loss(batch)
-        total = out["loss_actor"] + out["loss_qvalue"] + out.get("loss_value", 0.0)
+        smooth, smooth_terms = self.smoothness_loss(batch)
+        total = out["loss_actor"] + smooth + out["loss_qvalue"] + out.get("loss_value", 0.0)
         if "alpha" in self.optimisers:
             total = total + out["loss_alpha"]
         for o in self.optimisers.values():
@@ -73,4 +74,5 @@ class SAC(Algorithm):
         metrics = {k: out[k].detach() for k in ("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy") if k in out}
         if "loss_value" in out:
             metrics["loss_value"] = out["loss_value"].detach()
+        metrics.update({k: v.detach() for k, v in smooth_terms.items()})
         return metrics

@@ -57,11 +57,14 @@ class TD3(Algorithm):
         update_actor = self.updates % self.delay == 0
         for o in self.optimisers.values():
             o.zero_grad(set_to_none=True)
-        total = out["loss_qvalue"] + (out["loss_actor"] if update_actor else 0.0)
+        smooth, smooth_terms = self.smoothness_loss(batch) if update_actor else (0.0, {})
+        total = out["loss_qvalue"] + (out["loss_actor"] + smooth if update_actor else 0.0)
         total.backward()
         self.optimisers["critic"].step()
         if update_actor:
             self.optimisers["actor"].step()
             self.target_updater.step()
         self.updates += 1
-        return {"loss_qvalue": out["loss_qvalue"].detach(), "loss_actor": out["loss_actor"].detach()}
+        metrics = {"loss_qvalue": out["loss_qvalue"].detach(), "loss_actor": out["loss_actor"].detach()}
+        metrics.update({k: v.detach() for k, v in smooth_terms.items()})
+        return metrics

@@ -1,0 +1,59 @@
+"""How random maps keep their rules: broken placement rules and head-on placement rate.
+
+The map of docs/environment.md ("Random obstacles"): 300 x 300, the paper's circles
+(80, 80) and (220, 220) r 30, start (10, 10), ``random_obstacles: {count: 3, radius:
+[20, 35], clearance: 10, head_on: 1.0}``, a fixed target (280, 280) or a random one;
+``--rows`` rows x ``--resets`` resets per seed. The rule checker is the one of
+``tests/test_scenarios.py``.
+
+    python benchmarks/random_maps.py [--rows 512] [--resets 4] [--seeds 0 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+
+from test_scenarios import broken_rules, head_on_rows, paper_like, resets  # noqa: E402
+
+from uavrl.scenarios import Target  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--rows", type=int, default=512)
+    ap.add_argument("--resets", type=int, default=4)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    ap.add_argument("--no-write", action="store_true", help="print only; do not write docs/benchmarks.md")
+    args = ap.parse_args()
+    rows = []
+    for label, target in (("fixed (280, 280)", Target(position=(280.0, 280.0))), ("random", Target())):
+        sc = paper_like(1.0, target).validate()
+        for seed in args.seeds:
+            tds = resets(sc, n=args.rows, times=args.resets, seed=seed)
+            broken = sum(sum(broken_rules(td, sc).values()) for td in tds)
+            on_line = sum(int(head_on_rows(td, sc).sum()) for td in tds)
+            total = args.rows * args.resets
+            rows.append(f"| {label} | {seed} | {total:,} | {broken} | {on_line:,} ({on_line / total:.0%}) |")
+    text = "\n".join([
+        "## Random maps: placement rules",
+        "",
+        "The paper-like map of docs/environment.md with `head_on: 1.0`: every placed circle checked against "
+        "every rule (radius range, walls, start beyond its jitter, target disc, fixed obstacles, each other).",
+        "",
+        "| target | seed | rows x resets | broken rules | head-on circle placed on the line |",
+        "|---|---:|---:|---:|---:|",
+        *rows,
+    ])
+    print(text)
+    if not args.no_write:
+        from _report import write_section
+
+        write_section("random-maps", text)
+
+
+if __name__ == "__main__":
+    main()
