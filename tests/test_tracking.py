@@ -135,6 +135,7 @@ def _start_run_then_kill_server(tmp_path: Path, timesteps: int, *extra: str):
 def _complete(client: MlflowClient, run_id: str, timesteps: int) -> None:
     run = client.get_run(run_id)
     assert run.info.status == "FINISHED"
+    assert run.data.params["algorithm.name"] == "sac_v2" and run.data.tags["algorithm"] == "sac_v2"
     assert _log_steps(client, run_id) == _expected_log_steps(timesteps)
     _no_step_twice(client, run_id)
     assert "eval/test_unfamiliar/success_rate" in run.data.metrics

@@ -1,5 +1,5 @@
 """Training for real: learning, all three algorithms, MLflow, resume after SIGKILL, Ctrl-C,
-NaN guard, reproducibility, and tracking against a real mlflow server."""
+NaN guard, reproducibility (a real mlflow server: tests/test_tracking.py)."""
 
 import os
 import signal
@@ -224,31 +224,6 @@ def test_second_ctrl_c_during_the_checkpoint_write_leaves_a_whole_checkpoint(tmp
     a = load_checkpoint(alone.output_dir / "model.pt")["actor"]
     b = load_checkpoint(resumed.output_dir / "model.pt")["actor"]
     assert all(torch.equal(a[k], b[k]) for k in a)
-
-
-@pytest.fixture
-def mlflow_server(tmp_path):
-    from mlflow_server import MlflowServer
-
-    server = MlflowServer(tmp_path).start()
-    yield server.url
-    server.stop()
-
-
-def test_tracking_against_a_real_mlflow_server(tmp_path, mlflow_server, monkeypatch):
-    monkeypatch.setenv("MLFLOW_TRACKING_URI", mlflow_server)
-    recipe = load_recipe(
-        QUICK,
-        [*SMALL, "curriculum.0.timesteps=800", "curriculum.1.timesteps=200", "algorithm.learning_starts=200",
-         f"training.output_dir={tmp_path / 'outputs'}", "evaluation.episodes=5"],
-    )
-    result = train(recipe)
-    client = MlflowClient(mlflow_server)
-    run = client.get_run(result.run_id)
-    assert run.info.status == "FINISHED"
-    assert run.data.params["algorithm.name"] == "sac_v2"
-    assert "train/return_ma50" in run.data.metrics
-    assert {"recipe.yaml", "model"} <= {a.path for a in client.list_artifacts(result.run_id)}
 
 
 @pytest.mark.cuda
