@@ -57,3 +57,10 @@ def write_section(name: str, body: str) -> None:
     tmp = DOC.with_suffix(".md.tmp")
     tmp.write_text(text)
     tmp.replace(DOC)
+
+
+def publish(name: str, text: str, write: bool = True) -> None:
+    """Print a benchmark's section, and (``write``) put it into docs/benchmarks.md."""
+    print(text)
+    if write:
+        write_section(name, text)

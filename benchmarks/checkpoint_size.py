@@ -78,11 +78,9 @@ def main() -> None:
         f"Restoring uavrl's into a new buffer: {load_s:.2f} s. Ratio of sizes: {theirs_b / ours_b:.1f}x.",
     ]
     text = "\n".join(body)
-    print(text)
-    if not args.no_write:
-        from _report import write_section
+    from _report import publish
 
-        write_section("checkpoint-size", text)
+    publish("checkpoint-size", text, write=not args.no_write)
 
 
 if __name__ == "__main__":

@@ -48,11 +48,9 @@ def main() -> None:
         "|---|---:|---:|---:|---:|",
         *rows,
     ])
-    print(text)
-    if not args.no_write:
-        from _report import write_section
+    from _report import publish
 
-        write_section("random-maps", text)
+    publish("random-maps", text, write=not args.no_write)
 
 
 if __name__ == "__main__":

@@ -543,17 +543,9 @@ def _target_margin(
     return margin
 
 
-def _target_ok(
-    points: Tensor,
-    centers: Tensor,
-    radii: Tensor,
-    present: Tensor,
-    size: tuple[float, float],
-    start: Tensor,
-    target: Target,
-) -> Tensor:
-    """Which ``points [..., M, 2]`` obey the random-target rules (``centers [..., K, 2]``)."""
-    return _target_margin(points, centers, radii, present, size, start, target) >= 0
+def _target_ok(*args: Any) -> Tensor:
+    """Which points obey the random-target rules (the arguments of :func:`_target_margin`)."""
+    return _target_margin(*args) >= 0
 
 
 def sample_targets(
