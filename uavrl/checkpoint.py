@@ -7,13 +7,15 @@ the filled part of a replay buffer.
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import torch
 from torchrl.data import ReplayBuffer
 
 __all__ = [
+    "atomic_write",
     "save_checkpoint",
     "load_checkpoint",
     "rng_state",
@@ -23,17 +25,18 @@ __all__ = [
 ]
 
 
-def save_checkpoint(state: dict[str, Any], path: str | Path) -> Path:
-    """Write ``state`` to ``path`` so that a crash leaves the old file or the new one, never half.
+def atomic_write(path: str | Path, write: Callable[[BinaryIO], None]) -> Path:
+    """``write(file)`` into ``path`` so that a crash leaves the old file or the new one, never half.
 
-    The folder is fsynced after the rename, so the new name survives a power cut too.
+    A temp file in the same folder, fsync, rename, then an fsync of the folder, so
+    the new name survives a power cut too.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     try:
         with open(tmp, "wb") as f:
-            torch.save(state, f)
+            write(f)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
@@ -42,6 +45,11 @@ def save_checkpoint(state: dict[str, Any], path: str | Path) -> Path:
         if tmp.exists():
             tmp.unlink()
     return path
+
+
+def save_checkpoint(state: dict[str, Any], path: str | Path) -> Path:
+    """Write ``state`` with ``torch.save``, atomically (:func:`atomic_write`)."""
+    return atomic_write(path, lambda f: torch.save(state, f))
 
 
 def _fsync_dir(folder: Path) -> None:

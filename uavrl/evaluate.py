@@ -92,6 +92,7 @@ class EvaluationPolicy(nn.Module):
         self.mode = mode
         self.exploration_noise = exploration_noise
         self.generator = generator
+        self._bounds: tuple[torch.Tensor, torch.Tensor] | None = None  # TD3's, found once
 
     def _randn(self, like: torch.Tensor) -> torch.Tensor:
         return torch.randn(like.shape, generator=self.generator, device=like.device, dtype=like.dtype)
@@ -113,16 +114,18 @@ class EvaluationPolicy(nn.Module):
             td.set((getattr(self.actor, "dist_sample_keys", None) or ["action"])[0], action)
             return td
         if self.exploration_noise is not None:
-            from uavrl.nets import action_bounds
-
             with set_interaction_type(InteractionType.DETERMINISTIC):
                 td = self.actor(td)
             action = td["action"]
-            try:
-                low, high = action_bounds(self.actor)
-            except TypeError:
-                low, high = torch.tensor(-1.0), torch.tensor(1.0)
-            low, high = low.to(action), high.to(action)
+            if self._bounds is None:
+                from uavrl.nets import action_bounds
+
+                try:
+                    low, high = action_bounds(self.actor)
+                except TypeError:  # an actor of another kind: the env's [-1, 1]
+                    low, high = torch.tensor(-1.0), torch.tensor(1.0)
+                self._bounds = (low.to(action), high.to(action))
+            low, high = self._bounds
             td["action"] = torch.minimum(torch.maximum(action + self.exploration_noise * self._randn(action), low), high)
             return td
         with set_interaction_type(InteractionType.RANDOM):

@@ -399,17 +399,11 @@ class Tracker:
 
 
 def write_spool(path: Path, ops: list[Op], after_checkpoint: str = "") -> None:
-    """Write undelivered ops atomically (temp file, fsync, rename, fsync of the folder)."""
-    from uavrl.checkpoint import _fsync_dir
+    """Write undelivered ops as JSON, atomically (:func:`uavrl.checkpoint.atomic_write`)."""
+    from uavrl.checkpoint import atomic_write
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "w") as f:
-        json.dump({"after_checkpoint": after_checkpoint, "ops": ops}, f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    _fsync_dir(path.parent)
+    body = json.dumps({"after_checkpoint": after_checkpoint, "ops": ops}).encode()
+    atomic_write(path, lambda f: f.write(body))
 
 
 def read_spool(path: Path) -> dict[str, Any] | None:

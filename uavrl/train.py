@@ -57,7 +57,6 @@ from uavrl.recipes import (
 )
 from uavrl.stack import make_env
 from uavrl.tracking import (
-    NullTracker,
     check_tracking_server,
     default_tracking_uri,
     git_commit,
@@ -738,5 +737,4 @@ def _save_outputs(recipe: Recipe, algo: Algorithm, state: TrainState, tracker, o
         fig = plot_training_curves({recipe.algorithm.name: state.curve}, title=recipe.name, stages=stages)
         png = save_figure(fig, out_dir / "training_curves.png")
         tracker.log_artifact(png, "plots")
-    if not isinstance(tracker, NullTracker):
-        tracker.flush()
+    tracker.flush()
