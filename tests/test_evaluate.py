@@ -246,3 +246,30 @@ def test_apf_planner_one_obstacle_and_local_minimum():
     assert bound <= ep.steps[0].item() <= 1.1 * bound
     route = torch.as_tensor(ep.routes[0])
     assert (torch.linalg.vector_norm(route - torch.tensor([150.0, 150.0]), dim=-1) >= 30.0).all()
+
+
+def test_previous_action_in_the_observation_end_to_end():
+    """``env.observe_previous_action``: a 34th number in env, kernel, networks, evaluation and planning."""
+    from uavrl.algos import make_algorithm
+    from uavrl.recipes import load_recipe
+
+    env = make_env("test_sudden_threat", batch_size=[5], seed=0, observe_previous_action=True)
+    kernel = WorldKernel(env.base_env, observe_previous_action=True)
+    td = env.reset()
+    state = kernel.state_from(td)
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(30):
+        assert td["observation"].shape == (5, 34)
+        torch.testing.assert_close(kernel.observation(state), td["observation"], rtol=0, atol=0)
+        a = torch.rand(5, 1, generator=gen) * 2.4 - 1.2  # some beyond the bounds: observed clamped
+        td["action"] = a
+        td = env.step(td)
+        state, _, _ = kernel.step(state, a)
+        torch.testing.assert_close(td["next", "observation"][:, 33:], a.clamp(-1, 1))
+        td = step_mdp(td)
+    r = load_recipe("recipes/quick.yaml", ["env.observe_previous_action=true", "network.actor=[16]", "network.critic=[16]"])
+    algo = make_algorithm(r, make_env("train_open").action_spec_unbatched, "cpu")
+    assert algo.actor.module[0].module[0][0].in_features == 34
+    m = evaluate_policy(algo.actor, "test_unfamiliar", 4, env_section=r.env)
+    assert m["episodes"] == 4
+    assert planning_time(algo.actor, "test_unfamiliar", r.env, trajectories=1)["planning_trajectories"] == 1

@@ -253,3 +253,59 @@ def test_turn_penalty_charges_the_commanded_turn():
         td["action"] = a
         r.append(env.step(td)["next", "reward"])
     assert (r[0] - r[1]).squeeze(-1).tolist() == pytest.approx([0.0, 0.15, 0.3, 0.3], abs=1e-5)
+
+
+def _two_steps(env, actions):
+    """Rewards of two steps with the given actions (rows of one batch)."""
+    td = env.reset()
+    rewards = []
+    for a in actions:
+        td["action"] = a
+        td = env.step(td)
+        rewards.append(td["next", "reward"].squeeze(-1))
+        td = step_mdp(td)
+    return rewards, td
+
+
+def test_action_rate_penalty_charges_the_change_of_turn_not_the_turn():
+    plain = make_env("test_unfamiliar", batch_size=[3], seed=0)
+    penal = make_env("test_unfamiliar", batch_size=[3], seed=0, action_rate_penalty=0.5)
+    check_env_specs(penal)
+    actions = [torch.tensor([[0.5], [-0.2], [1.0]]), torch.tensor([[0.5], [0.3], [2.0]])]
+    (p1, p2), _ = _two_steps(plain, actions)
+    (q1, q2), td = _two_steps(penal, actions)
+    # First step: a_{t-1} = 0 after the reset; second: |0.5-0.5|, |0.3+0.2|, |1-1| (clamped to the bounds).
+    assert (p1 - q1).tolist() == pytest.approx([0.25, 0.1, 0.5], abs=1e-5)
+    assert (p2 - q2).tolist() == pytest.approx([0.0, 0.25, 0.0], abs=1e-5)
+    assert td["prev_action"].squeeze(-1).tolist() == pytest.approx([0.5, 0.3, 1.0])
+    assert td["observation"].shape == (3, 33)  # the observation stays the paper's
+    # A reset starts the previous action again from 0.
+    assert penal.reset()["prev_action"].abs().sum() == 0
+
+
+def test_potential_shaping_is_gamma_discounted_and_zero_at_termination():
+    gamma = 0.9
+    env = make_env("test_unfamiliar", batch_size=[2], seed=0, shaping="potential", shaping_gamma=gamma, keep_parts=True)
+    plain = make_env("test_unfamiliar", batch_size=[2], seed=0, keep_parts=True)
+    check_env_specs(env)
+    td = env.reset()
+    td["action"] = torch.tensor([[0.3], [-1.0]])
+    out = env.step(td)
+    u0, u1 = out["probe_potential"][:, 0], out["next", "probe_potential"][:, 0]
+    assert out["next", "reward"].squeeze(-1).tolist() == pytest.approx((u0 - gamma * u1 - 0.5).tolist(), rel=1e-5)
+    td = plain.reset()
+    td["action"] = torch.tensor([[0.3], [-1.0]])
+    paper = plain.step(td)["next", "reward"].squeeze(-1)
+    assert paper.tolist() == pytest.approx((u0 - u1 - 0.5).tolist(), rel=1e-5)
+    # Phi of a terminal state is 0: the last reward is U_t - R_0 (plus the world's R_ar / R_de).
+    from uavrl.transforms import PotentialShaping
+
+    now = TensorDict({"probe_potential": torch.full((2, 26), 120.0)}, [2])
+    nxt = TensorDict(
+        {"probe_potential": torch.full((2, 26), 100.0), "terminated": torch.tensor([[True], [False]]), "reward": torch.zeros(2, 1)},
+        [2],
+    )
+    r = PotentialShaping(gamma)._step(now, nxt)["reward"].squeeze(-1)
+    assert r.tolist() == pytest.approx([120.0 - 0.5, 120.0 - 90.0 - 0.5])
+    with pytest.raises(ValueError, match="gamma"):
+        PotentialShaping(0.0)

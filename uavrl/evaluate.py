@@ -207,7 +207,10 @@ class Episodes:
 
 
 def _env_kwargs(es: EnvSection) -> dict[str, Any]:
-    return {"apf": es.apf, "world": es.world, "reward_baseline": es.reward_baseline}
+    return {
+        "apf": es.apf, "world": es.world, "reward_baseline": es.reward_baseline,
+        "observe_previous_action": es.observe_previous_action,
+    }
 
 
 @torch.no_grad()
@@ -333,13 +336,13 @@ def planning_time(
     sc = with_start_jitter(resolve_scenario(scenario), jitter_radius, jitter_heading_deg)
     es = env_section or EnvSection()
     env = make_env(sc, batch_size=1, device=device, seed=seed, **_env_kwargs(es))
-    kernel = WorldKernel(env.base_env, es.apf, es.reward_baseline)
+    kernel = WorldKernel(env.base_env, es.apf, es.reward_baseline, observe_previous_action=es.observe_previous_action)
     act = deterministic_action_fn(actor)
 
-    def plan_step(position, heading, goal, centers, radii, appear_at, steps, potential):
-        state = WorldState(position, heading, goal, centers, radii, appear_at, steps, potential)
+    def plan_step(position, heading, goal, centers, radii, appear_at, steps, potential, prev_action):
+        state = WorldState(position, heading, goal, centers, radii, appear_at, steps, potential, prev_action)
         nxt, _, outcome = kernel.step(state, act(kernel.observation(state)))
-        return nxt.position, nxt.heading, nxt.steps, nxt.potential, outcome
+        return nxt.position, nxt.heading, nxt.steps, nxt.potential, nxt.prev_action, outcome
 
     compile_seconds = 0.0
     step_fn = plan_step
@@ -349,7 +352,7 @@ def planning_time(
         t0 = time.perf_counter()
         try:
             fused = torch.compile(plan_step, dynamic=False)
-            fused(s.position, s.heading, s.goal, s.centers, s.radii, s.appear_at, s.steps, s.potential)
+            fused(s.position, s.heading, s.goal, s.centers, s.radii, s.appear_at, s.steps, s.potential, s.prev_action)
             step_fn, compiled = fused, True
         except Exception as exc:  # noqa: BLE001 - no C++ compiler, unsupported op: plan eagerly
             import warnings
@@ -359,12 +362,12 @@ def planning_time(
     times, per_step, ok = [], [], []
     for _ in range(trajectories):
         s = kernel.state_from(env.reset())
-        pos, heading, steps, potential = s.position, s.heading, s.steps, s.potential
+        pos, heading, steps, potential, prev = s.position, s.heading, s.steps, s.potential, s.prev_action
         n = 0
         t0 = time.perf_counter()
         while True:
-            pos, heading, steps, potential, outcome = step_fn(
-                pos, heading, s.goal, s.centers, s.radii, s.appear_at, steps, potential
+            pos, heading, steps, potential, prev, outcome = step_fn(
+                pos, heading, s.goal, s.centers, s.radii, s.appear_at, steps, potential, prev
             )
             n += 1
             if int(outcome) != OUTCOME["flying"]:

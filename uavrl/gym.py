@@ -33,7 +33,7 @@ from torchrl.envs.utils import step_mdp
 
 from uavrl.physics import OUTCOME
 from uavrl.scenarios import Scenario
-from uavrl.stack import OBSERVATION_LAYOUT, OBSERVATION_SIZE, make_env
+from uavrl.stack import OBSERVATION_LAYOUT, OBSERVATION_SIZE, PREVIOUS_ACTION, make_env
 
 __all__ = ["RoutePlanningEnv", "render_frame"]
 
@@ -59,9 +59,10 @@ class RoutePlanningEnv(gymnasium.Env):
         self.scenario = self._env.base_env.scenario
         self.render_mode = render_mode
         self.render_size = int(render_size)
-        low = np.zeros(OBSERVATION_SIZE, dtype=np.float32)
-        high = np.ones(OBSERVATION_SIZE, dtype=np.float32)
-        for _, sl, lo, hi in OBSERVATION_LAYOUT:
+        size = self._env.observation_spec["observation"].shape[-1]
+        low = np.zeros(size, dtype=np.float32)
+        high = np.ones(size, dtype=np.float32)
+        for _, sl, lo, hi in (*OBSERVATION_LAYOUT, PREVIOUS_ACTION)[: size - OBSERVATION_SIZE + len(OBSERVATION_LAYOUT)]:
             low[sl], high[sl] = lo, hi
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)

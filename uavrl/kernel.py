@@ -40,6 +40,7 @@ class WorldState:
     appear_at: Tensor  # [N, K]
     steps: Tensor  # [N, 1]
     potential: Tensor  # [N, 26]: raw probe potentials of the current state
+    prev_action: Tensor | None = None  # [N, 1]: the last action (observe_previous_action)
 
 
 class WorldKernel:
@@ -52,6 +53,7 @@ class WorldKernel:
         reward_baseline: float = 0.5,
         turn_penalty: float = 0.0,
         compile: bool = False,
+        observe_previous_action: bool = False,
     ) -> None:
         self._probe = torch.compile(probe_potentials, dynamic=True) if compile else probe_potentials
         self.size = world.size
@@ -61,6 +63,7 @@ class WorldKernel:
         self.apf = apf or ApfParams()
         self.baseline = float(reward_baseline)
         self.turn_penalty = float(turn_penalty)
+        self.observe_previous_action = bool(observe_previous_action)
         self.dtype = world.dtype
         # The env's probes: spaced by the step length (make_env's PotentialProbes).
         self.offsets = probe_offsets(spacing=self.params.step_length).to(device=world.device, dtype=world.dtype)
@@ -74,13 +77,15 @@ class WorldKernel:
             td["obstacle_appear_at"], td["steps"], torch.empty(0),
         )
         s.potential = self._potentials(s, s.appear_at <= s.steps)
+        prev = td.get("prev_action", None)
+        s.prev_action = prev if prev is not None else s.position.new_zeros((*s.position.shape[:-1], 1))
         return s
 
     def _potentials(self, s: WorldState, active: Tensor) -> Tensor:
         return self._probe(s.position, s.heading, s.goal, s.centers, s.radii, active, self.offsets, self.size, self.apf)
 
     def observation(self, s: WorldState) -> Tensor:
-        """The 33 numbers of ``make_env``'s ``"observation"``."""
+        """The 33 numbers of ``make_env``'s ``"observation"`` (34 with the previous action)."""
         active = s.appear_at <= s.steps
         nearest = nearest_obstacle_point(s.position, s.centers, s.radii, active, self.size)
         range_used = (s.steps.to(self.dtype) / self.params.max_steps).clamp(0.0, 1.0)
@@ -91,6 +96,7 @@ class WorldKernel:
                 (s.position / self.size_t).clamp(0.0, 1.0),
                 range_used,
                 minmax_normalise(s.potential),
+                *((s.prev_action,) if self.observe_previous_action else ()),
             ),
             -1,
         )
@@ -109,6 +115,7 @@ class WorldKernel:
         ).to(self.dtype)
         nxt = WorldState(position, heading, s.goal, s.centers, s.radii, s.appear_at, steps, torch.empty(0))
         nxt.potential = self._potentials(nxt, active)
+        nxt.prev_action = action.clamp(-1.0, 1.0).to(self.dtype)
         reward = world_reward + ((s.potential[..., :1] - nxt.potential[..., :1]) - self.baseline).to(self.dtype)
         if self.turn_penalty > 0:
             reward = reward - (self.turn_penalty * action.clamp(-1.0, 1.0).abs().sum(-1, keepdim=True)).to(self.dtype)

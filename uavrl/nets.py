@@ -40,10 +40,13 @@ def _mlp(in_features: int, out_features: int, cells: list[int], activation: str,
     )
 
 
-def make_stochastic_actor(net: NetworkSection, action_spec: TensorSpec, device: torch.device, log_prob: bool = False) -> ProbabilisticActor:
+def make_stochastic_actor(
+    net: NetworkSection, action_spec: TensorSpec, device: torch.device, log_prob: bool = False,
+    observation_size: int = OBSERVATION_SIZE,
+) -> ProbabilisticActor:
     """A tanh-Gaussian policy: ``observation -> loc, scale -> action`` in the spec's bounds."""
     dim = action_spec.shape[-1]
-    body = nn.Sequential(_mlp(OBSERVATION_SIZE, 2 * dim, net.actor, net.activation, device), NormalParamExtractor(scale_mapping="biased_softplus_1.0"))
+    body = nn.Sequential(_mlp(observation_size, 2 * dim, net.actor, net.activation, device), NormalParamExtractor(scale_mapping="biased_softplus_1.0"))
     module = TensorDictModule(body, in_keys=["observation"], out_keys=["loc", "scale"])
     return ProbabilisticActor(
         module,
@@ -60,7 +63,8 @@ def make_stochastic_actor(net: NetworkSection, action_spec: TensorSpec, device: 
 
 
 def make_deterministic_actor(
-    net: NetworkSection, action_spec: TensorSpec, device: torch.device, exploration_noise: float = 0.0
+    net: NetworkSection, action_spec: TensorSpec, device: torch.device, exploration_noise: float = 0.0,
+    observation_size: int = OBSERVATION_SIZE,
 ) -> TensorDictSequential:
     """A deterministic tanh policy (TD3).
 
@@ -71,21 +75,23 @@ def make_deterministic_actor(
     """
     dim = action_spec.shape[-1]
     actor = TensorDictSequential(
-        TensorDictModule(_mlp(OBSERVATION_SIZE, dim, net.actor, net.activation, device), in_keys=["observation"], out_keys=["param"]),
+        TensorDictModule(_mlp(observation_size, dim, net.actor, net.activation, device), in_keys=["observation"], out_keys=["param"]),
         TanhModule(in_keys=["param"], out_keys=["action"], spec=action_spec),
     )
     actor.exploration_noise = float(exploration_noise)
     return actor
 
 
-def make_q_critic(net: NetworkSection, device: torch.device, action_dim: int = 1) -> ValueOperator:
+def make_q_critic(
+    net: NetworkSection, device: torch.device, action_dim: int = 1, observation_size: int = OBSERVATION_SIZE
+) -> ValueOperator:
     """``Q(observation, action) -> state_action_value``."""
-    return ValueOperator(_mlp(OBSERVATION_SIZE + action_dim, 1, net.critic, net.activation, device), in_keys=["observation", "action"])
+    return ValueOperator(_mlp(observation_size + action_dim, 1, net.critic, net.activation, device), in_keys=["observation", "action"])
 
 
-def make_v_critic(net: NetworkSection, device: torch.device) -> ValueOperator:
+def make_v_critic(net: NetworkSection, device: torch.device, observation_size: int = OBSERVATION_SIZE) -> ValueOperator:
     """``V(observation) -> state_value``."""
-    return ValueOperator(_mlp(OBSERVATION_SIZE, 1, net.critic, net.activation, device), in_keys=["observation"])
+    return ValueOperator(_mlp(observation_size, 1, net.critic, net.activation, device), in_keys=["observation"])
 
 
 def action_bounds(actor: nn.Module) -> tuple[torch.Tensor, torch.Tensor]:

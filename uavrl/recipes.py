@@ -24,6 +24,7 @@ import yaml
 from uavrl.apf import ApfParams
 from uavrl.env import WorldParams
 from uavrl.scenarios import Scenario, ScenarioError, resolve_scenario
+from uavrl.stack import SHAPINGS, observation_size
 
 __all__ = [
     "RecipeError",
@@ -65,11 +66,20 @@ class EnvSection:
     world: WorldParams = field(default_factory=WorldParams)
     reward_baseline: float = 0.5
     turn_penalty: float = 0.0  # reward -= turn_penalty * |a| (smoothness; 0 = the paper)
+    action_rate_penalty: float = 0.0  # reward -= c * |a_t - a_{t-1}| (0 = the paper)
+    shaping: str = "paper"  # "paper": U_t - U_{t+1} - R_0; "potential": U_t - gamma U_{t+1} - R_0
+    observe_previous_action: bool = False  # the observation's 34th number: a_{t-1} (False = the paper's 33)
     compile_probes: bool = False
+
+    @property
+    def observation_size(self) -> int:
+        return observation_size(self.observe_previous_action)
 
     def __post_init__(self) -> None:
         _check(self.num_envs >= 1, "num_envs", "an integer >= 1", self.num_envs)
         _check(self.turn_penalty >= 0, "turn_penalty", "a number >= 0", self.turn_penalty)
+        _check(self.action_rate_penalty >= 0, "action_rate_penalty", "a number >= 0", self.action_rate_penalty)
+        _check(self.shaping in SHAPINGS, "shaping", f"one of {list(SHAPINGS)}", self.shaping)
 
 
 @dataclass(frozen=True)

@@ -7,12 +7,13 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 import torch
-from torchrl.envs import Compose, TransformedEnv
+from torchrl.envs import Compose, ExcludeTransform, TransformedEnv
 
 from uavrl.apf import ApfParams
 from uavrl.env import UAVWorldEnv, WorldParams
 from uavrl.scenarios import Scenario
 from uavrl.transforms import (
+    ActionRatePenalty,
     BodyFrame,
     CatBoundedTensors,
     MapPosition,
@@ -20,10 +21,12 @@ from uavrl.transforms import (
     PotentialFieldNorm,
     PotentialProbes,
     PotentialReward,
+    PotentialShaping,
+    PreviousAction,
     TurnPenalty,
 )
 
-__all__ = ["OBSERVATION_LAYOUT", "OBSERVATION_SIZE", "make_env", "apf_transforms"]
+__all__ = ["OBSERVATION_LAYOUT", "OBSERVATION_SIZE", "SHAPINGS", "make_env", "apf_transforms", "observation_size"]
 
 #: The 33 numbers of ``"observation"``, in order: (name, slice, low, high).
 OBSERVATION_LAYOUT: tuple[tuple[str, slice, float, float], ...] = (
@@ -34,6 +37,17 @@ OBSERVATION_LAYOUT: tuple[tuple[str, slice, float, float], ...] = (
     ("potential_field", slice(7, 33), 0.0, 1.0),  # U'_f
 )
 OBSERVATION_SIZE = 33
+#: With ``observe_previous_action``, the 34th number: the last action, in [-1, 1].
+PREVIOUS_ACTION = ("prev_action", slice(33, 34), -1.0, 1.0)
+
+
+def observation_size(observe_previous_action: bool = False) -> int:
+    """The length of ``"observation"``: 33, or 34 with the previous action."""
+    return OBSERVATION_SIZE + int(bool(observe_previous_action))
+
+
+#: The per-step potential rewards ``make_env`` offers (``shaping=``).
+SHAPINGS = ("paper", "potential")
 
 
 def apf_transforms(
@@ -44,24 +58,50 @@ def apf_transforms(
     keep_parts: bool = False,
     *,
     probe_spacing: float = 1.0,
+    shaping: str = "paper",
+    shaping_gamma: float = 0.99,
+    previous_action: str = "none",
 ) -> Compose:
     """The paper's transform stack for a world of ``map_size``.
 
     ``probe_spacing`` is the distance between probes along each direction: the
     paper's step length ``l`` (``make_env`` passes ``WorldParams.step_length``).
+    ``shaping`` is ``"paper"`` (eqs. 23-24, :class:`PotentialReward`) or
+    ``"potential"`` (:class:`PotentialShaping` with ``shaping_gamma``).
+    ``previous_action``: ``"none"``, ``"state"`` (kept as ``"prev_action"`` for an
+    action-rate penalty) or ``"observe"`` (also the observation's 34th number).
     """
+    if shaping not in SHAPINGS:
+        raise ValueError(f"shaping: expected one of {list(SHAPINGS)}, got {shaping!r}")
     diagonal = math.hypot(*map_size)
     parts = [name for name, *_ in OBSERVATION_LAYOUT]
+    if previous_action not in ("none", "state", "observe"):
+        raise ValueError(f"previous_action: expected 'none', 'state' or 'observe', got {previous_action!r}")
+    carry = [PreviousAction()] if previous_action != "none" else []
+    if previous_action == "observe":
+        parts.append(PREVIOUS_ACTION[0])
     return Compose(
+        *carry,
         PotentialProbes(map_size, apf, spacing=probe_spacing, compile=compile_probes),
-        PotentialReward(baseline=reward_baseline),
+        PotentialReward(baseline=reward_baseline)
+        if shaping == "paper"
+        else PotentialShaping(shaping_gamma, baseline=reward_baseline),
         PotentialFieldNorm(),
         NearestObstacle(map_size),
         BodyFrame(diagonal, point_key="goal", out_key="goal_body"),
         BodyFrame(diagonal, point_key="nearest_obstacle", out_key="obstacle_body"),
         MapPosition(map_size),
-        CatBoundedTensors(parts, out_key="observation", del_keys=not keep_parts),
+        *_concatenate(parts, keep_parts, keep=(PREVIOUS_ACTION[0],) if previous_action == "observe" else ()),
     )
+
+
+def _concatenate(parts: list[str], keep_parts: bool, keep: tuple[str, ...]) -> list:
+    """The observation from its parts; the parts are dropped unless ``keep_parts``,
+    except ``keep`` (state that the next step reads, such as the previous action)."""
+    if keep_parts or not keep:
+        return [CatBoundedTensors(parts, out_key="observation", del_keys=not keep_parts)]
+    drop = [p for p in parts if p not in keep]
+    return [CatBoundedTensors(parts, out_key="observation", del_keys=False), ExcludeTransform(*drop)]
 
 
 def make_env(
@@ -76,6 +116,10 @@ def make_env(
     compile_probes: bool = False,
     keep_parts: bool = False,
     turn_penalty: float = 0.0,
+    action_rate_penalty: float = 0.0,
+    shaping: str = "paper",
+    shaping_gamma: float = 0.99,
+    observe_previous_action: bool = False,
 ) -> TransformedEnv:
     """The batched world with the APF transforms: ``"observation"`` is the paper's 33 numbers.
 
@@ -92,6 +136,12 @@ def make_env(
         compile_probes: run the probe-potential kernel through ``torch.compile``.
         keep_parts: keep the observation's parts (``goal_body``...) beside it.
         turn_penalty: ``reward -= turn_penalty * |a|`` each step (0: the paper's reward).
+        action_rate_penalty: ``reward -= c * |a_t - a_{t-1}|`` each step, with
+            ``a_{t-1}`` kept as ``"prev_action"`` (0: the paper's reward).
+        observe_previous_action: append ``a_{t-1}`` to the observation (34 numbers;
+            False: the paper's 33).
+        shaping: ``"paper"`` (``U_t - U_{t+1} - R_0``) or ``"potential"``
+            (``U_t - shaping_gamma * U_{t+1} - R_0``, policy-invariant shaping).
     """
     if isinstance(apf, Mapping):
         apf = ApfParams(**apf)
@@ -102,9 +152,12 @@ def make_env(
         base,
         apf_transforms(
             base.size, apf, reward_baseline, compile_probes, keep_parts,
-            probe_spacing=base.params.step_length,
+            probe_spacing=base.params.step_length, shaping=shaping, shaping_gamma=shaping_gamma,
+            previous_action="observe" if observe_previous_action else ("state" if action_rate_penalty > 0 else "none"),
         ),
     )
     if turn_penalty > 0:
         env.append_transform(TurnPenalty(turn_penalty))
+    if action_rate_penalty > 0:
+        env.append_transform(ActionRatePenalty(action_rate_penalty))
     return env

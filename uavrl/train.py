@@ -176,6 +176,10 @@ def make_train_env(recipe: Recipe, stage: Stage, seed: int) -> TransformedEnv:
         reward_baseline=e.reward_baseline,
         compile_probes=e.compile_probes,
         turn_penalty=e.turn_penalty,
+        action_rate_penalty=e.action_rate_penalty,
+        shaping=e.shaping,
+        shaping_gamma=recipe.algorithm.gamma,
+        observe_previous_action=e.observe_previous_action,
     )
     env.append_transform(RewardSum())
     return env

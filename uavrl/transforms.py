@@ -19,6 +19,11 @@ transform                   reads -> writes                             paper
 :class:`MapPosition`        ``position`` -> ``position_map``            eq. 16
 :class:`PotentialReward`    ``probe_potential[..., 0]`` at t and t+1 -> eqs. 23-24
                             ``reward += U_t - U_{t+1} - R_0``
+:class:`PotentialShaping`   the same, ``reward += U_t - gamma U_{t+1}   not in the paper (Ng et
+                            - R_0`` (U of a terminal state is 0)        al. 1999 shaping)
+:class:`TurnPenalty`        ``action`` -> ``reward -= c |a_t|``         not in the paper
+:class:`ActionRatePenalty`  ``action``, ``prev_action`` -> ``reward -=  not in the paper
+                            c |a_t - a_{t-1}|``; keeps ``prev_action``
 :class:`CatBoundedTensors`  parts -> ``observation`` with the parts'    (CatTensors, bounded)
                             bounds
 ==========================  ==========================================  =========================
@@ -50,7 +55,10 @@ __all__ = [
     "BodyFrame",
     "MapPosition",
     "PotentialReward",
+    "PotentialShaping",
     "TurnPenalty",
+    "PreviousAction",
+    "ActionRatePenalty",
     "CatBoundedTensors",
 ]
 
@@ -402,6 +410,97 @@ class TurnPenalty(_RewardTerm):
 
     def _term(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> Tensor:
         return -self.coef * tensordict.get(self.in_keys[0]).clamp(-1.0, 1.0).abs().sum(-1, keepdim=True)
+
+
+class PotentialShaping(_RewardTerm):
+    """Potential-based shaping (Ng et al. 1999): ``reward += gamma * Phi(s') - Phi(s) - R_0``.
+
+    An alternative to :class:`PotentialReward` (not the paper's form). ``Phi = -scale * U``
+    at the UAV's position and ``Phi`` of a terminal state is 0, so the discounted sum
+    of the shaping telescopes to ``-Phi(s_0)`` whatever the route: the optimal policy
+    is that of the sparse reward plus the step cost ``R_0`` (the shortest safe route),
+    while the potential still guides exploration. Use the learner's own ``gamma``.
+    """
+
+    def __init__(
+        self,
+        gamma: float,
+        baseline: float = 0.5,
+        potential_key: str = "probe_potential",
+        reward_key: str = "reward",
+        done_key: str = "terminated",
+        scale: float = 1.0,
+    ) -> None:
+        super().__init__(in_keys=[potential_key], out_keys=[reward_key])
+        if not 0.0 < gamma <= 1.0:
+            raise ValueError(f"gamma: expected a number in (0, 1], got {gamma!r}")
+        self.gamma = float(gamma)
+        self.baseline = float(baseline)
+        self.done_key = done_key
+        self.scale = float(scale)
+
+    def _term(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> Tensor:
+        key = self.in_keys[0]
+        u_now = tensordict.get(key)[..., :1]
+        u_next = next_tensordict.get(key)[..., :1]
+        alive = (~next_tensordict.get(self.done_key)).to(u_next.dtype)
+        return self.scale * (u_now - self.gamma * alive * u_next) - self.baseline
+
+
+class PreviousAction(Transform):
+    """Keeps the last action as the observation key ``out_key`` (zeros after a reset).
+
+    The state that :class:`ActionRatePenalty` charges against, and, with
+    ``make_env(observe_previous_action=True)``, a 34th observation number. TorchRL
+    has no transform that carries the last action as state, hence this one.
+    """
+
+    def __init__(self, action_dim: int = 1, action_key: str = "action", out_key: str = "prev_action") -> None:
+        super().__init__(in_keys=[action_key], out_keys=[out_key])
+        self.action_dim = int(action_dim)
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        ref = next_tensordict.get("position")
+        action = tensordict.get(self.in_keys[0]).clamp(-1.0, 1.0)
+        next_tensordict.set(self.out_keys[0], action.to(ref.dtype))
+        return next_tensordict
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        return next_tensordict
+
+    forward = _call
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        ref = tensordict_reset.get("position")
+        tensordict_reset.set(self.out_keys[0], ref.new_zeros((*ref.shape[:-1], self.action_dim)))
+        return tensordict_reset
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        ref = observation_spec["position"]
+        observation_spec[self.out_keys[0]] = Bounded(
+            -1.0, 1.0, (*ref.shape[:-1], self.action_dim), dtype=ref.dtype, device=ref.device
+        )
+        return observation_spec
+
+
+class ActionRatePenalty(_RewardTerm):
+    """``reward -= coef * |a_t - a_{t-1}|`` (not in the paper): charges changes of the turn.
+
+    Unlike :class:`TurnPenalty`, a steady turn costs nothing; what it charges is the
+    left-right alternation. ``a_{t-1}`` is ``prev_key`` of the step's input, kept by
+    :class:`PreviousAction` (``make_env`` adds both).
+    """
+
+    def __init__(self, coef: float, action_key: str = "action", prev_key: str = "prev_action", reward_key: str = "reward") -> None:
+        super().__init__(in_keys=[action_key, prev_key], out_keys=[reward_key])
+        if coef < 0:
+            raise ValueError(f"coef: expected a number >= 0, got {coef!r}")
+        self.coef = float(coef)
+
+    def _term(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> Tensor:
+        action = tensordict.get(self.in_keys[0]).clamp(-1.0, 1.0)
+        prev = tensordict.get(self.in_keys[1]).to(action.dtype)
+        return -self.coef * (action - prev).abs().sum(-1, keepdim=True)
 
 
 class CatBoundedTensors(CatTensors):

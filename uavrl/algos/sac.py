@@ -28,14 +28,15 @@ class SAC(Algorithm):
     def __init__(self, recipe: Recipe, action_spec: TensorSpec, device) -> None:
         super().__init__(recipe, device)
         a, net = recipe.algorithm, recipe.network
+        obs = recipe.env.observation_size
         self.name = a.name
         paper = a.name == "sac"
-        self.actor = make_stochastic_actor(net, action_spec, self.device)
+        self.actor = make_stochastic_actor(net, action_spec, self.device, observation_size=obs)
         self.policy = self.actor
         self.loss = SACLoss(
             self.actor,
-            make_q_critic(net, self.device),
-            value_network=make_v_critic(net, self.device) if paper else None,
+            make_q_critic(net, self.device, observation_size=obs),
+            value_network=make_v_critic(net, self.device, obs) if paper else None,
             num_qvalue_nets=2,
             loss_function=a.loss_function,
             alpha_init=a.sac.initial_alpha,

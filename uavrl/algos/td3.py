@@ -26,7 +26,9 @@ class TD3(Algorithm):
         self.name = "td3"
         noise = a.td3.exploration_noise
         # The actor carries sigma for stochastic evaluation; the collector's policy adds it.
-        self.actor = make_deterministic_actor(net, action_spec, self.device, exploration_noise=noise)
+        self.actor = make_deterministic_actor(
+            net, action_spec, self.device, exploration_noise=noise, observation_size=recipe.env.observation_size
+        )
         self.policy = TensorDictSequential(
             self.actor,
             AdditiveGaussianModule(
@@ -35,7 +37,7 @@ class TD3(Algorithm):
         )
         self.loss = TD3Loss(
             self.actor,
-            make_q_critic(net, self.device),
+            make_q_critic(net, self.device, observation_size=recipe.env.observation_size),
             action_spec=action_spec,
             num_qvalue_nets=2,
             policy_noise=a.td3.policy_noise,
