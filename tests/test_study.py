@@ -28,7 +28,8 @@ def test_small_study_end_to_end(tmp_path, monkeypatch):
         f"name: tiny\nalgorithms: {{SAC: {ROOT}/recipes/quick.yaml, PPO: {ROOT}/recipes/quick-ppo.yaml, "
         f"TD3: {ROOT}/recipes/quick-td3.yaml}}\nseeds: [0, 1]\n"
         "evaluation: {scenarios: [test_unfamiliar, test_sudden_threat], episodes: 12, modes: [deterministic, stochastic], "
-        "jitter: {radius: 5, heading_deg: 10}, planning_trajectories: 1, compile_planner: false}\n"
+        "jitter: {radius: 5, heading_deg: 10}, planning_trajectories: 1, compile_planner: false, "
+        "generalisation: {maps: 3, episodes: 4}}\n"
     )
     parent = run_study(study, TINY)
     client = MlflowClient(uri)
@@ -39,6 +40,8 @@ def test_small_study_end_to_end(tmp_path, monkeypatch):
         ("PPO", "0"), ("PPO", "1"), ("SAC", "0"), ("SAC", "1"), ("TD3", "0"), ("TD3", "1")]
     assert all(k.info.status == "FINISHED" for k in kids)
     assert "eval/test_sudden_threat/jitter/success_rate" in kids[0].data.metrics
+    assert kids[0].data.metrics["gen/maps"] == 3 and "gen/success_rate" in kids[0].data.metrics
+    assert p.data.metrics["yardstick/apf/gen/maps"] == 3
     # Running it again resumes: nothing is retrained.
     before = {k.info.run_id for k in kids}
     assert run_study(study, TINY) == parent
@@ -53,6 +56,10 @@ def test_small_study_end_to_end(tmp_path, monkeypatch):
     for label in ("SAC", "PPO", "TD3", "APF planner"):
         assert f"| {label}" in md
     assert "### test_sudden_threat: deterministic, start jitter 5 / ±10°, N = 12" in md
+    assert "### Generalisation: 3 unseen random maps" in md
+    gen = {r["algorithm"]: r for r in csv.DictReader((out / "generalisation.csv").open())}
+    assert set(gen) == {"SAC", "PPO", "TD3", "APF planner (yardstick)"} and gen["SAC"]["seeds"] == "2"
+    assert (out / "generalisation_failures.png").stat().st_size > 10_000  # tiny policies fail somewhere
     rows = list(csv.DictReader((out / "tables.csv").open()))
     assert {r["algorithm"] for r in rows} >= {"SAC", "PPO", "TD3"} and all(r["seeds"] in ("1", "2") for r in rows)
     assert (out / "training_curves.png").stat().st_size > 10_000

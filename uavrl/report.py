@@ -88,14 +88,91 @@ def collect_study(client, parent) -> dict[str, Any]:
             "label": c.data.tags.get("study_label", c.data.tags.get("algorithm", "?")),
             "seed": int(c.data.tags.get("seed", 0)),
             "rows": _download_json(client, c.info.run_id, "evaluation.json"),
+            "generalisation": _optional_json(client, c.info.run_id, "generalisation.json"),
             "history": hist,
         })
-    try:
-        yard = _download_json(client, parent.info.run_id, "yardsticks.json")
-    except Exception:  # noqa: BLE001 - a study without yardsticks
-        yard = []
+    yard = _optional_json(client, parent.info.run_id, "yardsticks.json") or []
+    yard_gen = _optional_json(client, parent.info.run_id, "yardstick_generalisation.json")
     out.sort(key=lambda c: (c["label"], c["seed"]))
-    return {"children": out, "yardsticks": yard, "name": parent.data.tags.get("uavrl.study", parent.info.run_name)}
+    return {"children": out, "yardsticks": yard, "yardstick_generalisation": yard_gen,
+            "name": parent.data.tags.get("uavrl.study", parent.info.run_name)}
+
+
+def _optional_json(client, run_id: str, path: str) -> Any:
+    """A JSON artifact, or None where the run has none (a study without that part)."""
+    names = {a.path for a in client.list_artifacts(run_id)}
+    return _download_json(client, run_id, path) if path in names else None
+
+
+GENERALISATION_METRICS = [
+    ("success_rate", "success", "{:.1%}"),
+    ("maps_always_solved", "maps solved in every episode", "{:.1f}"),
+    ("maps_never_solved", "maps never solved", "{:.1f}"),
+    ("length_gap", "length gap to each map's shortest", "{:+.1%}"),
+    ("smoothness", "M_a", "{:.2f}"),
+]
+
+
+def _generalisation_table(data: dict[str, Any]) -> tuple[str, list[dict[str, Any]]]:
+    """Success, maps solved, length gap and M_a on the unseen maps, mean ± CI over seeds."""
+    from uavrl.generalisation import generalisation_summary
+
+    by_algo: dict[str, list[dict[str, float]]] = {}
+    for c in data["children"]:
+        if c.get("generalisation"):
+            by_algo.setdefault(c["label"], []).append(generalisation_summary(c["generalisation"]))
+    if data.get("yardstick_generalisation"):
+        by_algo["APF planner (yardstick)"] = [generalisation_summary(data["yardstick_generalisation"])]
+    if not by_algo:
+        return "", []
+    first = next(c["generalisation"] for c in data["children"] if c.get("generalisation"))
+    md = [f"### Generalisation: {len(first)} unseen random maps (uavrl.generalisation), "
+          f"{first[0]['episodes']} episodes each, deterministic with the start jitter", "",
+          "| algorithm | seeds | " + " | ".join(h for _, h, _ in GENERALISATION_METRICS) + " |",
+          "|---|---:|" + "---:|" * len(GENERALISATION_METRICS)]
+    csv_rows = []
+    for algo, sums in by_algo.items():
+        rec: dict[str, Any] = {"scenario": "generalisation", "mode": "jitter", "algorithm": algo, "seeds": len(sums)}
+        cells = []
+        for key, _, fmt in GENERALISATION_METRICS:
+            mean, half = ci95([s[key] for s in sums])
+            rec[key], rec[f"{key}_ci95"] = mean, half
+            cells.append("" if math.isnan(mean) else fmt.format(mean) if math.isnan(half)
+                         else f"{fmt.format(mean)} ± {fmt.format(half).lstrip('+')}")
+        md.append(f"| {algo} | {len(sums)} | " + " | ".join(cells) + " |")
+        csv_rows.append(rec)
+    return "\n".join([*md, ""]), csv_rows
+
+
+def _failed_maps_figure(data: dict[str, Any], limit: int = 8):
+    """The unseen maps where a learned policy failed, with one failed route each (first seed per algorithm)."""
+    import matplotlib.pyplot as plt
+
+    from uavrl.generalisation import generalisation_maps
+    from uavrl.plots import plot_scenario
+
+    seen, failed = set(), []  # (map name, label, route)
+    for c in data["children"]:
+        if not c.get("generalisation") or c["label"] in seen:
+            continue
+        seen.add(c["label"])
+        failed += [(r["map"], c["label"], r["failed_routes"][0]) for r in c["generalisation"] if r["failed_routes"]]
+    if not failed:
+        return None
+    maps = {s.name: s for s in generalisation_maps(len(next(c["generalisation"] for c in data["children"]
+                                                            if c.get("generalisation"))))}
+    shown = failed[:limit]
+    cols = min(4, len(shown))
+    rows = math.ceil(len(shown) / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 3.6 * rows), dpi=100, squeeze=False)
+    for ax in axes.flat[len(shown):]:
+        ax.axis("off")
+    for ax, (name, label, route) in zip(axes.flat, shown, strict=False):
+        plot_scenario(maps[name], routes={label: np.asarray(route)}, field=False, ax=ax, title=f"{name}: {label}")
+    fig.suptitle(f"{data['name']}: unseen maps with a failed episode ({len(failed)} map-policy pairs, "
+                 f"{len(shown)} shown; first seed of each algorithm)")
+    fig.tight_layout()
+    return fig
 
 
 def _table(data: dict[str, Any]) -> tuple[str, list[dict[str, Any]]]:
@@ -224,6 +301,8 @@ def build_report(study: str, out_dir: str | Path, tracking_uri: str | None = Non
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     md, rows = _table(data)
+    gen_md, gen_rows = _generalisation_table(data)
+    md += ("\n" + gen_md) if gen_md else ""
     seeds = sorted({c["seed"] for c in data["children"]})
     header = (f"# Study {data['name']}\n\nMLflow parent run `{parent.info.run_id}`; {len(data['children'])} child runs, "
               f"seeds {seeds}. Each cell: mean ± half-width of the 95% confidence interval over seeds "
@@ -236,6 +315,16 @@ def build_report(study: str, out_dir: str | Path, tracking_uri: str | None = Non
         w.writeheader()
         w.writerows(rows)
     paths["tables.csv"].write_text(buf.getvalue())
+    if gen_rows:
+        paths["generalisation.csv"] = out / "generalisation.csv"
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, fieldnames=list(gen_rows[0].keys()))
+        w.writeheader()
+        w.writerows(gen_rows)
+        paths["generalisation.csv"].write_text(buf.getvalue())
+        fig = _failed_maps_figure(data)
+        if fig is not None:
+            paths["generalisation_failures.png"] = save_figure(fig, out / "generalisation_failures.png")
     paths["training_curves.png"] = save_figure(_curves_figure(data), out / "training_curves.png")
     for sc, fig in _routes_figures(data).items():
         paths[f"routes_{sc}.png"] = save_figure(fig, out / f"routes_{sc}.png")

@@ -14,6 +14,7 @@ A study recipe::
       modes: [deterministic, stochastic]
       jitter: {radius: 5, heading_deg: 10}   # one more row: deterministic with start jitter
       planning_trajectories: 5
+      generalisation: {maps: 100, episodes: 20}   # unseen random maps, deterministic, with the jitter
     yardsticks: true              # the APF planner and the shortest-path bound
     tracking: {experiment: uavrl-studies}
 
@@ -51,6 +52,20 @@ class JitterSection:
 
 
 @dataclass(frozen=True)
+class GeneralisationSection:
+    """The generalisation set (:mod:`uavrl.generalisation`): ``maps`` unseen maps, ``episodes`` each."""
+
+    maps: int = 100
+    episodes: int = 20
+
+    def __post_init__(self) -> None:
+        if self.maps < 1:
+            raise ValueError(f"maps: expected an integer >= 1, got {self.maps!r}")
+        if self.episodes < 1:
+            raise ValueError(f"episodes: expected an integer >= 1, got {self.episodes!r}")
+
+
+@dataclass(frozen=True)
 class StudyEvaluation:
     scenarios: list[Any] = field(default_factory=lambda: ["test_unfamiliar", "test_sudden_threat"])
     episodes: int = 10_000
@@ -59,6 +74,7 @@ class StudyEvaluation:
     planning_trajectories: int = 5
     compile_planner: bool = True
     routes: int = 1
+    generalisation: GeneralisationSection | None = None
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
@@ -196,6 +212,7 @@ def _main_thread() -> bool:
 
 def _run_child(study, label, recipe, seed, parent_id, client, exp_id, uri, train, evaluate_scenarios) -> None:
     from uavrl.evaluate import load_policy
+    from uavrl.generalisation import generalisation_summary
 
     found = client.search_runs(
         [exp_id],
@@ -246,12 +263,26 @@ def _run_child(study, label, recipe, seed, parent_id, client, exp_id, uri, train
             r["row"] = row_label
             rows.append(r)
             tracker.log_metrics(_flat_metrics(f"eval/{r['scenario']}/{row_label}", r), step=0)
+    if ev.generalisation is not None:
+        gen = _generalisation(study, actor, trained.env, seed * 101)
+        tracker.log_metrics(_flat_metrics("gen", generalisation_summary(gen)), step=0)
+        tracker.log_dict(gen, "generalisation.json")
     tracker.flush()
     tracker.log_dict(rows, "evaluation.json")
     tracker.set_tags({"uavrl.evaluated": "1"})
     if not tracker.finish("FINISHED"):
         print(f"study {study.name}: the evaluation of {label} seed {seed} did not reach {uri}; "
               "the next run of the study evaluates it again", file=sys.stderr)
+
+
+def _generalisation(study: StudyRecipe, policy, env_section, seed: int) -> list[dict[str, Any]]:
+    """The policy on the generalisation set: deterministic, with the study's start jitter."""
+    from uavrl.generalisation import evaluate_generalisation, generalisation_maps
+
+    g, j = study.evaluation.generalisation, study.evaluation.jitter
+    jr, jh = (j.radius, j.heading_deg) if j is not None else (0.0, 0.0)
+    return evaluate_generalisation(policy, generalisation_maps(g.maps), g.episodes, "deterministic", jr, jh,
+                                   env_section, "cpu", seed)
 
 
 def _yardsticks(study: StudyRecipe, parent, recipes, evaluate_scenarios) -> None:
@@ -270,4 +301,12 @@ def _yardsticks(study: StudyRecipe, parent, recipes, evaluate_scenarios) -> None
                 rows.append(r)
                 parent.log_metrics(_flat_metrics(f"yardstick/apf/{r['scenario']}/{row_label}", r), step=0)
     parent.log_dict(rows, "yardsticks.json")
+    if study.evaluation.generalisation is not None:
+        from uavrl.generalisation import generalisation_maps, generalisation_summary
+
+        size = generalisation_maps(1)[0].size
+        apf = APFPlanner(size, env_section.apf, env_section.world.turn_limit_deg, env_section.world.step_length)
+        gen = _generalisation(study, apf, env_section, 0)
+        parent.log_metrics(_flat_metrics("yardstick/apf/gen", generalisation_summary(gen)), step=0)
+        parent.log_dict(gen, "yardstick_generalisation.json")
     parent.flush()
