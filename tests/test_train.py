@@ -230,3 +230,22 @@ def test_second_ctrl_c_during_the_checkpoint_write_leaves_a_whole_checkpoint(tmp
 def test_training_on_cuda(tmp_path, cuda_device):
     result = train(small(tmp_path, "training.device=cuda", "tracking.enabled=false"))
     assert result.total_frames == 904
+
+
+def test_smoothness_options_train_and_the_model_loads_without_its_map_file(tmp_path):
+    """A run with the action-rate penalty, the previous action observed and a map file;
+    its model.pt carries the map, so it loads and flies after the file is gone."""
+    from uavrl.evaluate import evaluate_policy, load_policy
+
+    maps = tmp_path / "maps"
+    maps.mkdir()
+    (maps / "m.yaml").write_text("random_obstacles: {count: 2, radius: [10, 20], head_on: 0.5}\n")
+    recipe = small(tmp_path, "tracking.enabled=false", f"curriculum.1.scenario={maps / 'm.yaml'}",
+                   "env.action_rate_penalty=0.5", "env.observe_previous_action=true", "env.shaping=potential",
+                   steps=(300, 200))
+    result = train(recipe)
+    (maps / "m.yaml").unlink()
+    actor, loaded = load_policy(result.output_dir / "model.pt")
+    assert loaded.env.observe_previous_action and loaded.env.action_rate_penalty == 0.5
+    assert loaded.curriculum[1].scenario["random_obstacles"]["count"] == 2
+    assert evaluate_policy(actor, "test_unfamiliar", 3, env_section=loaded.env)["episodes"] == 3

@@ -582,6 +582,24 @@ def recipe_to_dict(recipe: Recipe) -> dict[str, Any]:
     return dataclasses.asdict(recipe)
 
 
+def self_contained(data: dict[str, Any]) -> dict[str, Any]:
+    """``recipe_to_dict``'s data with every scenario file replaced by its mapping, so the
+    recipe loads on a machine without those files (a shipped ``model.pt``)."""
+    from uavrl.scenarios import PAPER_SCENARIOS
+
+    def inline(scenario: Any) -> Any:
+        if isinstance(scenario, str) and scenario not in PAPER_SCENARIOS and Path(scenario).is_file():
+            return dict(_read_yaml(Path(scenario)))
+        return scenario
+
+    out = copy.deepcopy(data)
+    for stage in out.get("curriculum", []):
+        stage["scenario"] = inline(stage["scenario"])
+    ev = out.get("evaluation", {})
+    ev["scenarios"] = [inline(s) for s in ev.get("scenarios", [])]
+    return out
+
+
 def flatten(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     """``{"a": {"b": 1}}`` -> ``{"a.b": 1}`` (lists by index)."""
     out: dict[str, Any] = {}

@@ -53,6 +53,7 @@ from uavrl.recipes import (
     flatten,
     recipe_from_mapping,
     recipe_to_dict,
+    self_contained,
     stage_scenario,
 )
 from uavrl.stack import make_env
@@ -734,7 +735,9 @@ def _save_outputs(recipe: Recipe, algo: Algorithm, state: TrainState, tracker, o
     from uavrl.plots import plot_training_curves, save_figure
 
     model = out_dir / "model.pt"
-    save_checkpoint({"recipe": recipe_to_dict(recipe), "actor": algo.actor.state_dict(), "algorithm": recipe.algorithm.name}, model)
+    # Self-contained: scenario files are inlined, so the model loads where they are absent.
+    data = self_contained(recipe_to_dict(recipe))
+    save_checkpoint({"recipe": data, "actor": algo.actor.state_dict(), "algorithm": recipe.algorithm.name}, model)
     tracker.log_artifact(model, "model")
     if state.curve:
         stages = [(start, s.label) for start, s in zip(state.stage_starts, recipe.curriculum, strict=False)]
