@@ -49,7 +49,8 @@ def test_small_study_end_to_end(tmp_path, monkeypatch):
     assert {k.info.run_id for k in again} == before
     # The report, from MLflow alone, in a fresh process.
     out = tmp_path / "report"
-    r = subprocess.run([sys.executable, "-m", "uavrl.cli", "report", "tiny", "--out", str(out)], capture_output=True,
+    r = subprocess.run([sys.executable, "-m", "uavrl.cli", "report", "tiny", "--out", str(out), "--ship", str(tmp_path / "ship")],
+                       capture_output=True,
                        text=True, env=dict(os.environ, MLFLOW_TRACKING_URI=uri), cwd=tmp_path)
     assert r.returncode == 0, r.stderr[-2000:]
     md = (out / "tables.md").read_text()
@@ -66,8 +67,19 @@ def test_small_study_end_to_end(tmp_path, monkeypatch):
     assert (out / "routes_test_sudden_threat.png").stat().st_size > 10_000
     assert {a.path for a in client.list_artifacts(parent, "report")} >= {"report/tables.md", "report/tables.csv"}
 
-    # `uavrl evaluate` on a child run id, and on the APF planner.
+    # The shipped policies: the median seed of each algorithm, loadable as files.
     from uavrl.cli import main
+    from uavrl.report import collect_study, median_child
+
+    readme = (tmp_path / "ship" / "README.md").read_text()
+    data = collect_study(client, p)
+    for label in ("SAC", "PPO", "TD3"):
+        med = median_child([c for c in data["children"] if c["label"] == label])
+        assert f"## `{label.lower()}.pt`: {label}" in readme and med["run_id"] in readme
+        assert main(["evaluate", str(tmp_path / "ship" / f"{label.lower()}.pt"), "--episodes", "3", "--scenario",
+                     "test_unfamiliar", "--planning-trajectories", "0"]) == 0
+
+    # `uavrl evaluate` on a child run id, and on the APF planner.
 
     child = next(k for k in kids if k.data.tags["study_label"] == "SAC")
     out_json = tmp_path / "eval.json"

@@ -136,10 +136,12 @@ def _study(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
-    from uavrl.report import build_report
+    from uavrl.report import build_report, ship_policies
 
     try:
         paths = build_report(args.study, args.out, experiment=args.experiment)
+        if args.ship:
+            paths.update({f"ship/{k}": v for k, v in ship_policies(args.study, args.ship, experiment=args.experiment).items()})
     except LookupError as exc:
         print(f"uavrl report: {exc}", file=sys.stderr)
         return 2
@@ -201,6 +203,8 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("study", help="the study's parent run id, or its name")
     rp.add_argument("--out", default="report", help="output folder")
     rp.add_argument("--experiment", default="uavrl-studies", help="MLflow experiment to look for a study name in")
+    rp.add_argument("--ship", metavar="DIR", help="also copy each algorithm's median-seed model.pt to DIR/<label>.pt, "
+                    "with DIR/README.md (e.g. policies)")
     rp.set_defaults(func=_report)
 
     sc = sub.add_parser("scenarios", help="list the paper's scenarios")

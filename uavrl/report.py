@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["ci95", "find_study", "collect_study", "build_report"]
+__all__ = ["ci95", "find_study", "collect_study", "build_report", "median_child", "ship_policies"]
 
 # Two-sided 95% Student t quantiles by degrees of freedom.
 _T95 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262, 10: 2.228,
@@ -331,4 +331,80 @@ def build_report(study: str, out_dir: str | Path, tracking_uri: str | None = Non
     if log:
         for p in paths.values():
             client.log_artifact(parent.info.run_id, str(p), "report")
+    return paths
+
+
+def median_child(children: list[dict[str, Any]]) -> dict[str, Any]:
+    """The median seed of one algorithm's children, not the best: ranked by mean success over
+    every evaluation row, then by lower deterministic ``M_a``; the lower median for an even count."""
+
+    def score(c: dict[str, Any]) -> tuple[float, float]:
+        succ = [r["success_rate"] for r in c["rows"]]
+        det = [r["smoothness"] for r in c["rows"] if r["row"] == "deterministic" and not math.isnan(r["smoothness"])]
+        return (statistics.mean(succ), -(statistics.mean(det) if det else math.inf))
+
+    ranked = sorted(children, key=score)
+    return ranked[(len(ranked) - 1) // 2]
+
+
+def ship_policies(study: str, out_dir: str | Path, tracking_uri: str | None = None,
+                  experiment: str = "uavrl-studies") -> dict[str, Path]:
+    """Copy each algorithm's median-seed ``model.pt`` to ``out_dir/<label>.pt`` and write
+    ``out_dir/README.md`` with its recipe, seed, commit and metrics, all read from MLflow."""
+    import shutil
+    import tempfile
+
+    from mlflow.tracking import MlflowClient
+
+    from uavrl.tracking import default_tracking_uri
+
+    client = MlflowClient(default_tracking_uri(tracking_uri))
+    parent = find_study(study, client, experiment)
+    data = collect_study(client, parent)
+    if not data["children"]:
+        raise LookupError(f"study {study!r} has no evaluated runs yet")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    by_label: dict[str, list[dict[str, Any]]] = {}
+    for c in data["children"]:
+        by_label.setdefault(c["label"], []).append(c)
+    paths: dict[str, Path] = {}
+    lines = [f"# Shipped policies of study `{data['name']}`", "",
+             f"Written by `uavrl report {data['name']} --ship {out}` from MLflow parent run `{parent.info.run_id}`. "
+             "Each file is the median seed of its algorithm (ranked by mean success over every evaluation row, "
+             "then by lower deterministic M_a), not the best one.", "",
+             "```bash", f"uavrl evaluate {out}/<name>.pt --episodes 10000", "```", ""]
+    for label, kids in sorted(by_label.items()):
+        c = median_child(kids)
+        run = client.get_run(c["run_id"])
+        dest = out / f"{label.lower()}.pt"
+        with tempfile.TemporaryDirectory() as tmp:
+            local = client.download_artifacts(c["run_id"], "model/model.pt", tmp)
+            part = dest.with_suffix(".pt.part")
+            shutil.copyfile(local, part)
+            part.replace(dest)  # no half-written policy file
+        paths[label] = dest
+        tags = run.data.tags
+        lines += [f"## `{dest.name}`: {label}", "",
+                  f"- recipe `{tags.get('recipe', run.data.params.get('name', '?'))}`, algorithm "
+                  f"`{run.data.params.get('algorithm.name', '?')}`, seed {c['seed']} of "
+                  f"{sorted(k['seed'] for k in kids)}, commit `{tags.get('git_commit', tags.get('mlflow.source.git.commit', '?'))}`, "
+                  f"MLflow run `{c['run_id']}`; {dest.stat().st_size / 1024:.0f} KiB", "",
+                  "| map | mode | N | M_s | M_a | M_l | gap to shortest |", "|---|---|---:|---:|---:|---:|---:|"]
+        for r in c["rows"]:
+            gap = r.get("length_gap", math.nan)
+            lines.append(f"| {r['scenario']} | {r['row']} | {r['episodes']} | {r['success_rate']:.2%} | "
+                         f"{r['smoothness']:.2f} | {r['length']:.1f} | "
+                         f"{'' if gap is None or math.isnan(gap) else format(gap, '+.1%')} |")
+        if c.get("generalisation"):
+            from uavrl.generalisation import generalisation_summary
+
+            g = generalisation_summary(c["generalisation"])
+            lines += ["", f"Generalisation ({g['maps']:.0f} unseen maps): success {g['success_rate']:.1%}, "
+                      f"{g['maps_always_solved']:.0f} maps solved in every episode, length gap {g['length_gap']:+.1%}, "
+                      f"M_a {g['smoothness']:.2f}."]
+        lines.append("")
+    readme = out / "README.md"
+    readme.write_text("\n".join(lines))
+    paths["README.md"] = readme
     return paths
