@@ -13,11 +13,22 @@ ROOT = Path(__file__).resolve().parent.parent
 RECIPES = ROOT / "recipes"
 
 
-@pytest.mark.parametrize("name", ["sac", "sac-v2", "td3", "ppo", "quick"])
+@pytest.mark.parametrize("name", ["sac", "sac-v2", "td3", "ppo", "quick", "best-sac", "best-td3", "best-ppo"])
 def test_shipped_recipes_load(name):
     r = load_recipe(RECIPES / f"{name}.yaml")
     assert r.name == name
     assert len(r.curriculum) >= 2
+
+
+def test_best_recipes_share_the_smoothing_and_the_random_maps():
+    from uavrl.study import load_study
+
+    study, recipes = load_study(RECIPES / "study-best.yaml")
+    assert len(study.seeds) >= 5 and study.evaluation.episodes == 10_000 and study.evaluation.generalisation.maps == 100
+    assert {r.algorithm.name for r in recipes.values()} == {"sac_v2", "td3", "ppo"}
+    for r in recipes.values():
+        assert r.env.action_rate_penalty > 0 and r.algorithm.smoothness.enabled
+        assert r.curriculum[-1].scenario.endswith("maps/random-four.yaml")
 
 
 def test_table_1_values():

@@ -1,0 +1,40 @@
+# uavrl's best SAC: smooth routes that beat the paper's SAC on both test maps
+# (docs/results.md, study recipes/study-best.yaml). What differs from the paper's
+# recipe (sac.yaml), and why:
+# - smoothness: CAPS terms in the actor's loss (Mysore et al. 2021) and a penalty on
+#   the change of the turn |a_t - a_{t-1}|: the paper's reward does not discourage
+#   the left-right chatter a max-entropy policy falls into;
+# - stage II on random maps (maps/random-four.yaml: four circles per episode, one
+#   across the start-target line in half the episodes, jittered starts, random
+#   targets) instead of the one fixed train II map: it generalises, and with
+#   smoothing on it is what stops the policy flying into a circle on the line;
+# - SAC v2 (twin target Qs, learned temperature), 64 x 64 networks, 8 UAVs per env
+#   step at 0.5 updates per timestep: minutes on a laptop CPU instead of hours.
+name: best-sac
+env:
+  num_envs: 8
+  action_rate_penalty: 0.5
+algorithm:
+  name: sac_v2
+  lr: 1.0e-3
+  batch_size: 256
+  buffer_size: 100000
+  learning_starts: 1000
+  updates_per_step: 0.5
+  smoothness: {temporal: 1.0, spatial: 0.5}
+network:
+  actor: [64, 64]
+  critic: [64, 64]
+curriculum:
+  - {name: open, scenario: train_open, timesteps: 15000}
+  - {name: random, scenario: maps/random-four.yaml, timesteps: 45000}
+training:
+  seed: 0
+  log_every: 1000
+  checkpoint_every: 10000
+evaluation:
+  scenarios: [test_unfamiliar, test_sudden_threat]
+  episodes: 1000
+  mode: deterministic
+  jitter_radius: 5
+  jitter_heading_deg: 10
