@@ -196,3 +196,15 @@ def test_bad_sac_alpha_in_a_file_names_the_file(tmp_path):
     f.write_text(f"extends: {RECIPES / 'sac.yaml'}\nalgorithm:\n  sac: {{alpha: automatic}}\n")
     with pytest.raises(RecipeError, match=rf"^{f}:algorithm.sac.alpha: expected a number or one of 'auto' or null"):
         load_recipe(f)
+
+
+def test_smoothness_study_removes_one_part_at_a_time():
+    from uavrl.study import load_study
+
+    _, recipes = load_study(RECIPES / "study-smoothness.yaml")
+    best = recipes["best-sac"]
+    assert recipes["no-smoothing"].env.action_rate_penalty == 0 and not recipes["no-smoothing"].algorithm.smoothness.enabled
+    assert recipes["caps-only"].env.action_rate_penalty == 0 and recipes["caps-only"].algorithm.smoothness == best.algorithm.smoothness
+    assert recipes["rate-penalty-only"].env.action_rate_penalty == best.env.action_rate_penalty
+    assert recipes["rate-penalty-observed"].env.observe_previous_action and recipes["potential-shaping"].env.shaping == "potential"
+    assert recipes["fixed-map"].curriculum[-1].scenario == "train_obstacles"

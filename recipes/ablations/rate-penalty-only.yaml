@@ -1,0 +1,4 @@
+# best-sac.yaml with the action-rate penalty only (no CAPS terms).
+extends: ../best-sac.yaml
+name: ablation-rate-penalty-only
+algorithm: {smoothness: {temporal: 0.0, spatial: 0.0}}

@@ -1,0 +1,24 @@
+# What each part of best-sac.yaml buys: the smoothing methods and the random maps,
+# each removed or swapped in turn, over 3 seeds (docs/results.md, "What each part buys").
+#   uavrl study recipes/study-smoothness.yaml && uavrl report smoothness --out docs/results/smoothness
+name: smoothness
+algorithms:
+  best-sac: best-sac.yaml
+  no-smoothing: ablations/no-smoothing.yaml
+  caps-only: ablations/caps-only.yaml
+  rate-penalty-only: ablations/rate-penalty-only.yaml
+  rate-penalty-observed: ablations/rate-penalty-observed.yaml
+  potential-shaping: ablations/potential-shaping.yaml
+  fixed-map: ablations/fixed-map.yaml
+seeds: [0, 1, 2]
+evaluation:
+  scenarios: [test_unfamiliar, test_sudden_threat]
+  episodes: 1000
+  modes: [deterministic, stochastic]
+  jitter: {radius: 5, heading_deg: 10}
+  planning_trajectories: 1
+  compile_planner: false
+  generalisation: {maps: 100, episodes: 10}
+yardsticks: false
+tracking:
+  experiment: uavrl-studies
