@@ -23,6 +23,26 @@ def _plot_scenario(args: argparse.Namespace) -> int:
     return 0
 
 
+def _export(args: argparse.Namespace) -> int:
+    import importlib.util
+
+    missing = [m for m in ("onnx", "onnxruntime", "onnxscript") if importlib.util.find_spec(m) is None]
+    if missing and args.out.lower().endswith(".onnx"):
+        print(f"uavrl export: ONNX export needs {', '.join(missing)}: pip install -c constraints.txt -e \".[export]\"",
+              file=sys.stderr)
+        return 2
+    from uavrl.export import ExportError, export
+
+    try:
+        meta = export(args.source, args.out, graph=args.graph, max_obstacles=args.max_obstacles)
+    except ExportError as exc:
+        print(f"uavrl export: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {args.out}: {meta['graph']} of {meta['algorithm']} ({', '.join(meta['inputs'])} -> "
+          f"{', '.join(meta['outputs'])})")
+    return 0
+
+
 def _train(args: argparse.Namespace) -> int:
     from uavrl.recipes import RecipeError, load_recipe
 
@@ -177,6 +197,15 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("overrides", nargs="*", help="recipe overrides, e.g. algorithm.lr=1e-3 training.seed=3")
     tr.add_argument("--resume", metavar="RUN", help="continue an MLflow run id (or a checkpoint path) from its last checkpoint")
     tr.set_defaults(func=_train)
+
+    ex = sub.add_parser("export", help="the policy, or the whole on-board planning step, as ONNX or torch.export")
+    ex.add_argument("source", help="model.pt, checkpoint.pt, a run folder, an MLflow run id, or policies/*.pt")
+    ex.add_argument("--out", required=True, help="FILE.onnx (ONNX, the [export] extra) or FILE.pt2 (torch.export)")
+    ex.add_argument("--graph", choices=["policy", "planner"], default="policy",
+                    help="policy: observation -> action; planner: the world -> action and next pose (default: policy)")
+    ex.add_argument("--max-obstacles", type=int, default=None,
+                    help="planner: obstacle slots K (default: the paper's largest scenario, 5)")
+    ex.set_defaults(func=_export)
 
     ev = sub.add_parser("evaluate", help="the paper's metrics over batched test episodes")
     ev.add_argument("source", nargs="?", help="model.pt, checkpoint.pt, a run folder, or an MLflow run id")

@@ -1,0 +1,195 @@
+"""uavrl export: the exported policy and planner against uavrl's own actions and routes."""
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from torchrl.envs.utils import step_mdp
+
+from uavrl import make_env
+from uavrl.algos import make_algorithm
+from uavrl.checkpoint import save_checkpoint
+from uavrl.cli import main
+from uavrl.evaluate import evaluation_policy
+from uavrl.export import export, read_metadata
+from uavrl.kernel import WorldKernel
+from uavrl.nets import deterministic_action_fn
+from uavrl.physics import OUTCOME
+from uavrl.recipes import load_recipe, recipe_to_dict
+
+ort = pytest.importorskip("onnxruntime", reason="the [export] extra is not installed")
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _policy_file(tmp_path, algo_name: str, *overrides: str) -> tuple[Path, torch.nn.Module]:
+    """An (untrained, seeded) policy saved as uavrl saves one: model.pt with its recipe."""
+    recipe = load_recipe(ROOT / "recipes" / "quick.yaml",
+                         [f"algorithm.name={algo_name}", "network.actor=[32, 32]", "network.critic=[32]", *overrides])
+    torch.manual_seed(1)
+    algo = make_algorithm(recipe, make_env("train_open").action_spec_unbatched, "cpu")
+    path = tmp_path / f"{algo_name}{len(overrides)}.pt"
+    save_checkpoint({"recipe": recipe_to_dict(recipe), "actor": algo.actor.state_dict(), "algorithm": algo_name}, path)
+    return path, algo.actor
+
+
+def _observations(n_per: int = 50, steps: int = 40, observe_previous_action: bool = False) -> torch.Tensor:
+    """Observations from random-action rollouts on the four paper scenarios and random maps."""
+    obs = []
+    maps = ["train_open", "train_obstacles", "test_unfamiliar", "test_sudden_threat",
+            {"random_obstacles": {"count": 4, "radius": [20, 35], "head_on": 0.5}}]
+    for i, sc in enumerate(maps):
+        env = make_env(sc, batch_size=[n_per], seed=i, observe_previous_action=observe_previous_action)
+        td = env.reset()
+        gen = torch.Generator().manual_seed(i)
+        for _ in range(steps):
+            obs.append(td["observation"])
+            td["action"] = torch.rand(n_per, 1, generator=gen) * 2 - 1
+            td = step_mdp(env.step(td))
+            # rows that ended restart, so late steps still see live episodes
+            td = env.reset(td.set("_reset", td["done"])) if td["done"].any() else td
+    return torch.cat(obs)
+
+
+def _run_onnx(path: Path, feed: dict[str, np.ndarray], names: list[str]) -> list[np.ndarray]:
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = 1
+    sess = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+    return sess.run(names, feed)
+
+
+@pytest.mark.parametrize("algo_name", ["sac_v2", "td3", "ppo"])
+def test_exported_policy_equals_the_deterministic_action(tmp_path, algo_name):
+    src, actor = _policy_file(tmp_path, algo_name)
+    obs = _observations()
+    assert obs.shape[0] >= 10_000
+    with torch.no_grad():
+        ref = evaluation_policy(actor, "deterministic")(
+            __import__("tensordict").TensorDict({"observation": obs}, [obs.shape[0]]))["action"]
+    onnx_file = tmp_path / "policy.onnx"
+    assert main(["export", str(src), "--out", str(onnx_file)]) == 0
+    (got,) = _run_onnx(onnx_file, {"observation": obs.numpy()}, ["action"])
+    assert np.abs(got - ref.numpy()).max() <= 1e-5
+    meta = read_metadata(onnx_file)
+    assert meta["graph"] == "policy" and meta["algorithm"] == algo_name and meta["inputs"] == ["observation"]
+    if algo_name == "sac_v2":  # .pt2, loaded by torch alone (uavrl blocked in that process)
+        pt2 = tmp_path / "policy.pt2"
+        export(src, pt2)
+        np.save(tmp_path / "obs.npy", obs[:500].numpy())
+        code = ("import sys; sys.modules['uavrl'] = None\nimport numpy as np, torch\n"
+                f"ep = torch.export.load({str(pt2)!r})\n"
+                f"a = ep.module()(torch.from_numpy(np.load({str(tmp_path / 'obs.npy')!r})))\n"
+                f"np.save({str(tmp_path / 'a.npy')!r}, a.detach().numpy())\n")
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr[-2000:]
+        assert np.abs(np.load(tmp_path / "a.npy") - ref[:500].numpy()).max() <= 1e-5
+
+
+def _uavrl_route(actor, scenario, observe_previous_action: bool):
+    """uavrl's own deterministic route at batch 1 (positions per step, outcome) and the env's tensors."""
+    env = make_env(scenario, batch_size=1, seed=0, observe_previous_action=observe_previous_action)
+    kernel = WorldKernel(env.base_env, observe_previous_action=observe_previous_action)
+    td = env.reset()
+    state = kernel.state_from(td)
+    act = deterministic_action_fn(actor)
+    route = [state.position[0].clone()]
+    with torch.no_grad():
+        for _ in range(env.base_env.params.max_steps):
+            state, _, outcome = kernel.step(state, act(kernel.observation(state)))
+            route.append(state.position[0].clone())
+            if int(outcome) != OUTCOME["flying"]:
+                break
+    return torch.stack(route).numpy(), int(outcome), td, env.base_env
+
+
+def _onnx_route(path: Path, td, world, k: int, observe_previous_action: bool):
+    """The same flight through the exported planner in ONNX Runtime; outcome from uavrl's physics."""
+    from uavrl.physics import crashed, outcome_of, reached
+
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    k0 = td["obstacle_center"].shape[1]
+    center = np.zeros((1, k, 2), np.float32)
+    radius = np.zeros((1, k), np.float32)
+    appear = np.full((1, k), np.iinfo(np.int64).max)
+    center[:, :k0] = td["obstacle_center"].numpy()
+    radius[:, :k0] = np.nan_to_num(td["obstacle_radius"].numpy(), neginf=0.0)
+    appear[:, :k0] = td["obstacle_appear_at"].numpy()
+    pos, heading, goal = td["position"].numpy(), td["heading"].numpy(), td["goal"].numpy()
+    prev = np.zeros((1, 1), np.float32)
+    route, max_steps = [pos[0].copy()], world.params.max_steps
+    for step in range(max_steps):
+        feed = {"position": pos, "heading": heading, "goal": goal, "obstacle_center": center,
+                "obstacle_radius": radius, "obstacle_active": appear <= step,
+                "range_used": np.array([[step / max_steps]], np.float32)}
+        if observe_previous_action:
+            feed["prev_action"] = prev
+        prev, pos, heading = sess.run(["action", "next_position", "next_heading"], feed)
+        route.append(pos[0].copy())
+        p = torch.from_numpy(pos)
+        active = torch.from_numpy(appear <= step + 1)
+        crash = crashed(p, torch.from_numpy(center), torch.from_numpy(radius), active, world.size)
+        success = reached(p, td["goal"], world.scenario.target.radius)
+        outcome, done = outcome_of(crash, success, torch.tensor([[step + 1 >= max_steps]]))
+        if bool(done):
+            break
+    return np.stack(route), int(outcome)
+
+
+@pytest.mark.parametrize("observe", [False, True])
+def test_exported_planner_flies_uavrl_s_route(tmp_path, observe):
+    algo_name, suffix = ("sac_v2", ".onnx") if observe else ("td3", ".onnx")
+    src, actor = _policy_file(tmp_path, algo_name, f"env.observe_previous_action={str(observe).lower()}")
+    out = tmp_path / f"planner{suffix}"
+    assert main(["export", str(src), "--out", str(out), "--graph", "planner", "--max-obstacles", "6"]) == 0
+    meta = read_metadata(out)
+    assert meta["max_obstacles"] == 6 and meta["map_size"] == [300.0, 300.0] and meta["turn_limit_deg"] == 15.0
+    assert meta["apf"]["rho0"] == 15.0 and ("prev_action" in meta["inputs"]) == observe
+    scenarios = ["test_sudden_threat", {"target": {"position": [250, 260]},
+                                        "obstacles": [{"center": [120, 130], "radius": 30}, {"center": [200, 150], "radius": 25}]}]
+    for sc in scenarios:
+        ref, ref_outcome, td, world = _uavrl_route(actor, sc, observe)
+        got, outcome = _onnx_route(out, td, world, 6, observe)
+        assert got.shape == ref.shape and np.abs(got - ref).max() <= 1e-3
+        assert outcome == ref_outcome
+    if observe:  # the file docs/deploy.md's example flies (it feeds prev_action when the graph has it)
+        _run_deploy_example(tmp_path, out)
+
+
+def _run_deploy_example(tmp_path, planner: Path) -> None:
+    """docs/deploy.md's example, as written, in a process where torch cannot be imported."""
+    text = (ROOT / "docs" / "deploy.md").read_text()
+    code = re.search(r"<!-- example -->\s*```python\n(.*?)```", text, re.S).group(1)
+    assert len(code.strip().splitlines()) <= 30
+    if planner.name != "planner.onnx":
+        (tmp_path / "planner.onnx").write_bytes(planner.read_bytes())
+    block = tmp_path / "block"
+    block.mkdir()
+    (block / "torch.py").write_text("raise ImportError('no torch on board')\n")
+    (tmp_path / "fly.py").write_text(code)
+    r = subprocess.run([sys.executable, "fly.py"], cwd=tmp_path, capture_output=True, text=True,
+                       env={"PYTHONPATH": str(block), "PATH": "/usr/bin:/bin"})
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert re.search(r"(arrived|crashed|out of range) after \d+ steps", r.stdout), r.stdout
+
+
+def test_bad_input_is_one_line_exit_2_and_leaves_nothing(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    src, _ = _policy_file(tmp_path, "sac_v2")
+    yaml_file = ROOT / "recipes" / "quick.yaml"
+    cases = [
+        ([str(src), "--out", str(tmp_path / "o" / "p.tflite")], "unknown format '.tflite'"),
+        ([str(tmp_path / "missing.pt"), "--out", str(tmp_path / "o" / "p.onnx")], "missing.pt: no such file"),
+        ([str(yaml_file), "--out", str(tmp_path / "o" / "p.pt2")], "not a uavrl policy"),
+        ([str(src), "--out", str(tmp_path / "o" / "p.onnx"), "--graph", "planner", "--max-obstacles", "2"],
+         "--max-obstacles: 2 is fewer than the 5 obstacles"),
+    ]
+    for args, message in cases:
+        capsys.readouterr()
+        assert main(["export", *args]) == 2
+        err = capsys.readouterr().err.strip()
+        assert message in err and len(err.splitlines()) == 1, err
+        out_dir = tmp_path / "o"
+        assert not out_dir.exists() or list(out_dir.iterdir()) == []
