@@ -2,8 +2,8 @@
 # (docs/results.md, study recipes/study-best.yaml). What differs from the paper's
 # recipe (sac.yaml), and why:
 # - smoothness: CAPS terms in the actor's loss (Mysore et al. 2021) and a penalty on
-#   the change of the turn |a_t - a_{t-1}|: the paper's reward does not discourage
-#   the left-right chatter a max-entropy policy falls into;
+#   the change of the turn |a_t - a_{t-1}|, with a_{t-1} observed: the paper's reward
+#   does not discourage the left-right chatter a max-entropy policy falls into;
 # - stage II on random maps (maps/random-four.yaml: four circles per episode, one
 #   across the start-target line in half the episodes, jittered starts, random
 #   targets) instead of the one fixed train II map: it generalises, and with
@@ -13,7 +13,8 @@
 name: best-sac
 env:
   num_envs: 8
-  action_rate_penalty: 0.5
+  action_rate_penalty: 1.0
+  observe_previous_action: true   # the observation's 34th number: what the penalty charges against
 algorithm:
   name: sac_v2
   lr: 1.0e-3

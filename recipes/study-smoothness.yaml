@@ -7,7 +7,7 @@ algorithms:
   no-smoothing: ablations/no-smoothing.yaml
   caps-only: ablations/caps-only.yaml
   rate-penalty-only: ablations/rate-penalty-only.yaml
-  rate-penalty-observed: ablations/rate-penalty-observed.yaml
+  rate-penalty-unobserved: ablations/rate-penalty-unobserved.yaml
   potential-shaping: ablations/potential-shaping.yaml
   fixed-map: ablations/fixed-map.yaml
 seeds: [0, 1, 2]

@@ -206,5 +206,6 @@ def test_smoothness_study_removes_one_part_at_a_time():
     assert recipes["no-smoothing"].env.action_rate_penalty == 0 and not recipes["no-smoothing"].algorithm.smoothness.enabled
     assert recipes["caps-only"].env.action_rate_penalty == 0 and recipes["caps-only"].algorithm.smoothness == best.algorithm.smoothness
     assert recipes["rate-penalty-only"].env.action_rate_penalty == best.env.action_rate_penalty
-    assert recipes["rate-penalty-observed"].env.observe_previous_action and recipes["potential-shaping"].env.shaping == "potential"
+    assert best.env.observe_previous_action and not recipes["rate-penalty-unobserved"].env.observe_previous_action
+    assert recipes["potential-shaping"].env.shaping == "potential"
     assert recipes["fixed-map"].curriculum[-1].scenario == "train_obstacles"

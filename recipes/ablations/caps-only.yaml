@@ -1,4 +1,4 @@
-# best-sac.yaml with the CAPS loss terms only (no action-rate penalty).
+# best-sac.yaml with the CAPS loss terms only (no action-rate penalty, the paper's 33 numbers).
 extends: ../best-sac.yaml
 name: ablation-caps-only
-env: {action_rate_penalty: 0.0}
+env: {action_rate_penalty: 0.0, observe_previous_action: false}

@@ -1,0 +1,4 @@
+# best-sac.yaml without the previous action in the observation (the paper's 33 numbers).
+extends: ../best-sac.yaml
+name: ablation-rate-penalty-unobserved
+env: {observe_previous_action: false}
