@@ -285,12 +285,10 @@ def _routes_figures(data: dict[str, Any]):
     return figs
 
 
-def build_report(study: str, out_dir: str | Path, tracking_uri: str | None = None, experiment: str = "uavrl-studies",
-                 log: bool = True) -> dict[str, Path]:
-    """Write the report of ``study`` (a parent run id or a study name) to ``out_dir``."""
+def _open_study(study: str, out_dir: str | Path, tracking_uri: str | None, experiment: str):
+    """The client, the parent run, its collected data (with evaluated children) and the output folder."""
     from mlflow.tracking import MlflowClient
 
-    from uavrl.plots import save_figure
     from uavrl.tracking import default_tracking_uri
 
     client = MlflowClient(default_tracking_uri(tracking_uri))
@@ -300,6 +298,25 @@ def build_report(study: str, out_dir: str | Path, tracking_uri: str | None = Non
         raise LookupError(f"study {study!r} has no evaluated runs yet")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    return client, parent, data, out
+
+
+def _write_csv(path: Path, rows: list[dict[str, Any]]) -> Path:
+    buf = io.StringIO()
+    if rows:
+        w = csv.DictWriter(buf, fieldnames=list(rows[0].keys()))
+        w.writeheader()
+        w.writerows(rows)
+    path.write_text(buf.getvalue())
+    return path
+
+
+def build_report(study: str, out_dir: str | Path, tracking_uri: str | None = None, experiment: str = "uavrl-studies",
+                 log: bool = True) -> dict[str, Path]:
+    """Write the report of ``study`` (a parent run id or a study name) to ``out_dir``."""
+    from uavrl.plots import save_figure
+
+    client, parent, data, out = _open_study(study, out_dir, tracking_uri, experiment)
     md, rows = _table(data)
     gen_md, gen_rows = _generalisation_table(data)
     md += ("\n" + gen_md) if gen_md else ""
@@ -309,19 +326,9 @@ def build_report(study: str, out_dir: str | Path, tracking_uri: str | None = Non
               f"(Student t); means over successful episodes, as in the paper.\n\n")
     paths = {"tables.md": out / "tables.md", "tables.csv": out / "tables.csv"}
     paths["tables.md"].write_text(header + md)
-    buf = io.StringIO()
-    if rows:
-        w = csv.DictWriter(buf, fieldnames=list(rows[0].keys()))
-        w.writeheader()
-        w.writerows(rows)
-    paths["tables.csv"].write_text(buf.getvalue())
+    _write_csv(paths["tables.csv"], rows)
     if gen_rows:
-        paths["generalisation.csv"] = out / "generalisation.csv"
-        buf = io.StringIO()
-        w = csv.DictWriter(buf, fieldnames=list(gen_rows[0].keys()))
-        w.writeheader()
-        w.writerows(gen_rows)
-        paths["generalisation.csv"].write_text(buf.getvalue())
+        paths["generalisation.csv"] = _write_csv(out / "generalisation.csv", gen_rows)
         fig = _failed_maps_figure(data)
         if fig is not None:
             paths["generalisation_failures.png"] = save_figure(fig, out / "generalisation_failures.png")
@@ -354,17 +361,7 @@ def ship_policies(study: str, out_dir: str | Path, tracking_uri: str | None = No
     import shutil
     import tempfile
 
-    from mlflow.tracking import MlflowClient
-
-    from uavrl.tracking import default_tracking_uri
-
-    client = MlflowClient(default_tracking_uri(tracking_uri))
-    parent = find_study(study, client, experiment)
-    data = collect_study(client, parent)
-    if not data["children"]:
-        raise LookupError(f"study {study!r} has no evaluated runs yet")
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    client, parent, data, out = _open_study(study, out_dir, tracking_uri, experiment)
     by_label: dict[str, list[dict[str, Any]]] = {}
     for c in data["children"]:
         by_label.setdefault(c["label"], []).append(c)
