@@ -41,6 +41,34 @@ def fly_onnx(path: Path, routes: int) -> tuple[list[float], int, str]:
                 "prev_action" in inputs, routes, np.asarray)
 
 
+def onnx_call_floor(policy: Path, calls: int = 3000) -> tuple[float, float, int, int]:
+    """Microseconds of one ``sess.run`` at batch 1, one thread: a one-node graph (Identity,
+    ONNX Runtime's own per-call cost) and the exported policy alone; and the node counts."""
+    import onnx
+    import onnxruntime as ort
+    from onnx import TensorProto, helper
+
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = opts.inter_op_num_threads = 1
+    graph = helper.make_graph([helper.make_node("Identity", ["x"], ["y"])], "identity",
+                              [helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, 2])],
+                              [helper.make_tensor_value_info("y", TensorProto.FLOAT, [1, 2])])
+    identity = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)], ir_version=10)
+    times = []
+    for model, name in ((identity.SerializeToString(), "x"), (str(policy), "observation")):
+        sess = ort.InferenceSession(model, opts, providers=["CPUExecutionProvider"])
+        shape = [1 if isinstance(d, str) else d for d in sess.get_inputs()[0].shape]
+        feed = {name: np.zeros(shape, np.float32)}
+        for _ in range(100):
+            sess.run(None, feed)
+        t0 = time.perf_counter()
+        for _ in range(calls):
+            sess.run(None, feed)
+        times.append((time.perf_counter() - t0) / calls * 1e6)
+    nodes = len(onnx.load(str(policy)).graph.node)
+    return times[0], times[1], 1, nodes
+
+
 def fly_pt2(path: Path, routes: int, observe: bool) -> tuple[list[float], int, str]:
     module = torch.export.load(path).module()
 
@@ -109,6 +137,10 @@ def main() -> None:
         rows.append(("exported planner, ONNX Runtime 1 thread", statistics.median(secs), n, end))
         secs, n, end = fly_pt2(files[("planner", ".pt2")], args.routes, observe)
         rows.append(("exported planner, torch.export program (eager)", statistics.median(secs), n, end))
+        floor_us, policy_us, _, policy_nodes = onnx_call_floor(files[("policy", ".onnx")])
+        import onnx
+
+        planner_nodes = len(onnx.load(str(files[("planner", ".onnx")])).graph.node)
     for label, compile_ in (("uavrl's eager step (WorldKernel)", False), ("uavrl's fused step (torch.compile)", True)):
         r = planning_time(actor, SCENARIO, recipe.env, trajectories=args.routes, compile=compile_)
         steps = round(r["planning_seconds"] / r["planning_seconds_per_step"]) if r["planning_successes"] else 0
@@ -126,6 +158,9 @@ def main() -> None:
     for label, sec, n, end in rows:
         per = sec / n * 1e6 if n else float("nan")
         lines.append(f"| {label} | {sec:.4f} | {per:.1f} | {n} | {end} | {base / sec:.2f}x |")
+    lines += ["", f"ONNX Runtime's own cost of one call at batch 1 on this machine: {floor_us:.1f} µs for a one-node "
+              f"graph, {policy_us:.1f} µs for the policy alone ({policy_nodes} nodes); the planner graph has "
+              f"{planner_nodes} nodes, so its step is bound by the per-node cost, not by arithmetic."]
     lines += ["", "| graph | format | file size | export time (s) |", "|---|---|---:|---:|"]
     for graph, suffix, size, t in sizes:
         lines.append(f"| {graph} | {suffix} | {size / 1024:.1f} KiB | {t:.1f} |")
