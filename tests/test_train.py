@@ -243,7 +243,12 @@ def test_smoothness_options_train_and_the_model_loads_without_its_map_file(tmp_p
     recipe = small(tmp_path, "tracking.enabled=false", f"curriculum.1.scenario={maps / 'm.yaml'}",
                    "env.action_rate_penalty=0.5", "env.observe_previous_action=true", "env.shaping=potential",
                    steps=(300, 200))
-    result = train(recipe)
+    calls = []
+    result = train(recipe, progress=lambda step, metrics, algo: calls.append((step, metrics["train/stage"], algo)))
+    # The progress hook sees every logged point (log_every 200; each stage's last point too).
+    assert [c[0] for c in calls] == sorted({c[0] for c in calls}) and calls[-1][0] == result.total_frames >= 500
+    assert [c[1] for c in calls][0] == 0 and calls[-1][1] == 1 and len(calls) >= 3
+    assert all(c[2] is calls[0][2] for c in calls) and calls[0][2].actor is not None
     (maps / "m.yaml").unlink()
     actor, loaded = load_policy(result.output_dir / "model.pt")
     assert loaded.env.observe_previous_action and loaded.env.action_rate_penalty == 0.5

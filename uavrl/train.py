@@ -24,7 +24,7 @@ import sys
 import time
 import uuid
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -338,6 +338,7 @@ def train(
     parent_run_id: str | None = None,
     tags: dict[str, str] | None = None,
     run_id: str | None = None,
+    progress: Callable[[int, dict[str, float], Algorithm], None] | None = None,
 ) -> TrainResult:
     """Train ``recipe`` through its curriculum, or resume a checkpoint; returns a summary.
 
@@ -348,6 +349,9 @@ def train(
         tags: extra tags of a new run.
         run_id: start from scratch inside this existing MLflow run (a study child
             killed before its first checkpoint); its earlier points are superseded.
+        progress: called at every logged point with ``(timesteps, metrics, algorithm)``
+            (Brax's ``progress_fn``, plus the learner so a caller can evaluate its
+            actor); an exception it raises ends the run as FAILED and propagates.
     """
     ckpt = None
     if resume is not None:
@@ -401,15 +405,17 @@ def train(
     probe = make_train_env(recipe, recipe.curriculum[0], seed=0)
     algo = make_algorithm(recipe, probe.action_spec_unbatched, device)
     del probe
-    run = _Run(recipe, algo, tracker, out_dir, ckpt)
+    run = _Run(recipe, algo, tracker, out_dir, ckpt, progress)
     return run.go()
 
 
 class _Run:
     """One training run: its stages, checkpoints, and its end."""
 
-    def __init__(self, recipe: Recipe, algo: Algorithm, tracker, out_dir: Path, ckpt: dict[str, Any] | None) -> None:
+    def __init__(self, recipe: Recipe, algo: Algorithm, tracker, out_dir: Path, ckpt: dict[str, Any] | None,
+                 progress: Callable[[int, dict[str, float], Algorithm], None] | None = None) -> None:
         self.recipe, self.algo, self.tracker, self.out_dir = recipe, algo, tracker, out_dir
+        self.progress = progress
         self.ckpt_path = out_dir / "checkpoint.pt"
         self.state = TrainState()
         self.buffer = make_replay_buffer(recipe) if algo.off_policy else None
@@ -685,6 +691,8 @@ class _Run:
             bar.set_postfix(ret=f"{w.mean_return():.1f}", succ=f"{w.rate('success'):.2f}", sps=f"{fps:.0f}", refresh=False)
             losses.clear()
             state.last_log = state.total_frames
+        if self.progress is not None:
+            self.progress(state.total_frames, metrics, self.algo)
 
 
 def _record_episodes(batch, state: TrainState) -> None:
