@@ -5,6 +5,7 @@ then bit-identical weights and the same metric history as a run left alone, each
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -93,9 +94,12 @@ def _wait_for_checkpoint(tmp: Path, frames: int, proc: subprocess.Popen) -> None
     raise TimeoutError(f"no checkpoint at {frames} within {CAP} s")
 
 
-def _kill_and_resume(tmp: Path, args: list[str], kill: tuple[str, int], total: int) -> tuple[str, MlflowClient]:
+def _kill_and_resume(tmp: Path, args: list[str], kill: tuple[str, int], total: int,
+                     elsewhere: bool = False) -> tuple[str, MlflowClient]:
     """SIGKILL the run once it has logged a point at ``kill[1]`` (``("point", step)``)
-    or written a checkpoint there (``("checkpoint", step)``), then resume it."""
+    or written a checkpoint there (``("checkpoint", step)``), then resume it; with
+    ``elsewhere``, as another machine would: the run's folder gone, from another working
+    folder, with nothing but the tracking store (the checkpoint comes from its artifacts)."""
     tmp.mkdir(parents=True, exist_ok=True)
     proc = subprocess.Popen([sys.executable, "-m", "uavrl.cli", "train", *args], cwd=tmp, env=_env(),
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
@@ -111,16 +115,27 @@ def _kill_and_resume(tmp: Path, args: list[str], kill: tuple[str, int], total: i
     run_id = _only_run(client).info.run_id
     ckpt = load_checkpoint(client.get_run(run_id).data.tags["uavrl.checkpoint"])
     assert ckpt["state"]["total_frames"] < total, "killed after the end: nothing to resume"
-    _train(tmp, ["--resume", run_id])
+    if not elsewhere:
+        _train(tmp, ["--resume", run_id])
+        return run_id, client
+    shutil.rmtree(tmp / "outputs")
+    (tmp / "elsewhere").mkdir()
+    r = subprocess.run([sys.executable, "-m", "uavrl.cli", "train", "--resume", run_id], cwd=tmp / "elsewhere",
+                       env=dict(_env(), MLFLOW_TRACKING_URI=f"sqlite:///{tmp / 'mlflow.db'}"),
+                       capture_output=True, text=True, timeout=CAP)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "checkpoint fetched from run" in r.stderr
+    assert client.get_run(run_id).data.tags["uavrl.checkpoint"].startswith(str(tmp / "elsewhere" / "outputs"))
     return run_id, client
 
 
 def _same_run(a: Path, b: Path, run_a: str, run_b: str, client_a: MlflowClient, client_b: MlflowClient) -> None:
+    out_b = b / "elsewhere" / "outputs" if (b / "elsewhere").is_dir() else b / "outputs"
     wa = load_checkpoint(next((a / "outputs").iterdir()) / "model.pt")["actor"]
-    wb = load_checkpoint(next((b / "outputs").iterdir()) / "model.pt")["actor"]
+    wb = load_checkpoint(next(out_b.iterdir()) / "model.pt")["actor"]
     assert wa.keys() == wb.keys() and all(torch.equal(wa[k], wb[k]) for k in wa), "weights differ"
     ca = load_checkpoint(next((a / "outputs").iterdir()) / "checkpoint.pt")["algorithm"]["loss"]
-    cb = load_checkpoint(next((b / "outputs").iterdir()) / "checkpoint.pt")["algorithm"]["loss"]
+    cb = load_checkpoint(next(out_b.iterdir()) / "checkpoint.pt")["algorithm"]["loss"]
     assert all(torch.equal(ca[k], cb[k]) for k in ca), "critics, targets or temperature differ"
     ha, hb = _history(client_a, run_a), _history(client_b, run_b)
     assert ha.keys() == hb.keys()
@@ -160,7 +175,13 @@ def test_sigkill_then_resume_is_the_same_run(tmp_path, case):
     _train_here(a, recipe, extra)
     client_a = MlflowClient(f"sqlite:///{a / 'mlflow.db'}")
     run_a = _only_run(client_a).info.run_id
-    run_b, client_b = _kill_and_resume(b, _args(b, recipe, extra), kill, total)
+    # SAC resumes as another machine would (its folder gone, the checkpoint from MLflow's
+    # artifacts); PPO on the same disk.
+    elsewhere = case == "sac"
+    args = _args(b, recipe, extra)
+    if elsewhere:
+        args = [x if not x.startswith("training.output_dir=") else "training.output_dir=outputs" for x in args]
+    run_b, client_b = _kill_and_resume(b, args, kill, total, elsewhere=elsewhere)
     _same_run(a, b, run_a, run_b, client_a, client_b)
 
 

@@ -80,7 +80,8 @@ def test_each_algorithm_trains_and_is_tracked(tmp_path, algo):
     history = client.get_metric_history(result.run_id, "perf/steps_per_second")
     assert [m.step for m in history] == sorted(m.step for m in history) and len(history) >= 1
     artifacts = {a.path for a in client.list_artifacts(result.run_id)}
-    assert {"recipe.yaml", "model"} <= artifacts
+    assert {"recipe.yaml", "model", "checkpoint"} <= artifacts
+    assert [a.path for a in client.list_artifacts(result.run_id, "checkpoint")] == ["checkpoint/checkpoint.pt"]
     assert any(a.path.endswith(".png") for a in client.list_artifacts(result.run_id, "plots")) or algo == "ppo"
 
 

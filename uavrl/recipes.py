@@ -253,6 +253,7 @@ class TrainingSection:
     carry_buffer: bool = True  # the replay buffer carries over to the next stage
     checkpoint_every: int = 10_000  # timesteps
     checkpoint_buffer: bool = True  # save the replay buffer (its filled part) in checkpoints
+    checkpoint_artifacts: bool = True  # also log each checkpoint as the run's MLflow artifact checkpoint/checkpoint.pt
     log_every: int = 1000  # timesteps
     precision: Literal["float32", "bf16"] = "float32"
     compile: bool = False

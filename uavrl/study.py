@@ -223,7 +223,7 @@ def _run_child(study, label, recipe, seed, parent_id, client, exp_id, uri, train
         print(f"study {study.name}: {label} seed {seed} already done ({done[0].info.run_id}); skipped", file=sys.stderr)
         return
     from uavrl.recipes import recipe_from_mapping, recipe_to_dict
-    from uavrl.train import CHECKPOINT_TAG
+    from uavrl.train import CHECKPOINT_ARTIFACT, CHECKPOINT_TAG
 
     data = recipe_to_dict(recipe)
     data["training"]["seed"] = seed
@@ -236,7 +236,9 @@ def _run_child(study, label, recipe, seed, parent_id, client, exp_id, uri, train
     if found and found[0].info.status != "FINISHED":
         run_id = found[0].info.run_id
         ckpt = found[0].data.tags.get(CHECKPOINT_TAG)
-        if ckpt and Path(ckpt).is_file():
+        # On this disk, or (another machine's child) among the run's artifacts.
+        if (ckpt and Path(ckpt).is_file()) or any(
+                a.path == CHECKPOINT_ARTIFACT for a in client.list_artifacts(run_id, CHECKPOINT_ARTIFACT.split("/")[0])):
             train(child_recipe, resume=run_id)
         else:  # killed before its first checkpoint: train it again in the same run
             print(f"study {study.name}: {label} seed {seed} ({run_id}) has no checkpoint; "

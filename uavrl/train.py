@@ -273,6 +273,29 @@ def _output_dir(recipe: Recipe, run_id: str | None) -> Path:
     return Path(recipe.training.output_dir) / name
 
 
+CHECKPOINT_ARTIFACT = "checkpoint/checkpoint.pt"
+
+
+def fetch_checkpoint(run: str, tracking_uri: str | None, dest: Path) -> Path:
+    """Download run ``run``'s checkpoint artifact into the folder ``dest``: a resume on a
+    machine without the disk the run was trained on (the artifact store is shared)."""
+    import tempfile
+
+    from mlflow.exceptions import MlflowException
+    from mlflow.tracking import MlflowClient
+
+    dest.mkdir(parents=True, exist_ok=True)
+    try:
+        with tempfile.TemporaryDirectory(dir=dest) as tmp:
+            local = Path(MlflowClient(default_tracking_uri(tracking_uri)).download_artifacts(run, CHECKPOINT_ARTIFACT, tmp))
+            target = dest / "checkpoint.pt"
+            local.replace(target)  # whole or not at all
+    except (MlflowException, OSError) as exc:
+        raise FileNotFoundError(f"--resume {run}: no checkpoint on this disk and no {CHECKPOINT_ARTIFACT} artifact "
+                                f"({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})") from None
+    return target
+
+
 def find_checkpoint(run: str, tracking_uri: str | None = None) -> Path:
     """A checkpoint path, a run folder, or the MLflow run id whose tag points at one."""
     p = Path(run)
@@ -353,9 +376,18 @@ def train(
             (Brax's ``progress_fn``, plus the learner so a caller can evaluate its
             actor); an exception it raises ends the run as FAILED and propagates.
     """
-    ckpt = None
+    ckpt, fetched = None, False
     if resume is not None:
-        ckpt = load_checkpoint(find_checkpoint(str(resume), recipe.tracking.tracking_uri if recipe else None), "cpu")
+        uri = recipe.tracking.tracking_uri if recipe else None
+        try:
+            path = find_checkpoint(str(resume), uri)
+        except FileNotFoundError:
+            if Path(str(resume)).exists():
+                raise
+            # Not on this disk: the run's checkpoint artifact, into this machine's outputs.
+            base = Path(recipe.training.output_dir) if recipe else Path("outputs")
+            path, fetched = fetch_checkpoint(str(resume), uri, base / str(resume)), True
+        ckpt = load_checkpoint(path, "cpu")
         # The checkpoint's recipe is the run's; a recipe given beside --resume is not used.
         recipe = recipe_from_mapping(ckpt["recipe"], f"checkpoint {resume}")
         run_id = ckpt.get("run_id")
@@ -371,9 +403,13 @@ def train(
         run_id=run_id,
         parent_run_id=parent_run_id,
     )
-    out_dir = Path(ckpt["output_dir"]) if ckpt else _output_dir(recipe, tracker.run_id)
+    # A checkpoint fetched from the artifact store continues in this machine's folder.
+    out_dir = path.parent if fetched else Path(ckpt["output_dir"]) if ckpt else _output_dir(recipe, tracker.run_id)
     tracker.spool_path = out_dir / SPOOL_NAME
     ckpt_path = out_dir / "checkpoint.pt"
+    if fetched:
+        tracker.set_tags({CHECKPOINT_TAG: str(ckpt_path.resolve())}, now=True)
+        print(f"resume: checkpoint fetched from run {run_id}'s artifacts into {out_dir}", file=sys.stderr)
     if run_id is not None:
         tracker.skip_logged_points()
         if ckpt is None:
@@ -481,7 +517,7 @@ class _Run:
             payload = {
                 "version": CHECKPOINT_VERSION,
                 "id": self.checkpoint_id,  # a spool file written after it names it
-                "recipe": recipe_to_dict(self.recipe),
+                "recipe": self_contained(recipe_to_dict(self.recipe)),  # loads where the map files are not
                 "run_id": self.tracker.run_id,
                 "output_dir": str(self.out_dir),
                 "algorithm": self.algo.state_dict(),
@@ -500,6 +536,8 @@ class _Run:
                 _STOP["writing"] = False
             if cadence:
                 state.last_checkpoint = state.total_frames
+            if t.checkpoint_artifacts:  # any machine with the tracking server can resume it
+                self.tracker.log_artifact(self.ckpt_path, CHECKPOINT_ARTIFACT.rsplit("/", 1)[0])
         if _STOP["hard"]:
             raise KeyboardInterrupt
 
