@@ -1,4 +1,5 @@
-# recipes/best-sac.yaml with PPO: on-policy, so more timesteps for the same wall clock.
+# recipes/best-sac.yaml with PPO. On-policy, so it sees each transition once: more
+# timesteps (200,000) for about the wall clock of SAC's 60,000.
 extends: best-sac.yaml
 name: best-ppo
 algorithm:
@@ -6,3 +7,6 @@ algorithm:
   lr: 3.0e-4
   batch_size: 64
   ppo: {frames_per_batch: 2048, epochs: 10}
+curriculum:
+  - {name: open, scenario: train_open, timesteps: 30000}
+  - {name: random, scenario: maps/random-four.yaml, timesteps: 170000}
