@@ -693,44 +693,60 @@ class _Run:
             collector.shutdown()
 
     def _log(self, losses: dict[str, list[torch.Tensor]], tick: list, stage: int, bar) -> None:
-        state, tracker = self.state, self.tracker
+        """One logged point: the metrics, then each subscriber in turn (MLflow, the
+        training curve, the progress bar, the caller's ``progress`` hook)."""
+        state = self.state
         with timeit("log"):
-            now = time.perf_counter()
-            fps = (state.total_frames - tick[1]) / max(now - tick[0], 1e-9)
-            tick[:] = [now, state.total_frames]
-            w = state.window
-            metrics = {
-                "train/return_ma50": w.mean_return(),
-                "train/success_rate_ma50": w.rate("success"),
-                "train/crash_rate_ma50": w.rate("crash"),
-                "train/range_exceeded_rate_ma50": w.rate("range_exceeded"),
-                "train/episodes": w.episodes,
-                "train/stage": stage,
-                "perf/steps_per_second": fps,
-            }
-            if w.returns:
-                metrics["train/episode_return"] = w.returns[-1]
-                metrics["train/success_rate"] = float(w.outcomes[-1] == OUTCOME["success"])
-            for k, v in losses.items():
-                if v:
-                    metrics[f"loss/{k}" if k.startswith("loss") else f"train/{k}"] = float(torch.stack(v).mean())
-            # Where the time of this interval went (seconds), from TorchRL's timeit (its
-            # registry is process-wide); every section of this algorithm at every point,
-            # 0 where it was not entered (a first point has no earlier log to time).
-            spent = timeit.todict(percall=False)
-            names = TIMED if self.algo.off_policy else tuple(n for n in TIMED if n != "buffer")
-            metrics.update({f"time/{name}": spent.get(name, 0.0) for name in names})
-            timeit.erase()
-            tracker.log_metrics(metrics, step=state.total_frames)
-            # One queued log_batch per logged point: the run shows live.
-            tracker.flush()
-            if w.returns:
-                state.curve.append((state.total_frames, w.mean_return(), w.rate("success")))
-            bar.set_postfix(ret=f"{w.mean_return():.1f}", succ=f"{w.rate('success'):.2f}", sps=f"{fps:.0f}", refresh=False)
+            metrics = self._metrics(losses, tick, stage)
             losses.clear()
             state.last_log = state.total_frames
+            for subscriber in (self._to_tracker, self._to_curve, lambda step, m: _to_bar(bar, m)):
+                subscriber(state.total_frames, metrics)
         if self.progress is not None:
             self.progress(state.total_frames, metrics, self.algo)
+
+    def _metrics(self, losses: dict[str, list[torch.Tensor]], tick: list, stage: int) -> dict[str, float]:
+        state = self.state
+        now = time.perf_counter()
+        fps = (state.total_frames - tick[1]) / max(now - tick[0], 1e-9)
+        tick[:] = [now, state.total_frames]
+        w = state.window
+        metrics = {
+            "train/return_ma50": w.mean_return(),
+            "train/success_rate_ma50": w.rate("success"),
+            "train/crash_rate_ma50": w.rate("crash"),
+            "train/range_exceeded_rate_ma50": w.rate("range_exceeded"),
+            "train/episodes": w.episodes,
+            "train/stage": stage,
+            "perf/steps_per_second": fps,
+        }
+        if w.returns:
+            metrics["train/episode_return"] = w.returns[-1]
+            metrics["train/success_rate"] = float(w.outcomes[-1] == OUTCOME["success"])
+        for k, v in losses.items():
+            if v:
+                metrics[f"loss/{k}" if k.startswith("loss") else f"train/{k}"] = float(torch.stack(v).mean())
+        # Where the time of this interval went (seconds), from TorchRL's timeit (its
+        # registry is process-wide); every section of this algorithm at every point,
+        # 0 where it was not entered (a first point has no earlier log to time).
+        spent = timeit.todict(percall=False)
+        names = TIMED if self.algo.off_policy else tuple(n for n in TIMED if n != "buffer")
+        metrics.update({f"time/{name}": spent.get(name, 0.0) for name in names})
+        timeit.erase()
+        return metrics
+
+    def _to_tracker(self, step: int, metrics: dict[str, float]) -> None:
+        self.tracker.log_metrics(metrics, step=step)
+        self.tracker.flush()  # one queued log_batch per logged point: the run shows live
+
+    def _to_curve(self, step: int, metrics: dict[str, float]) -> None:
+        if self.state.window.returns:
+            self.state.curve.append((step, metrics["train/return_ma50"], metrics["train/success_rate_ma50"]))
+
+
+def _to_bar(bar, metrics: dict[str, float]) -> None:
+    bar.set_postfix(ret=f"{metrics['train/return_ma50']:.1f}", succ=f"{metrics['train/success_rate_ma50']:.2f}",
+                    sps=f"{metrics['perf/steps_per_second']:.0f}", refresh=False)
 
 
 def _record_episodes(batch, state: TrainState) -> None:
