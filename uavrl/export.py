@@ -175,8 +175,11 @@ def _example_inputs(graph: str, module: nn.Module, batch: int, k: int) -> tuple[
 
 
 def export(source: str | Path, out: str | Path, graph: str = "policy", max_obstacles: int | None = None,
-           map_size: tuple[float, float] = (300.0, 300.0), tracking_uri: str | None = None) -> dict[str, Any]:
+           map_size: tuple[float, float] | None = None, tracking_uri: str | None = None) -> dict[str, Any]:
     """Export ``source`` (as for ``uavrl evaluate``) to ``out``; returns the metadata written.
+
+    ``map_size`` (for the walls' repulsion in the planner) defaults to the size of the
+    recipe's last training map.
 
     Raises :class:`ExportError` for an unknown suffix or graph, a source that is not a
     policy, or ``max_obstacles`` below what the paper's scenarios need; nothing is left
@@ -202,6 +205,10 @@ def export(source: str | Path, out: str | Path, graph: str = "policy", max_obsta
     except Exception as exc:  # noqa: BLE001 - whatever fails to load is not a policy; say why in one line
         why = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
         raise ExportError(f"{source}: not a uavrl policy ({why})") from None
+    if map_size is None:
+        from uavrl.recipes import stage_scenario
+
+        map_size = stage_scenario(recipe.curriculum[-1]).size
     policy = PolicyGraph(actor).eval()
     module: nn.Module = policy if graph == "policy" else PlannerGraph(policy, recipe, map_size).eval()
     args, inputs = _example_inputs(graph, module, 2, k)
