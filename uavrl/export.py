@@ -35,15 +35,10 @@ import torch
 from torch import Tensor, nn
 
 from uavrl.apf import ApfParams
+from uavrl.kernel import assemble_observation
 from uavrl.physics import fly
 from uavrl.recipes import Recipe
-from uavrl.transforms import (
-    body_frame,
-    minmax_normalise,
-    nearest_obstacle_point,
-    probe_offsets,
-    probe_potentials,
-)
+from uavrl.transforms import probe_offsets, probe_potentials
 
 __all__ = ["FORMATS", "GRAPHS", "ExportError", "PolicyGraph", "PlannerGraph", "export", "read_metadata"]
 
@@ -103,17 +98,8 @@ class PlannerGraph(nn.Module):
     def observation(self, position: Tensor, heading: Tensor, goal: Tensor, centers: Tensor, radii: Tensor,
                     active: Tensor, range_used: Tensor, prev_action: Tensor | None = None) -> Tensor:
         potential = probe_potentials(position, heading, goal, centers, radii, active, self.offsets, self.size, self.apf)
-        nearest = nearest_obstacle_point(position, centers, radii, active, self.size)
-        parts = [
-            body_frame(goal, position, heading, self.diagonal),
-            body_frame(nearest, position, heading, self.diagonal),
-            (position / self.size_t).clamp(0.0, 1.0),
-            range_used.clamp(0.0, 1.0),
-            minmax_normalise(potential),
-        ]
-        if prev_action is not None:
-            parts.append(prev_action.clamp(-1.0, 1.0))
-        return torch.cat(parts, -1)
+        return assemble_observation(position, heading, goal, centers, radii, active, range_used, potential,
+                                    self.size, self.size_t, self.diagonal, prev_action)
 
     def forward(self, position: Tensor, heading: Tensor, goal: Tensor, obstacle_center: Tensor, obstacle_radius: Tensor,
                 obstacle_active: Tensor, range_used: Tensor, prev_action: Tensor | None = None

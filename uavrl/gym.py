@@ -62,7 +62,8 @@ class RoutePlanningEnv(gymnasium.Env):
         size = self._env.observation_spec["observation"].shape[-1]
         low = np.zeros(size, dtype=np.float32)
         high = np.ones(size, dtype=np.float32)
-        for _, sl, lo, hi in (*OBSERVATION_LAYOUT, PREVIOUS_ACTION)[: size - OBSERVATION_SIZE + len(OBSERVATION_LAYOUT)]:
+        layout = OBSERVATION_LAYOUT + ((PREVIOUS_ACTION,) if size > OBSERVATION_SIZE else ())
+        for _, sl, lo, hi in layout:
             low[sl], high[sl] = lo, hi
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)

@@ -27,7 +27,28 @@ from uavrl.transforms import (
     probe_potentials,
 )
 
-__all__ = ["WorldState", "WorldKernel"]
+__all__ = ["WorldState", "WorldKernel", "assemble_observation"]
+
+
+def assemble_observation(
+    position: Tensor, heading: Tensor, goal: Tensor, centers: Tensor, radii: Tensor, active: Tensor,
+    range_used: Tensor, potential: Tensor, size: tuple[float, float], size_t: Tensor, diagonal: float,
+    prev_action: Tensor | None = None,
+) -> Tensor:
+    """The paper's observation from the world's tensors and the raw probe potentials, in
+    ``OBSERVATION_LAYOUT`` order (``prev_action`` appended when given): the one assembly
+    that the kernel and the exported planner share."""
+    nearest = nearest_obstacle_point(position, centers, radii, active, size)
+    parts = [
+        body_frame(goal, position, heading, diagonal),
+        body_frame(nearest, position, heading, diagonal),
+        (position / size_t).clamp(0.0, 1.0),
+        range_used.clamp(0.0, 1.0),
+        minmax_normalise(potential),
+    ]
+    if prev_action is not None:
+        parts.append(prev_action.clamp(-1.0, 1.0))
+    return torch.cat(parts, -1)
 
 
 @dataclass
@@ -86,19 +107,10 @@ class WorldKernel:
 
     def observation(self, s: WorldState) -> Tensor:
         """The 33 numbers of ``make_env``'s ``"observation"`` (34 with the previous action)."""
-        active = s.appear_at <= s.steps
-        nearest = nearest_obstacle_point(s.position, s.centers, s.radii, active, self.size)
-        range_used = (s.steps.to(self.dtype) / self.params.max_steps).clamp(0.0, 1.0)
-        return torch.cat(
-            (
-                body_frame(s.goal, s.position, s.heading, self.diagonal),
-                body_frame(nearest, s.position, s.heading, self.diagonal),
-                (s.position / self.size_t).clamp(0.0, 1.0),
-                range_used,
-                minmax_normalise(s.potential),
-                *((s.prev_action,) if self.observe_previous_action else ()),
-            ),
-            -1,
+        return assemble_observation(
+            s.position, s.heading, s.goal, s.centers, s.radii, s.appear_at <= s.steps,
+            s.steps.to(self.dtype) / self.params.max_steps, s.potential, self.size, self.size_t, self.diagonal,
+            s.prev_action if self.observe_previous_action else None,
         )
 
     def step(self, s: WorldState, action: Tensor) -> tuple[WorldState, Tensor, Tensor]:

@@ -22,8 +22,10 @@ transform                   reads -> writes                             paper
 :class:`PotentialShaping`   the same, ``reward += U_t - gamma U_{t+1}   not in the paper (Ng et
                             - R_0`` (U of a terminal state is 0)        al. 1999 shaping)
 :class:`TurnPenalty`        ``action`` -> ``reward -= c |a_t|``         not in the paper
+:class:`PreviousAction`     ``action`` -> ``prev_action`` (0 after a    state for the penalty,
+                            reset)                                      optionally observed
 :class:`ActionRatePenalty`  ``action``, ``prev_action`` -> ``reward -=  not in the paper
-                            c |a_t - a_{t-1}|``; keeps ``prev_action``
+                            c |a_t - a_{t-1}|``
 :class:`CatBoundedTensors`  parts -> ``observation`` with the parts'    (CatTensors, bounded)
                             bounds
 ==========================  ==========================================  =========================
@@ -412,7 +414,7 @@ class TurnPenalty(_RewardTerm):
         return -self.coef * tensordict.get(self.in_keys[0]).clamp(-1.0, 1.0).abs().sum(-1, keepdim=True)
 
 
-class PotentialShaping(_RewardTerm):
+class PotentialShaping(PotentialReward):
     """Potential-based shaping (Ng et al. 1999): ``reward += gamma * Phi(s') - Phi(s) - R_0``.
 
     An alternative to :class:`PotentialReward` (not the paper's form). ``Phi = -scale * U``
@@ -422,29 +424,17 @@ class PotentialShaping(_RewardTerm):
     while the potential still guides exploration. Use the learner's own ``gamma``.
     """
 
-    def __init__(
-        self,
-        gamma: float,
-        baseline: float = 0.5,
-        potential_key: str = "probe_potential",
-        reward_key: str = "reward",
-        done_key: str = "terminated",
-        scale: float = 1.0,
-    ) -> None:
-        super().__init__(in_keys=[potential_key], out_keys=[reward_key])
+    def __init__(self, gamma: float, baseline: float = 0.5, done_key: str = "terminated", **kwargs) -> None:
+        super().__init__(baseline=baseline, **kwargs)
         if not 0.0 < gamma <= 1.0:
             raise ValueError(f"gamma: expected a number in (0, 1], got {gamma!r}")
         self.gamma = float(gamma)
-        self.baseline = float(baseline)
         self.done_key = done_key
-        self.scale = float(scale)
 
     def _term(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> Tensor:
-        key = self.in_keys[0]
-        u_now = tensordict.get(key)[..., :1]
-        u_next = next_tensordict.get(key)[..., :1]
+        u_next = self._potential(next_tensordict)
         alive = (~next_tensordict.get(self.done_key)).to(u_next.dtype)
-        return self.scale * (u_now - self.gamma * alive * u_next) - self.baseline
+        return self.scale * (self._potential(tensordict) - self.gamma * alive * u_next) - self.baseline
 
 
 class PreviousAction(Transform):
