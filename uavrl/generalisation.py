@@ -11,6 +11,7 @@ set always holds ``count`` flyable maps, the same ones on every machine.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -27,8 +28,10 @@ __all__ = ["GENERALISATION_SEED", "generalisation_maps", "evaluate_generalisatio
 GENERALISATION_SEED = 7_000_000
 
 
-def generalisation_maps(count: int = 100, first_seed: int = GENERALISATION_SEED) -> list[Scenario]:
-    """``count`` flyable test-I-like maps, named ``gen_<seed>``, the same on every call."""
+@functools.lru_cache(maxsize=8)
+def generalisation_maps(count: int = 100, first_seed: int = GENERALISATION_SEED) -> tuple[Scenario, ...]:
+    """``count`` flyable test-I-like maps, named ``gen_<seed>``, the same on every call
+    (built once per process: a study evaluates every child on them)."""
     from uavrl.planners import shortest_path_length
 
     if count < 1:
@@ -42,7 +45,7 @@ def generalisation_maps(count: int = 100, first_seed: int = GENERALISATION_SEED)
             maps.append(s)
         if seed - first_seed > 20 * count:  # pragma: no cover - the generator's maps are almost all flyable
             raise RuntimeError(f"generalisation_maps: only {len(maps)} flyable maps in {seed - first_seed} seeds")
-    return maps
+    return tuple(maps)
 
 
 def evaluate_generalisation(

@@ -306,7 +306,7 @@ def _yardsticks(study: StudyRecipe, parent, recipes, evaluate_scenarios) -> None
     if study.evaluation.generalisation is not None:
         from uavrl.generalisation import generalisation_maps, generalisation_summary
 
-        size = generalisation_maps(1)[0].size
+        size = generalisation_maps(study.evaluation.generalisation.maps)[0].size
         apf = APFPlanner(size, env_section.apf, env_section.world.turn_limit_deg, env_section.world.step_length)
         gen = _generalisation(study, apf, env_section, 0)
         parent.log_metrics(_flat_metrics("yardstick/apf/gen", generalisation_summary(gen)), step=0)

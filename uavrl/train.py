@@ -284,6 +284,7 @@ def fetch_checkpoint(run: str, tracking_uri: str | None, dest: Path) -> Path:
     from mlflow.exceptions import MlflowException
     from mlflow.tracking import MlflowClient
 
+    created = not dest.exists()
     dest.mkdir(parents=True, exist_ok=True)
     try:
         with tempfile.TemporaryDirectory(dir=dest) as tmp:
@@ -291,6 +292,8 @@ def fetch_checkpoint(run: str, tracking_uri: str | None, dest: Path) -> Path:
             target = dest / "checkpoint.pt"
             local.replace(target)  # whole or not at all
     except (MlflowException, OSError) as exc:
+        if created:
+            dest.rmdir()  # no empty run folder left behind
         raise FileNotFoundError(f"--resume {run}: no checkpoint on this disk and no {CHECKPOINT_ARTIFACT} artifact "
                                 f"({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})") from None
     return target
