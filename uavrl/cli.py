@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 __all__ = ["main"]
 
@@ -138,20 +139,50 @@ def _evaluate(args: argparse.Namespace) -> int:
 def _study(args: argparse.Namespace) -> int:
     from uavrl.recipes import RecipeError
     from uavrl.study import load_study, run_study
+    from uavrl.tracking import TrackingUnavailable, default_tracking_uri
+    from uavrl.workers import StorageUnavailable, default_storage, open_storage, spawn_workers
 
-    try:
-        load_study(args.recipe, args.overrides)
-    except RecipeError as exc:
-        print(f"uavrl study: {exc}", file=sys.stderr)
+    if args.workers < 1 or args.heartbeat < 1:
+        print("uavrl study: --workers and --heartbeat: expected integers >= 1", file=sys.stderr)
         return 2
-    from uavrl.tracking import TrackingUnavailable
-
     try:
-        parent = run_study(args.recipe, args.overrides)
-    except TrackingUnavailable as exc:
+        study, _ = load_study(args.recipe, args.overrides)
+        storage = args.storage or default_storage(default_tracking_uri(study.tracking.tracking_uri),
+                                                  Path(study.output_dir) / study.name)
+        if args.workers > 1:
+            open_storage(storage, args.heartbeat)  # its tables made once, before the workers race to
+            return spawn_workers(["study", args.recipe, *args.overrides, "--storage", storage,
+                                  "--heartbeat", str(args.heartbeat)], args.workers)
+        parent = run_study(args.recipe, args.overrides, storage=storage, heartbeat=args.heartbeat)
+    except (RecipeError, TrackingUnavailable, StorageUnavailable) as exc:
         print(f"uavrl study: {exc}", file=sys.stderr)
         return 2
     print(f"study finished: MLflow parent run {parent}; build its report with: uavrl report {parent}")
+    return 0
+
+
+def _tune(args: argparse.Namespace) -> int:
+    from uavrl.recipes import RecipeError
+    from uavrl.tracking import TrackingUnavailable, default_tracking_uri
+    from uavrl.tune import load_tune, run_tune
+    from uavrl.workers import StorageUnavailable, default_storage, open_storage, spawn_workers
+
+    if args.workers < 1 or args.heartbeat < 1:
+        print("uavrl tune: --workers and --heartbeat: expected integers >= 1", file=sys.stderr)
+        return 2
+    try:
+        tune, _, _ = load_tune(args.recipe, args.overrides)
+        storage = args.storage or default_storage(default_tracking_uri(tune.tracking.tracking_uri),
+                                                  Path(tune.output_dir) / tune.name)
+        if args.workers > 1:
+            open_storage(storage, args.heartbeat)
+            return spawn_workers(["tune", args.recipe, *args.overrides, "--storage", storage,
+                                  "--heartbeat", str(args.heartbeat)], args.workers)
+        parent = run_tune(args.recipe, args.overrides, storage=storage, heartbeat=args.heartbeat)
+    except (RecipeError, TrackingUnavailable, StorageUnavailable) as exc:
+        print(f"uavrl tune: {exc}", file=sys.stderr)
+        return 2
+    print(f"tune finished: MLflow parent run {parent}; the trials: optuna-dashboard {storage}")
     return 0
 
 
@@ -178,6 +209,18 @@ def _scenarios(args: argparse.Namespace) -> int:
         emergent = sum(o.appear_at > 0 for o in s.obstacles)
         print(f"{name:20s} obstacles={len(s.obstacles)} (emergent {emergent})  target={target}")
     return 0
+
+
+def _worker_options(p: argparse.ArgumentParser, what: str) -> None:
+    from uavrl.workers import DEFAULT_HEARTBEAT
+
+    p.add_argument("--storage", metavar="URL",
+                   help=f"the work store the {what}'s workers share (SQLAlchemy URL, e.g. postgresql://user@host/db); "
+                        "default: optuna.db beside an SQLite mlflow.db, else in the output folder")
+    p.add_argument("--workers", type=int, default=1, help="worker processes on this machine (default 1)")
+    p.add_argument("--heartbeat", type=int, default=DEFAULT_HEARTBEAT, metavar="SECONDS",
+                   help=f"seconds between a worker's heartbeats; a dead worker's work is taken over after 4 missed "
+                        f"(default {DEFAULT_HEARTBEAT})")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -226,7 +269,14 @@ def build_parser() -> argparse.ArgumentParser:
     st = sub.add_parser("study", help="train and evaluate every (algorithm, seed) of a study recipe")
     st.add_argument("recipe", help="study recipe YAML (e.g. recipes/study-paper.yaml)")
     st.add_argument("overrides", nargs="*", help="KEY=VALUE overrides applied to every training recipe")
+    _worker_options(st, "study")
     st.set_defaults(func=_study)
+
+    tu = sub.add_parser("tune", help="search recipe keys with Optuna (a tune file names the base recipe and the space)")
+    tu.add_argument("recipe", help="tune YAML file (see uavrl.tune)")
+    tu.add_argument("overrides", nargs="*", help="KEY=VALUE overrides applied to every trial's recipe")
+    _worker_options(tu, "tune")
+    tu.set_defaults(func=_tune)
 
     rp = sub.add_parser("report", help="tables and figures of a study, from MLflow alone")
     rp.add_argument("study", help="the study's parent run id, or its name")

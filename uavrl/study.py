@@ -133,19 +133,39 @@ def _mode_rows(study: StudyRecipe) -> list[tuple[str, str, float, float]]:
     return rows
 
 
-def run_study(path: str | Path, overrides: list[str] | None = None) -> str:
-    """Run (or resume) a study; returns the parent MLflow run id."""
+YARDSTICKS = "__yardsticks__"  # the cell that evaluates the APF planner on the study's maps
+
+
+def study_cells(study: StudyRecipe) -> list[dict[str, Any]]:
+    """The study's work, in order: each (label, seed), then the yardsticks."""
+    cells: list[dict[str, Any]] = [{"label": label, "seed": seed} for label in study.algorithms for seed in study.seeds]
+    return cells + ([{"label": YARDSTICKS, "seed": -1}] if study.yardsticks else [])
+
+
+def run_study(path: str | Path, overrides: list[str] | None = None, storage: str | None = None,
+              heartbeat: int | None = None) -> str:
+    """Run (or resume) a study as one worker; returns the parent MLflow run id.
+
+    Its cells are claimed through the work store ``storage`` (:mod:`uavrl.workers`;
+    default an SQLite ``optuna.db`` beside an SQLite ``mlflow.db``, else in the
+    study's output folder), so any number of workers, on this machine or others
+    with the same ``storage`` and tracking server, share the study: each cell is
+    trained by one of them, and a dead worker's cell is resumed by another from its
+    checkpoint. A worker returns when no cell is left, or held by another worker.
+    """
     from mlflow.tracking import MlflowClient
 
     from uavrl.evaluate import evaluate_scenarios
-    from uavrl.tracking import (
-        Tracker,
-        check_tracking_server,
-        default_tracking_uri,
-        git_commit,
-        read_spool,
-    )
+    from uavrl.tracking import Tracker, check_tracking_server, default_tracking_uri, read_spool
     from uavrl.train import train
+    from uavrl.workers import (
+        DEFAULT_HEARTBEAT,
+        claims,
+        default_storage,
+        open_queue,
+        open_storage,
+        running,
+    )
 
     study, recipes = load_study(path, overrides)
     uri = default_tracking_uri(study.tracking.tracking_uri)
@@ -153,50 +173,93 @@ def run_study(path: str | Path, overrides: list[str] | None = None) -> str:
     client = MlflowClient(uri)
     out_dir = Path(study.output_dir) / study.name
     out_dir.mkdir(parents=True, exist_ok=True)
-    state_file = out_dir / "study.json"
-    parent_id = None
-    if state_file.is_file():
-        saved = json.loads(state_file.read_text())
-        if saved.get("tracking_uri") == uri:
-            parent_id = saved["parent_run_id"]
+    store = open_storage(storage or default_storage(uri, out_dir), heartbeat or DEFAULT_HEARTBEAT)
     spool = out_dir / "tracking-pending.json"
-    parent = Tracker(study.tracking.experiment, run_name=study.name, tracking_uri=uri, run_id=parent_id,
-                     spool_path=spool)
-    if parent_id is not None:  # a rerun: what an outage held back, and no point twice
-        parent.skip_logged_points()
-        held = read_spool(spool)
-        if held:
-            parent.replay(held["ops"])
-    if parent_id is None:
-        parent.set_tags({STUDY_TAG: study.name, "git_commit": git_commit(), "kind": "study"}, now=True)
-        parent.log_params({"algorithms": ",".join(study.algorithms), "seeds": ",".join(map(str, study.seeds)),
-                           "episodes": study.evaluation.episodes, "scenarios": ",".join(map(str, study.evaluation.scenarios)),
-                           "modes": ",".join(r[0] for r in _mode_rows(study))})
-        state_file.write_text(json.dumps({"parent_run_id": parent.run_id, "tracking_uri": uri}))
-    exp_id = client.get_run(parent.run_id).info.experiment_id
-    status = "FAILED"
+    cells = study_cells(study)
+    queue = open_queue(store, f"uavrl-study:{study.name}", cells, lambda: {
+        "parent_run_id": _open_parent(study, uri, out_dir, spool), "tracking_uri": uri, "cells": cells})
+    if queue.user_attrs["cells"] != cells:
+        raise RecipeError(f"{path}: the work store already holds study {study.name!r} with other cells "
+                          f"({_describe(queue.user_attrs['cells'])}; this recipe has {_describe(cells)}): "
+                          "give the study another name, or delete it from the store")
+    parent_id = queue.user_attrs["parent_run_id"]
+    try:
+        client.get_run(parent_id)
+    except Exception:
+        raise RecipeError(f"{path}: the work store's study {study.name!r} belongs to MLflow run {parent_id}, "
+                          f"which {uri} does not have") from None
+    parent = Tracker(study.tracking.experiment, tracking_uri=uri, run_id=parent_id, spool_path=spool)
+    parent.skip_logged_points()  # each (metric, step) once, whoever logs it
+    held = read_spool(spool)
+    if held:  # what an outage held back last time
+        parent.replay(held["ops"])
+    exp_id = client.get_run(parent_id).info.experiment_id
+    status: str | None = "FAILED"
     # SIGTERM stops a study as Ctrl-C does (inside training, train's own handler
     # takes both and stops at a checkpoint).
     old_term = signal.signal(signal.SIGTERM, _raise_interrupt) if _main_thread() else None
     try:
-        for label, recipe in recipes.items():
-            for seed in study.seeds:
-                _run_child(study, label, recipe, seed, parent.run_id, client, exp_id, uri, train, evaluate_scenarios)
-        if study.yardsticks:
-            _yardsticks(study, parent, recipes, evaluate_scenarios)
-        status = "FINISHED"
+        for claim in claims(queue):
+            with claim:
+                label, seed = claim.cell["label"], int(claim.cell["seed"])
+                if label == YARDSTICKS:
+                    _yardsticks(study, parent, recipes, evaluate_scenarios)
+                    claim.complete(0.0)
+                else:
+                    run_id, value = _run_child(study, label, recipes[label], seed, parent_id, client, exp_id, uri,
+                                               train, evaluate_scenarios)
+                    claim.set_user_attr("mlflow_run_id", run_id)
+                    claim.complete(value)
+        status = "FINISHED" if _all_complete(queue) else "FAILED"
     except (KeyboardInterrupt, SystemExit) as exc:
         if isinstance(exc, SystemExit) and exc.code != 130:
             raise
-        status = "KILLED"
-        print(f"\nstudy interrupted; run it again to resume (parent run {parent.run_id})", file=sys.stderr)
+        # The parent ends KILLED only when no other worker still works on the study.
+        status = "KILLED" if running(queue) == 0 else None
+        print(f"\nstudy interrupted; run it again to resume (parent run {parent_id})", file=sys.stderr)
         raise SystemExit(130) from None
+    except BaseException:
+        status = "FAILED" if running(queue) == 0 else None
+        raise
     finally:
         if old_term is not None:
             signal.signal(signal.SIGTERM, old_term)
         if not parent.finish(status):
             print(f"study {study.name}: {uri} did not answer; the parent run's last points wait in {spool} "
                   "for the next run of the study", file=sys.stderr)
+    return parent_id
+
+
+def _describe(cells: list[dict[str, Any]]) -> str:
+    return ", ".join(f"{c['label']}/{c['seed']}" for c in cells if c["label"] != YARDSTICKS) or "none"
+
+
+def _all_complete(queue) -> bool:
+    """Every cell has a COMPLETE trial (a retried cell also has failed ones)."""
+    from optuna.trial import TrialState
+
+    done = {(t.system_attrs.get("fixed_params", {}).get("label"), t.system_attrs.get("fixed_params", {}).get("seed"))
+            for t in queue.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))}
+    return all((c["label"], c["seed"]) in done for c in queue.user_attrs["cells"])
+
+
+def _open_parent(study: StudyRecipe, uri: str, out_dir: Path, spool: Path) -> str:
+    """The study's MLflow parent run, created by the worker that creates the study's
+    work store; a study begun before the store existed keeps its parent (study.json)."""
+    from uavrl.tracking import Tracker, git_commit
+
+    state_file = out_dir / "study.json"
+    if state_file.is_file():
+        saved = json.loads(state_file.read_text())
+        if saved.get("tracking_uri") == uri:
+            return saved["parent_run_id"]
+    parent = Tracker(study.tracking.experiment, run_name=study.name, tracking_uri=uri, spool_path=spool)
+    parent.set_tags({STUDY_TAG: study.name, "git_commit": git_commit(), "kind": "study"}, now=True)
+    parent.log_params({"algorithms": ",".join(study.algorithms), "seeds": ",".join(map(str, study.seeds)),
+                       "episodes": study.evaluation.episodes, "scenarios": ",".join(map(str, study.evaluation.scenarios)),
+                       "modes": ",".join(r[0] for r in _mode_rows(study))})
+    parent.finish(None)
+    state_file.write_text(json.dumps({"parent_run_id": parent.run_id, "tracking_uri": uri}))
     return parent.run_id
 
 
@@ -210,7 +273,7 @@ def _main_thread() -> bool:
     return threading.current_thread() is threading.main_thread()
 
 
-def _run_child(study, label, recipe, seed, parent_id, client, exp_id, uri, train, evaluate_scenarios) -> None:
+def _run_child(study, label, recipe, seed, parent_id, client, exp_id, uri, train, evaluate_scenarios) -> tuple[str, float]:
     from uavrl.evaluate import load_policy
     from uavrl.generalisation import generalisation_summary
 
@@ -221,9 +284,8 @@ def _run_child(study, label, recipe, seed, parent_id, client, exp_id, uri, train
     done = [r for r in found if r.info.status == "FINISHED" and r.data.tags.get("uavrl.evaluated") == "1"]
     if done:
         print(f"study {study.name}: {label} seed {seed} already done ({done[0].info.run_id}); skipped", file=sys.stderr)
-        return
+        return done[0].info.run_id, _cell_value(done[0].data.metrics, study)
     from uavrl.recipes import recipe_from_mapping, recipe_to_dict
-    from uavrl.train import CHECKPOINT_ARTIFACT, CHECKPOINT_TAG
 
     data = recipe_to_dict(recipe)
     data["training"]["seed"] = seed
@@ -233,22 +295,7 @@ def _run_child(study, label, recipe, seed, parent_id, client, exp_id, uri, train
     data["evaluation"]["scenarios"] = []  # the study evaluates, below
     data["training"]["output_dir"] = str(Path(study.output_dir) / study.name / "runs")
     child_recipe = recipe_from_mapping(data, f"study {study.name}:{label}")
-    if found and found[0].info.status != "FINISHED":
-        run_id = found[0].info.run_id
-        ckpt = found[0].data.tags.get(CHECKPOINT_TAG)
-        # On this disk, or (another machine's child) among the run's artifacts.
-        if (ckpt and Path(ckpt).is_file()) or any(
-                a.path == CHECKPOINT_ARTIFACT for a in client.list_artifacts(run_id, CHECKPOINT_ARTIFACT.split("/")[0])):
-            train(child_recipe, resume=run_id)
-        else:  # killed before its first checkpoint: train it again in the same run
-            print(f"study {study.name}: {label} seed {seed} ({run_id}) has no checkpoint; "
-                  "training it again from the start in the same run", file=sys.stderr)
-            train(child_recipe, parent_run_id=parent_id, tags={"study_label": label}, run_id=run_id)
-    elif found:
-        run_id = found[0].info.run_id
-    else:
-        result = train(child_recipe, parent_run_id=parent_id, tags={"study_label": label})
-        run_id = result.run_id
+    run_id = train_child(child_recipe, found[0] if found else None, parent_id, {"study_label": label}, client, train)
     from uavrl.tracking import Tracker
 
     local = Path(child_recipe.training.output_dir) / run_id / "model.pt"
@@ -275,6 +322,37 @@ def _run_child(study, label, recipe, seed, parent_id, client, exp_id, uri, train
     if not tracker.finish("FINISHED"):
         print(f"study {study.name}: the evaluation of {label} seed {seed} did not reach {uri}; "
               "the next run of the study evaluates it again", file=sys.stderr)
+    det = [r["success_rate"] for r in rows if r["row"] == "deterministic" and "success_rate" in r]
+    return run_id, (sum(det) / len(det) if det else 0.0)
+
+
+def _cell_value(metrics: dict[str, float], study: StudyRecipe) -> float:  # noqa: ARG001
+    """A finished cell's value in the work store: its mean deterministic success."""
+    vals = [v for k, v in metrics.items() if k.startswith("eval/") and k.endswith("/deterministic/success_rate")]
+    return sum(vals) / len(vals) if vals else 0.0
+
+
+def train_child(recipe, found, parent_id: str, tags: dict[str, str], client, train, progress=None) -> str:
+    """Train ``recipe`` as a child run of ``parent_id``, or carry on ``found`` (that
+    child, from an earlier worker): from its checkpoint, on this disk or among its
+    artifacts (another machine's); from the start in the same run if it has none.
+    Returns the child's run id (a FINISHED ``found`` is returned as it is)."""
+    from uavrl.train import CHECKPOINT_ARTIFACT, CHECKPOINT_TAG
+
+    if found is None:
+        return train(recipe, parent_run_id=parent_id, tags=tags, progress=progress).run_id
+    run_id = found.info.run_id
+    if found.info.status == "FINISHED":
+        return run_id
+    ckpt = found.data.tags.get(CHECKPOINT_TAG)
+    if (ckpt and Path(ckpt).is_file()) or any(
+            a.path == CHECKPOINT_ARTIFACT for a in client.list_artifacts(run_id, CHECKPOINT_ARTIFACT.split("/")[0])):
+        train(recipe, resume=run_id, progress=progress)
+    else:  # killed before its first checkpoint: train it again in the same run
+        print(f"{found.data.tags.get('mlflow.runName', run_id)} ({run_id}) has no checkpoint; "
+              "training it again from the start in the same run", file=sys.stderr)
+        train(recipe, parent_run_id=parent_id, tags=tags, run_id=run_id, progress=progress)
+    return run_id
 
 
 def _generalisation(study: StudyRecipe, policy, env_section, seed: int) -> list[dict[str, Any]]:

@@ -122,7 +122,7 @@ class NullTracker:
     def replay(self, ops: Iterable[Op]) -> None: ...
     def skip_logged_points(self) -> int:
         return 0
-    def finish(self, status: str = "FINISHED", timeout: float = 0.0, after_checkpoint: str = "") -> bool:
+    def finish(self, status: str | None = "FINISHED", timeout: float = 0.0, after_checkpoint: str = "") -> bool:
         return True
     def url(self) -> str | None:
         return None
@@ -377,8 +377,9 @@ class Tracker:
     def url(self) -> str | None:
         return run_url(self.uri, self.experiment_id, self.run_id)
 
-    def finish(self, status: str = "FINISHED", timeout: float = 30.0, after_checkpoint: str = "") -> bool:
-        """End the run as FINISHED, FAILED or KILLED once everything queued is delivered.
+    def finish(self, status: str | None = "FINISHED", timeout: float = 30.0, after_checkpoint: str = "") -> bool:
+        """End the run as FINISHED, FAILED or KILLED once everything queued is delivered
+        (``status=None``: deliver, and leave the run's status to another process).
 
         Waits at most ``timeout`` seconds. Returns False when the server could not
         be reached by then: what is left is written to ``spool_path`` (if set) for
@@ -386,7 +387,8 @@ class Tracker:
         of the last checkpoint, whose undelivered ops it contains).
         """
         self.flush()
-        self._sender.put(["terminate", status])
+        if status is not None:
+            self._sender.put(["terminate", status])
         delivered = self._sender.wait(timeout)
         self._sender.close()
         if delivered:

@@ -67,6 +67,7 @@ from uavrl.tracking import (
 
 __all__ = [
     "NonFiniteLoss",
+    "StopTraining",
     "TrainResult",
     "train",
     "make_train_env",
@@ -86,6 +87,11 @@ TIMED = ("collect", "buffer", "update", "log", "checkpoint")
 
 class NonFiniteLoss(RuntimeError):
     """A loss became NaN or infinite."""
+
+
+class StopTraining(Exception):
+    """Raised by a ``progress`` hook to end the run early on purpose (a tune's pruner):
+    the run ends KILLED, tagged ``uavrl.stopped`` with the reason, and this propagates."""
 
 
 @dataclass
@@ -377,7 +383,8 @@ def train(
             killed before its first checkpoint); its earlier points are superseded.
         progress: called at every logged point with ``(timesteps, metrics, algorithm)``
             (Brax's ``progress_fn``, plus the learner so a caller can evaluate its
-            actor); an exception it raises ends the run as FAILED and propagates.
+            actor); :class:`StopTraining` from it ends the run KILLED, any other
+            exception ends it FAILED; both propagate.
     """
     ckpt, fetched = None, False
     if resume is not None:
@@ -565,6 +572,10 @@ class _Run:
             self._stopped(f"checkpoint at {state.total_frames} timesteps in {self.ckpt_path}")
         except KeyboardInterrupt:
             self._stopped(f"stopped at once; the last checkpoint ({state.last_checkpoint} timesteps) is kept in {self.ckpt_path}")
+        except StopTraining as exc:
+            tracker.set_tags({"uavrl.stopped": str(exc) or "stopped by the progress hook"})
+            self._finish("KILLED")
+            raise
         except BaseException as exc:
             if isinstance(exc, NonFiniteLoss):
                 tracker.set_tags({"failure": str(exc)})

@@ -1,0 +1,265 @@
+"""Work handed out through a shared store, to workers on one machine or on several: the
+(algorithm, seed) cells of a study and the trials of a tune, each held by one worker
+at a time.
+
+The store is Optuna's RDB storage (SQLite for one machine, PostgreSQL or MySQL for
+several), used through its public storage API; Optuna already does the three things a
+work queue needs, so nothing here reimplements them:
+
+- a claim is a trial moved from WAITING to RUNNING, which the storage does atomically
+  (a row lock; a second worker's move fails), as ``Study.ask`` does for queued trials;
+- a worker holding a trial records a heartbeat every ``heartbeat`` seconds;
+- a trial whose heartbeat is older than its grace period is failed by the next worker
+  that looks (:func:`optuna.storages.fail_stale_trials`) and queued again as a copy
+  (:class:`optuna.storages.RetryHeartbeatStaleTrialCallback`, which keeps its params
+  and user attributes); the worker that takes it resumes it from its checkpoint.
+
+What the workers share beyond the queue (the MLflow parent run's id) is written as the
+Optuna study's user attributes by the worker that created the study; the others wait
+for it. Creating a study is atomic too (its name is unique in the storage).
+
+Optuna's ``Study`` has no public handle on its storage; ``study._storage`` and
+``study._study_id`` are what its own ``ask`` uses, and all calls on them here are the
+storage's public methods.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+__all__ = ["DEFAULT_HEARTBEAT", "default_storage", "open_storage", "open_queue", "claims", "Claim", "spawn_workers"]
+
+#: Seconds between a worker's heartbeats; a cell is taken over after 4 missed ones.
+DEFAULT_HEARTBEAT = 30
+#: How long a joining worker waits for the creator to write the study's setup.
+SETUP_WAIT_S = 300.0
+
+
+def default_storage(tracking_uri: str, folder: Path) -> str:
+    """One machine's store: ``optuna.db`` beside an SQLite ``mlflow.db``, else in ``folder``."""
+    if tracking_uri.startswith("sqlite:///"):
+        db = Path(tracking_uri[len("sqlite:///"):])
+        return f"sqlite:///{db.parent / 'optuna.db'}"
+    folder.mkdir(parents=True, exist_ok=True)
+    return f"sqlite:///{folder / 'optuna.db'}"
+
+
+def open_storage(url: str, heartbeat: int = DEFAULT_HEARTBEAT):
+    """Optuna's RDB storage at ``url`` with heartbeats and the retry of stale trials."""
+    import warnings
+
+    import optuna
+    from optuna.storages import RDBStorage, RetryHeartbeatStaleTrialCallback
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    sqlite = url.startswith("sqlite")
+    # SQLite: wait for the file's lock rather than fail; and no transaction of pysqlite's
+    # own (isolation_level None), so that the one begun below is the only one.
+    engine_kwargs: dict[str, Any] = (
+        {"connect_args": {"timeout": 60, "isolation_level": None}} if sqlite else {"pool_pre_ping": True})
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        try:
+            storage = RDBStorage(url, engine_kwargs=engine_kwargs, heartbeat_interval=heartbeat,
+                                 grace_period=4 * heartbeat,
+                                 heartbeat_stale_trial_callback=RetryHeartbeatStaleTrialCallback())
+        except Exception as exc:  # a bad URL, a missing driver, a server that does not answer
+            raise StorageUnavailable(f"--storage {url}: {str(exc).splitlines()[0]}") from None
+    if sqlite:
+        # Optuna's claim reads a trial "FOR UPDATE" and then moves it to RUNNING; SQLite
+        # ignores FOR UPDATE and pysqlite begins a transaction only at its first write,
+        # so two processes could both read WAITING and both claim it (measured:
+        # tests/test_workers.py). BEGIN IMMEDIATE takes SQLite's write lock at the start
+        # of every transaction, which makes the read-then-write atomic, as the row lock
+        # does on PostgreSQL and MySQL.
+        from sqlalchemy import event
+
+        event.listen(storage.engine, "begin", lambda conn: conn.exec_driver_sql("BEGIN IMMEDIATE"))
+        storage.engine.dispose()
+    return storage
+
+
+class StorageUnavailable(RuntimeError):
+    """The work store could not be opened."""
+
+
+def open_queue(storage, name: str, cells: list[dict[str, Any]], setup: Callable[[], dict[str, Any]],
+               direction: str = "maximize", sampler=None, pruner=None):
+    """The Optuna study ``name``: created with ``cells`` queued and ``setup()``'s values
+    as its user attributes by the first worker, loaded (once they are there) by the others.
+
+    ``setup`` runs only in the creating worker (it opens the MLflow parent run).
+    """
+    import optuna
+
+    try:
+        study = optuna.create_study(study_name=name, storage=storage, direction=direction, sampler=sampler,
+                                    pruner=pruner)
+    except optuna.exceptions.DuplicatedStudyError:
+        study = None
+    if study is None:  # another worker created it: wait for its setup
+        study = optuna.load_study(study_name=name, storage=storage, sampler=sampler, pruner=pruner)
+        t0 = time.monotonic()
+        while "setup_done" not in study.user_attrs:
+            if time.monotonic() - t0 > SETUP_WAIT_S:
+                raise RuntimeError(f"work store study {name!r}: the worker that created it never finished its setup "
+                                   f"(waited {SETUP_WAIT_S:.0f} s); delete the study from the store to start over")
+            time.sleep(0.5)
+        return study
+    try:
+        for key, value in setup().items():
+            study.set_user_attr(key, value)
+        for cell in cells:
+            study.enqueue_trial(cell)
+        study.set_user_attr("setup_done", True)
+    except BaseException:  # no half-made study left for the next worker to wait on
+        optuna.delete_study(study_name=name, storage=storage)
+        raise
+    return study
+
+
+class Claim:
+    """A trial this worker holds: its cell (the queued params). Used as a context
+    manager: a heartbeat while inside; leaving it without :meth:`complete` (an
+    exception, Ctrl-C) gives the cell back to the queue."""
+
+    def __init__(self, study, trial_id: int) -> None:
+        self.study, self.trial_id = study, trial_id
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.frozen = study._storage.get_trial(trial_id)
+        self.number = self.frozen.number
+        self.cell: dict[str, Any] = dict(self.frozen.system_attrs.get("fixed_params", self.frozen.params))
+        self.retried_from: int | None = self.frozen.system_attrs.get("failed_trial")
+
+    def __enter__(self) -> Claim:
+        storage, interval = self.study._storage, self.study._storage.get_heartbeat_interval()
+
+        def beat() -> None:
+            while True:
+                with contextlib.suppress(Exception):  # a storage hiccup: the next beat tries again
+                    storage.record_heartbeat(self.trial_id)
+                if self._stop.wait(interval):
+                    return
+
+        self._thread = threading.Thread(target=beat, name=f"uavrl-heartbeat-{self.trial_id}", daemon=True)
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+        if self.study._storage.get_trial(self.trial_id).state.name == "RUNNING":
+            self.give_back()
+
+    def set_user_attr(self, key: str, value: Any) -> None:
+        self.study._storage.set_trial_user_attr(self.trial_id, key, value)
+
+    def complete(self, value: float) -> None:
+        from optuna.trial import TrialState
+
+        self.study._storage.set_trial_state_values(self.trial_id, TrialState.COMPLETE, [float(value)])
+
+    def give_back(self) -> None:
+        """This worker stops holding the cell (interrupted, or its work raised): the
+        cell is failed and queued again for the next worker, once (a cell whose
+        heartbeat went stale was already failed and queued by someone else)."""
+        import optuna
+        from optuna.trial import TrialState
+
+        storage = self.study._storage
+        try:
+            if not storage.set_trial_state_values(self.trial_id, TrialState.FAIL):
+                return
+        except optuna.exceptions.UpdateFinishedTrialError:
+            return
+        storage.get_heartbeat_stale_trial_callback()(self.study, storage.get_trial(self.trial_id))
+
+
+def _pop_waiting(study) -> int | None:
+    """Move one WAITING trial to RUNNING; None when there is none left to take."""
+    import optuna
+    from optuna.trial import TrialState
+
+    storage = study._storage
+    for trial in storage.get_all_trials(study._study_id, deepcopy=False, states=(TrialState.WAITING,)):
+        try:
+            if storage.set_trial_state_values(trial._trial_id, state=TrialState.RUNNING):
+                return trial._trial_id
+        except optuna.exceptions.UpdateFinishedTrialError:
+            continue
+    return None
+
+
+def _fail_stale(study) -> None:
+    import warnings
+
+    import optuna
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        optuna.storages.fail_stale_trials(study)
+
+
+def running(study) -> int:
+    from optuna.trial import TrialState
+
+    return len(study._storage.get_all_trials(study._study_id, deepcopy=False, states=(TrialState.RUNNING,)))
+
+
+def claims(study, new_trial: Callable[[], int | None] | None = None, poll: float | None = None) -> Iterator[Claim]:
+    """The cells this worker works on, one at a time: ``for c in claims(q): with c: ...``.
+
+    Queued cells first; then, if ``new_trial`` is given, the trials it creates (a
+    tune's sampler; it returns None when there should be no more). With nothing left to
+    take, the worker waits while other workers hold cells, so that it takes over one
+    whose worker dies, and stops when none is held.
+    """
+    poll = poll if poll is not None else float(study._storage.get_heartbeat_interval())
+    while True:
+        _fail_stale(study)  # dead workers' cells go back to the queue
+        trial_id = _pop_waiting(study)
+        if trial_id is None and new_trial is not None:
+            trial_id = new_trial()
+        if trial_id is None:
+            if running(study) == 0:
+                return
+            time.sleep(poll)
+            continue
+        yield Claim(study, trial_id)
+
+
+def spawn_workers(argv: list[str], workers: int) -> int:
+    """Run ``workers`` processes of ``uavrl`` ``argv`` (each one worker, its index in
+    ``$UAVRL_WORKER``), the torch threads of this machine shared between them; Ctrl-C
+    and SIGTERM reach them all.
+    Returns the first non-zero exit status, else 0."""
+    import signal
+    import subprocess
+    import sys
+
+    threads = max(1, (os.cpu_count() or 1) // workers)
+    env = dict(os.environ, OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
+    procs = [subprocess.Popen([sys.executable, "-m", "uavrl.cli", *argv, "--workers", "1"],
+                              env=dict(env, UAVRL_WORKER=str(i)))
+             for i in range(workers)]
+
+    def forward(signum, frame):  # noqa: ARG001
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signum)
+
+    old = {sig: signal.signal(sig, forward) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        codes = [p.wait() for p in procs]
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+    return next((c for c in codes if c != 0), 0)
