@@ -21,10 +21,12 @@ def free_port() -> int:
 
 
 class MlflowServer:
-    """``mlflow server`` on a free port with a SQLite store and proxied artifacts under ``root``."""
+    """``mlflow server`` on a free port with proxied artifacts under ``root`` and a SQLite
+    store there (or the ``backend`` store URI, e.g. PostgreSQL's)."""
 
-    def __init__(self, root: Path, port: int | None = None) -> None:
+    def __init__(self, root: Path, port: int | None = None, backend: str | None = None) -> None:
         self.root = Path(root)
+        self.backend = backend or f"sqlite:///{self.root / 'server.db'}"
         self.port = port or free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.proc: subprocess.Popen | None = None
@@ -34,7 +36,7 @@ class MlflowServer:
         env.pop("MLFLOW_TRACKING_URI", None)
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "mlflow", "server", "--host", "127.0.0.1", "--port", str(self.port),
-             "--workers", "1", "--backend-store-uri", f"sqlite:///{self.root / 'server.db'}",
+             "--workers", "1", "--backend-store-uri", self.backend,
              "--artifacts-destination", str(self.root / "artifacts")],
             env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
         )

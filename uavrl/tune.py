@@ -235,6 +235,7 @@ def run_tune(path: str | Path, overrides: list[str] | None = None, storage: str 
     from uavrl.tracking import Tracker, check_tracking_server, default_tracking_uri, git_commit
     from uavrl.workers import DEFAULT_HEARTBEAT, claims, default_storage, open_queue, open_storage
 
+    path = Path(path)
     tune, dims, base = load_tune(path, overrides)
     fixed = [*tune.overrides, *(overrides or [])]
     uri = default_tracking_uri(tune.tracking.tracking_uri)

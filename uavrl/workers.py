@@ -65,12 +65,18 @@ def open_storage(url: str, heartbeat: int = DEFAULT_HEARTBEAT):
         {"connect_args": {"timeout": 60, "isolation_level": None}} if sqlite else {"pool_pre_ping": True})
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-        try:
-            storage = RDBStorage(url, engine_kwargs=engine_kwargs, heartbeat_interval=heartbeat,
-                                 grace_period=4 * heartbeat,
-                                 heartbeat_stale_trial_callback=RetryHeartbeatStaleTrialCallback())
-        except Exception as exc:  # a bad URL, a missing driver, a server that does not answer
-            raise StorageUnavailable(f"--storage {url}: {str(exc).splitlines()[0]}") from None
+        for attempt in range(3):
+            try:
+                storage = RDBStorage(url, engine_kwargs=engine_kwargs, heartbeat_interval=heartbeat,
+                                     grace_period=4 * heartbeat,
+                                     heartbeat_stale_trial_callback=RetryHeartbeatStaleTrialCallback())
+                break
+            except Exception as exc:  # a bad URL, a missing driver, a server that does not answer
+                # Workers starting together on a new database race to create its tables;
+                # the loser's second try finds them made.
+                if attempt == 2 or "duplicate" not in str(exc).lower() and "exists" not in str(exc).lower():
+                    raise StorageUnavailable(f"--storage {url}: {str(exc).splitlines()[0]}") from None
+                time.sleep(1.0 + attempt)
     if sqlite:
         # Optuna's claim reads a trial "FOR UPDATE" and then moves it to RUNNING; SQLite
         # ignores FOR UPDATE and pysqlite begins a transaction only at its first write,
