@@ -189,6 +189,11 @@ def _dimensions(tune: TuneRecipe, path: Path) -> list[Dimension]:
             raise RecipeError(f"{where}.{kind}: expected {DISTRIBUTIONS[kind]}, low < high; got {args!r}")
         dims.append(Dimension(str(key), kind, list(args)))
     names = {d.key for d in dims}
+    known = ("success_rate", "crash_rate", "range_exceeded_rate", "return", "smoothness", "smoothness_deg", "length")
+    for name in tune.objective.metrics:
+        if name not in known:
+            raise RecipeError(f"{path}:objective.metrics.{name}: not an evaluation metric; expected one of "
+                              + ", ".join(known))
     for i, point in enumerate(tune.start):
         if not isinstance(point, dict) or set(point) != names:
             raise RecipeError(f"{path}:start.{i}: expected a value for each key of the space ({', '.join(sorted(names))}), "
@@ -318,9 +323,6 @@ def objective_value(actor, recipe, objective: Objective, seed: int) -> float:
         r = evaluate_policy(actor, scenario, objective.episodes, objective.mode, objective.jitter.radius,
                             objective.jitter.heading_deg, recipe.env, recipe.training.device, seed + i)
         for name, weight in objective.metrics.items():
-            if name not in r:
-                raise RecipeError(f"objective.metrics.{name}: not an evaluation metric; expected one of "
-                                  + ", ".join(sorted(r)))
             v = r[name]
             total += weight * (0.0 if math.isnan(v) else v)  # no successes: no length, no smoothness
     return total / len(objective.scenarios)
