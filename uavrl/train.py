@@ -386,25 +386,42 @@ def train(
             actor); :class:`StopTraining` from it ends the run KILLED, any other
             exception ends it FAILED; both propagate.
     """
-    ckpt, fetched = None, False
+    ckpt, ckpt_path = None, None
     if resume is not None:
-        uri = recipe.tracking.tracking_uri if recipe else None
-        try:
-            path = find_checkpoint(str(resume), uri)
-        except FileNotFoundError:
-            if Path(str(resume)).exists():
-                raise
-            # Not on this disk: the run's checkpoint artifact, into this machine's outputs.
-            base = Path(recipe.training.output_dir) if recipe else Path("outputs")
-            path, fetched = fetch_checkpoint(str(resume), uri, base / str(resume)), True
-        ckpt = load_checkpoint(path, "cpu")
-        # The checkpoint's recipe is the run's; a recipe given beside --resume is not used.
-        recipe = recipe_from_mapping(ckpt["recipe"], f"checkpoint {resume}")
+        recipe, ckpt, ckpt_path = _load_resume(resume, recipe)
         run_id = ckpt.get("run_id")
-    t = recipe.training
-    device = torch.device(t.device)
-    torch.manual_seed(t.seed)
+    torch.manual_seed(recipe.training.seed)
+    tracker, out_dir = _open_run(recipe, ckpt, ckpt_path, run_id, parent_run_id, tags)
+    probe = make_train_env(recipe, recipe.curriculum[0], seed=0)
+    algo = make_algorithm(recipe, probe.action_spec_unbatched, torch.device(recipe.training.device))
+    del probe
+    return _Run(recipe, algo, tracker, out_dir, ckpt, progress).go()
 
+
+def _load_resume(resume: str | Path, recipe: Recipe | None) -> tuple[Recipe, dict[str, Any], Path]:
+    """The checkpoint to resume, its recipe (the run's; one given beside ``--resume`` is
+    not used), and where it lies: on this disk, or fetched from the run's artifacts into
+    this machine's outputs (a ``checkpoint.pt`` in a folder of its own there)."""
+    uri = recipe.tracking.tracking_uri if recipe else None
+    try:
+        path = find_checkpoint(str(resume), uri)
+    except FileNotFoundError:
+        if Path(str(resume)).exists():
+            raise
+        base = Path(recipe.training.output_dir) if recipe else Path("outputs")
+        path = fetch_checkpoint(str(resume), uri, base / str(resume))
+        print(f"resume: checkpoint fetched from run {resume}'s artifacts into {path.parent}", file=sys.stderr)
+        ckpt = load_checkpoint(path, "cpu")
+        ckpt["output_dir"] = str(path.parent)  # the run continues in this machine's folder
+    else:
+        ckpt = load_checkpoint(path, "cpu")
+    return recipe_from_mapping(ckpt["recipe"], f"checkpoint {resume}"), ckpt, path
+
+
+def _open_run(recipe: Recipe, ckpt: dict[str, Any] | None, ckpt_path: Path | None, run_id: str | None,
+              parent_run_id: str | None, tags: dict[str, str] | None):
+    """The run's tracker and output folder: a new run with its params, tags and recipe;
+    or the same run again, with what its last process had not delivered."""
     tracker = make_tracker(
         recipe.tracking.enabled,
         experiment=recipe.tracking.experiment,
@@ -413,13 +430,12 @@ def train(
         run_id=run_id,
         parent_run_id=parent_run_id,
     )
-    # A checkpoint fetched from the artifact store continues in this machine's folder.
-    out_dir = path.parent if fetched else Path(ckpt["output_dir"]) if ckpt else _output_dir(recipe, tracker.run_id)
+    out_dir = Path(ckpt["output_dir"]) if ckpt else _output_dir(recipe, tracker.run_id)
     tracker.spool_path = out_dir / SPOOL_NAME
-    ckpt_path = out_dir / "checkpoint.pt"
-    if fetched:
-        tracker.set_tags({CHECKPOINT_TAG: str(ckpt_path.resolve())}, now=True)
-        print(f"resume: checkpoint fetched from run {run_id}'s artifacts into {out_dir}", file=sys.stderr)
+    own_ckpt = out_dir / "checkpoint.pt"
+    if ckpt_path is not None and ckpt_path.resolve() == own_ckpt.resolve():
+        # Wherever it came from, the run's checkpoint tag names the file it now writes.
+        tracker.set_tags({CHECKPOINT_TAG: str(own_ckpt.resolve())}, now=True)
     if run_id is not None:
         tracker.skip_logged_points()
         if ckpt is None:
@@ -432,10 +448,10 @@ def train(
             {
                 "algorithm": recipe.algorithm.name,
                 "scenario": " -> ".join(s.label for s in recipe.curriculum),
-                "seed": t.seed,
+                "seed": recipe.training.seed,
                 "git_commit": git_commit(),
                 "recipe": recipe.name,
-                CHECKPOINT_TAG: str(ckpt_path.resolve()),
+                CHECKPOINT_TAG: str(own_ckpt.resolve()),
                 **(tags or {}),
             },
             now=True,
@@ -447,12 +463,7 @@ def train(
         spool = read_spool(out_dir / SPOOL_NAME)
         fresh = spool is not None and spool.get("after_checkpoint") == ckpt.get("id")
         tracker.replay(spool["ops"] if fresh else ckpt.get("tracking", []))
-
-    probe = make_train_env(recipe, recipe.curriculum[0], seed=0)
-    algo = make_algorithm(recipe, probe.action_spec_unbatched, device)
-    del probe
-    run = _Run(recipe, algo, tracker, out_dir, ckpt, progress)
-    return run.go()
+    return tracker, out_dir
 
 
 class _Run:
