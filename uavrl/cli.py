@@ -136,54 +136,47 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _study(args: argparse.Namespace) -> int:
+def _workers_command(args: argparse.Namespace, what: str) -> int:
+    """``uavrl study`` and ``uavrl tune``: this process as one worker, or ``--workers``
+    processes, all on the same work store."""
     from uavrl.recipes import RecipeError
-    from uavrl.study import load_study, run_study
     from uavrl.tracking import TrackingUnavailable, default_tracking_uri
     from uavrl.workers import StorageUnavailable, default_storage, open_storage, spawn_workers
 
+    if what == "study":
+        from uavrl.study import load_study as load
+        from uavrl.study import run_study as run
+    else:
+        from uavrl.tune import load_tune as load
+        from uavrl.tune import run_tune as run
     if args.workers < 1 or args.heartbeat < 1:
-        print("uavrl study: --workers and --heartbeat: expected integers >= 1", file=sys.stderr)
+        print(f"uavrl {what}: --workers and --heartbeat: expected integers >= 1", file=sys.stderr)
         return 2
     try:
-        study, _ = load_study(args.recipe, args.overrides)
-        storage = args.storage or default_storage(default_tracking_uri(study.tracking.tracking_uri),
-                                                  Path(study.output_dir) / study.name)
+        spec = load(args.recipe, args.overrides)[0]
+        storage = args.storage or default_storage(default_tracking_uri(spec.tracking.tracking_uri),
+                                                  Path(spec.output_dir) / spec.name)
         if args.workers > 1:
             open_storage(storage, args.heartbeat)  # its tables made once, before the workers race to
-            return spawn_workers(["study", args.recipe, *args.overrides, "--storage", storage,
+            return spawn_workers([what, args.recipe, *args.overrides, "--storage", storage,
                                   "--heartbeat", str(args.heartbeat)], args.workers)
-        parent = run_study(args.recipe, args.overrides, storage=storage, heartbeat=args.heartbeat)
+        parent = run(args.recipe, args.overrides, storage=storage, heartbeat=args.heartbeat)
     except (RecipeError, TrackingUnavailable, StorageUnavailable) as exc:
-        print(f"uavrl study: {exc}", file=sys.stderr)
+        print(f"uavrl {what}: {exc}", file=sys.stderr)
         return 2
-    print(f"study finished: MLflow parent run {parent}; build its report with: uavrl report {parent}")
+    if what == "study":
+        print(f"study finished: MLflow parent run {parent}; build its report with: uavrl report {parent}")
+    else:
+        print(f"tune finished: MLflow parent run {parent}; the trials: optuna-dashboard {storage}")
     return 0
+
+
+def _study(args: argparse.Namespace) -> int:
+    return _workers_command(args, "study")
 
 
 def _tune(args: argparse.Namespace) -> int:
-    from uavrl.recipes import RecipeError
-    from uavrl.tracking import TrackingUnavailable, default_tracking_uri
-    from uavrl.tune import load_tune, run_tune
-    from uavrl.workers import StorageUnavailable, default_storage, open_storage, spawn_workers
-
-    if args.workers < 1 or args.heartbeat < 1:
-        print("uavrl tune: --workers and --heartbeat: expected integers >= 1", file=sys.stderr)
-        return 2
-    try:
-        tune, _, _ = load_tune(args.recipe, args.overrides)
-        storage = args.storage or default_storage(default_tracking_uri(tune.tracking.tracking_uri),
-                                                  Path(tune.output_dir) / tune.name)
-        if args.workers > 1:
-            open_storage(storage, args.heartbeat)
-            return spawn_workers(["tune", args.recipe, *args.overrides, "--storage", storage,
-                                  "--heartbeat", str(args.heartbeat)], args.workers)
-        parent = run_tune(args.recipe, args.overrides, storage=storage, heartbeat=args.heartbeat)
-    except (RecipeError, TrackingUnavailable, StorageUnavailable) as exc:
-        print(f"uavrl tune: {exc}", file=sys.stderr)
-        return 2
-    print(f"tune finished: MLflow parent run {parent}; the trials: optuna-dashboard {storage}")
-    return 0
+    return _workers_command(args, "tune")
 
 
 def _report(args: argparse.Namespace) -> int:

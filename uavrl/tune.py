@@ -59,6 +59,7 @@ from uavrl.recipes import (
     recipe_to_dict,
     self_contained,
 )
+from uavrl.study import JitterSection
 from uavrl.train import StopTraining
 
 __all__ = ["TuneRecipe", "load_tune", "run_tune", "TUNE_TAG", "DISTRIBUTIONS"]
@@ -71,12 +72,6 @@ DISTRIBUTIONS = {
     "int": "[low, high] (integers)",
     "choice": "a non-empty list of values",
 }
-
-
-@dataclass(frozen=True)
-class JitterSection:
-    radius: float = 0.0
-    heading_deg: float = 0.0
 
 
 @dataclass(frozen=True)
