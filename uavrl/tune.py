@@ -233,7 +233,14 @@ def run_tune(path: str | Path, overrides: list[str] | None = None, storage: str 
     from mlflow.tracking import MlflowClient
 
     from uavrl.tracking import Tracker, check_tracking_server, default_tracking_uri, git_commit
-    from uavrl.workers import DEFAULT_HEARTBEAT, claims, default_storage, open_queue, open_storage
+    from uavrl.workers import (
+        DEFAULT_HEARTBEAT,
+        claims,
+        default_storage,
+        open_queue,
+        open_storage,
+        running,
+    )
 
     path = Path(path)
     tune, dims, base = load_tune(path, overrides)
@@ -275,10 +282,16 @@ def run_tune(path: str | Path, overrides: list[str] | None = None, storage: str 
             with claim:
                 _run_trial(tune, dims, base, fixed, queue, claim, parent_id, client, exp_id, uri)
         status = "FINISHED"
-    except KeyboardInterrupt:
-        status = None
+    except (KeyboardInterrupt, SystemExit) as exc:
+        if isinstance(exc, SystemExit) and exc.code != 130:
+            raise
+        # The parent ends KILLED only when no other worker still works on the tune.
+        status = "KILLED" if running(queue) == 0 else None
         print(f"\ntune interrupted; run it again to resume (parent run {parent_id})", file=sys.stderr)
         raise SystemExit(130) from None
+    except BaseException:
+        status = "FAILED" if running(queue) == 0 else None
+        raise
     finally:
         if status == "FINISHED":
             best = _write_best(tune, base, fixed, queue, path)
