@@ -27,6 +27,8 @@ def _tune(tmp_path: Path, space: str, extra: str = "") -> Path:
     ("  algorithm.lrr: {uniform: [1.0e-4, 1.0e-3]}\n", "", "space.algorithm.lrr: 0.0001 does not make a valid recipe"),
     ("  network.actor: {choice: [[64, 64], 7]}\n", "", "space.network.actor: 7 does not make a valid recipe"),
     ("  algorithm.lr: {uniform: [1.0e-4, 1.0e-3]}\n", "start: [{algorithm.tau: 0.01}]\n", "start.0: expected a value for each key of the space (algorithm.lr)"),
+    ("  network.actor: {choice: [[16, 16], [32, 32]]}\n", "start: [{network.actor: [64, 64]}]\n", "start.0.network.actor: [64, 64] is not in the space's choice"),
+    ("  algorithm.lr: {uniform: [1.0e-4, 1.0e-3]}\n", "start: [{algorithm.lr: 0.5}]\n", "start.0.algorithm.lr: 0.5 is not in the space's uniform"),
     ("  algorithm.lr: {uniform: [1.0e-4, 1.0e-3]}\n", "objective: {metrics: {sucess_rate: 1}}\n", "objective.metrics.sucess_rate: not an evaluation metric"),
     ("  algorithm.lr: {uniform: [1.0e-4, 1.0e-3]}\n", "pruner: {name: patient}\n", "pruner.name: expected one of"),
 ])

@@ -104,3 +104,35 @@ def test_a_failed_setup_leaves_no_study_behind(tmp_path):
 def test_default_storage_sits_beside_an_sqlite_mlflow_db(tmp_path):
     assert default_storage(f"sqlite:///{tmp_path}/m/mlflow.db", tmp_path / "out") == f"sqlite:///{tmp_path}/m/optuna.db"
     assert default_storage("http://127.0.0.1:5000", tmp_path / "out") == f"sqlite:///{tmp_path}/out/optuna.db"
+
+
+def test_a_cell_claimed_by_a_worker_that_dies_before_its_work_starts_is_taken_over(tmp_path):
+    q = open_queue(open_storage(f"sqlite:///{tmp_path / 'q.db'}", heartbeat=1), "q", [{"cell": 0}], dict)
+    next(claims(q, poll=0.1))  # claimed, then this "worker" never beats again
+    t0 = time.monotonic()
+    taker = claims(q, poll=0.2)
+    again = next(taker)  # the next worker waits, then takes it
+    assert again.cell == {"cell": 0} and again.retried_from is not None
+    assert time.monotonic() - t0 >= 3  # only once its heartbeat is stale (4 x 1 s)
+    again.complete(1.0)
+    assert list(taker) == []
+
+
+def test_a_worker_learns_that_its_cell_was_taken_over(tmp_path):
+    from optuna.trial import TrialState
+
+    q = open_queue(open_storage(f"sqlite:///{tmp_path / 'q.db'}", heartbeat=1), "q", [{"cell": 0}], dict)
+    claim = next(claims(q, poll=0.1))
+    with claim:
+        q._storage.set_trial_state_values(claim.trial_id, TrialState.FAIL)  # what a stale verdict does
+        assert claim.lost.wait(5)
+        claim.complete(1.0)  # too late: not recorded, and no crash
+    assert q._storage.get_trial(claim.trial_id).state == TrialState.FAIL
+
+
+def test_every_worker_beats_as_the_creator_of_the_study_does(tmp_path):
+    url = f"sqlite:///{tmp_path / 'q.db'}"
+    open_queue(open_storage(url, heartbeat=7), "q", [{"cell": 0}], dict)
+    late = open_storage(url, heartbeat=1)
+    open_queue(late, "q", [{"cell": 0}], dict)
+    assert (late.heartbeat_interval, late.grace_period) == (7, 28)

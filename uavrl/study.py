@@ -39,6 +39,7 @@ from uavrl.recipes import (
     _read_yaml,
     load_recipe,
 )
+from uavrl.train import StopTraining
 
 __all__ = ["StudyRecipe", "load_study", "run_study", "STUDY_TAG"]
 
@@ -206,8 +207,12 @@ def run_study(path: str | Path, overrides: list[str] | None = None, storage: str
                     _yardsticks(study, parent, recipes, evaluate_scenarios)
                     claim.complete(0.0)
                 else:
-                    run_id, value = _run_child(study, label, recipes[label], seed, parent_id, client, exp_id, uri,
-                                               train, evaluate_scenarios)
+                    try:
+                        run_id, value = _run_child(study, label, recipes[label], seed, parent_id, client, exp_id,
+                                                   uri, train, evaluate_scenarios, _stop_if_lost(claim))
+                    except _CellLost as exc:  # the worker that took it over carries it on
+                        print(f"study {study.name}: {label} seed {seed}: {exc}", file=sys.stderr)
+                        continue
                     claim.set_user_attr("mlflow_run_id", run_id)
                     claim.complete(value)
         status = "FINISHED" if _all_complete(queue) else "FAILED"
@@ -228,6 +233,20 @@ def run_study(path: str | Path, overrides: list[str] | None = None, storage: str
             print(f"study {study.name}: {uri} did not answer; the parent run's last points wait in {spool} "
                   "for the next run of the study", file=sys.stderr)
     return parent_id
+
+
+def _stop_if_lost(claim):
+    """A progress hook that stops training once another worker has taken the cell over
+    (this worker's heartbeats came late: a stall, a store outage)."""
+    def hook(step: int, metrics: dict, algo) -> None:  # noqa: ARG001
+        if claim.lost.is_set():
+            raise _CellLost("taken over by another worker; this one stops training it")
+
+    return hook
+
+
+class _CellLost(StopTraining):
+    """Another worker took this worker's cell over."""
 
 
 def _describe(cells: list[dict[str, Any]]) -> str:
@@ -273,7 +292,8 @@ def _main_thread() -> bool:
     return threading.current_thread() is threading.main_thread()
 
 
-def _run_child(study, label, recipe, seed, parent_id, client, exp_id, uri, train, evaluate_scenarios) -> tuple[str, float]:
+def _run_child(study, label, recipe, seed, parent_id, client, exp_id, uri, train, evaluate_scenarios,
+               progress=None) -> tuple[str, float]:
     from uavrl.evaluate import load_policy
     from uavrl.generalisation import generalisation_summary
 
@@ -295,7 +315,8 @@ def _run_child(study, label, recipe, seed, parent_id, client, exp_id, uri, train
     data["evaluation"]["scenarios"] = []  # the study evaluates, below
     data["training"]["output_dir"] = str(Path(study.output_dir) / study.name / "runs")
     child_recipe = recipe_from_mapping(data, f"study {study.name}:{label}")
-    run_id = train_child(child_recipe, found[0] if found else None, parent_id, {"study_label": label}, client, train)
+    run_id = train_child(child_recipe, found[0] if found else None, parent_id, {"study_label": label}, client, train,
+                         progress)
     from uavrl.tracking import Tracker
 
     local = Path(child_recipe.training.output_dir) / run_id / "model.pt"

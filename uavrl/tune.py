@@ -42,7 +42,9 @@ from __future__ import annotations
 import json
 import math
 import os
+import signal
 import sys
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -59,7 +61,7 @@ from uavrl.recipes import (
     recipe_to_dict,
     self_contained,
 )
-from uavrl.study import JitterSection
+from uavrl.study import JitterSection, _main_thread, _raise_interrupt
 from uavrl.train import StopTraining
 
 __all__ = ["TuneRecipe", "load_tune", "run_tune", "TUNE_TAG", "DISTRIBUTIONS"]
@@ -157,6 +159,13 @@ class Dimension:
         value = trial.suggest_categorical(self.key, choices)
         return json.loads(value) if self._structured() else value
 
+    def contains(self, value: Any) -> bool:
+        if self.kind == "choice":
+            return any(json.dumps(value) == json.dumps(c) for c in self.args)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or (self.kind == "int" and not isinstance(value, int)):
+            return False
+        return self.args[0] <= value <= self.args[1]
+
     def encode(self, value: Any) -> Any:
         """``value`` as Optuna stores it (a start point's)."""
         return json.dumps(value) if self.kind == "choice" and self._structured() else value
@@ -193,6 +202,10 @@ def _dimensions(tune: TuneRecipe, path: Path) -> list[Dimension]:
         if not isinstance(point, dict) or set(point) != names:
             raise RecipeError(f"{path}:start.{i}: expected a value for each key of the space ({', '.join(sorted(names))}), "
                               f"got {point!r}")
+        for d in dims:
+            if not d.contains(point[d.key]):
+                raise RecipeError(f"{path}:start.{i}.{d.key}: {point[d.key]!r} is not in the space's "
+                                  f"{d.kind} {d.args}")
     return dims
 
 
@@ -261,22 +274,41 @@ def run_tune(path: str | Path, overrides: list[str] | None = None, storage: str 
         parent.finish(None)
         return {"parent_run_id": parent.run_id, "tracking_uri": uri}
 
-    worker = int(os.environ.get("UAVRL_WORKER", "0"))
     start = [{d.key: d.encode(point[d.key]) for d in dims} for point in tune.start]
-    queue = open_queue(store, f"uavrl-tune:{tune.name}", start, setup, tune.objective.direction,
-                       _sampler(tune.sampler, worker, len(dims)), _pruner(tune.pruner))
+    space = {d.key: [d.kind, d.args] for d in dims}
+    queue = open_queue(store, f"uavrl-tune:{tune.name}", start,
+                       lambda: {**setup(), "space": space, "start": start},
+                       tune.objective.direction, None, _pruner(tune.pruner))
+    if queue.user_attrs.get("space") != space or queue.user_attrs.get("start") != start:
+        raise RecipeError(f"{path}: the work store already holds tune {tune.name!r} with another space or start "
+                          "points: give the tune another name, or delete it from the store")
     parent_id = queue.user_attrs["parent_run_id"]
-    exp_id = client.get_run(parent_id).info.experiment_id
+    try:
+        exp_id = client.get_run(parent_id).info.experiment_id
+    except Exception:
+        raise RecipeError(f"{path}: the work store's tune {tune.name!r} belongs to MLflow run {parent_id}, "
+                          f"which {uri} does not have") from None
+    # Each worker, and each rerun, draws from a stream of its own: two that start
+    # together (or a resumed tune) do not propose the same points again.
+    worker = int(os.environ.get("UAVRL_WORKER", "0"))
+    queue.sampler = _sampler(tune.sampler, worker + 1009 * len(queue.get_trials(deepcopy=False)))
     parent = Tracker(tune.tracking.experiment, tracking_uri=uri, run_id=parent_id)
+    T = optuna.trial.TrialState
 
     def new_trial() -> int | None:
-        states = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED, optuna.trial.TrialState.RUNNING,
-                  optuna.trial.TrialState.WAITING)
-        if len(queue.get_trials(deepcopy=False, states=states)) >= tune.trials:
+        if len(queue.get_trials(deepcopy=False, states=(T.FAIL,))) >= tune.trials:
+            print(f"tune {tune.name}: as many trials failed as the tune has ({tune.trials}); no more are drawn",
+                  file=sys.stderr)
             return None
-        return queue.ask()._trial_id
+        # Up to workers - 1 more than ``trials`` when workers ask at the same moment.
+        if len(queue.get_trials(deepcopy=False, states=(T.COMPLETE, T.PRUNED, T.RUNNING, T.WAITING))) >= tune.trials:
+            return None
+        with warnings.catch_warnings():  # Optuna: heartbeats are "meant for Study.optimize"
+            warnings.simplefilter("ignore", UserWarning)
+            return queue.ask()._trial_id
 
     status: str | None = "FAILED"
+    old_term = signal.signal(signal.SIGTERM, _raise_interrupt) if _main_thread() else None
     try:
         for claim in claims(queue, new_trial):
             with claim:
@@ -293,6 +325,8 @@ def run_tune(path: str | Path, overrides: list[str] | None = None, storage: str 
         status = "FAILED" if running(queue) == 0 else None
         raise
     finally:
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
         if status == "FINISHED":
             best = _write_best(tune, base, fixed, queue, path)
             if best is not None:
@@ -301,10 +335,10 @@ def run_tune(path: str | Path, overrides: list[str] | None = None, storage: str 
     return parent_id
 
 
-def _sampler(s: SamplerSection, worker: int, n_dims: int):
+def _sampler(s: SamplerSection, stream: int):
     import optuna
 
-    seed = None if s.seed is None else s.seed + worker  # workers of one tune draw different points
+    seed = None if s.seed is None else s.seed + stream
     if s.name == "random":
         return optuna.samplers.RandomSampler(seed=seed)
     return optuna.samplers.TPESampler(seed=seed, n_startup_trials=s.startup_trials)
@@ -332,8 +366,17 @@ def objective_value(actor, recipe, objective: Objective, seed: int) -> float:
                             objective.jitter.heading_deg, recipe.env, recipe.training.device, seed + i)
         for name, weight in objective.metrics.items():
             v = r[name]
-            total += weight * (0.0 if math.isnan(v) else v)  # no successes: no length, no smoothness
+            total += weight * (_worst(name, recipe) if math.isnan(v) else v)
     return total / len(objective.scenarios)
+
+
+def _worst(metric: str, recipe) -> float:
+    """A metric of successful episodes when none succeeded: its worst possible value
+    (every step a full turn; the whole range flown), so no success never looks smooth
+    or short."""
+    w = recipe.env.world
+    return {"smoothness": float(w.max_steps), "smoothness_deg": w.max_steps * w.turn_limit_deg,
+            "length": w.max_steps * w.step_length}.get(metric, 0.0)
 
 
 class _Pruned(StopTraining):
@@ -378,6 +421,8 @@ def _run_trial(tune: TuneRecipe, dims, base: Path, fixed, queue, claim, parent_i
             next_eval = [o.every]
 
             def report(step: int, metrics: dict, algo, recipe=recipe, seed=seed, next_eval=next_eval) -> None:  # noqa: ARG001
+                if claim.lost.is_set():
+                    raise _Lost(f"trial {trial.number} was taken over by another worker")
                 if step < next_eval[0]:
                     return
                 next_eval[0] = (step // o.every + 1) * o.every
@@ -391,17 +436,29 @@ def _run_trial(tune: TuneRecipe, dims, base: Path, fixed, queue, claim, parent_i
             found = client.search_runs([exp_id], filter_string=(
                 f"tags.`mlflow.parentRunId` = '{tracker.run_id}' and tags.seed = '{seed}'"))
             child = train_child(recipe, found[0] if found else None, tracker.run_id, {"tune_trial": str(trial.number)},
-                                client, train, progress=report if i == 0 else None)
+                                client, train, progress=report if i == 0 else _stop_if_lost(claim))
             local = Path(recipe.training.output_dir) / child / "model.pt"
             actor, trained = load_policy(local if local.is_file() else child, uri)
             values.append(objective_value(actor, trained, o, 20_000 + seed))
     except _Pruned as exc:
         tracker.set_tags({"tune.state": "PRUNED", "tune.reason": str(exc)})
         tracker.finish("KILLED")
-        queue._storage.set_trial_state_values(claim.trial_id, optuna.trial.TrialState.PRUNED)
+        claim.prune()
         print(f"tune {tune.name}: trial {trial.number} {exc}", file=sys.stderr)
         return
-    except BaseException:
+    except _Lost as exc:  # the other worker carries it on; its MLflow run is that worker's now
+        tracker.finish(None)
+        print(f"tune {tune.name}: {exc}", file=sys.stderr)
+        return
+    except Exception as exc:
+        # As Optuna's optimize does: the trial fails (a NaN loss at a large learning rate
+        # is an answer about that point, not a reason to stop the tune) and is not retried.
+        tracker.set_tags({"tune.state": "FAIL", "tune.reason": f"{type(exc).__name__}: {exc}"[:5000]})
+        tracker.finish("FAILED")
+        claim.fail()
+        print(f"tune {tune.name}: trial {trial.number} failed: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return
+    except BaseException:  # interrupted: the trial goes back to the queue, its runs resume
         tracker.finish(None)
         raise
     value = sum(values) / len(values)
@@ -410,6 +467,18 @@ def _run_trial(tune: TuneRecipe, dims, base: Path, fixed, queue, claim, parent_i
     tracker.finish("FINISHED")
     claim.complete(value)
     print(f"tune {tune.name}: trial {trial.number} {value:.4g} ({', '.join(sampled)})", file=sys.stderr)
+
+
+class _Lost(StopTraining):
+    """Another worker took this worker's trial over (its heartbeats came late)."""
+
+
+def _stop_if_lost(claim):
+    def hook(step: int, metrics: dict, algo) -> None:  # noqa: ARG001
+        if claim.lost.is_set():
+            raise _Lost(f"trial {claim.number} was taken over by another worker")
+
+    return hook
 
 
 def _write_best(tune: TuneRecipe, base: Path, fixed, queue, path: Path) -> Path | None:

@@ -117,10 +117,12 @@ def open_queue(storage, name: str, cells: list[dict[str, Any]], setup: Callable[
                 raise RuntimeError(f"work store study {name!r}: the worker that created it never finished its setup "
                                    f"(waited {SETUP_WAIT_S:.0f} s); delete the study from the store to start over")
             time.sleep(0.5)
+        _use_heartbeat(storage, int(study.user_attrs.get("heartbeat", storage.heartbeat_interval)))
         return study
     try:
         for key, value in setup().items():
             study.set_user_attr(key, value)
+        study.set_user_attr("heartbeat", storage.heartbeat_interval)
         for cell in cells:
             study.enqueue_trial(cell)
         study.set_user_attr("setup_done", True)
@@ -130,6 +132,12 @@ def open_queue(storage, name: str, cells: list[dict[str, Any]], setup: Callable[
     return study
 
 
+def _use_heartbeat(storage, heartbeat: int) -> None:
+    """Every worker of a study beats as its creator does: a worker started with another
+    ``--heartbeat`` would judge the others' cells stale too early (or too late)."""
+    storage.heartbeat_interval, storage.grace_period = heartbeat, 4 * heartbeat
+
+
 class Claim:
     """A trial this worker holds: its cell (the queued params). Used as a context
     manager: a heartbeat while inside; leaving it without :meth:`complete` (an
@@ -137,8 +145,13 @@ class Claim:
 
     def __init__(self, study, trial_id: int) -> None:
         self.study, self.trial_id = study, trial_id
+        # The first heartbeat at once: Optuna never counts a RUNNING trial without one
+        # as stale, so a worker killed before its first beat would hold the cell forever.
+        study._storage.record_heartbeat(trial_id)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        #: Set when another worker took the cell over (this worker's heartbeats were late).
+        self.lost = threading.Event()
         self.frozen = study._storage.get_trial(trial_id)
         self.number = self.frozen.number
         self.cell: dict[str, Any] = dict(self.frozen.system_attrs.get("fixed_params", self.frozen.params))
@@ -150,6 +163,9 @@ class Claim:
         def beat() -> None:
             while True:
                 with contextlib.suppress(Exception):  # a storage hiccup: the next beat tries again
+                    if storage.get_trial(self.trial_id).state.name != "RUNNING":
+                        self.lost.set()
+                        return
                     storage.record_heartbeat(self.trial_id)
                 if self._stop.wait(interval):
                     return
@@ -169,9 +185,27 @@ class Claim:
         self.study._storage.set_trial_user_attr(self.trial_id, key, value)
 
     def complete(self, value: float) -> None:
+        self._finish("COMPLETE", [float(value)])
+
+    def fail(self) -> None:
+        """The work raised: the cell ends FAIL and is not queued again."""
+        self._finish("FAIL")
+
+    def prune(self) -> None:
+        self._finish("PRUNED")
+
+    def _finish(self, state: str, values: list[float] | None = None) -> None:
+        import sys
+
+        import optuna
         from optuna.trial import TrialState
 
-        self.study._storage.set_trial_state_values(self.trial_id, TrialState.COMPLETE, [float(value)])
+        try:
+            self.study._storage.set_trial_state_values(self.trial_id, TrialState[state], values)
+        except optuna.exceptions.UpdateFinishedTrialError:
+            # Its heartbeats came late and another worker took it over: that one's result stands.
+            print(f"work store: trial {self.number} was taken over by another worker; this worker's "
+                  f"{state.lower()} is not recorded", file=sys.stderr)
 
     def give_back(self) -> None:
         """This worker stops holding the cell (interrupted, or its work raised): the
@@ -253,8 +287,11 @@ def spawn_workers(argv: list[str], workers: int) -> int:
 
     threads = max(1, (os.cpu_count() or 1) // workers)
     env = dict(os.environ, OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
+    base = int(os.environ.get("UAVRL_WORKER", "0")) * workers  # this machine's own index, if given
+    # Each in a session of its own: a Ctrl-C at the terminal reaches only this process,
+    # which forwards it once (a second SIGINT would make training stop at once).
     procs = [subprocess.Popen([sys.executable, "-m", "uavrl.cli", *argv, "--workers", "1"],
-                              env=dict(env, UAVRL_WORKER=str(i)))
+                              env=dict(env, UAVRL_WORKER=str(base + i)), start_new_session=True)
              for i in range(workers)]
 
     def forward(signum, frame):  # noqa: ARG001
