@@ -101,7 +101,9 @@ def test_absent_server_fails_at_once_with_one_line_and_creates_nothing(tmp_path)
 @pytest.mark.parametrize("command", [
     ["train", "--resume", "0123456789abcdef0123456789abcdef"],
     ["study", str(ROOT / "recipes" / "study-quick.yaml")],
-], ids=["resume", "study"])
+    ["study", str(ROOT / "recipes" / "study-quick.yaml"), "--workers", "2"],
+    ["tune", str(ROOT / "recipes" / "tune" / "best-sac.yaml")],
+], ids=["resume", "study", "study-workers", "tune"])
 def test_absent_server_stops_resume_and_study_the_same_way(tmp_path, monkeypatch, capsys, command):
     from uavrl.cli import main
 

@@ -140,7 +140,7 @@ def _workers_command(args: argparse.Namespace, what: str) -> int:
     """``uavrl study`` and ``uavrl tune``: this process as one worker, or ``--workers``
     processes, all on the same work store."""
     from uavrl.recipes import RecipeError
-    from uavrl.tracking import TrackingUnavailable, default_tracking_uri
+    from uavrl.tracking import TrackingUnavailable, check_tracking_server, default_tracking_uri
     from uavrl.workers import StorageUnavailable, default_storage, open_storage, spawn_workers
 
     if what == "study":
@@ -157,6 +157,7 @@ def _workers_command(args: argparse.Namespace, what: str) -> int:
         storage = args.storage or default_storage(default_tracking_uri(spec.tracking.tracking_uri),
                                                   Path(spec.output_dir) / spec.name)
         if args.workers > 1:
+            check_tracking_server(default_tracking_uri(spec.tracking.tracking_uri))  # before anything is made
             open_storage(storage, args.heartbeat)  # its tables made once, before the workers race to
             return spawn_workers([what, args.recipe, *args.overrides, "--storage", storage,
                                   "--heartbeat", str(args.heartbeat)], args.workers)

@@ -42,11 +42,11 @@ SETUP_WAIT_S = 300.0
 
 
 def default_storage(tracking_uri: str, folder: Path) -> str:
-    """One machine's store: ``optuna.db`` beside an SQLite ``mlflow.db``, else in ``folder``."""
+    """One machine's store: ``optuna.db`` beside an SQLite ``mlflow.db``, else in
+    ``folder`` (made when the store is opened, not here)."""
     if tracking_uri.startswith("sqlite:///"):
         db = Path(tracking_uri[len("sqlite:///"):])
         return f"sqlite:///{db.parent / 'optuna.db'}"
-    folder.mkdir(parents=True, exist_ok=True)
     return f"sqlite:///{folder / 'optuna.db'}"
 
 
@@ -59,6 +59,8 @@ def open_storage(url: str, heartbeat: int = DEFAULT_HEARTBEAT):
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     sqlite = url.startswith("sqlite")
+    if url.startswith("sqlite:///") and url != "sqlite:///:memory:":
+        Path(url[len("sqlite:///"):]).parent.mkdir(parents=True, exist_ok=True)
     # SQLite: wait for the file's lock rather than fail; and no transaction of pysqlite's
     # own (isolation_level None), so that the one begun below is the only one.
     engine_kwargs: dict[str, Any] = (
