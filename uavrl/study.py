@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import json
 import math
-import signal
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -161,11 +160,10 @@ def run_study(path: str | Path, overrides: list[str] | None = None, storage: str
     from uavrl.train import train
     from uavrl.workers import (
         DEFAULT_HEARTBEAT,
-        claims,
         default_storage,
         open_queue,
         open_storage,
-        running,
+        work_through,
     )
 
     study, recipes = load_study(path, overrides)
@@ -195,43 +193,30 @@ def run_study(path: str | Path, overrides: list[str] | None = None, storage: str
     if held:  # what an outage held back last time
         parent.replay(held["ops"])
     exp_id = client.get_run(parent_id).info.experiment_id
-    status: str | None = "FAILED"
-    # SIGTERM stops a study as Ctrl-C does (inside training, train's own handler
-    # takes both and stops at a checkpoint).
-    old_term = signal.signal(signal.SIGTERM, _raise_interrupt) if _main_thread() else None
-    try:
-        for claim in claims(queue):
-            with claim:
-                label, seed = claim.cell["label"], int(claim.cell["seed"])
-                if label == YARDSTICKS:
-                    _yardsticks(study, parent, recipes, evaluate_scenarios)
-                    claim.complete(0.0)
-                else:
-                    try:
-                        run_id, value = _run_child(study, label, recipes[label], seed, parent_id, client, exp_id,
-                                                   uri, train, evaluate_scenarios, _stop_if_lost(claim))
-                    except _CellLost as exc:  # the worker that took it over carries it on
-                        print(f"study {study.name}: {label} seed {seed}: {exc}", file=sys.stderr)
-                        continue
-                    claim.set_user_attr("mlflow_run_id", run_id)
-                    claim.complete(value)
-        status = "FINISHED" if _all_complete(queue) else "FAILED"
-    except (KeyboardInterrupt, SystemExit) as exc:
-        if isinstance(exc, SystemExit) and exc.code != 130:
-            raise
-        # The parent ends KILLED only when no other worker still works on the study.
-        status = "KILLED" if running(queue) == 0 else None
-        print(f"\nstudy interrupted; run it again to resume (parent run {parent_id})", file=sys.stderr)
-        raise SystemExit(130) from None
-    except BaseException:
-        status = "FAILED" if running(queue) == 0 else None
-        raise
-    finally:
-        if old_term is not None:
-            signal.signal(signal.SIGTERM, old_term)
+
+    def work(claim) -> None:
+        label, seed = claim.cell["label"], int(claim.cell["seed"])
+        if label == YARDSTICKS:
+            _yardsticks(study, parent, recipes, evaluate_scenarios)
+            claim.complete(0.0)
+            return
+        try:
+            run_id, value = _run_child(study, label, recipes[label], seed, parent_id, client, exp_id, uri, train,
+                                       evaluate_scenarios, _stop_if_lost(claim))
+        except _CellLost as exc:  # the worker that took it over carries it on
+            print(f"study {study.name}: {label} seed {seed}: {exc}", file=sys.stderr)
+            return
+        claim.set_user_attr("mlflow_run_id", run_id)
+        claim.complete(value)
+
+    def finish(status: str | None) -> None:
+        if status == "FINISHED" and not _all_complete(queue):
+            status = "FAILED"
         if not parent.finish(status):
             print(f"study {study.name}: {uri} did not answer; the parent run's last points wait in {spool} "
                   "for the next run of the study", file=sys.stderr)
+
+    work_through(queue, work, finish, "study", parent_id)
     return parent_id
 
 
@@ -280,16 +265,6 @@ def _open_parent(study: StudyRecipe, uri: str, out_dir: Path, spool: Path) -> st
     parent.finish(None)
     state_file.write_text(json.dumps({"parent_run_id": parent.run_id, "tracking_uri": uri}))
     return parent.run_id
-
-
-def _raise_interrupt(signum, frame):  # noqa: ARG001
-    raise KeyboardInterrupt
-
-
-def _main_thread() -> bool:
-    import threading
-
-    return threading.current_thread() is threading.main_thread()
 
 
 def _run_child(study, label, recipe, seed, parent_id, client, exp_id, uri, train, evaluate_scenarios,

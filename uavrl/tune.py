@@ -42,7 +42,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import signal
 import sys
 import warnings
 from dataclasses import dataclass, field
@@ -61,7 +60,7 @@ from uavrl.recipes import (
     recipe_to_dict,
     self_contained,
 )
-from uavrl.study import JitterSection, _main_thread, _raise_interrupt
+from uavrl.study import JitterSection
 from uavrl.train import StopTraining
 
 __all__ = ["TuneRecipe", "load_tune", "run_tune", "TUNE_TAG", "DISTRIBUTIONS"]
@@ -248,11 +247,10 @@ def run_tune(path: str | Path, overrides: list[str] | None = None, storage: str 
     from uavrl.tracking import Tracker, check_tracking_server, default_tracking_uri, git_commit
     from uavrl.workers import (
         DEFAULT_HEARTBEAT,
-        claims,
         default_storage,
         open_queue,
         open_storage,
-        running,
+        work_through,
     )
 
     path = Path(path)
@@ -307,31 +305,15 @@ def run_tune(path: str | Path, overrides: list[str] | None = None, storage: str 
             warnings.simplefilter("ignore", UserWarning)
             return queue.ask()._trial_id
 
-    status: str | None = "FAILED"
-    old_term = signal.signal(signal.SIGTERM, _raise_interrupt) if _main_thread() else None
-    try:
-        for claim in claims(queue, new_trial):
-            with claim:
-                _run_trial(tune, dims, base, fixed, queue, claim, parent_id, client, exp_id, uri)
-        status = "FINISHED"
-    except (KeyboardInterrupt, SystemExit) as exc:
-        if isinstance(exc, SystemExit) and exc.code != 130:
-            raise
-        # The parent ends KILLED only when no other worker still works on the tune.
-        status = "KILLED" if running(queue) == 0 else None
-        print(f"\ntune interrupted; run it again to resume (parent run {parent_id})", file=sys.stderr)
-        raise SystemExit(130) from None
-    except BaseException:
-        status = "FAILED" if running(queue) == 0 else None
-        raise
-    finally:
-        if old_term is not None:
-            signal.signal(signal.SIGTERM, old_term)
+    def finish(status: str | None) -> None:
         if status == "FINISHED":
             best = _write_best(tune, base, fixed, queue, path)
             if best is not None:
                 parent.log_artifact(best, "best")
         parent.finish(status)
+
+    work_through(queue, lambda claim: _run_trial(tune, dims, base, fixed, queue, claim, parent_id, client, exp_id, uri),
+                 finish, "tune", parent_id, new_trial)
     return parent_id
 
 

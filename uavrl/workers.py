@@ -278,6 +278,43 @@ def claims(study, new_trial: Callable[[], int | None] | None = None, poll: float
         yield Claim(study, trial_id)
 
 
+def work_through(queue, work: Callable[[Claim], None], finish: Callable[[str | None], None], what: str,
+                 parent_id: str, new_trial: Callable[[], int | None] | None = None) -> None:
+    """One worker's life: claim cells (:func:`claims`) and ``work`` each until none is
+    left, then ``finish(status)``, the status the parent MLflow run should end with:
+    FINISHED; KILLED on Ctrl-C or SIGTERM, FAILED on an error, but only if no other
+    worker holds a cell at that moment (None: the status is left to them)."""
+    import signal
+    import sys
+    import threading
+
+    status: str | None = "FAILED"
+    main = threading.current_thread() is threading.main_thread()
+    old_term = signal.signal(signal.SIGTERM, _raise_interrupt) if main else None  # SIGTERM stops as Ctrl-C does
+    try:
+        for claim in claims(queue, new_trial):
+            with claim:
+                work(claim)
+        status = "FINISHED"
+    except (KeyboardInterrupt, SystemExit) as exc:
+        if isinstance(exc, SystemExit) and exc.code != 130:
+            raise
+        status = "KILLED" if running(queue) == 0 else None
+        print(f"\n{what} interrupted; run it again to resume (parent run {parent_id})", file=sys.stderr)
+        raise SystemExit(130) from None
+    except BaseException:
+        status = "FAILED" if running(queue) == 0 else None
+        raise
+    finally:
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
+        finish(status)
+
+
+def _raise_interrupt(signum, frame):  # noqa: ARG001
+    raise KeyboardInterrupt
+
+
 def spawn_workers(argv: list[str], workers: int) -> int:
     """Run ``workers`` processes of ``uavrl`` ``argv`` (each one worker, its index in
     ``$UAVRL_WORKER``), the torch threads of this machine shared between them; Ctrl-C
