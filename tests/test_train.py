@@ -255,3 +255,24 @@ def test_smoothness_options_train_and_the_model_loads_without_its_map_file(tmp_p
     assert loaded.env.observe_previous_action and loaded.env.action_rate_penalty == 0.5
     assert loaded.curriculum[1].scenario["random_obstacles"]["count"] == 2
     assert evaluate_policy(actor, "test_unfamiliar", 3, env_section=loaded.env)["episodes"] == 3
+
+
+def test_a_progress_hook_sees_every_logged_point_and_can_stop_the_run(tmp_path):
+    from mlflow.tracking import MlflowClient
+
+    from uavrl.train import StopTraining
+
+    seen = []
+
+    def hook(step, metrics, algo):
+        seen.append((step, metrics["train/stage"]))
+        assert callable(algo.actor)
+        if step >= 400:
+            raise StopTraining("enough at 400")
+
+    with pytest.raises(StopTraining, match="enough at 400"):
+        train(small(tmp_path), progress=hook)
+    assert [s for s, _ in seen] == [200, 400]  # every training.log_every, then the stop
+    client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    (run,) = client.search_runs([e.experiment_id for e in client.search_experiments()])
+    assert run.info.status == "KILLED" and run.data.tags["uavrl.stopped"] == "enough at 400"
