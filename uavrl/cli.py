@@ -267,7 +267,7 @@ def build_parser() -> argparse.ArgumentParser:
     st.set_defaults(func=_study)
 
     tu = sub.add_parser("tune", help="search recipe keys with Optuna (a tune file names the base recipe and the space)")
-    tu.add_argument("recipe", help="tune YAML file (see uavrl.tune)")
+    tu.add_argument("recipe", help="tune YAML file (its format: docs/scale.md)")
     tu.add_argument("overrides", nargs="*", help="KEY=VALUE overrides applied to every trial's recipe")
     _worker_options(tu, "tune")
     tu.set_defaults(func=_tune)
