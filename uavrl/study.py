@@ -207,6 +207,9 @@ def run_study(path: str | Path, overrides: list[str] | None = None, storage: str
             print(f"study {study.name}: {label} seed {seed}: {exc}", file=sys.stderr)
             return
         claim.set_user_attr("mlflow_run_id", run_id)
+        if claim.lost.is_set():  # taken over while it was evaluated: the other worker's result stands
+            print(f"study {study.name}: {label} seed {seed}: taken over by another worker", file=sys.stderr)
+            return
         claim.complete(value)
 
     def finish(status: str | None) -> None:
@@ -216,7 +219,8 @@ def run_study(path: str | Path, overrides: list[str] | None = None, storage: str
             print(f"study {study.name}: {uri} did not answer; the parent run's last points wait in {spool} "
                   "for the next run of the study", file=sys.stderr)
 
-    work_through(queue, work, finish, "study", parent_id)
+    work_through(queue, work, finish, "study", parent_id,
+                 on_claim=lambda: client.update_run(parent_id, status="RUNNING"))
     return parent_id
 
 

@@ -294,7 +294,8 @@ def run_tune(path: str | Path, overrides: list[str] | None = None, storage: str 
     T = optuna.trial.TrialState
 
     def new_trial() -> int | None:
-        if len(queue.get_trials(deepcopy=False, states=(T.FAIL,))) >= tune.trials:
+        failed = [t for t in queue.get_trials(deepcopy=False, states=(T.FAIL,)) if t.user_attrs.get("uavrl.failed")]
+        if len(failed) >= tune.trials:
             print(f"tune {tune.name}: as many trials failed as the tune has ({tune.trials}); no more are drawn",
                   file=sys.stderr)
             return None
@@ -313,7 +314,7 @@ def run_tune(path: str | Path, overrides: list[str] | None = None, storage: str 
         parent.finish(status)
 
     work_through(queue, lambda claim: _run_trial(tune, dims, base, fixed, queue, claim, parent_id, client, exp_id, uri),
-                 finish, "tune", parent_id, new_trial)
+                 finish, "tune", parent_id, new_trial, on_claim=lambda: client.update_run(parent_id, status="RUNNING"))
     return parent_id
 
 
@@ -411,7 +412,11 @@ def _run_trial(tune: TuneRecipe, dims, base: Path, fixed, queue, claim, parent_i
                 value = objective_value(algo.actor, recipe, o, 10_000 + seed)
                 tracker.log_metrics({"tune/objective": value}, step=step)
                 tracker.flush()
-                trial.report(value, step)
+                try:
+                    trial.report(value, step)
+                except optuna.exceptions.UpdateFinishedTrialError:  # taken over before the heartbeat noticed
+                    claim.lost.set()
+                    raise _Lost(f"trial {trial.number} was taken over by another worker") from None
                 if trial.should_prune():
                     raise _Pruned(f"pruned by Optuna at {step} timesteps (objective {value:.4g})")
 
@@ -433,6 +438,10 @@ def _run_trial(tune: TuneRecipe, dims, base: Path, fixed, queue, claim, parent_i
         print(f"tune {tune.name}: {exc}", file=sys.stderr)
         return
     except Exception as exc:
+        if claim.lost.is_set() or isinstance(exc, optuna.exceptions.UpdateFinishedTrialError):
+            tracker.finish(None)  # taken over: its runs are the other worker's now
+            print(f"tune {tune.name}: trial {trial.number} was taken over by another worker", file=sys.stderr)
+            return
         # As Optuna's optimize does: the trial fails (a NaN loss at a large learning rate
         # is an answer about that point, not a reason to stop the tune) and is not retried.
         tracker.set_tags({"tune.state": "FAIL", "tune.reason": f"{type(exc).__name__}: {exc}"[:5000]})

@@ -184,13 +184,20 @@ class Claim:
             self.give_back()
 
     def set_user_attr(self, key: str, value: Any) -> None:
-        self.study._storage.set_trial_user_attr(self.trial_id, key, value)
+        import optuna
+
+        try:
+            self.study._storage.set_trial_user_attr(self.trial_id, key, value)
+        except optuna.exceptions.UpdateFinishedTrialError:  # taken over meanwhile
+            self.lost.set()
 
     def complete(self, value: float) -> None:
         self._finish("COMPLETE", [float(value)])
 
     def fail(self) -> None:
-        """The work raised: the cell ends FAIL and is not queued again."""
+        """The work raised: the cell ends FAIL and is not queued again (marked
+        ``uavrl.failed``, unlike the FAIL a stop or a takeover leaves beside its copy)."""
+        self.set_user_attr("uavrl.failed", True)
         self._finish("FAIL")
 
     def prune(self) -> None:
@@ -202,6 +209,8 @@ class Claim:
         import optuna
         from optuna.trial import TrialState
 
+        if self.lost.is_set():
+            return
         try:
             self.study._storage.set_trial_state_values(self.trial_id, TrialState[state], values)
         except optuna.exceptions.UpdateFinishedTrialError:
@@ -213,16 +222,20 @@ class Claim:
         """This worker stops holding the cell (interrupted, or its work raised): the
         cell is failed and queued again for the next worker, once (a cell whose
         heartbeat went stale was already failed and queued by someone else)."""
-        import optuna
-        from optuna.trial import TrialState
+        _give_back(self.study, self.trial_id)
 
-        storage = self.study._storage
-        try:
-            if not storage.set_trial_state_values(self.trial_id, TrialState.FAIL):
-                return
-        except optuna.exceptions.UpdateFinishedTrialError:
+
+def _give_back(study, trial_id: int) -> None:
+    import optuna
+    from optuna.trial import TrialState
+
+    storage = study._storage
+    try:
+        if not storage.set_trial_state_values(trial_id, TrialState.FAIL):
             return
-        storage.get_heartbeat_stale_trial_callback()(self.study, storage.get_trial(self.trial_id))
+    except optuna.exceptions.UpdateFinishedTrialError:
+        return
+    storage.get_heartbeat_stale_trial_callback()(study, storage.get_trial(trial_id))
 
 
 def _pop_waiting(study) -> int | None:
@@ -275,15 +288,22 @@ def claims(study, new_trial: Callable[[], int | None] | None = None, poll: float
                 return
             time.sleep(poll)
             continue
-        yield Claim(study, trial_id)
+        try:
+            claim = Claim(study, trial_id)
+        except BaseException:  # its first heartbeat failed: not held, so back to the queue
+            _give_back(study, trial_id)
+            raise
+        yield claim
 
 
 def work_through(queue, work: Callable[[Claim], None], finish: Callable[[str | None], None], what: str,
-                 parent_id: str, new_trial: Callable[[], int | None] | None = None) -> None:
+                 parent_id: str, new_trial: Callable[[], int | None] | None = None,
+                 on_claim: Callable[[], None] | None = None) -> None:
     """One worker's life: claim cells (:func:`claims`) and ``work`` each until none is
     left, then ``finish(status)``, the status the parent MLflow run should end with:
     FINISHED; KILLED on Ctrl-C or SIGTERM, FAILED on an error, but only if no other
-    worker holds a cell at that moment (None: the status is left to them)."""
+    worker holds a cell at that moment (None: the status is left to them).
+    ``on_claim`` runs as each cell is taken (the parent run back to RUNNING)."""
     import signal
     import sys
     import threading
@@ -294,6 +314,8 @@ def work_through(queue, work: Callable[[Claim], None], finish: Callable[[str | N
     try:
         for claim in claims(queue, new_trial):
             with claim:
+                if on_claim is not None:
+                    on_claim()
                 work(claim)
         status = "FINISHED"
     except (KeyboardInterrupt, SystemExit) as exc:
@@ -327,19 +349,21 @@ def spawn_workers(argv: list[str], workers: int) -> int:
     threads = max(1, (os.cpu_count() or 1) // workers)
     env = dict(os.environ, OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
     base = int(os.environ.get("UAVRL_WORKER", "0")) * workers  # this machine's own index, if given
-    # Each in a session of its own: a Ctrl-C at the terminal reaches only this process,
-    # which forwards it once (a second SIGINT would make training stop at once).
-    procs = [subprocess.Popen([sys.executable, "-m", "uavrl.cli", *argv, "--workers", "1"],
-                              env=dict(env, UAVRL_WORKER=str(base + i)), start_new_session=True)
-             for i in range(workers)]
+    procs: list[subprocess.Popen] = []
 
     def forward(signum, frame):  # noqa: ARG001
         for p in procs:
             if p.poll() is None:
-                p.send_signal(signum)
+                p.send_signal(signal.SIGTERM if signum == signal.SIGHUP else signum)
 
-    old = {sig: signal.signal(sig, forward) for sig in (signal.SIGINT, signal.SIGTERM)}
+    # Each in a session of its own: a Ctrl-C at the terminal reaches only this process,
+    # which forwards it once (a second SIGINT would make training stop at once); a
+    # closed terminal (SIGHUP) stops them too, at a checkpoint.
+    old = {sig: signal.signal(sig, forward) for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     try:
+        for i in range(workers):
+            procs.append(subprocess.Popen([sys.executable, "-m", "uavrl.cli", *argv, "--workers", "1"],
+                                          env=dict(env, UAVRL_WORKER=str(base + i)), start_new_session=True))
         codes = [p.wait() for p in procs]
     finally:
         for sig, handler in old.items():
