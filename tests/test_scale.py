@@ -168,9 +168,10 @@ def test_a_tune_with_two_workers_prunes_and_writes_a_recipe_that_trains(servers,
         f"name: tiny\nrecipe: {ROOT}/recipes/quick.yaml\ntrials: 4\n"
         f"overrides: [{', '.join(repr(o) for o in TINY)}]\n"
         "space:\n  algorithm.lr: {log_uniform: [1.0e-4, 1.0e-3]}\n  env.world.max_steps: {choice: [60, 1]}\n"
-        # Two that reach the target, then two whose range (1 step) cannot: the pruner stops those.
+        # Two that reach the target, then one whose range (1 step) cannot: the pruner stops it.
+        # The fourth trial is the sampler's.
         "start:\n  - {algorithm.lr: 3.0e-4, env.world.max_steps: 60}\n  - {algorithm.lr: 5.0e-4, env.world.max_steps: 60}\n"
-        "  - {algorithm.lr: 3.0e-4, env.world.max_steps: 1}\n  - {algorithm.lr: 5.0e-4, env.world.max_steps: 1}\n"
+        "  - {algorithm.lr: 3.0e-4, env.world.max_steps: 1}\n"
         f"objective: {{scenarios: [{near}], episodes: 4, every: 40}}\n"
         "sampler: {name: random, seed: 0}\npruner: {name: median, startup_trials: 1}\n"
         "output: best.yaml\n"
@@ -184,12 +185,15 @@ def test_a_tune_with_two_workers_prunes_and_writes_a_recipe_that_trains(servers,
 
     (study,) = [s for s in optuna.get_all_study_summaries(pg.url("optuna_tune")) if s.study_name == "uavrl-tune:tiny"]
     states = [t.state.name for t in optuna.load_study(study_name=study.study_name, storage=pg.url("optuna_tune")).trials]
-    assert len(states) == 4 and "PRUNED" in states and states.count("COMPLETE") >= 1, states
+    # 4 trials (one more if both workers asked for the last at the same moment)
+    assert len(states) in (4, 5) and "PRUNED" in states and states.count("COMPLETE") >= 2, states
     client = MlflowClient(server.url)
     exp = client.get_experiment_by_name("uavrl-tune")
     (parent,) = client.search_runs([exp.experiment_id], filter_string="tags.`uavrl.tune` = 'tiny' and tags.kind = 'tune'")
     trials = _children(client, parent.info.run_id)
-    assert sorted(int(t.data.tags["optuna.trial"]) for t in trials) == [0, 1, 2, 3]
+    assert sorted(int(t.data.tags["optuna.trial"]) for t in trials) == list(range(len(states)))
+    sampled = [t for t in trials if t.data.tags["optuna.trial"] == "3"]
+    assert 1e-4 <= float(sampled[0].data.params["algorithm.lr"]) <= 1e-3  # drawn by the sampler, in the space
     assert all("algorithm.lr" in t.data.params for t in trials)
     pruned = [t for t in trials if t.data.tags.get("tune.state") == "PRUNED"]
     assert pruned and all(t.data.params["env.world.max_steps"] == "1" for t in pruned)

@@ -24,10 +24,11 @@ stopped child continues from its checkpoint.
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -202,8 +203,8 @@ def run_study(path: str | Path, overrides: list[str] | None = None, storage: str
             return
         try:
             run_id, value = _run_child(study, label, recipes[label], seed, parent_id, client, exp_id, uri, train,
-                                       evaluate_scenarios, _stop_if_lost(claim))
-        except _CellLost as exc:  # the worker that took it over carries it on
+                                       evaluate_scenarios, stop_if_lost(claim))
+        except CellLost as exc:  # the worker that took it over carries it on
             print(f"study {study.name}: {label} seed {seed}: {exc}", file=sys.stderr)
             return
         claim.set_user_attr("mlflow_run_id", run_id)
@@ -224,18 +225,32 @@ def run_study(path: str | Path, overrides: list[str] | None = None, storage: str
     return parent_id
 
 
-def _stop_if_lost(claim):
+class CellLost(StopTraining):
+    """Another worker took this worker's cell (or trial) over: its heartbeats came late."""
+
+
+def stop_if_lost(claim):
     """A progress hook that stops training once another worker has taken the cell over
-    (this worker's heartbeats came late: a stall, a store outage)."""
+    (a stall, an outage of the store)."""
     def hook(step: int, metrics: dict, algo) -> None:  # noqa: ARG001
         if claim.lost.is_set():
-            raise _CellLost("taken over by another worker; this one stops training it")
+            raise CellLost(f"work store trial {claim.number} was taken over by another worker")
 
     return hook
 
 
-class _CellLost(StopTraining):
-    """Another worker took this worker's cell over."""
+def child_recipe(data: dict[str, Any], seed: int, tracking, run_name: str, output_dir: Path, source: str):
+    """A study's or tune's training recipe for one seed (``data``: a recipe's mapping):
+    tracked to the parent's store, trained into ``output_dir``, not evaluated by
+    ``train`` (its caller evaluates)."""
+    from uavrl.recipes import recipe_from_mapping
+
+    data = copy.deepcopy(data)
+    data["training"]["seed"] = seed
+    data["training"]["output_dir"] = str(output_dir)
+    data["tracking"].update(experiment=tracking.experiment, tracking_uri=tracking.tracking_uri, run_name=run_name)
+    data["evaluation"]["scenarios"] = []
+    return recipe_from_mapping(data, source)
 
 
 def _describe(cells: list[dict[str, Any]]) -> str:
@@ -283,34 +298,29 @@ def _run_child(study, label, recipe, seed, parent_id, client, exp_id, uri, train
     done = [r for r in found if r.info.status == "FINISHED" and r.data.tags.get("uavrl.evaluated") == "1"]
     if done:
         print(f"study {study.name}: {label} seed {seed} already done ({done[0].info.run_id}); skipped", file=sys.stderr)
-        return done[0].info.run_id, _cell_value(done[0].data.metrics, study)
-    from uavrl.recipes import recipe_from_mapping, recipe_to_dict
+        return done[0].info.run_id, _cell_value(done[0].data.metrics)
+    from uavrl.recipes import recipe_to_dict
 
-    data = recipe_to_dict(recipe)
-    data["training"]["seed"] = seed
-    data["tracking"]["experiment"] = study.tracking.experiment
-    data["tracking"]["tracking_uri"] = uri
-    data["tracking"]["run_name"] = f"{label}-seed{seed}"
-    data["evaluation"]["scenarios"] = []  # the study evaluates, below
-    data["training"]["output_dir"] = str(Path(study.output_dir) / study.name / "runs")
-    child_recipe = recipe_from_mapping(data, f"study {study.name}:{label}")
-    run_id = train_child(child_recipe, found[0] if found else None, parent_id, {"study_label": label}, client, train,
+    child = child_recipe(recipe_to_dict(recipe), seed, replace(study.tracking, tracking_uri=uri), f"{label}-seed{seed}",
+                         Path(study.output_dir) / study.name / "runs", f"study {study.name}:{label}")
+    run_id = train_child(child, found[0] if found else None, parent_id, {"study_label": label}, client, train,
                          progress)
     from uavrl.tracking import Tracker
 
-    local = Path(child_recipe.training.output_dir) / run_id / "model.pt"
+    local = Path(child.training.output_dir) / run_id / "model.pt"
     actor, trained = load_policy(local if local.is_file() else run_id, uri)
     ev = study.evaluation
     # The child's evaluation goes through a Tracker too: queued, and each (metric, step)
     # once even when a rerun evaluates a child again (interrupted mid-evaluation).
     tracker = Tracker(study.tracking.experiment, tracking_uri=uri, run_id=run_id)
     tracker.skip_logged_points()
-    rows = []
+    rows, logged = [], {}
     for row_label, mode, jr, jh in _mode_rows(study):
         for r in evaluate_scenarios(actor, ev.scenarios, ev.episodes, mode, jr, jh, trained.env, "cpu", seed * 101,
                                     ev.planning_trajectories, ev.routes, label, ev.compile_planner):
             r["row"] = row_label
             rows.append(r)
+            logged.update(_flat_metrics(f"eval/{r['scenario']}/{row_label}", r))
             tracker.log_metrics(_flat_metrics(f"eval/{r['scenario']}/{row_label}", r), step=0)
     if ev.generalisation is not None:
         gen = _generalisation(study, actor, trained.env, seed * 101)
@@ -322,11 +332,10 @@ def _run_child(study, label, recipe, seed, parent_id, client, exp_id, uri, train
     if not tracker.finish("FINISHED"):
         print(f"study {study.name}: the evaluation of {label} seed {seed} did not reach {uri}; "
               "the next run of the study evaluates it again", file=sys.stderr)
-    det = [r["success_rate"] for r in rows if r["row"] == "deterministic" and "success_rate" in r]
-    return run_id, (sum(det) / len(det) if det else 0.0)
+    return run_id, _cell_value(logged)
 
 
-def _cell_value(metrics: dict[str, float], study: StudyRecipe) -> float:  # noqa: ARG001
+def _cell_value(metrics: dict[str, float]) -> float:
     """A finished cell's value in the work store: its mean deterministic success."""
     vals = [v for k, v in metrics.items() if k.startswith("eval/") and k.endswith("/deterministic/success_rate")]
     return sum(vals) / len(vals) if vals else 0.0

@@ -44,7 +44,7 @@ import math
 import os
 import sys
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -56,7 +56,6 @@ from uavrl.recipes import (
     _build,
     _read_yaml,
     load_recipe,
-    recipe_from_mapping,
     recipe_to_dict,
     self_contained,
 )
@@ -370,7 +369,7 @@ def _run_trial(tune: TuneRecipe, dims, base: Path, fixed, queue, claim, parent_i
     import optuna
 
     from uavrl.evaluate import load_policy
-    from uavrl.study import train_child
+    from uavrl.study import CellLost, child_recipe, stop_if_lost, train_child
     from uavrl.tracking import Tracker
     from uavrl.train import train
 
@@ -392,20 +391,16 @@ def _run_trial(tune: TuneRecipe, dims, base: Path, fixed, queue, claim, parent_i
     tracker.skip_logged_points()
     o = tune.objective
     values = []
+    lost = stop_if_lost(claim)
+    data = recipe_to_dict(load_recipe(base, [*fixed, *sampled]))
     try:
         for i, seed in enumerate(tune.seeds):
-            data = recipe_to_dict(load_recipe(base, [*fixed, *sampled]))
-            data["training"]["seed"] = seed
-            data["training"]["output_dir"] = str(Path(tune.output_dir) / tune.name / "runs")
-            data["tracking"].update(experiment=tune.tracking.experiment, tracking_uri=uri,
-                                    run_name=f"trial-{trial.number}-seed{seed}")
-            data["evaluation"]["scenarios"] = []  # the objective evaluates, below
-            recipe = recipe_from_mapping(data, f"tune {tune.name}: trial {trial.number}")
+            recipe = child_recipe(data, seed, replace(tune.tracking, tracking_uri=uri), f"trial-{trial.number}-seed{seed}",
+                                  Path(tune.output_dir) / tune.name / "runs", f"tune {tune.name}: trial {trial.number}")
             next_eval = [o.every]
 
-            def report(step: int, metrics: dict, algo, recipe=recipe, seed=seed, next_eval=next_eval) -> None:  # noqa: ARG001
-                if claim.lost.is_set():
-                    raise _Lost(f"trial {trial.number} was taken over by another worker")
+            def report(step: int, metrics: dict, algo, recipe=recipe, seed=seed, next_eval=next_eval) -> None:
+                lost(step, metrics, algo)
                 if step < next_eval[0]:
                     return
                 next_eval[0] = (step // o.every + 1) * o.every
@@ -416,14 +411,14 @@ def _run_trial(tune: TuneRecipe, dims, base: Path, fixed, queue, claim, parent_i
                     trial.report(value, step)
                 except optuna.exceptions.UpdateFinishedTrialError:  # taken over before the heartbeat noticed
                     claim.lost.set()
-                    raise _Lost(f"trial {trial.number} was taken over by another worker") from None
+                    lost(step, metrics, algo)
                 if trial.should_prune():
                     raise _Pruned(f"pruned by Optuna at {step} timesteps (objective {value:.4g})")
 
             found = client.search_runs([exp_id], filter_string=(
                 f"tags.`mlflow.parentRunId` = '{tracker.run_id}' and tags.seed = '{seed}'"))
             child = train_child(recipe, found[0] if found else None, tracker.run_id, {"tune_trial": str(trial.number)},
-                                client, train, progress=report if i == 0 else _stop_if_lost(claim))
+                                client, train, progress=report if i == 0 else lost)
             local = Path(recipe.training.output_dir) / child / "model.pt"
             actor, trained = load_policy(local if local.is_file() else child, uri)
             values.append(objective_value(actor, trained, o, 20_000 + seed))
@@ -433,7 +428,7 @@ def _run_trial(tune: TuneRecipe, dims, base: Path, fixed, queue, claim, parent_i
         claim.prune()
         print(f"tune {tune.name}: trial {trial.number} {exc}", file=sys.stderr)
         return
-    except _Lost as exc:  # the other worker carries it on; its MLflow run is that worker's now
+    except CellLost as exc:  # the other worker carries it on; its MLflow run is that worker's now
         tracker.finish(None)
         print(f"tune {tune.name}: {exc}", file=sys.stderr)
         return
@@ -458,18 +453,6 @@ def _run_trial(tune: TuneRecipe, dims, base: Path, fixed, queue, claim, parent_i
     tracker.finish("FINISHED")
     claim.complete(value)
     print(f"tune {tune.name}: trial {trial.number} {value:.4g} ({', '.join(sampled)})", file=sys.stderr)
-
-
-class _Lost(StopTraining):
-    """Another worker took this worker's trial over (its heartbeats came late)."""
-
-
-def _stop_if_lost(claim):
-    def hook(step: int, metrics: dict, algo) -> None:  # noqa: ARG001
-        if claim.lost.is_set():
-            raise _Lost(f"trial {claim.number} was taken over by another worker")
-
-    return hook
 
 
 def _write_best(tune: TuneRecipe, base: Path, fixed, queue, path: Path) -> Path | None:

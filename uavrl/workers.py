@@ -18,9 +18,9 @@ What the workers share beyond the queue (the MLflow parent run's id) is written 
 Optuna study's user attributes by the worker that created the study; the others wait
 for it. Creating a study is atomic too (its name is unique in the storage).
 
-Optuna's ``Study`` has no public handle on its storage; ``study._storage`` and
-``study._study_id`` are what its own ``ask`` uses, and all calls on them here are the
-storage's public methods.
+Optuna's ``Study`` has no public handle on its storage or its queue: ``study._storage``,
+``study._study_id`` and ``study._pop_waiting_trial_id()`` are what its own ``ask``
+uses; every other call here is a public method of the storage.
 """
 
 from __future__ import annotations
@@ -181,7 +181,7 @@ class Claim:
         if self._thread is not None:
             self._thread.join()
         if self.study._storage.get_trial(self.trial_id).state.name == "RUNNING":
-            self.give_back()
+            _give_back(self.study, self.trial_id)
 
     def set_user_attr(self, key: str, value: Any) -> None:
         import optuna
@@ -218,14 +218,12 @@ class Claim:
             print(f"work store: trial {self.number} was taken over by another worker; this worker's "
                   f"{state.lower()} is not recorded", file=sys.stderr)
 
-    def give_back(self) -> None:
-        """This worker stops holding the cell (interrupted, or its work raised): the
-        cell is failed and queued again for the next worker, once (a cell whose
-        heartbeat went stale was already failed and queued by someone else)."""
-        _give_back(self.study, self.trial_id)
 
 
 def _give_back(study, trial_id: int) -> None:
+    """The worker stops holding the cell (interrupted, or its work raised): the cell is
+    failed and queued again for the next worker, once (a cell whose heartbeat went
+    stale was already failed and queued by someone else)."""
     import optuna
     from optuna.trial import TrialState
 
@@ -236,21 +234,6 @@ def _give_back(study, trial_id: int) -> None:
     except optuna.exceptions.UpdateFinishedTrialError:
         return
     storage.get_heartbeat_stale_trial_callback()(study, storage.get_trial(trial_id))
-
-
-def _pop_waiting(study) -> int | None:
-    """Move one WAITING trial to RUNNING; None when there is none left to take."""
-    import optuna
-    from optuna.trial import TrialState
-
-    storage = study._storage
-    for trial in storage.get_all_trials(study._study_id, deepcopy=False, states=(TrialState.WAITING,)):
-        try:
-            if storage.set_trial_state_values(trial._trial_id, state=TrialState.RUNNING):
-                return trial._trial_id
-        except optuna.exceptions.UpdateFinishedTrialError:
-            continue
-    return None
 
 
 def _fail_stale(study) -> None:
@@ -280,7 +263,7 @@ def claims(study, new_trial: Callable[[], int | None] | None = None, poll: float
     poll = poll if poll is not None else float(study._storage.get_heartbeat_interval())
     while True:
         _fail_stale(study)  # dead workers' cells go back to the queue
-        trial_id = _pop_waiting(study)
+        trial_id = study._pop_waiting_trial_id()  # Optuna's own claim of a queued trial, as ask() makes it
         if trial_id is None and new_trial is not None:
             trial_id = new_trial()
         if trial_id is None:
