@@ -41,6 +41,48 @@ def fly_onnx(path: Path, routes: int) -> tuple[list[float], int, str]:
                 "prev_action" in inputs, routes, np.asarray)
 
 
+def export_reference_planner(actor, recipe, path: Path) -> None:
+    """The planner in the shared functions' form (``PlannerGraph(lean=False)``), exported
+    as ``uavrl export`` exports the lean one, for a side-by-side time."""
+    from uavrl import export as ex
+    from uavrl.recipes import stage_scenario
+
+    graph = ex.PlannerGraph(ex.PolicyGraph(actor).eval(), recipe, stage_scenario(recipe.curriculum[-1]).size,
+                            lean=False).eval()
+    args, inputs = ex._example_inputs("planner", graph, 2, ex._largest_paper_obstacles())
+    batch = torch.export.Dim("batch", min=1)
+    with torch.no_grad():
+        ex._export_onnx(graph, args, inputs, ["action", "next_position", "next_heading"],
+                        {name: {0: batch} for name in inputs}, {}, path)
+
+
+def session_run_us(path: Path, observe: bool, calls: int = 3000) -> float:
+    """Microseconds of one planner ``sess.run`` at batch 1 on one thread (test II's start)."""
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = opts.inter_op_num_threads = 1
+    sess = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+    s = resolve_scenario(SCENARIO)
+    feed = {"position": np.array([s.start.position], np.float32),
+            "heading": np.array([[np.radians(s.start.heading_deg)]], np.float32),
+            "goal": np.array([s.target.position], np.float32),
+            "obstacle_center": np.array([[o.center for o in s.obstacles]], np.float32),
+            "obstacle_radius": np.array([[o.radius for o in s.obstacles]], np.float32),
+            "obstacle_active": np.ones((1, len(s.obstacles)), bool), "range_used": np.zeros((1, 1), np.float32)}
+    if observe:
+        feed["prev_action"] = np.zeros((1, 1), np.float32)
+    for _ in range(200):
+        sess.run(None, feed)
+    best = float("inf")
+    for _ in range(3):  # best of three: the machine is shared
+        t0 = time.perf_counter()
+        for _ in range(calls // 3):
+            sess.run(None, feed)
+        best = min(best, (time.perf_counter() - t0) / (calls // 3) * 1e6)
+    return best
+
+
 def onnx_call_floor(policy: Path, calls: int = 3000) -> tuple[float, float, int, int]:
     """Microseconds of one ``sess.run`` at batch 1, one thread: a one-node graph (Identity,
     ONNX Runtime's own per-call cost) and the exported policy alone; and the node counts."""
@@ -133,19 +175,27 @@ def main() -> None:
                 export(args.source, path, graph=graph)
                 files[(graph, suffix)] = path
                 sizes.append((graph, suffix, path.stat().st_size, time.perf_counter() - t0))
+        files["reference"] = Path(tmp) / "reference.onnx"
+        export_reference_planner(actor, recipe, files["reference"])
         secs, n, end = fly_onnx(files[("planner", ".onnx")], args.routes)
         rows.append(("exported planner, ONNX Runtime 1 thread", statistics.median(secs), n, end))
+        secs, n, end = fly_onnx(files["reference"], args.routes)
+        rows.append(("exported planner in the shared functions' form, ONNX Runtime 1 thread",
+                     statistics.median(secs), n, end))
+        run_us = {name: session_run_us(files[key], observe) for name, key in
+                  (("planner", ("planner", ".onnx")), ("reference", "reference"))}
         secs, n, end = fly_pt2(files[("planner", ".pt2")], args.routes, observe)
         rows.append(("exported planner, torch.export program (eager)", statistics.median(secs), n, end))
         floor_us, policy_us, _, policy_nodes = onnx_call_floor(files[("policy", ".onnx")])
         import onnx
 
         planner_nodes = len(onnx.load(str(files[("planner", ".onnx")])).graph.node)
+        reference_nodes = len(onnx.load(str(files["reference"])).graph.node)
     for label, compile_ in (("uavrl's eager step (WorldKernel)", False), ("uavrl's fused step (torch.compile)", True)):
         r = planning_time(actor, SCENARIO, recipe.env, trajectories=args.routes, compile=compile_)
         steps = round(r["planning_seconds"] / r["planning_seconds_per_step"]) if r["planning_successes"] else 0
         rows.append((label, r["planning_seconds"], steps, f"{r['planning_successes']}/{args.routes} success"))
-    base = rows[2][1]
+    base = rows[3][1]
     lines = [
         "## On-board planning step",
         "",
@@ -158,9 +208,12 @@ def main() -> None:
     for label, sec, n, end in rows:
         per = sec / n * 1e6 if n else float("nan")
         lines.append(f"| {label} | {sec:.4f} | {per:.1f} | {n} | {end} | {base / sec:.2f}x |")
-    lines += ["", f"ONNX Runtime's own cost of one call at batch 1 on this machine: {floor_us:.1f} µs for a one-node "
-              f"graph, {policy_us:.1f} µs for the policy alone ({policy_nodes} nodes); the planner graph has "
-              f"{planner_nodes} nodes, so its step is bound by the per-node cost, not by arithmetic."]
+    lines += ["", f"`sess.run` alone, the same inputs 3,000 times: {run_us['planner']:.1f} µs for the planner "
+              f"({planner_nodes} nodes), {run_us['reference']:.1f} µs for the shared functions' form "
+              f"({reference_nodes} nodes; {run_us['reference'] / run_us['planner']:.2f}x). ONNX Runtime's own cost of "
+              f"one call at batch 1 on this machine: {floor_us:.1f} µs for a one-node graph, {policy_us:.1f} µs for "
+              f"the policy alone ({policy_nodes} nodes). At batch 1 the step is bound by the cost per node, not by "
+              "arithmetic; the rest of a route's time per step is the numpy around the call."]
     lines += ["", "| graph | format | file size | export time (s) |", "|---|---|---:|---:|"]
     for graph, suffix, size, t in sizes:
         lines.append(f"| {graph} | {suffix} | {size / 1024:.1f} KiB | {t:.1f} |")

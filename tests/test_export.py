@@ -61,6 +61,47 @@ def _run_onnx(path: Path, feed: dict[str, np.ndarray], names: list[str]) -> list
     return sess.run(names, feed)
 
 
+@pytest.mark.parametrize("apf", ["improved", "classic"])
+def test_planner_graph_observes_what_the_env_observes(apf):
+    """The planner's observation (the lean form for the paper's field, the shared
+    functions for the classic one) equals make_env's on rollouts of every map, and
+    uavrl's assembly on states anywhere, inside circles and beyond the walls included."""
+    from uavrl.export import PlannerGraph, PolicyGraph
+    from uavrl.kernel import assemble_observation
+    from uavrl.transforms import probe_potentials
+
+    overrides = [f"env.apf.repulsive={apf}", f"env.apf.attractive={apf}", "env.observe_previous_action=true"]
+    recipe = load_recipe(ROOT / "recipes" / "quick.yaml", overrides)
+    torch.manual_seed(0)
+    actor = make_algorithm(recipe, make_env("train_open").action_spec_unbatched, "cpu").actor
+    planner = PlannerGraph(PolicyGraph(actor), recipe, (300.0, 300.0)).eval()
+    assert planner.lean == (apf == "improved")
+    maps = ["train_obstacles", "test_sudden_threat", {"random_obstacles": {"count": 4, "radius": [20, 35], "head_on": 0.5}}]
+    for i, sc in enumerate(maps):
+        env = make_env(sc, batch_size=[64], seed=i, apf=recipe.env.apf, observe_previous_action=True)
+        td = env.reset()
+        gen = torch.Generator().manual_seed(i)
+        for _ in range(60):
+            steps = td["steps"]
+            got = planner.observation(td["position"], td["heading"], td["goal"], td["obstacle_center"],
+                                      td["obstacle_radius"], td["obstacle_appear_at"] <= steps,
+                                      steps.float() / env.base_env.params.max_steps, td["prev_action"])
+            assert (got - td["observation"]).abs().max() <= 1e-4
+            td["action"] = torch.rand(64, 1, generator=gen) * 2 - 1
+            td = step_mdp(env.step(td))
+            td = env.reset(td.set("_reset", td["done"])) if td["done"].any() else td
+    g = torch.Generator().manual_seed(1)
+    n, k = 5000, 5
+    state = [torch.rand(n, 2, generator=g) * 340 - 20, (torch.rand(n, 1, generator=g) - 0.5) * 12.0,
+             torch.rand(n, 2, generator=g) * 300, torch.rand(n, k, 2, generator=g) * 300,
+             torch.rand(n, k, generator=g) * 40 + 5, torch.rand(n, k, generator=g) > 0.4,
+             torch.rand(n, 1, generator=g) * 1.4 - 0.2]
+    prev = torch.rand(n, 1, generator=g) * 3 - 1.5
+    potential = probe_potentials(*state[:6], planner.offsets, planner.size, planner.apf)
+    ref = assemble_observation(*state, potential, planner.size, planner.size_t, planner.diagonal, prev)
+    assert (planner.observation(*state, prev) - ref).abs().max() <= 1e-4
+
+
 @pytest.mark.parametrize("algo_name", ["sac_v2", "td3", "ppo"])
 def test_exported_policy_equals_the_deterministic_action(tmp_path, algo_name):
     src, actor = _policy_file(tmp_path, algo_name)

@@ -52,10 +52,17 @@ class ExportError(ValueError):
 
 
 class PolicyGraph(nn.Module):
-    """``observation -> deterministic action``, with the actor's own MLP and bounds."""
+    """``observation -> deterministic action``, with the actor's own MLP and bounds.
+
+    Exported graphs pay per node (ONNX Runtime, batch 1: about a microsecond each), so
+    the Gaussian head keeps only the rows of the mean, and the affine map onto the
+    bounds is left out when they are [-1, 1] (tanh's own range).
+    """
 
     def __init__(self, actor: nn.Module) -> None:
         super().__init__()
+        import copy
+
         from torchrl.modules import ProbabilisticActor
 
         from uavrl.nets import action_bounds
@@ -64,25 +71,45 @@ class PolicyGraph(nn.Module):
         self.register_buffer("low", low.detach().clone().float().reshape(-1))
         self.register_buffer("high", high.detach().clone().float().reshape(-1))
         self.dim = int(self.low.numel())
+        self.unit_bounds = bool((self.low == -1).all() and (self.high == 1).all())
         if isinstance(actor, ProbabilisticActor):
-            self.mlp = actor.module[0].module[0]  # loc and scale; the mean is the first half
-            self.gaussian = True
+            mlp = copy.deepcopy(actor.module[0].module[0])  # loc and scale; the mean is the first half
+            head = mlp[-1]
+            mean = nn.Linear(head.in_features, self.dim, bias=head.bias is not None)
+            with torch.no_grad():
+                mean.weight.copy_(head.weight[: self.dim])
+                if head.bias is not None:
+                    mean.bias.copy_(head.bias[: self.dim])
+            mlp[-1] = mean
+            self.mlp = mlp
         else:
             self.mlp = actor[0].module
-            self.gaussian = False
         self.observation_size = int(self.mlp[0].in_features)
 
     def forward(self, observation: Tensor) -> Tensor:
-        out = self.mlp(observation)
-        if self.gaussian:
-            out = out[..., : self.dim]
-        return self.low + (self.high - self.low) * (torch.tanh(out) + 1) / 2
+        out = torch.tanh(self.mlp(observation))
+        if self.unit_bounds:
+            return out
+        return self.low + (self.high - self.low) * (out + 1) / 2
 
 
 class PlannerGraph(nn.Module):
-    """One on-board step: the paper's observation, the policy's action, the next pose."""
+    """One on-board step: the paper's observation, the policy's action, the next pose.
 
-    def __init__(self, policy: PolicyGraph, recipe: Recipe, map_size: tuple[float, float]) -> None:
+    For the paper's field (improved repulsion, walls repelling) the observation is
+    computed in a form written for few graph nodes, because at batch 1 ONNX Runtime's
+    cost is about a microsecond per node, not the arithmetic: one matrix product
+    gives every probe point, its offset to the goal and its four wall distances; one
+    tensor holds the gaps to every circle and wall of every probe; the nearest
+    obstacle point reuses probe 0, the UAV itself. It is the same mathematics as
+    :func:`uavrl.kernel.assemble_observation` (what users train on) in another order
+    of float operations; a test holds the two together. Other fields take the shared
+    functions as they are.
+    """
+
+    def __init__(self, policy: PolicyGraph, recipe: Recipe, map_size: tuple[float, float], lean: bool = True) -> None:
+        """``lean=False`` keeps the shared functions for every field (the reference form,
+        which benchmarks/export_speed.py times beside the lean one)."""
         super().__init__()
         self.policy = policy
         w = recipe.env.world
@@ -92,14 +119,91 @@ class PlannerGraph(nn.Module):
         self.turn_limit = math.radians(w.turn_limit_deg)
         self.step_length = float(w.step_length)
         self.observe_previous_action = bool(recipe.env.observe_previous_action)
-        self.register_buffer("offsets", probe_offsets(spacing=w.step_length).float())
+        offsets = probe_offsets(spacing=w.step_length)  # [P, 2], probe 0 the UAV itself
+        self.register_buffer("offsets", offsets.float())
         self.register_buffer("size_t", torch.tensor(self.size, dtype=torch.float32))
+        self.lean = lean and self.apf.repulsive == "improved" and self.apf.walls and bool((offsets[0] == 0).all())
+        if self.lean:
+            self._build_lean(offsets)
+
+    def _build_lean(self, offsets: Tensor) -> None:
+        """The constants of the lean form (float64 built, float32 stored)."""
+        p = offsets.shape[0]
+        fwd, left = offsets[:, 0], offsets[:, 1]
+        mx, my = self.size
+        # z = [px, py, cos, sin, gx, gy] @ W + b ->
+        #   [probe - goal: x (P), y (P) | probes, (x, y) interleaved (2P) | wall gaps x, mx-x, y, my-y (4P)
+        #    | goal - position (2) | rotation rows (sin, cos, -cos, sin) (4)
+        #    | the nearest point of each wall, from the UAV: (-x, 0), (mx - x, 0), (0, -y), (0, my - y) (8)]
+        px = torch.zeros(6, p, dtype=torch.float64)  # each probe's x and y as rows of z's coefficients
+        py = torch.zeros(6, p, dtype=torch.float64)
+        px[0], px[2], px[3] = 1.0, fwd, -left
+        py[1], py[2], py[3] = 1.0, left, fwd
+        gx, gy = torch.zeros(6, 1, dtype=torch.float64), torch.zeros(6, 1, dtype=torch.float64)
+        gx[4], gy[5] = 1.0, 1.0
+        unit = torch.eye(6, dtype=torch.float64)
+        blocks = [px - gx, py - gy, torch.stack((px, py), -1).reshape(6, 2 * p),
+                  torch.stack((px, -px, py, -py), -1).reshape(6, 4 * p),
+                  unit[:, 4:5] - unit[:, 0:1], unit[:, 5:6] - unit[:, 1:2],
+                  unit[:, 3:4], unit[:, 2:3], -unit[:, 2:3], unit[:, 3:4]]
+        to_wall = torch.zeros(6, 8, dtype=torch.float64)
+        to_wall[0, 0] = to_wall[0, 2] = to_wall[1, 5] = to_wall[1, 7] = -1.0
+        weight = torch.cat([*blocks, to_wall], 1)
+        bias = torch.zeros(weight.shape[1], dtype=torch.float64)
+        walls = bias[4 * p: 8 * p].view(p, 4)
+        walls[:, 1], walls[:, 3] = mx, my
+        bias[-6], bias[-1] = mx, my
+        self.register_buffer("lean_w", weight.float())
+        self.register_buffer("lean_b", bias.float())
+        half = 0.5 * self.apf.k_att  # improved attraction: half k_att times the goal distance
+        scale = half * half if self.apf.attractive == "improved" else half
+        self.register_buffer("lean_goal_sum", (torch.cat((torch.eye(p), torch.eye(p))) * scale).float())
+        # body frame (4) and map position (2): scaled, then clipped to [-1, 1] and [0, 1]
+        self.register_buffer("lean_scale", torch.tensor([1 / self.diagonal] * 4 + [1 / mx, 1 / my], dtype=torch.float32))
+        self.register_buffer("lean_low", torch.tensor([-1.0] * 4 + [0.0] * 2))
+        self.register_buffer("lean_high", torch.ones(6))
+        self.lean_p = p
+        # alpha exp(-beta (rho - rho0)) = exp(-beta rho + beta rho0 + ln alpha)
+        self.lean_shift = self.apf.beta_rep * self.apf.rho0 + math.log(self.apf.alpha_rep)
 
     def observation(self, position: Tensor, heading: Tensor, goal: Tensor, centers: Tensor, radii: Tensor,
                     active: Tensor, range_used: Tensor, prev_action: Tensor | None = None) -> Tensor:
+        """The policy's observation ([B, 33], 34 with ``prev_action``)."""
+        if self.lean:
+            return self._lean_observation(position, heading, goal, centers, radii, active, range_used, prev_action)
         potential = probe_potentials(position, heading, goal, centers, radii, active, self.offsets, self.size, self.apf)
         return assemble_observation(position, heading, goal, centers, radii, active, range_used, potential,
                                     self.size, self.size_t, self.diagonal, prev_action)
+
+    def _lean_observation(self, position: Tensor, heading: Tensor, goal: Tensor, centers: Tensor, radii: Tensor,
+                          active: Tensor, range_used: Tensor, prev_action: Tensor | None) -> Tensor:
+        p, apf = self.lean_p, self.apf
+        z = torch.cat((position, torch.cos(heading), torch.sin(heading), goal), -1)
+        to_goal, probes, wall_gap, goal_rel, rot, to_wall = torch.addmm(self.lean_b, z, self.lean_w).split(
+            [2 * p, 2 * p, 4 * p, 2, 4, 8], -1)
+        attraction = (to_goal * to_goal) @ self.lean_goal_sum  # squared, times (k_att / 2)^2 when improved
+        if apf.attractive == "improved":
+            attraction = torch.sqrt(attraction)
+        diff = probes.reshape(-1, p, 1, 2) - centers.unsqueeze(1)  # [B, P, K, 2]
+        dist = torch.linalg.vector_norm(diff, dim=-1)  # [B, P, K]
+        radius = torch.where(active, radii, -math.inf)  # an absent circle is infinitely far
+        gap = torch.cat((dist - radius.unsqueeze(1), wall_gap.reshape(-1, p, 4)), -1)  # [B, P, K + 4]
+        repulsion = torch.where(gap > apf.rho0, 0.0, torch.exp(gap * -apf.beta_rep + self.lean_shift)).sum(-1)
+        potential = attraction + repulsion
+        lo = potential.amin(-1, keepdim=True)
+        # (U - lo) <= (hi - lo) in floats too, so no clip is needed; a flat field gives 0 / tiny = 0
+        normalised = (potential - lo) / (potential.amax(-1, keepdim=True) - lo).clamp_min(1e-30)
+        # The nearest boundary point, from probe 0 (the UAV): a circle's is (pos - c)(r / d - 1) away.
+        to_circle = diff[:, 0] * (radius / dist[:, 0].clamp_min(1e-9) - 1.0).unsqueeze(-1)
+        best = gap[:, 0].argmin(-1, keepdim=True)
+        nearest = torch.cat((to_circle, to_wall.reshape(-1, 4, 2)), 1).gather(1, best.unsqueeze(-1).expand(-1, 1, 2))
+        rel = torch.cat((goal_rel.unsqueeze(1), nearest), 1)  # [B, 2, 2]
+        body = (rel @ rot.reshape(-1, 2, 2)).reshape(-1, 4)  # eqs. 17-19: (s dx - c dy, c dx + s dy)
+        framed = (torch.cat((body, position), -1) * self.lean_scale).clamp(self.lean_low, self.lean_high)
+        parts = [framed, range_used.clamp(0.0, 1.0), normalised]
+        if prev_action is not None:
+            parts.append(prev_action.clamp(-1.0, 1.0))
+        return torch.cat(parts, -1)
 
     def forward(self, position: Tensor, heading: Tensor, goal: Tensor, obstacle_center: Tensor, obstacle_radius: Tensor,
                 obstacle_active: Tensor, range_used: Tensor, prev_action: Tensor | None = None
