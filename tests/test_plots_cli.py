@@ -43,3 +43,32 @@ def test_potential_grid_matches_field():
     # Far from walls and obstacles the field is the attractive cone: U = |q - g|.
     i, j = int(np.argmin(abs(ys - 255))), int(np.argmin(abs(xs - 35)))
     assert abs(u[i, j] - np.hypot(xs[j] - 280, ys[i] - 280)) < 1e-9
+
+
+def test_plot_route_flies_the_policy_and_draws_the_shortest_path(tmp_path, monkeypatch, capsys):
+    import torch
+
+    import uavrl.plots
+    from uavrl import make_env
+    from uavrl.algos import make_algorithm
+    from uavrl.checkpoint import save_checkpoint
+    from uavrl.recipes import load_recipe, recipe_to_dict
+
+    recipe = load_recipe("recipes/quick.yaml", ["network.actor=[16]", "network.critic=[16]"])
+    torch.manual_seed(0)
+    algo = make_algorithm(recipe, make_env("train_open").action_spec_unbatched, "cpu")
+    src = tmp_path / "sac.pt"
+    save_checkpoint({"recipe": recipe_to_dict(recipe), "actor": algo.actor.state_dict(), "algorithm": "sac_v2"}, src)
+    drawn = {}
+    real_save = uavrl.plots.save_figure
+    monkeypatch.setattr(uavrl.plots, "save_figure", lambda fig, path: drawn.setdefault("fig", fig) and real_save(fig, path))
+    out = tmp_path / "route.png"
+    assert main(["plot", "route", str(src), "--out", str(out), "--episodes", "2", "--jitter-radius", "5"]) == 0
+    assert "wrote" in capsys.readouterr().out and out.is_file()
+    labels = [line.get_label() for line in drawn["fig"].axes[0].get_lines()]
+    policy = [name for name in labels if name.startswith("sac_v2 ")]
+    assert len(policy) == 2 and all("Σ|a|" in name and "length" in name for name in policy)
+    assert any(name.startswith("shortest collision-free path (395.0") for name in labels)
+    assert main(["plot", "route", str(tmp_path / "none.pt"), "--out", str(tmp_path / "x.png")]) == 2
+    assert main(["plot", "route", str(src), "--scenario", "nowhere", "--out", str(tmp_path / "x.png")]) == 2
+    assert not (tmp_path / "x.png").exists()

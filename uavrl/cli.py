@@ -24,6 +24,44 @@ def _plot_scenario(args: argparse.Namespace) -> int:
     return 0
 
 
+def _plot_route(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from uavrl.evaluate import load_policy, run_episodes
+    from uavrl.planners import shortest_path
+    from uavrl.plots import mark_emergent, plot_scenario, save_figure
+    from uavrl.scenarios import ScenarioError, resolve_scenario
+
+    if args.episodes < 1:
+        print(f"uavrl plot route: --episodes: expected an integer >= 1, got {args.episodes}", file=sys.stderr)
+        return 2
+    try:
+        s = resolve_scenario(args.scenario, f"--scenario {args.scenario}")
+    except ScenarioError as exc:
+        print(f"uavrl plot route: {exc}", file=sys.stderr)
+        return 2
+    try:
+        actor, recipe = load_policy(args.source)
+    except FileNotFoundError as exc:
+        print(f"uavrl plot route: {exc}", file=sys.stderr)
+        return 2
+    ep = run_episodes(actor, s, args.episodes, args.mode, args.jitter_radius, args.jitter_heading, recipe.env,
+                      seed=args.seed, record_routes=args.episodes)
+    lengths = [float(np.linalg.norm(np.diff(r, axis=0), axis=1).sum()) for r in ep.routes]
+    routes = {f"{recipe.algorithm.name} {i + 1}: {o}, Σ|a| {float(t):.1f}, length {n:.1f}" if args.episodes > 1 else
+              f"{recipe.algorithm.name}: {o}, Σ|a| {float(t):.1f}, length {n:.1f}": r
+              for i, (r, o, t, n) in enumerate(zip(ep.routes, ep.route_outcomes, ep.turn, lengths, strict=True))}
+    if s.target.position is not None:
+        length, path = shortest_path(s.start.position, s.target.position, [o for o in s.obstacles if o.appear_at == 0])
+        if path:
+            routes[f"shortest collision-free path ({length:.1f} to the target's centre)"] = path
+    fig = plot_scenario(s, routes=routes, title=f"{s.name}: {Path(args.source).name} ({args.mode})")
+    mark_emergent(fig.axes[0], s, {k: v for k, v in routes.items() if not k.startswith("shortest")})
+    path = save_figure(fig, args.out)
+    print(f"wrote {path}")
+    return 0
+
+
 def _export(args: argparse.Namespace) -> int:
     import importlib.util
 
@@ -228,6 +266,19 @@ def build_parser() -> argparse.ArgumentParser:
     ps.add_argument("--out", required=True, help="output image (PNG, SVG, PDF)")
     ps.add_argument("--no-field", action="store_true", help="leave out the potential-field heat map")
     ps.set_defaults(func=_plot_scenario)
+    pr = plot_sub.add_parser("route", help="a policy's routes on a map",
+                             description="Fly a policy on a map (batched, as uavrl evaluate does) and draw its routes "
+                                         "over the potential field, with the shortest collision-free path.")
+    pr.add_argument("source", help="model.pt, checkpoint.pt, a run folder, an MLflow run id, or policies/*.pt")
+    pr.add_argument("--scenario", default="test_sudden_threat", help="a paper scenario or a scenario YAML file "
+                                                                     "(default test_sudden_threat)")
+    pr.add_argument("--out", required=True, help="output image (PNG, SVG, PDF)")
+    pr.add_argument("--episodes", type=int, default=1, help="routes to draw (default 1: the fixed start)")
+    pr.add_argument("--mode", default="deterministic", choices=["deterministic", "stochastic"])
+    pr.add_argument("--jitter-radius", type=float, default=0.0, help="start offset radius")
+    pr.add_argument("--jitter-heading", type=float, default=0.0, help="start heading spread, ± degrees")
+    pr.add_argument("--seed", type=int, default=0)
+    pr.set_defaults(func=_plot_route)
 
     tr = sub.add_parser("train", help="train from a recipe", description="Train from a YAML recipe; KEY=VALUE overrides any recipe key.")
     tr.add_argument("recipe", nargs="?", help="recipe YAML file")

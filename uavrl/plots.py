@@ -20,7 +20,7 @@ from matplotlib.patches import Circle  # noqa: E402
 from uavrl.apf import ApfParams, total_potential  # noqa: E402
 from uavrl.scenarios import Scenario, resolve_scenario  # noqa: E402
 
-__all__ = ["potential_grid", "plot_scenario", "plot_training_curves", "save_figure"]
+__all__ = ["potential_grid", "plot_scenario", "mark_emergent", "plot_training_curves", "save_figure"]
 
 
 def potential_grid(
@@ -109,6 +109,24 @@ def plot_scenario(
     ax.set_ylabel("y")
     ax.set_title(title or s.name)
     return fig
+
+
+def mark_emergent(ax: Axes, scenario: str | Scenario | Mapping[str, Any], routes: Mapping[str, np.ndarray]) -> None:
+    """Mark on each route where it was when an emergent obstacle appeared (test II's
+    threat), so a reader sees how late the policy had to react."""
+    s = resolve_scenario(scenario)
+    marked = False
+    for o in (o for o in s.obstacles if o.appear_at > 0):
+        for route in routes.values():
+            route = np.asarray(route)
+            if len(route) > o.appear_at:
+                x, y = route[o.appear_at]
+                ax.plot([x], [y], "x", color="red", markersize=7)
+                marked = True
+        if marked:
+            ax.plot([], [], "x", color="red", label=f"position when the obstacle appeared (step {o.appear_at})")
+    if marked:
+        ax.legend(loc="lower right", fontsize=7)
 
 
 def plot_training_curves(

@@ -251,13 +251,12 @@ def _curves_figure(data: dict[str, Any]):
 
 
 def _routes_figures(data: dict[str, Any]):
-    from uavrl.plots import plot_scenario
+    from uavrl.plots import mark_emergent, plot_scenario
 
     figs = {}
     scenarios = sorted({r["scenario"] for c in data["children"] for r in c["rows"]})
     for sc in scenarios:
         routes = {}
-        marks = []
         for c in data["children"]:
             for r in c["rows"]:
                 if r["scenario"] == sc and r["row"] == "deterministic" and r.get("routes") and c["label"] not in routes:
@@ -268,19 +267,7 @@ def _routes_figures(data: dict[str, Any]):
         if not routes:
             continue
         fig = plot_scenario(sc, routes=routes, title=f"{sc}: routes (deterministic, first seed)")
-        from uavrl.scenarios import resolve_scenario
-
-        emergent = [o for o in resolve_scenario(sc).obstacles if o.appear_at > 0]
-        ax = fig.axes[0]
-        for o in emergent:
-            for name, route in routes.items():
-                if len(route) > o.appear_at:
-                    x, y = route[o.appear_at]
-                    ax.plot([x], [y], "x", color="red", markersize=7)
-                    marks.append(name)
-            if marks:
-                ax.plot([], [], "x", color="red", label=f"position when the obstacle appeared (step {o.appear_at})")
-                ax.legend(loc="lower right", fontsize=7)
+        mark_emergent(fig.axes[0], sc, routes)
         figs[sc] = fig
     return figs
 
