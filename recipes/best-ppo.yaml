@@ -1,5 +1,8 @@
 # recipes/best-sac.yaml with PPO. On-policy, so it sees each transition once: more
-# timesteps (200,000) for about the wall clock of SAC's 60,000.
+# timesteps (200,000) for about the wall clock of SAC's 60,000. Without the CAPS
+# terms: with them, PPO's deterministic policy turned for the target after the first
+# circle of test I and flew into the second (0% on both test maps, seed 0); without
+# them, 100% on both (docs/results.md, probes). The action-rate penalty stays.
 extends: best-sac.yaml
 name: best-ppo
 algorithm:
@@ -7,6 +10,7 @@ algorithm:
   lr: 3.0e-4
   batch_size: 64
   ppo: {frames_per_batch: 2048, epochs: 10}
+  smoothness: {temporal: 0.0, spatial: 0.0}
 curriculum:
   - {name: open, scenario: train_open, timesteps: 30000}
   - {name: random, scenario: maps/random-four.yaml, timesteps: 170000}
