@@ -56,13 +56,15 @@ def export_reference_planner(actor, recipe, path: Path) -> None:
                         {name: {0: batch} for name in inputs}, {}, path)
 
 
-def session_run_us(path: Path, observe: bool, calls: int = 3000) -> float:
-    """Microseconds of one planner ``sess.run`` at batch 1 on one thread (test II's start)."""
+def session_run_us(paths: dict[str, Path], observe: bool, calls: int = 1000, rounds: int = 7) -> dict[str, float]:
+    """Microseconds of one planner ``sess.run`` at batch 1 on one thread (test II's start),
+    for each file; the files take turns, ``calls`` each per round, and each keeps its best
+    round (the machine is shared: taking turns puts the noise on both alike)."""
     import onnxruntime as ort
 
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = opts.inter_op_num_threads = 1
-    sess = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+    sessions = {name: ort.InferenceSession(str(p), opts, providers=["CPUExecutionProvider"]) for name, p in paths.items()}
     s = resolve_scenario(SCENARIO)
     feed = {"position": np.array([s.start.position], np.float32),
             "heading": np.array([[np.radians(s.start.heading_deg)]], np.float32),
@@ -72,14 +74,15 @@ def session_run_us(path: Path, observe: bool, calls: int = 3000) -> float:
             "obstacle_active": np.ones((1, len(s.obstacles)), bool), "range_used": np.zeros((1, 1), np.float32)}
     if observe:
         feed["prev_action"] = np.zeros((1, 1), np.float32)
-    for _ in range(200):
-        sess.run(None, feed)
-    best = float("inf")
-    for _ in range(3):  # best of three: the machine is shared
-        t0 = time.perf_counter()
-        for _ in range(calls // 3):
-            sess.run(None, feed)
-        best = min(best, (time.perf_counter() - t0) / (calls // 3) * 1e6)
+    best = dict.fromkeys(sessions, float("inf"))
+    for _ in range(rounds):
+        for name, sess in sessions.items():
+            for _ in range(50):
+                sess.run(None, feed)
+            t0 = time.perf_counter()
+            for _ in range(calls):
+                sess.run(None, feed)
+            best[name] = min(best[name], (time.perf_counter() - t0) / calls * 1e6)
     return best
 
 
@@ -177,13 +180,17 @@ def main() -> None:
                 sizes.append((graph, suffix, path.stat().st_size, time.perf_counter() - t0))
         files["reference"] = Path(tmp) / "reference.onnx"
         export_reference_planner(actor, recipe, files["reference"])
-        secs, n, end = fly_onnx(files[("planner", ".onnx")], args.routes)
-        rows.append(("exported planner, ONNX Runtime 1 thread", statistics.median(secs), n, end))
-        secs, n, end = fly_onnx(files["reference"], args.routes)
-        rows.append(("exported planner in the shared functions' form, ONNX Runtime 1 thread",
-                     statistics.median(secs), n, end))
-        run_us = {name: session_run_us(files[key], observe) for name, key in
-                  (("planner", ("planner", ".onnx")), ("reference", "reference"))}
+        flown = {key: ([], 0, "") for key in (("planner", ".onnx"), "reference")}
+        for _ in range(args.routes):  # route by route, the two forms taking turns
+            for key, (secs, _, _) in flown.items():
+                sec, n, end = fly_onnx(files[key], 1)
+                secs += sec
+                flown[key] = (secs, n, end)
+        for key, label in ((("planner", ".onnx"), "exported planner, ONNX Runtime 1 thread"),
+                           ("reference", "exported planner in the shared functions' form, ONNX Runtime 1 thread")):
+            secs, n, end = flown[key]
+            rows.append((label, statistics.median(secs), n, end))
+        run_us = session_run_us({"planner": files[("planner", ".onnx")], "reference": files["reference"]}, observe)
         secs, n, end = fly_pt2(files[("planner", ".pt2")], args.routes, observe)
         rows.append(("exported planner, torch.export program (eager)", statistics.median(secs), n, end))
         floor_us, policy_us, _, policy_nodes = onnx_call_floor(files[("policy", ".onnx")])
@@ -208,7 +215,7 @@ def main() -> None:
     for label, sec, n, end in rows:
         per = sec / n * 1e6 if n else float("nan")
         lines.append(f"| {label} | {sec:.4f} | {per:.1f} | {n} | {end} | {base / sec:.2f}x |")
-    lines += ["", f"`sess.run` alone, the same inputs 3,000 times: {run_us['planner']:.1f} µs for the planner "
+    lines += ["", f"`sess.run` alone (the two forms taking turns, best of 7 rounds of 1,000 calls): {run_us['planner']:.1f} µs for the planner "
               f"({planner_nodes} nodes), {run_us['reference']:.1f} µs for the shared functions' form "
               f"({reference_nodes} nodes; {run_us['reference'] / run_us['planner']:.2f}x). ONNX Runtime's own cost of "
               f"one call at batch 1 on this machine: {floor_us:.1f} µs for a one-node graph, {policy_us:.1f} µs for "
