@@ -61,21 +61,22 @@ def _run_onnx(path: Path, feed: dict[str, np.ndarray], names: list[str]) -> list
     return sess.run(names, feed)
 
 
-@pytest.mark.parametrize("apf", ["improved", "classic"])
-def test_planner_graph_observes_what_the_env_observes(apf):
-    """The planner's observation (the lean form for the paper's field, the shared
-    functions for the classic one) equals make_env's on rollouts of every map, and
+@pytest.mark.parametrize(("attractive", "repulsive"), [("improved", "improved"), ("classic", "improved"),
+                                                     ("classic", "classic")])
+def test_planner_graph_observes_what_the_env_observes(attractive, repulsive):
+    """The planner's observation (the lean form with improved repulsion, either
+    attraction; the shared functions with classic repulsion) equals make_env's on rollouts of every map, and
     uavrl's assembly on states anywhere, inside circles and beyond the walls included."""
     from uavrl.export import PlannerGraph, PolicyGraph
     from uavrl.kernel import assemble_observation
     from uavrl.transforms import probe_potentials
 
-    overrides = [f"env.apf.repulsive={apf}", f"env.apf.attractive={apf}", "env.observe_previous_action=true"]
+    overrides = [f"env.apf.repulsive={repulsive}", f"env.apf.attractive={attractive}", "env.observe_previous_action=true"]
     recipe = load_recipe(ROOT / "recipes" / "quick.yaml", overrides)
     torch.manual_seed(0)
     actor = make_algorithm(recipe, make_env("train_open").action_spec_unbatched, "cpu").actor
     planner = PlannerGraph(PolicyGraph(actor), recipe, (300.0, 300.0)).eval()
-    assert planner.lean == (apf == "improved")
+    assert planner.lean == (repulsive == "improved")
     maps = ["train_obstacles", "test_sudden_threat", {"random_obstacles": {"count": 4, "radius": [20, 35], "head_on": 0.5}}]
     for i, sc in enumerate(maps):
         env = make_env(sc, batch_size=[64], seed=i, apf=recipe.env.apf, observe_previous_action=True)
