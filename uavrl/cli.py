@@ -48,9 +48,9 @@ def _plot_route(args: argparse.Namespace) -> int:
     ep = run_episodes(actor, s, args.episodes, args.mode, args.jitter_radius, args.jitter_heading, recipe.env,
                       seed=args.seed, record_routes=args.episodes)
     lengths = [float(np.linalg.norm(np.diff(r, axis=0), axis=1).sum()) for r in ep.routes]
-    routes = {f"{recipe.algorithm.name} {i + 1}: {o}, Σ|a| {float(t):.1f}, length {n:.1f}" if args.episodes > 1 else
-              f"{recipe.algorithm.name}: {o}, Σ|a| {float(t):.1f}, length {n:.1f}": r
-              for i, (r, o, t, n) in enumerate(zip(ep.routes, ep.route_outcomes, ep.turn, lengths, strict=True))}
+    names = [f"{recipe.algorithm.name} {i + 1}" if args.episodes > 1 else recipe.algorithm.name for i in range(args.episodes)]
+    routes = {f"{name}: {o}, Σ|a| {float(t):.1f}, length {n:.1f}": r
+              for name, r, o, t, n in zip(names, ep.routes, ep.route_outcomes, ep.turn, lengths, strict=True)}
     if s.target.position is not None:
         length, path = shortest_path(s.start.position, s.target.position, [o for o in s.obstacles if o.appear_at == 0])
         if path:
