@@ -178,7 +178,12 @@ def _workers_command(args: argparse.Namespace, what: str) -> int:
     """``uavrl study`` and ``uavrl tune``: this process as one worker, or ``--workers``
     processes, all on the same work store."""
     from uavrl.recipes import RecipeError
-    from uavrl.tracking import TrackingUnavailable, check_tracking_server, default_tracking_uri
+    from uavrl.tracking import (
+        TrackingUnavailable,
+        check_tracking_server,
+        default_tracking_uri,
+        prepare_tracking_store,
+    )
     from uavrl.workers import StorageUnavailable, default_storage, open_storage, spawn_workers
 
     if what == "study":
@@ -195,8 +200,10 @@ def _workers_command(args: argparse.Namespace, what: str) -> int:
         storage = args.storage or default_storage(default_tracking_uri(spec.tracking.tracking_uri),
                                                   Path(spec.output_dir) / spec.name)
         if args.workers > 1:
-            check_tracking_server(default_tracking_uri(spec.tracking.tracking_uri))  # before anything is made
-            open_storage(storage, args.heartbeat)  # its tables made once, before the workers race to
+            uri = default_tracking_uri(spec.tracking.tracking_uri)
+            check_tracking_server(uri)  # before anything is made
+            prepare_tracking_store(uri)  # the tables of both stores made once, before the workers race to
+            open_storage(storage, args.heartbeat)
             return spawn_workers([what, args.recipe, *args.overrides, "--storage", storage,
                                   "--heartbeat", str(args.heartbeat)], args.workers)
         parent = run(args.recipe, args.overrides, storage=storage, heartbeat=args.heartbeat)

@@ -126,11 +126,14 @@ def _flat_metrics(prefix: str, row: dict[str, Any]) -> dict[str, float]:
 
 
 def _mode_rows(study: StudyRecipe) -> list[tuple[str, str, float, float]]:
-    """(row label, policy mode, jitter radius, jitter heading)."""
+    """(row label, policy mode, jitter radius, jitter heading): each mode from the fixed
+    start (the paper's setup), then, with a jitter section, each mode again with the
+    start jittered: ``jitter`` (deterministic) and ``stochastic-jitter``."""
     rows = [(m, m, 0.0, 0.0) for m in study.evaluation.modes]
     j = study.evaluation.jitter
     if j is not None:
-        rows.append(("jitter", "deterministic", j.radius, j.heading_deg))
+        rows += [("jitter" if m == "deterministic" else f"{m}-jitter", m, j.radius, j.heading_deg)
+                 for m in study.evaluation.modes]
     return rows
 
 
@@ -138,8 +141,9 @@ YARDSTICKS = "__yardsticks__"  # the cell that evaluates the APF planner on the 
 
 
 def study_cells(study: StudyRecipe) -> list[dict[str, Any]]:
-    """The study's work, in order: each (label, seed), then the yardsticks."""
-    cells: list[dict[str, Any]] = [{"label": label, "seed": seed} for label in study.algorithms for seed in study.seeds]
+    """The study's work, in order: seed by seed, each algorithm, then the yardsticks (a
+    study stopped part way holds the same seeds of every algorithm)."""
+    cells: list[dict[str, Any]] = [{"label": label, "seed": seed} for seed in study.seeds for label in study.algorithms]
     return cells + ([{"label": YARDSTICKS, "seed": -1}] if study.yardsticks else [])
 
 

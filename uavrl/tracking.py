@@ -87,6 +87,21 @@ def check_tracking_server(uri: str, timeout: float = 5.0) -> None:
     )
 
 
+def prepare_tracking_store(uri: str) -> None:
+    """Create (or migrate) a local database store's tables now, in this process.
+
+    MLflow makes an SQL store's tables when a client first opens it; several worker
+    processes opening one new SQLite file at once race in that migration and all but
+    one fail (alembic's batch table copy). ``--workers`` calls this before it spawns
+    them. Servers (``http(s)``) make their own tables: nothing to do.
+    """
+    if _is_http(uri) or "://" not in uri or uri.startswith("file:"):
+        return
+    from mlflow.tracking import MlflowClient
+
+    MlflowClient(uri).search_experiments(max_results=1)
+
+
 def run_url(uri: str, experiment_id: str, run_id: str) -> str | None:
     """The run's page in the MLflow UI of an ``http(s)`` tracking server; None for local stores."""
     if not _is_http(uri):
