@@ -194,6 +194,21 @@ def test_local_stores_are_not_probed(uri):
     check_tracking_server(uri)  # no server to ask: nothing raised
 
 
+def test_a_new_sqlite_store_gets_its_tables_before_workers_start(tmp_path):
+    """``--workers`` makes an SQLite MLflow store's tables in the parent: N workers
+    migrating one new file at once crash (alembic's batch copy of a table)."""
+    import sqlite3
+
+    from uavrl.tracking import prepare_tracking_store
+
+    db = tmp_path / "mlflow.db"
+    prepare_tracking_store(f"sqlite:///{db}")
+    with sqlite3.connect(db) as con:
+        tables = {r[0] for r in con.execute("select name from sqlite_master where type = 'table'")}
+    assert {"experiments", "runs", "metrics", "alembic_version"} <= tables
+    prepare_tracking_store(f"http://127.0.0.1:{free_port()}")  # a server makes its own: nothing asked
+
+
 def test_run_killed_during_an_outage_loses_no_point(tmp_path):
     """The checkpoints written while the server is away carry the undelivered points;
     a resume once it is back sends them, and the run ends with every point once."""
