@@ -75,7 +75,7 @@ BAD = [
     (["env.num_envs=two"], "env.num_envs: expected an integer"),
     (["curriculum.0.scenario=atlantis"], "curriculum.0.scenario: scenario: unknown name 'atlantis'"),
     (["env.apf.attractive=cubic"], "env.apf.attractive: expected one of"),
-    (["env.shaping=ng"], "env.shaping: expected one of ['paper', 'potential'], got 'ng'"),
+    (["env.shaping=ng"], "env.shaping: expected one of ['paper', 'potential', 'geodesic'], got 'ng'"),
     (["env.action_rate_penalty=-1"], "env.action_rate_penalty: expected a number >= 0"),
     (["training.device=toaster"], "training.device: expected a torch device"),
     (["curriculum.5.timesteps=1"], "curriculum.5: expected an index below 2"),

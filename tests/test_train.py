@@ -242,7 +242,7 @@ def test_smoothness_options_train_and_the_model_loads_without_its_map_file(tmp_p
     maps.mkdir()
     (maps / "m.yaml").write_text("random_obstacles: {count: 2, radius: [10, 20], head_on: 0.5}\n")
     recipe = small(tmp_path, "tracking.enabled=false", f"curriculum.1.scenario={maps / 'm.yaml'}",
-                   "env.action_rate_penalty=0.5", "env.observe_previous_action=true", "env.shaping=potential",
+                   "env.action_rate_penalty=0.5", "env.observe_previous_action=true", "env.shaping=geodesic",
                    steps=(300, 200))
     calls = []
     result = train(recipe, progress=lambda step, metrics, algo: calls.append((step, metrics["train/stage"], algo)))

@@ -67,7 +67,9 @@ class EnvSection:
     reward_baseline: float = 0.5
     turn_penalty: float = 0.0  # reward -= turn_penalty * |a| (smoothness; 0 = the paper)
     action_rate_penalty: float = 0.0  # reward -= c * |a_t - a_{t-1}| (0 = the paper)
-    shaping: str = "paper"  # "paper": U_t - U_{t+1} - R_0; "potential": U_t - gamma U_{t+1} - R_0
+    # "paper": U_t - U_{t+1} - R_0; "potential": U_t - gamma U_{t+1} - R_0;
+    # "geodesic": D_t - D_{t+1} - R_0, D the distance to the goal around the circles
+    shaping: str = "paper"
     observe_previous_action: bool = False  # the observation's 34th number: a_{t-1} (False = the paper's 33)
     compile_probes: bool = False
 

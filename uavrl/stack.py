@@ -16,6 +16,7 @@ from uavrl.transforms import (
     ActionRatePenalty,
     BodyFrame,
     CatBoundedTensors,
+    GeodesicProgress,
     MapPosition,
     NearestObstacle,
     PotentialFieldNorm,
@@ -47,7 +48,7 @@ def observation_size(observe_previous_action: bool = False) -> int:
 
 
 #: The per-step potential rewards ``make_env`` offers (``shaping=``).
-SHAPINGS = ("paper", "potential")
+SHAPINGS = ("paper", "potential", "geodesic")
 
 
 def apf_transforms(
@@ -66,8 +67,10 @@ def apf_transforms(
 
     ``probe_spacing`` is the distance between probes along each direction: the
     paper's step length ``l`` (``make_env`` passes ``WorldParams.step_length``).
-    ``shaping`` is ``"paper"`` (eqs. 23-24, :class:`PotentialReward`) or
-    ``"potential"`` (:class:`PotentialShaping` with ``shaping_gamma``).
+    ``shaping`` is ``"paper"`` (eqs. 23-24, :class:`PotentialReward`),
+    ``"potential"`` (:class:`PotentialShaping` with ``shaping_gamma``) or
+    ``"geodesic"`` (:class:`GeodesicProgress`: the decrease of the distance to the
+    goal around the circles).
     ``previous_action``: ``"none"``, ``"state"`` (kept as ``"prev_action"`` for an
     action-rate penalty) or ``"observe"`` (also the observation's 34th number).
     """
@@ -83,9 +86,7 @@ def apf_transforms(
     return Compose(
         *carry,
         PotentialProbes(map_size, apf, spacing=probe_spacing, compile=compile_probes),
-        PotentialReward(baseline=reward_baseline)
-        if shaping == "paper"
-        else PotentialShaping(shaping_gamma, baseline=reward_baseline),
+        _potential_reward(shaping, map_size, apf or ApfParams(), reward_baseline, shaping_gamma),
         PotentialFieldNorm(),
         NearestObstacle(map_size),
         BodyFrame(diagonal, point_key="goal", out_key="goal_body"),
@@ -93,6 +94,14 @@ def apf_transforms(
         MapPosition(map_size),
         *_concatenate(parts, keep_parts, keep=(PREVIOUS_ACTION[0],) if previous_action == "observe" else ()),
     )
+
+
+def _potential_reward(shaping: str, map_size: tuple[float, float], apf: ApfParams, baseline: float, gamma: float):
+    if shaping == "paper":
+        return PotentialReward(baseline=baseline)
+    if shaping == "potential":
+        return PotentialShaping(gamma, baseline=baseline)
+    return GeodesicProgress(map_size, baseline=baseline, scale=apf.k_att / 2)
 
 
 def _concatenate(parts: list[str], keep_parts: bool, keep: tuple[str, ...]) -> list:
@@ -140,8 +149,10 @@ def make_env(
             ``a_{t-1}`` kept as ``"prev_action"`` (0: the paper's reward).
         observe_previous_action: append ``a_{t-1}`` to the observation (34 numbers;
             False: the paper's 33).
-        shaping: ``"paper"`` (``U_t - U_{t+1} - R_0``) or ``"potential"``
-            (``U_t - shaping_gamma * U_{t+1} - R_0``, policy-invariant shaping).
+        shaping: ``"paper"`` (``U_t - U_{t+1} - R_0``), ``"potential"``
+            (``U_t - shaping_gamma * U_{t+1} - R_0``, policy-invariant shaping) or
+            ``"geodesic"`` (``D_t - D_{t+1} - R_0``, ``D`` the distance to the goal
+            around the circles: shortest routes, :mod:`uavrl.geodesic`).
     """
     if isinstance(apf, Mapping):
         apf = ApfParams(**apf)

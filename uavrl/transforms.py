@@ -437,6 +437,82 @@ class PotentialShaping(PotentialReward):
         return self.scale * (self._potential(tensordict) - self.gamma * alive * u_next) - self.baseline
 
 
+class GeodesicProgress(_RewardTerm):
+    """``reward += scale * (D(p_t) - D(p_{t+1})) - R_0``, ``D`` the geodesic distance to
+    the goal around the active circles (:mod:`uavrl.geodesic`), not the paper's form.
+
+    The paper's ``U_t - U_{t+1}`` pays for flying down the potential field; a greedy
+    policy on it goes straight at the goal and round a circle only once its repulsion
+    is felt, and dithers where attraction and repulsion balance. The decrease of the
+    geodesic distance is largest along the shortest route (keeping ``margin`` from the
+    circles), so the same greedy policy flies that. ``scale`` defaults to the slope of
+    the paper's attraction (``k_att / 2``), so in open space the two rewards agree.
+
+    The field is a grid per row, solved when a row's goal or circles change (a reset,
+    an emergent circle appearing) and kept meanwhile; it is a cache, not state: the
+    transform reads everything it needs from the tensordict, so resumes and batches
+    indexed apart (evaluation's compaction) are served right. TorchRL has no reward
+    transform of this kind.
+    """
+
+    def __init__(
+        self,
+        map_size: tuple[float, float],
+        baseline: float = 0.5,
+        scale: float = 1.0,
+        cells: int = 100,
+        margin: float = 5.0,
+        band_cost: float = 4.0,
+        reward_key: str = "reward",
+    ) -> None:
+        super().__init__(in_keys=["position", "goal", "obstacle_center", "obstacle_radius", "obstacle_active"],
+                         out_keys=[reward_key])
+        self.map_size = (float(map_size[0]), float(map_size[1]))
+        self.baseline, self.scale = float(baseline), float(scale)
+        self.cells, self.margin, self.band_cost = int(cells), float(margin), float(band_cost)
+        self._key: tuple[Tensor, ...] | None = None  # what the cached fields were solved for
+        self._field: Tensor | None = None
+
+    def fields(self, td: TensorDictBase) -> Tensor:
+        """The geodesic fields [B, nx, ny] of ``td``'s rows, solved for the rows whose
+        goal or circles differ from the cache's."""
+        from uavrl.geodesic import geodesic_field
+
+        key = tuple(td.get(k) for k in self.in_keys[1:])
+        batch = key[0].shape[:-1]
+        flat = tuple(k.reshape(-1, *k.shape[len(batch):]) for k in key)
+        if self._key is None or self._key[0].shape != flat[0].shape or self._key[1].shape != flat[1].shape:
+            stale = torch.ones(flat[0].shape[0], dtype=torch.bool, device=flat[0].device)
+        else:
+            stale = torch.zeros(flat[0].shape[0], dtype=torch.bool, device=flat[0].device)
+            for new, old in zip(flat, self._key, strict=True):
+                stale |= (new != old).reshape(new.shape[0], -1).any(-1)
+        if bool(stale.any()):
+            rows = stale.nonzero().squeeze(-1)
+            goal, centers, radii, active = (k[rows] for k in flat)
+            solved = geodesic_field(goal, centers, radii, active, self.map_size, self.cells, self.margin,
+                                    self.band_cost)
+            if self._field is None or self._field.shape[0] != stale.shape[0]:
+                self._field = solved.new_zeros(stale.shape[0], *solved.shape[1:])
+            self._field[rows] = solved
+            self._key = tuple(k.clone() for k in flat)
+        return self._field
+
+    def distance(self, td: TensorDictBase, field: Tensor | None = None) -> Tensor:
+        """``D`` at ``td``'s positions, [*batch, 1]."""
+        from uavrl.geodesic import field_lookup
+
+        pos = td.get("position")
+        field = self.fields(td) if field is None else field
+        return field_lookup(field, pos.reshape(-1, 2), self.map_size, self.cells).reshape(*pos.shape[:-1], 1)
+
+    def _term(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> Tensor:
+        # One field for both ends of the step: the world after it (a circle that appears
+        # on this step is in it), so the difference never jumps.
+        field = self.fields(next_tensordict)
+        return self.scale * (self.distance(tensordict, field) - self.distance(next_tensordict, field)) - self.baseline
+
+
 class PreviousAction(Transform):
     """Keeps the last action as the observation key ``out_key`` (zeros after a reset).
 

@@ -1,0 +1,104 @@
+"""The geodesic distance field and the ``shaping: geodesic`` reward: hand-computed
+lengths, the exact shortest path as a yardstick, and the reward as the env pays it."""
+
+import math
+
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from torchrl.envs.utils import check_env_specs
+
+from uavrl.geodesic import field_lookup, geodesic_field
+from uavrl.planners import shortest_path
+from uavrl.scenarios import generate_scenario, resolve_scenario
+from uavrl.stack import make_env
+from uavrl.transforms import GeodesicProgress
+
+SIZE = (300.0, 300.0)
+
+
+def _field(goal, circles, margin=0.0, cells=100):
+    c = torch.tensor([[list(x[:2]) for x in circles]] if circles else [[[0.0, 0.0]]])
+    r = torch.tensor([[x[2] for x in circles]] if circles else [[1.0]])
+    a = torch.ones_like(r, dtype=torch.bool) if circles else torch.zeros(1, 1, dtype=torch.bool)
+    return geodesic_field(torch.tensor([goal]), c, r, a, SIZE, cells=cells, margin=margin)
+
+
+def _at(field, p):
+    return float(field_lookup(field, torch.tensor([p], dtype=torch.float32), SIZE))
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.floats(1, 299), st.floats(1, 299))
+def test_with_nothing_in_the_way_it_is_the_straight_line(x, y):
+    field = _field([200.0, 220.0], [])
+    straight = math.hypot(x - 200.0, y - 220.0)
+    assert _at(field, [x, y]) == pytest.approx(straight, rel=0.01, abs=0.5)
+
+
+def test_round_one_circle_it_is_two_tangents_and_the_arc():
+    # Start (50, 150), goal (250, 150), a circle of radius 40 at (150, 150) between them:
+    # each tangent is sqrt(100^2 - 40^2) long and the arc between the tangent points
+    # spans pi - 2 acos(40 / 100).
+    exact = 2 * math.sqrt(100**2 - 40**2) + 40 * (math.pi - 2 * math.acos(0.4))  # 216.22
+    field = _field([250.0, 150.0], [(150.0, 150.0, 40.0)])
+    assert _at(field, [50.0, 150.0]) == pytest.approx(exact, rel=0.01)
+    assert _at(field, [50.0, 150.0]) > 200.0 + 10  # not the straight line through it
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_it_agrees_with_the_exact_shortest_path_on_random_maps(seed):
+    s = generate_scenario(seed)
+    circles = [(*o.center, o.radius) for o in s.obstacles if o.appear_at == 0]
+    exact, _ = shortest_path(s.start.position, s.target.position, circles)
+    field = _field(list(s.target.position), circles)
+    assert _at(field, list(s.start.position)) == pytest.approx(exact, rel=0.015)
+
+
+def test_a_margin_makes_the_route_keep_clear_and_longer():
+    tight = _field([250.0, 150.0], [(150.0, 150.0, 40.0)])
+    clear = _field([250.0, 150.0], [(150.0, 150.0, 40.0)], margin=5.0)
+    # The shortest route with a margin of 5 goes round a circle of radius 45 instead.
+    exact45 = 2 * math.sqrt(100**2 - 45**2) + 45 * (math.pi - 2 * math.acos(0.45))
+    assert _at(clear, [50.0, 150.0]) == pytest.approx(exact45, rel=0.01)
+    assert _at(clear, [50.0, 150.0]) > _at(tight, [50.0, 150.0])
+    # Inside the circle the field is finite, and leaving it pays.
+    assert math.isfinite(_at(clear, [150.0, 150.0]))
+    assert _at(clear, [150.0, 150.0]) > _at(clear, [150.0, 200.0])
+
+
+def test_the_env_pays_the_decrease_of_the_distance_less_r0():
+    env = make_env("test_unfamiliar", batch_size=[3], seed=0, shaping="geodesic", reward_baseline=0.5)
+    check_env_specs(env)
+    circles = [(*o.center, o.radius) for o in resolve_scenario("test_unfamiliar").obstacles]
+    field = _field([280.0, 280.0], circles, margin=5.0).expand(3, -1, -1)
+    td = env.reset()
+    for t in range(40):
+        td["action"] = torch.tensor([[1.0], [-0.4], [0.0]]) * (1 if t < 20 else -1)
+        out = env.step(td)
+        d0 = field_lookup(field, out["position"], SIZE).squeeze(-1)
+        d1 = field_lookup(field, out["next", "position"], SIZE).squeeze(-1)
+        paid = out["next", "reward"].squeeze(-1)
+        flying = ~out["next", "done"].squeeze(-1)
+        assert paid[flying].tolist() == pytest.approx((d0 - d1 - 0.5)[flying].tolist(), abs=1e-4)
+        td = out["next"].clone()
+
+
+def test_the_field_follows_a_circle_that_appears_and_a_batch_indexed_apart():
+    """Test II's threat appears at step 210: from that step on, the field routes round
+    it; the cache serves a batch of other rows (evaluation's compaction) right."""
+    reward = GeodesicProgress(SIZE, margin=0.0)
+    env = make_env("test_sudden_threat", batch_size=[2], seed=0)
+    td = env.reset()
+    before = reward.fields(td).clone()
+    td["steps"] = torch.full_like(td["steps"], 210)
+    active = td["obstacle_active"].clone()
+    active[:, -1] = True  # the threat, as the world marks it on its step
+    td["obstacle_active"] = active
+    after = reward.fields(td)
+    inside = [175.0, 175.0]  # the threat's centre (radius 20): dear to leave once it is there
+    assert _at(after[:1], inside) > _at(before[:1], inside) + 20.0
+    assert bool((after >= before - 1e-4).all())  # a circle more never shortens a route
+    one = td[1:]
+    assert torch.equal(reward.fields(one), after[1:])

@@ -1,0 +1,135 @@
+"""Geodesic distance to the goal around the circles: the length of the shortest route
+from each point of the map, on a grid, batched over maps.
+
+The paper's reward pays the decrease of the potential field each step. With a
+discount of 0.99 a policy that learns it flies greedily down the field: straight at
+the goal, then round a circle once its repulsion is felt. That route is 8-12 % longer
+than the shortest one, and where the attraction and the repulsion balance the policy
+dithers left and right. A reward that pays the decrease of the *geodesic* distance is
+greatest along the shortest route itself, so a greedy policy flies it
+(``env.shaping: geodesic``, :class:`uavrl.transforms.GeodesicProgress`).
+
+The distance solves the eikonal equation ``|grad D| = c`` with ``D = 0`` at the goal,
+by the Jacobi form of Dijkstra's relaxation on a grid with a 16-neighbour stencil (the
+eight neighbours and the eight knight moves, within about 1.5 % of the Euclidean
+length in any direction), every map of the batch at once. The cost ``c`` is 1 in open
+space, rises linearly over a ``margin`` around each circle and is ``1 + band_cost``
+inside it, so the shortest route keeps a margin where it can and the field is finite
+everywhere (a UAV that strays into a circle's margin is still guided out).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+__all__ = ["geodesic_field", "field_lookup", "STENCIL"]
+
+#: (di, dj) offsets of the 32-neighbour stencil: every direction (di, dj) with
+#: |di|, |dj| <= 3 in lowest terms, at most 18.4 degrees apart.
+STENCIL: tuple[tuple[int, int], ...] = tuple(
+    (di, dj) for di in range(-3, 4) for dj in range(-3, 4)
+    if (di, dj) != (0, 0) and math.gcd(abs(di), abs(dj)) == 1
+)
+
+
+def _cost(xs: Tensor, ys: Tensor, centers: Tensor, radii: Tensor, active: Tensor, margin: float,
+          band_cost: float) -> Tensor:
+    """Traversal cost [B, nx, ny] at the grid nodes: 1, rising by ``band_cost`` over the margin."""
+    px = xs.view(1, -1, 1, 1)
+    py = ys.view(1, 1, -1, 1)
+    cx = centers[..., 0].unsqueeze(1).unsqueeze(1)  # [B, 1, 1, K]
+    cy = centers[..., 1].unsqueeze(1).unsqueeze(1)
+    gap = torch.sqrt((px - cx).square() + (py - cy).square()) - radii.unsqueeze(1).unsqueeze(1)
+    depth = ((margin - gap) / max(margin, 1e-6)).clamp(0.0, 1.0)
+    depth = depth.masked_fill(~active.unsqueeze(1).unsqueeze(1), 0.0)
+    return 1.0 + band_cost * depth.amax(-1)
+
+
+@torch.no_grad()
+def geodesic_field(
+    goal: Tensor,
+    centers: Tensor,
+    radii: Tensor,
+    active: Tensor,
+    size: tuple[float, float],
+    cells: int = 100,
+    margin: float = 5.0,
+    band_cost: float = 4.0,
+    check_every: int = 16,
+) -> Tensor:
+    """The geodesic distance to ``goal`` [B, 2] at the nodes of a grid over the map.
+
+    ``centers`` [B, K, 2], ``radii`` [B, K], ``active`` [B, K] (inactive circles are
+    not there). The grid has ``cells`` cells along the longer side, the same spacing
+    on both; node ``(i, j)`` is the point ``(i h, j h)``. Returns [B, nx, ny].
+    """
+    w, hgt = float(size[0]), float(size[1])
+    h = max(w, hgt) / cells
+    nx, ny = math.ceil(w / h) + 1, math.ceil(hgt / h) + 1
+    dev, dt = goal.device, goal.dtype
+    xs = torch.arange(nx, device=dev, dtype=dt) * h
+    ys = torch.arange(ny, device=dev, dtype=dt) * h
+    cost = _cost(xs, ys, centers, radii, active, margin, band_cost)
+    # Seed: the exact (Euclidean) distance at every node that sees the goal past every
+    # circle and its margin; the relaxation fills in the nodes behind circles.
+    gx, gy = goal[:, 0].view(-1, 1, 1), goal[:, 1].view(-1, 1, 1)
+    to_goal = torch.sqrt((xs.view(1, -1, 1) - gx).square() + (ys.view(1, 1, -1) - gy).square())
+    inf = torch.tensor(float("inf"), device=dev, dtype=dt)
+    dist = torch.where(_sees_goal(xs, ys, goal, centers, radii + margin, active), to_goal, inf)
+    pad = 3
+    big = torch.full((goal.shape[0], nx + 2 * pad, ny + 2 * pad), float("inf"), device=dev, dtype=dt)
+    edges = [(di, dj, h * math.hypot(di, dj)) for di, dj in STENCIL]
+    if not bool(torch.isinf(dist).any()):  # every node sees the goal: the seed is the field
+        return dist
+    costs = [0.5 * (cost + _shifted(cost, di, dj, pad, big, fill=1.0 + band_cost)) * length for di, dj, length in edges]
+    for it in range(4 * (nx + ny)):  # a bound far above the relaxations any map needs
+        prev = dist
+        big[:, pad:-pad, pad:-pad] = dist
+        for (di, dj, _), step in zip(edges, costs, strict=True):
+            dist = torch.minimum(dist, big[:, pad + di: pad + di + nx, pad + dj: pad + dj + ny] + step)
+        if (it + 1) % check_every == 0 and torch.equal(dist, prev):
+            break
+    return dist
+
+
+def _sees_goal(xs: Tensor, ys: Tensor, goal: Tensor, centers: Tensor, radii: Tensor, active: Tensor) -> Tensor:
+    """[B, nx, ny]: the segment from the node to the goal misses every active circle."""
+    px, py = xs.view(1, -1, 1, 1), ys.view(1, 1, -1, 1)
+    gx, gy = goal[:, 0].view(-1, 1, 1, 1), goal[:, 1].view(-1, 1, 1, 1)
+    cx, cy = centers[..., 0][:, None, None, :], centers[..., 1][:, None, None, :]
+    dx, dy = gx - px, gy - py
+    t = (((cx - px) * dx + (cy - py) * dy) / (dx.square() + dy.square()).clamp_min(1e-12)).clamp(0.0, 1.0)
+    gap = torch.sqrt((px + t * dx - cx).square() + (py + t * dy - cy).square())
+    blocked = (gap < radii[:, None, None, :]) & active[:, None, None, :]
+    return ~blocked.any(-1)
+
+
+def _shifted(t: Tensor, di: int, dj: int, pad: int, scratch: Tensor, fill: float) -> Tensor:
+    """``t`` at ``(i + di, j + dj)`` for each node, ``fill`` beyond the grid."""
+    buf = torch.full_like(scratch, fill)
+    nx, ny = t.shape[-2:]
+    buf[:, pad:-pad, pad:-pad] = t
+    return buf[:, pad + di: pad + di + nx, pad + dj: pad + dj + ny]
+
+
+def field_lookup(field: Tensor, position: Tensor, size: tuple[float, float], cells: int = 100) -> Tensor:
+    """The field [B, nx, ny] at ``position`` [B, 2], bilinear between the grid nodes
+    (clamped to the grid). Returns [B, 1]."""
+    h = max(float(size[0]), float(size[1])) / cells
+    nx, ny = field.shape[-2:]
+    u = (position[..., 0] / h).clamp(0.0, nx - 1 - 1e-4)
+    v = (position[..., 1] / h).clamp(0.0, ny - 1 - 1e-4)
+    i0, j0 = u.floor().long(), v.floor().long()
+    fu, fv = u - i0, v - j0
+    flat = field.reshape(field.shape[0], -1)
+    base = i0 * ny + j0
+
+    def at(k: Tensor) -> Tensor:
+        return flat.gather(1, k.unsqueeze(-1)).squeeze(-1)
+
+    f00, f01, f10, f11 = at(base), at(base + 1), at(base + ny), at(base + ny + 1)
+    out = (f00 * (1 - fu) * (1 - fv) + f10 * fu * (1 - fv) + f01 * (1 - fu) * fv + f11 * fu * fv)
+    return out.unsqueeze(-1)
