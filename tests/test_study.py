@@ -40,6 +40,7 @@ def test_small_study_end_to_end(tmp_path, monkeypatch):
         ("PPO", "0"), ("PPO", "1"), ("SAC", "0"), ("SAC", "1"), ("TD3", "0"), ("TD3", "1")]
     assert all(k.info.status == "FINISHED" for k in kids)
     assert "eval/test_sudden_threat/jitter/success_rate" in kids[0].data.metrics
+    assert "eval/test_sudden_threat/stochastic-jitter/success_rate" in kids[0].data.metrics
     assert kids[0].data.metrics["gen/maps"] == 3 and "gen/success_rate" in kids[0].data.metrics
     assert p.data.metrics["yardstick/apf/gen/maps"] == 3
     # Running it again resumes: nothing is retrained.
@@ -58,6 +59,8 @@ def test_small_study_end_to_end(tmp_path, monkeypatch):
         assert f"| {label}" in md
     assert "### test_sudden_threat: deterministic, start jitter 5 / ±10°, N = 12" in md
     assert "### Generalisation: 3 unseen random maps" in md
+    assert "| test_unfamiliar | the paper's SAC | 1 | 100.0% |" in md  # the paper's numbers beside ours
+    assert "| SAC | 1 |" in md and "M_s stochastic-jitter" in md  # every seed on its own line, every row
     gen = {r["algorithm"]: r for r in csv.DictReader((out / "generalisation.csv").open())}
     assert set(gen) == {"SAC", "PPO", "TD3", "APF planner (yardstick)"} and gen["SAC"]["seeds"] == "2"
     assert (out / "generalisation_failures.png").stat().st_size > 10_000  # tiny policies fail somewhere

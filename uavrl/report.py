@@ -298,6 +298,81 @@ def _write_csv(path: Path, rows: list[dict[str, Any]]) -> Path:
     return path
 
 
+#: The paper's Tables 2-3 (single runs): (scenario, algorithm) -> M_s, M_r, M_a, M_l, M_t.
+PAPER_TABLE: dict[tuple[str, str], tuple[float, ...]] = {
+    ("test_unfamiliar", "PPO"): (0.0, math.nan, math.nan, math.nan, math.nan),
+    ("test_unfamiliar", "SAC"): (1.0, 269.26, 14.10, 410.0, 0.57),
+    ("test_unfamiliar", "TD3"): (1.0, 265.83, 44.01, 421.0, 0.55),
+    ("test_sudden_threat", "TD3"): (0.0, math.nan, math.nan, math.nan, math.nan),
+    ("test_sudden_threat", "SAC"): (0.96, 268.22, 14.90, 413.68, 0.59),
+}
+
+
+def _row_metric(child: dict[str, Any], scenario: str, row: str, key: str) -> float:
+    for r in child["rows"]:
+        if r["scenario"] == scenario and r["row"] == row:
+            v = r.get(key, math.nan)
+            return math.nan if v is None else float(v)
+    return math.nan
+
+
+def _fmt(v: float, fmt: str) -> str:
+    return "–" if math.isnan(v) else fmt.format(v)
+
+
+def _paper_table(data: dict[str, Any]) -> str:
+    """The paper's numbers beside this study's, per test map and algorithm: success in
+    every row, and the deterministic route's M_a, M_l, M_t (mean over seeds; worst seed)."""
+    rows = list(dict.fromkeys(r["row"] for c in data["children"] for r in c["rows"]))
+    scenarios = list(dict.fromkeys(r["scenario"] for c in data["children"] for r in c["rows"]))
+    labels = sorted({c["label"] for c in data["children"]})
+    md = ["### Beside the paper", "",
+          "The paper's numbers are single runs (its Tables 2-3); this study's are the mean over seeds, "
+          "with the worst seed in brackets. M_a, M_l and M_t are the deterministic row's.", "",
+          "| test map | algorithm | seeds | " + " | ".join(f"M_s {r}" for r in rows) + " | M_a | M_l | M_t (s) |",
+          "|---|---|---:|" + "---:|" * (len(rows) + 3)]
+    for sc in scenarios:
+        for label in labels + [k[1] for k in PAPER_TABLE if k[0] == sc and k[1] not in labels]:
+            paper = PAPER_TABLE.get((sc, label))
+            if paper is not None:
+                md.append(f"| {sc} | the paper's {label} | 1 | {_fmt(paper[0], '{:.1%}')}" + " |" * len(rows)
+                          + f" {_fmt(paper[2], '{:.1f}')} | {_fmt(paper[3], '{:.1f}')} | {_fmt(paper[4], '{:.2f}')} |")
+            kids = [c for c in data["children"] if c["label"] == label]
+            if not kids:
+                continue
+            cells = []
+            for r in rows:
+                v = [_row_metric(c, sc, r, "success_rate") for c in kids]
+                cells.append(f"{_fmt(statistics.mean(v), '{:.1%}')} ({_fmt(min(v), '{:.1%}')})")
+            for key, fmt, worst in (("smoothness", "{:.1f}", max), ("length", "{:.1f}", max),
+                                    ("planning_seconds", "{:.3f}", max)):
+                v = [x for x in (_row_metric(c, sc, "deterministic", key) for c in kids) if not math.isnan(x)]
+                cells.append(f"{_fmt(statistics.mean(v), fmt)} ({_fmt(worst(v), fmt)})" if v else "–")
+            md.append(f"| {sc} | uavrl {label} | {len(kids)} | " + " | ".join(cells) + " |")
+    return "\n".join([*md, ""])
+
+
+def _seeds_table(data: dict[str, Any]) -> str:
+    """Every seed on its own line: success in each row and the deterministic route's M_a and
+    M_l on each test map, and success on the unseen maps (targets are asked of every seed)."""
+    from uavrl.generalisation import generalisation_summary
+
+    rows = list(dict.fromkeys(r["row"] for c in data["children"] for r in c["rows"]))
+    scenarios = list(dict.fromkeys(r["scenario"] for c in data["children"] for r in c["rows"]))
+    order = " / ".join(scenarios)
+    md = ["### Every seed", "", f"Each cell: {order}.", "",
+          "| algorithm | seed | " + " | ".join(f"M_s {r}" for r in rows) + " | M_a det. | M_l det. | unseen maps |",
+          "|---|---:|" + "---:|" * (len(rows) + 3)]
+    for c in data["children"]:
+        cells = [" / ".join(_fmt(_row_metric(c, sc, r, "success_rate"), "{:.1%}") for sc in scenarios) for r in rows]
+        for key in ("smoothness", "length"):
+            cells.append(" / ".join(_fmt(_row_metric(c, sc, "deterministic", key), "{:.1f}") for sc in scenarios))
+        gen = generalisation_summary(c["generalisation"])["success_rate"] if c.get("generalisation") else math.nan
+        cells.append(_fmt(gen, "{:.1%}"))
+        md.append(f"| {c['label']} | {c['seed']} | " + " | ".join(cells) + " |")
+    return "\n".join([*md, ""])
+
+
 def build_report(study: str, out_dir: str | Path, tracking_uri: str | None = None, experiment: str = "uavrl-studies",
                  log: bool = True) -> dict[str, Path]:
     """Write the report of ``study`` (a parent run id or a study name) to ``out_dir``."""
@@ -306,7 +381,7 @@ def build_report(study: str, out_dir: str | Path, tracking_uri: str | None = Non
     client, parent, data, out = _open_study(study, out_dir, tracking_uri, experiment)
     md, rows = _table(data)
     gen_md, gen_rows = _generalisation_table(data)
-    md += ("\n" + gen_md) if gen_md else ""
+    md = _paper_table(data) + "\n" + _seeds_table(data) + "\n" + md + (("\n" + gen_md) if gen_md else "")
     seeds = sorted({c["seed"] for c in data["children"]})
     header = (f"# Study {data['name']}\n\nMLflow parent run `{parent.info.run_id}`; {len(data['children'])} child runs, "
               f"seeds {seeds}. Each cell: mean ± half-width of the 95% confidence interval over seeds "
