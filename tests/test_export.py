@@ -66,7 +66,7 @@ def _run_onnx(path: Path, feed: dict[str, np.ndarray], names: list[str]) -> list
 def test_planner_graph_observes_what_the_env_observes(attractive, repulsive):
     """The planner's observation (the lean form with improved repulsion, either
     attraction; the shared functions with classic repulsion) equals make_env's on rollouts of every map, and
-    uavrl's assembly on states anywhere, inside circles and beyond the walls included."""
+    uavrl's assembly on states anywhere in the map, inside circles included."""
     from uavrl.export import PlannerGraph, PolicyGraph
     from uavrl.kernel import assemble_observation
     from uavrl.transforms import probe_potentials
@@ -93,14 +93,42 @@ def test_planner_graph_observes_what_the_env_observes(attractive, repulsive):
             td = env.reset(td.set("_reset", td["done"])) if td["done"].any() else td
     g = torch.Generator().manual_seed(1)
     n, k = 5000, 5
-    state = [torch.rand(n, 2, generator=g) * 340 - 20, (torch.rand(n, 1, generator=g) - 0.5) * 12.0,
+    # anywhere a live UAV can be (the contract: inside the map, range and previous action
+    # in their ranges; inside circles included), headings unwrapped
+    state = [torch.rand(n, 2, generator=g) * 299.8 + 0.1, (torch.rand(n, 1, generator=g) - 0.5) * 12.0,
              torch.rand(n, 2, generator=g) * 300, torch.rand(n, k, 2, generator=g) * 300,
              torch.rand(n, k, generator=g) * 40 + 5, torch.rand(n, k, generator=g) > 0.4,
-             torch.rand(n, 1, generator=g) * 1.4 - 0.2]
-    prev = torch.rand(n, 1, generator=g) * 3 - 1.5
+             torch.rand(n, 1, generator=g)]
+    prev = torch.rand(n, 1, generator=g) * 2 - 1
     potential = probe_potentials(*state[:6], planner.offsets, planner.size, planner.apf)
     ref = assemble_observation(*state, potential, planner.size, planner.size_t, planner.diagonal, prev)
     assert (planner.observation(*state, prev) - ref).abs().max() <= 1e-4
+
+
+@pytest.mark.parametrize("step_length", [1.0, 2.5])
+def test_planner_step_flies_as_physics_fly(step_length):
+    """The planner's own step (fewer nodes than physics.fly) turns, wraps into [-pi, pi)
+    and flies as the env does, headings far outside [-pi, pi) included."""
+    import math
+
+    from uavrl.export import PlannerGraph, PolicyGraph
+    from uavrl.physics import fly
+
+    recipe = load_recipe(ROOT / "recipes" / "quick.yaml", [f"env.world.step_length={step_length}"])
+    actor = make_algorithm(recipe, make_env("train_open").action_spec_unbatched, "cpu").actor
+    planner = PlannerGraph(PolicyGraph(actor), recipe, (300.0, 300.0)).eval()
+    assert planner.lean and planner.policy.unit_bounds
+    g = torch.Generator().manual_seed(0)
+    pos, heading = torch.rand(4000, 2, generator=g) * 300, (torch.rand(4000, 1, generator=g) - 0.5) * 20
+    heading[:4] = torch.tensor([[math.pi], [-math.pi], [0.0], [3 * math.pi]])
+    action = torch.rand(4000, 1, generator=g) * 2 - 1
+    action[:4] = 0.0
+    got_pos, got_heading = planner._lean_fly(pos, heading, action)
+    ref_pos, ref_heading = fly(pos, heading, action, planner.turn_limit, step_length)
+    assert (got_pos - ref_pos).abs().max() <= 1e-4
+    diff = torch.remainder(got_heading - ref_heading + math.pi, 2 * math.pi) - math.pi
+    assert diff.abs().max() <= 1e-5
+    assert bool(((got_heading >= -math.pi - 1e-6) & (got_heading < math.pi)).all())  # to float32's rounding
 
 
 @pytest.mark.parametrize("algo_name", ["sac_v2", "td3", "ppo"])

@@ -158,10 +158,8 @@ class PlannerGraph(nn.Module):
         half = 0.5 * self.apf.k_att  # improved attraction: half k_att times the goal distance
         scale = half * half if self.apf.attractive == "improved" else half
         self.register_buffer("lean_goal_sum", (torch.cat((torch.eye(p), torch.eye(p))) * scale).float())
-        # body frame (4) and map position (2): scaled, then clipped to [-1, 1] and [0, 1]
+        # body frame (4) and map position (2), scaled
         self.register_buffer("lean_scale", torch.tensor([1 / self.diagonal] * 4 + [1 / mx, 1 / my], dtype=torch.float32))
-        self.register_buffer("lean_low", torch.tensor([-1.0] * 4 + [0.0] * 2))
-        self.register_buffer("lean_high", torch.ones(6))
         self.lean_p = p
         # alpha exp(-beta (rho - rho0)) = exp(-beta rho + beta rho0 + ln alpha)
         self.lean_shift = self.apf.beta_rep * self.apf.rho0 + math.log(self.apf.alpha_rep)
@@ -199,11 +197,23 @@ class PlannerGraph(nn.Module):
         nearest = torch.cat((to_circle, to_wall.reshape(-1, 4, 2)), 1).gather(1, best.unsqueeze(-1).expand(-1, 1, 2))
         rel = torch.cat((goal_rel.unsqueeze(1), nearest), 1)  # [B, 2, 2]
         body = (rel @ rot.reshape(-1, 2, 2)).reshape(-1, 4)  # eqs. 17-19: (s dx - c dy, c dx + s dy)
-        framed = (torch.cat((body, position), -1) * self.lean_scale).clamp(self.lean_low, self.lean_high)
-        parts = [framed, range_used.clamp(0.0, 1.0), normalised]
+        # No clamps (each a graph node): inside the map, which a live UAV is, the body-frame
+        # offsets are within the diagonal and the position within the map's size, so the
+        # env's clamps are no-ops; range_used and prev_action come in their ranges by the
+        # contract (docs/deploy.md). The test holds both forms together on such states.
+        framed = torch.cat((body, position), -1) * self.lean_scale
+        parts = [framed, range_used, normalised]
         if prev_action is not None:
-            parts.append(prev_action.clamp(-1.0, 1.0))
+            parts.append(prev_action)
         return torch.cat(parts, -1)
+
+    def _lean_fly(self, position: Tensor, heading: Tensor, action: Tensor) -> tuple[Tensor, Tensor]:
+        """:func:`uavrl.physics.fly` in fewer nodes: the action is already in [-1, 1]
+        (tanh), and [-pi, pi) is reached as ``h - 2 pi floor(h / 2 pi + 1/2)``."""
+        turned = heading + action * self.turn_limit
+        wrapped = turned - torch.floor(turned * (0.5 / math.pi) + 0.5) * (2 * math.pi)
+        step = torch.cat((torch.cos(turned), torch.sin(turned)), -1)
+        return position + (step if self.step_length == 1.0 else step * self.step_length), wrapped
 
     def forward(self, position: Tensor, heading: Tensor, goal: Tensor, obstacle_center: Tensor, obstacle_radius: Tensor,
                 obstacle_active: Tensor, range_used: Tensor, prev_action: Tensor | None = None
@@ -211,7 +221,10 @@ class PlannerGraph(nn.Module):
         obs = self.observation(position, heading, goal, obstacle_center, obstacle_radius, obstacle_active, range_used,
                                prev_action)
         action = self.policy(obs)
-        next_position, next_heading = fly(position, heading, action, self.turn_limit, self.step_length)
+        if self.lean and self.policy.unit_bounds:
+            next_position, next_heading = self._lean_fly(position, heading, action)
+        else:
+            next_position, next_heading = fly(position, heading, action, self.turn_limit, self.step_length)
         return action, next_position, next_heading
 
 
