@@ -161,6 +161,13 @@ class PlannerGraph(nn.Module):
         # body frame (4) and map position (2), scaled
         self.register_buffer("lean_scale", torch.tensor([1 / self.diagonal] * 4 + [1 / mx, 1 / my], dtype=torch.float32))
         self.lean_p = p
+        # The planner's forward feeds the policy [body, position] unscaled and the scale
+        # sits in the first layer's columns instead (one node fewer; the same products).
+        import copy
+
+        self.lean_policy = copy.deepcopy(self.policy)
+        with torch.no_grad():
+            self.lean_policy.mlp[0].weight[:, :6] *= self.lean_scale
         # alpha exp(-beta (rho - rho0)) = exp(-beta rho + beta rho0 + ln alpha)
         self.lean_shift = self.apf.beta_rep * self.apf.rho0 + math.log(self.apf.alpha_rep)
 
@@ -174,7 +181,9 @@ class PlannerGraph(nn.Module):
                                     self.size, self.size_t, self.diagonal, prev_action)
 
     def _lean_observation(self, position: Tensor, heading: Tensor, goal: Tensor, centers: Tensor, radii: Tensor,
-                          active: Tensor, range_used: Tensor, prev_action: Tensor | None) -> Tensor:
+                          active: Tensor, range_used: Tensor, prev_action: Tensor | None, scaled: bool = True) -> Tensor:
+        """The observation; ``scaled=False`` leaves the first six numbers (body frame, map
+        position) unscaled, for ``lean_policy``, whose first layer carries the scale."""
         p, apf = self.lean_p, self.apf
         z = torch.cat((position, torch.cos(heading), torch.sin(heading), goal), -1)
         to_goal, probes, wall_gap, goal_rel, rot, to_wall = torch.addmm(self.lean_b, z, self.lean_w).split(
@@ -192,7 +201,8 @@ class PlannerGraph(nn.Module):
         # (U - lo) <= (hi - lo) in floats too, so no clip is needed; a flat field gives 0 / tiny = 0
         normalised = (potential - lo) / (potential.amax(-1, keepdim=True) - lo).clamp_min(1e-30)
         # The nearest boundary point, from probe 0 (the UAV): a circle's is (pos - c)(r / d - 1) away.
-        to_circle = diff[:, 0] * (radius / dist[:, 0].clamp_min(1e-9) - 1.0).unsqueeze(-1)
+        # (d > 0: a live UAV is outside every circle, so never at a centre)
+        to_circle = diff[:, 0] * (radius / dist[:, 0] - 1.0).unsqueeze(-1)
         best = gap[:, 0].argmin(-1, keepdim=True)
         nearest = torch.cat((to_circle, to_wall.reshape(-1, 4, 2)), 1).gather(1, best.unsqueeze(-1).expand(-1, 1, 2))
         rel = torch.cat((goal_rel.unsqueeze(1), nearest), 1)  # [B, 2, 2]
@@ -201,8 +211,8 @@ class PlannerGraph(nn.Module):
         # offsets are within the diagonal and the position within the map's size, so the
         # env's clamps are no-ops; range_used and prev_action come in their ranges by the
         # contract (docs/deploy.md). The test holds both forms together on such states.
-        framed = torch.cat((body, position), -1) * self.lean_scale
-        parts = [framed, range_used, normalised]
+        framed = [torch.cat((body, position), -1) * self.lean_scale] if scaled else [body, position]
+        parts = [*framed, range_used, normalised]
         if prev_action is not None:
             parts.append(prev_action)
         return torch.cat(parts, -1)
@@ -218,9 +228,14 @@ class PlannerGraph(nn.Module):
     def forward(self, position: Tensor, heading: Tensor, goal: Tensor, obstacle_center: Tensor, obstacle_radius: Tensor,
                 obstacle_active: Tensor, range_used: Tensor, prev_action: Tensor | None = None
                 ) -> tuple[Tensor, Tensor, Tensor]:
-        obs = self.observation(position, heading, goal, obstacle_center, obstacle_radius, obstacle_active, range_used,
-                               prev_action)
-        action = self.policy(obs)
+        if self.lean:
+            obs = self._lean_observation(position, heading, goal, obstacle_center, obstacle_radius, obstacle_active,
+                                         range_used, prev_action, scaled=False)
+            action = self.lean_policy(obs)
+        else:
+            obs = self.observation(position, heading, goal, obstacle_center, obstacle_radius, obstacle_active,
+                                   range_used, prev_action)
+            action = self.policy(obs)
         if self.lean and self.policy.unit_bounds:
             next_position, next_heading = self._lean_fly(position, heading, action)
         else:
