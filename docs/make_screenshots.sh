@@ -20,9 +20,12 @@ setsid mlflow server --host 127.0.0.1 --port "$PORT" --workers 1 \
   --backend-store-uri "sqlite:///$WORK/store/mlflow.db" > "$WORK/server.log" 2>&1 &
 trap 'pkill -f "mlflow server --host 127.0.0.1 --port $PORT" || true; rm -rf "$WORK"' EXIT
 for _ in $(seq 90); do curl -sf "127.0.0.1:$PORT/health" >/dev/null && break; sleep 1; done
-EXP=$(python -c "
+read -r EXP PARENT < <(python -c "
 from mlflow.tracking import MlflowClient
-print(MlflowClient('http://127.0.0.1:$PORT').get_experiment_by_name('uavrl-studies').experiment_id)")
-python "$ROOT/docs/mlflow_shots.py" "http://127.0.0.1:$PORT" "$EXP" \
+c = MlflowClient('http://127.0.0.1:$PORT')
+exp = c.get_experiment_by_name('uavrl-studies').experiment_id
+parent = c.search_runs([exp], \"attributes.run_name = '${STUDY:-best}'\", order_by=['attributes.start_time DESC'])[0]
+print(exp, parent.info.run_id)")
+python "$ROOT/docs/mlflow_shots.py" "http://127.0.0.1:$PORT" "$EXP" "$PARENT" \
   "$ROOT/docs/img/mlflow-study.png" 'test_sudden_threat/(deterministic/(smoothness|length)|stochastic-jitter/success_rate)$' \
   "$ROOT/docs/img/mlflow-compare.png" '^gen/(success_rate|length_gap|smoothness)$'

@@ -1,9 +1,9 @@
 """Screenshots of the MLflow UI on a study (for docs/make_screenshots.sh): the runs of
-the experiment in chart view, the study's parent run unfolded so every (algorithm,
-seed) child is a bar, the charts narrowed to the comparison a user makes. Needs
+the experiment in chart view, filtered to the study's children (one bar per
+(algorithm, seed)), the charts narrowed to the comparison a user makes. Needs
 selenium and Debian's chromium and chromium-driver.
 
-    python docs/mlflow_shots.py URL EXPERIMENT_ID OUT.png REGEX [OUT.png REGEX ...]
+    python docs/mlflow_shots.py URL EXPERIMENT_ID PARENT_RUN_ID OUT.png REGEX [OUT.png REGEX ...]
 """
 
 from __future__ import annotations
@@ -34,7 +34,8 @@ def _click_at(driver, x: int, y: int) -> None:
 
 
 def main() -> None:
-    url, exp, shots = sys.argv[1], sys.argv[2], list(zip(sys.argv[3::2], sys.argv[4::2], strict=True))
+    url, exp, parent = sys.argv[1:4]
+    shots = list(zip(sys.argv[4::2], sys.argv[5::2], strict=True))
     opts = webdriver.ChromeOptions()
     for arg in ("--headless=new", "--no-sandbox", "--disable-gpu", "--window-size=1600,1250",
                 "--force-device-scale-factor=1", "--disable-dev-shm-usage"):
@@ -46,9 +47,14 @@ def main() -> None:
         _click_text(driver, "Close")  # the assistant panel
         _click_text(driver, "Model training")
         time.sleep(3)
+        search = driver.find_element(By.CSS_SELECTOR, "input[placeholder^='metrics.rmse']")
+        # Only the study's own children (each (algorithm, seed) a bar), found by their parent
+        # run's id: another study's parent, listed first when newer, stays out.
+        search.send_keys(f"tags.mlflow.parentRunId = '{parent}'", Keys.ENTER)
+        time.sleep(5)
         expand = next(b for b in driver.find_elements(By.CSS_SELECTOR, "button")
                       if b.is_displayed() and 200 < b.location["y"] < 300 and b.size["width"] == 24)
-        expand.click()  # unfold the parent run: its children are the bars
+        expand.click()  # the one parent listed now: unfold it, its children are the bars
         time.sleep(4)
         search = driver.find_element(By.CSS_SELECTOR, "input[placeholder^='metrics.rmse']")
         charts, charts_size = search.location, search.size
@@ -56,6 +62,20 @@ def main() -> None:
         # (its input starts after the magnifier icon; the toggles are 40 px apart).
         _click_at(driver, charts["x"] - 118, charts["y"] + charts_size["height"] // 2)
         time.sleep(8)
+        # The charts show the first 10 runs by default: the eye in the run list's header,
+        # left of "Run Name", has "Show all runs".
+        name = next(e for e in driver.find_elements(By.XPATH, "//*[normalize-space(text())='Run Name']") if e.is_displayed())
+        _click_at(driver, name.location["x"] - 65, name.location["y"] + name.size["height"] // 2)
+        time.sleep(2)
+        shown = [e for e in driver.find_elements(By.XPATH, "//*[normalize-space(text())='Show all runs']") if e.is_displayed()]
+        if not shown:
+            raise SystemExit("mlflow_shots: the run list's header has no 'Show all runs' (has the UI changed?)")
+        shown[0].click()
+        time.sleep(2)
+        a = ActionBuilder(driver)  # the pointer off the run list: a hovered run fades the others' bars
+        a.pointer_action.move_to_location(60, 700)
+        a.perform()
+        time.sleep(2)
         box = driver.find_element(By.CSS_SELECTOR, "input[placeholder='Search metric charts']")
         for out, regex in shots:
             box.send_keys(Keys.CONTROL, "a")  # clear() does not reach the page's own state
