@@ -183,3 +183,51 @@ def test_sigterm_marks_the_study_killed_and_a_rerun_resumes_it(tmp_path):
     (done,) = _children(client, parent.info.run_id)
     assert done.info.run_id == child.info.run_id and done.info.status == "FINISHED"
     assert max(m.step for m in client.get_metric_history(done.info.run_id, "train/stage")) == 1160
+
+
+def test_redo_trains_one_algorithm_again_and_leaves_the_others(tmp_path, monkeypatch, capsys):
+    """`uavrl study --redo TD3`: TD3's child is deleted in MLflow (tagged) and trained
+    anew in the same study; SAC's stays; refused while a worker holds a TD3 cell."""
+    import optuna
+    import pytest
+
+    from uavrl.cli import main
+    from uavrl.recipes import RecipeError
+    from uavrl.study import redo_cells
+    from uavrl.workers import _give_back, open_storage
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    monkeypatch.chdir(tmp_path)
+    study = tmp_path / "study.yaml"
+    study.write_text(
+        f"name: two\nalgorithms: {{SAC: {ROOT}/recipes/quick.yaml, TD3: {ROOT}/recipes/quick-td3.yaml}}\n"
+        "seeds: [0]\nyardsticks: false\n"
+        "evaluation: {scenarios: [test_unfamiliar], episodes: 4, modes: [deterministic], jitter: null, "
+        "planning_trajectories: 1, compile_planner: false}\n")
+    parent = run_study(study, TINY)
+    client = MlflowClient(uri)
+    before = {k.data.tags["study_label"]: k.info.run_id for k in _children(client, parent)}
+
+    with pytest.raises(RecipeError, match="expected labels of the study's `algorithms` \\(SAC, TD3\\), got 'PPO'"):
+        redo_cells(study, ["PPO"], TINY)
+    assert main(["study", str(study), *TINY, "--redo", "PPO"]) == 2
+    assert {k.info.run_id for k in _children(client, parent)} == set(before.values())  # nothing changed
+
+    # A worker holding the re-queued TD3 cell: a second --redo is refused.
+    assert redo_cells(study, ["TD3"], TINY) == [before["TD3"]]
+    queue = optuna.load_study(study_name="uavrl-study:two", storage=open_storage(f"sqlite:///{tmp_path / 'optuna.db'}"))
+    held = queue._pop_waiting_trial_id()
+    with pytest.raises(RecipeError, match="a worker is training a cell of TD3 now"):
+        redo_cells(study, ["TD3"], TINY)
+    _give_back(queue, held)  # the worker gave it back (as a dying claim does)
+
+    assert main(["study", str(study), *TINY, "--redo", "TD3"]) == 0  # queued once, not twice
+    after = {k.data.tags["study_label"]: k for k in _children(client, parent)}
+    assert after["SAC"].info.run_id == before["SAC"]  # not retrained
+    assert after["TD3"].info.run_id != before["TD3"] and after["TD3"].info.status == "FINISHED"
+    assert after["TD3"].data.tags["uavrl.evaluated"] == "1"
+    old = client.get_run(before["TD3"])
+    assert old.info.lifecycle_stage == "deleted" and old.data.tags["uavrl.redone"] == "1"
+    assert client.get_run(parent).info.status == "FINISHED"
+    assert len(_children(client, parent)) == 2

@@ -199,6 +199,12 @@ def _workers_command(args: argparse.Namespace, what: str) -> int:
         spec = load(args.recipe, args.overrides)[0]
         storage = args.storage or default_storage(default_tracking_uri(spec.tracking.tracking_uri),
                                                   Path(spec.output_dir) / spec.name)
+        if what == "study" and args.redo:  # once, before any worker starts
+            from uavrl.study import redo_cells
+
+            deleted = redo_cells(args.recipe, args.redo, args.overrides, storage)
+            print(f"uavrl study: {', '.join(args.redo)} queued again; {len(deleted)} child run(s) deleted in MLflow "
+                  "(tagged uavrl.redone)", file=sys.stderr)
         if args.workers > 1:
             uri = default_tracking_uri(spec.tracking.tracking_uri)
             check_tracking_server(uri)  # before anything is made
@@ -322,6 +328,9 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("recipe", help="study recipe YAML (e.g. recipes/study-paper.yaml)")
     st.add_argument("overrides", nargs="*", help="KEY=VALUE overrides applied to every training recipe")
     _worker_options(st, "study")
+    st.add_argument("--redo", action="append", default=[], metavar="LABEL",
+                    help="train and evaluate this algorithm's cells again, every seed (after a fix to its recipe): "
+                         "its child runs are deleted in MLflow first; repeatable")
     st.set_defaults(func=_study)
 
     tu = sub.add_parser("tune", help="search recipe keys with Optuna (a tune file names the base recipe and the space)")

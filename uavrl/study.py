@@ -229,6 +229,60 @@ def run_study(path: str | Path, overrides: list[str] | None = None, storage: str
     return parent_id
 
 
+def redo_cells(path: str | Path, labels: list[str], overrides: list[str] | None = None,
+               storage: str | None = None) -> list[str]:
+    """Queue the cells of ``labels`` again (every seed), so that the next run of the
+    study trains and evaluates them anew: after a fix to that algorithm's recipe.
+
+    Their child runs are deleted in MLflow (soft: MLflow keeps them, tagged
+    ``uavrl.redone``, under the run list's "Deleted" state), so the report reads
+    only the new ones; each cell gets a new queued trial in the work store. Returns
+    the deleted run ids. Refuses, changing nothing, while a worker holds one of them.
+    """
+    from mlflow.tracking import MlflowClient
+    from optuna.trial import TrialState
+
+    from uavrl.tracking import check_tracking_server, default_tracking_uri
+    from uavrl.workers import default_storage, open_storage
+
+    study, _ = load_study(path, overrides)
+    unknown = sorted(set(labels) - set(study.algorithms))
+    if unknown:
+        raise RecipeError(f"{path}: --redo: expected labels of the study's `algorithms` "
+                          f"({', '.join(study.algorithms)}), got {', '.join(map(repr, unknown))}")
+    uri = default_tracking_uri(study.tracking.tracking_uri)
+    check_tracking_server(uri)
+    store = open_storage(storage or default_storage(uri, Path(study.output_dir) / study.name))
+    import optuna
+
+    try:
+        queue = optuna.load_study(study_name=f"uavrl-study:{study.name}", storage=store)
+    except KeyError:
+        raise RecipeError(f"{path}: --redo: the work store has no study {study.name!r} yet: "
+                          "there is nothing to redo") from None
+    def cell_of(t) -> tuple[str, int]:  # as a worker's Claim reads it
+        c = t.system_attrs.get("fixed_params", t.params)
+        return c.get("label"), int(c.get("seed", -1))
+
+    open_ = queue.get_trials(deepcopy=False, states=(TrialState.RUNNING, TrialState.WAITING))
+    if any(t.state == TrialState.RUNNING and cell_of(t)[0] in labels for t in open_):
+        raise RecipeError(f"{path}: --redo: a worker is training a cell of {', '.join(labels)} now: stop the "
+                          "study's workers first")
+    waiting = {cell_of(t) for t in open_ if t.state == TrialState.WAITING}
+    client = MlflowClient(uri)
+    parent_id = queue.user_attrs["parent_run_id"]
+    exp_id = client.get_run(parent_id).info.experiment_id
+    kids = [k for label in labels for k in client.search_runs(  # (MLflow's filters have no IN for tags)
+        [exp_id], filter_string=f"tags.`mlflow.parentRunId` = '{parent_id}' and tags.study_label = '{label}'")]
+    for kid in kids:
+        client.set_tag(kid.info.run_id, "uavrl.redone", "1")
+        client.delete_run(kid.info.run_id)
+    for cell in study_cells(study):
+        if cell["label"] in labels and (cell["label"], cell["seed"]) not in waiting:
+            queue.enqueue_trial(cell)
+    return [k.info.run_id for k in kids]
+
+
 class CellLost(StopTraining):
     """Another worker took this worker's cell (or trial) over: its heartbeats came late."""
 
