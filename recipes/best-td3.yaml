@@ -3,7 +3,9 @@
 # per timestep at lr 3e-4 with batch 256. At best-sac's 0.5 updates and lr 1e-3 (batch
 # 100, as the paper's Table 1), seeds 2 and 3 of study `best` failed both test maps
 # (0% deterministic): their policies flew into the first circle, or round it and back
-# into it. Without the CAPS terms seed 3 succeeds but turns 112-116 a route.
+# into it. Without the CAPS terms seed 3 succeeds but turns 112-116 a route. On this
+# recipe the study's seeds 0, 1, 3, 4 succeed and seed 2 fails (a saturated actor
+# circling at the start), and the routes turn more than on the old one.
 extends: best-sac.yaml
 name: best-td3
 algorithm:
