@@ -243,6 +243,29 @@ def test_td3_moves_its_actor_and_targets_every_second_update_only():
                 assert not _changed(t_before, t_params), (k, target)
 
 
+def test_td3_preactivation_penalty_brings_a_saturated_actor_back():
+    """With algorithm.td3.preactivation_l2, an actor driven into tanh's flat end (|z| ~ 8,
+    action ~ 1, where the Q gradient vanishes) is pulled back; without it, it stays."""
+    def saturated(*overrides):
+        algo = _tiny("td3", "algorithm.lr=1e-2", *overrides)
+        with torch.no_grad():
+            algo.actor[0].module[-1].bias.fill_(8.0)
+        return algo
+
+    def mean_z(algo):
+        with torch.no_grad():
+            return algo.actor[0].module(_batch(256, seed=99)["observation"]).mean().item()
+
+    on, off = saturated("algorithm.td3.preactivation_l2=1.0"), saturated()
+    assert mean_z(on) > 7 and mean_z(off) > 7
+    terms = set()
+    for k in range(80):
+        terms |= set(on.update(_batch(32, seed=k)))
+        off.update(_batch(32, seed=k))
+    assert "loss_preactivation" in terms
+    assert mean_z(on) < 3 < 7 < mean_z(off)
+
+
 @pytest.mark.parametrize("name", ["sac", "sac_v2"])
 def test_sac_targets_move_by_tau_every_update(name):
     algo = _tiny(name, "algorithm.tau=0.1")

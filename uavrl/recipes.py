@@ -152,10 +152,14 @@ class TD3Section:
     policy_noise: float = 0.2
     noise_clip: float = 0.5
     exploration_noise: float = 0.1
+    #: weight of ``mean(z^2)`` in the actor's loss, z the actor's output before tanh:
+    #: keeps the deterministic actor out of tanh's flat ends, where the Q gradient
+    #: vanishes (and CAPS's terms are zero), so a saturated actor can come back.
+    preactivation_l2: float = 0.0
 
     def __post_init__(self) -> None:
         _check(self.policy_delay >= 1, "policy_delay", "an integer >= 1", self.policy_delay)
-        for k in ("policy_noise", "noise_clip", "exploration_noise"):
+        for k in ("policy_noise", "noise_clip", "exploration_noise", "preactivation_l2"):
             _check(getattr(self, k) >= 0, k, "a number >= 0", getattr(self, k))
 
 

@@ -53,6 +53,7 @@ class TD3(Algorithm):
             "critic": make_adam(self.loss.qvalue_network_params.flatten_keys().values(), a.lr, self.device),
         }
         self.delay = a.td3.policy_delay
+        self.preactivation_l2 = a.td3.preactivation_l2
 
     def update(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:
         out = self.compute_loss(batch)
@@ -60,6 +61,13 @@ class TD3(Algorithm):
         for o in self.optimisers.values():
             o.zero_grad(set_to_none=True)
         smooth, smooth_terms = self.smoothness_loss(batch) if update_actor else (0.0, {})
+        if update_actor and self.preactivation_l2 > 0:
+            # TD3Loss has no term against a saturated actor; the actor's own MLP (the
+            # parameters its optimiser steps) gives z, its output before tanh.
+            with self._autocast():
+                z = self.actor[0].module(batch["observation"])
+                smooth_terms["loss_preactivation"] = (z * z).mean()
+            smooth = smooth + self.preactivation_l2 * smooth_terms["loss_preactivation"]
         total = out["loss_qvalue"] + (out["loss_actor"] + smooth if update_actor else 0.0)
         total.backward()
         self.optimisers["critic"].step()
