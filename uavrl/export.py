@@ -23,6 +23,7 @@ a temporary name and renamed, so a failed export leaves nothing behind.
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import os
@@ -61,8 +62,6 @@ class PolicyGraph(nn.Module):
 
     def __init__(self, actor: nn.Module) -> None:
         super().__init__()
-        import copy
-
         from torchrl.modules import ProbabilisticActor
 
         from uavrl.nets import action_bounds
@@ -163,8 +162,6 @@ class PlannerGraph(nn.Module):
         self.lean_p = p
         # The planner's forward feeds the policy [body, position] unscaled and the scale
         # sits in the first layer's columns instead (one node fewer; the same products).
-        import copy
-
         self.lean_policy = copy.deepcopy(self.policy)
         with torch.no_grad():
             self.lean_policy.mlp[0].weight[:, :6] *= self.lean_scale

@@ -243,7 +243,7 @@ def redo_cells(path: str | Path, labels: list[str], overrides: list[str] | None 
     from optuna.trial import TrialState
 
     from uavrl.tracking import check_tracking_server, default_tracking_uri
-    from uavrl.workers import default_storage, open_storage
+    from uavrl.workers import default_storage, open_storage, trial_cell
 
     study, _ = load_study(path, overrides)
     unknown = sorted(set(labels) - set(study.algorithms))
@@ -260,8 +260,9 @@ def redo_cells(path: str | Path, labels: list[str], overrides: list[str] | None 
     except KeyError:
         raise RecipeError(f"{path}: --redo: the work store has no study {study.name!r} yet: "
                           "there is nothing to redo") from None
-    def cell_of(t) -> tuple[str, int]:  # as a worker's Claim reads it
-        c = t.system_attrs.get("fixed_params", t.params)
+
+    def cell_of(t) -> tuple[str, int]:
+        c = trial_cell(t)
         return c.get("label"), int(c.get("seed", -1))
 
     open_ = queue.get_trials(deepcopy=False, states=(TrialState.RUNNING, TrialState.WAITING))

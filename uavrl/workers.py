@@ -156,7 +156,7 @@ class Claim:
         self.lost = threading.Event()
         self.frozen = study._storage.get_trial(trial_id)
         self.number = self.frozen.number
-        self.cell: dict[str, Any] = dict(self.frozen.system_attrs.get("fixed_params", self.frozen.params))
+        self.cell: dict[str, Any] = trial_cell(self.frozen)
         self.retried_from: int | None = self.frozen.system_attrs.get("failed_trial")
 
     def __enter__(self) -> Claim:
@@ -218,6 +218,11 @@ class Claim:
             print(f"work store: trial {self.number} was taken over by another worker; this worker's "
                   f"{state.lower()} is not recorded", file=sys.stderr)
 
+
+
+def trial_cell(trial) -> dict[str, Any]:
+    """The cell a work-store trial stands for: its queued (fixed) params, else its params."""
+    return dict(trial.system_attrs.get("fixed_params", trial.params))
 
 
 def _give_back(study, trial_id: int) -> None:
