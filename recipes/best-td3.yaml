@@ -3,9 +3,12 @@
 # per timestep at lr 3e-4 with batch 256. At best-sac's 0.5 updates and lr 1e-3 (batch
 # 100, as the paper's Table 1), seeds 2 and 3 of study `best` failed both test maps
 # (0% deterministic): their policies flew into the first circle, or round it and back
-# into it. Without the CAPS terms seed 3 succeeds but turns 112-116 a route. On this
-# recipe the study's seeds 0, 1, 3, 4 succeed and seed 2 fails (a saturated actor
-# circling at the start), and the routes turn more than on the old one.
+# into it. Without the CAPS terms seed 3 succeeds but turns 112-116 a route. With
+# those alone seed 2 failed (its actor saturated, |a| = 1, circling at the start):
+# a tanh actor at its flat end gets no Q gradient and both CAPS terms are zero there,
+# so nothing pulls it back. SAC's log-probability term penalises saturation and TD3
+# has nothing like it, hence a small penalty on the actor's pre-tanh output
+# (td3.preactivation_l2: probes on seeds 0 and 2 gave 100% with M_a 46-58).
 extends: best-sac.yaml
 name: best-td3
 algorithm:
@@ -13,3 +16,4 @@ algorithm:
   lr: 3.0e-4
   batch_size: 256
   updates_per_step: 1.0
+  td3: {preactivation_l2: 0.1}
