@@ -30,6 +30,30 @@ def test_terms_are_the_mean_action_differences():
     torch.testing.assert_close(total, 1.0 * temporal + 0.5 * spatial)
 
 
+def test_compiled_terms_are_the_eager_terms():
+    """With ``training.compile`` the terms run through torch.compile (one forward of
+    the stacked states) and give the eager values and gradients."""
+    import torch._inductor.config as inductor_config
+
+    with inductor_config.patch(fallback_random=True):  # the compiled noise is eager's
+        eager, compiled = _tiny("sac_v2", *ON), _tiny("sac_v2", *ON, "training.compile=true")
+        compiled.loss.load_state_dict(eager.loss.state_dict())
+        batch = _batch(64)
+        got = {}
+        for name, algo in (("eager", eager), ("compiled", compiled)):
+            torch.manual_seed(5)
+            total, terms = algo.smoothness_loss(batch)
+            algo.loss.zero_grad(set_to_none=True)
+            total.backward()
+            got[name] = terms, [p.grad for p in algo.actor.parameters()]
+        assert hasattr(compiled._smooth_terms, "_torchdynamo_orig_callable")  # torch.compile's wrapper
+        assert not hasattr(eager._smooth_terms, "_torchdynamo_orig_callable")
+        for key in ("loss_smooth_temporal", "loss_smooth_spatial"):
+            torch.testing.assert_close(got["compiled"][0][key], got["eager"][0][key], rtol=1e-4, atol=1e-6)
+        for a, b in zip(got["eager"][1], got["compiled"][1], strict=True):
+            torch.testing.assert_close(b, a, rtol=1e-3, atol=1e-6)
+
+
 def test_off_by_default_and_costs_nothing():
     algo = _tiny("sac_v2")
     assert algo.smoothness_loss(_batch(8)) == (0.0, {})

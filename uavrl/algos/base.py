@@ -59,7 +59,7 @@ class Algorithm:
             (lambda: torch.autocast(self.device.type, dtype=torch.bfloat16)) if bf16 else contextlib.nullcontext
         )
         self._compiled_loss: nn.Module | None = None
-        self._mean_action = None  # the actor's deterministic action, for smoothness terms
+        self._smooth_terms = None  # (obs, next obs) -> CAPS terms, made on first use
 
     def compute_loss(self, batch: TensorDictBase) -> TensorDictBase:
         """The loss module's forward on ``batch``, under the recipe's precision.
@@ -86,23 +86,20 @@ class Algorithm:
         s = self.recipe.algorithm.smoothness
         if not s.enabled:
             return 0.0, {}
-        if self._mean_action is None:
-            from uavrl.nets import deterministic_action_fn
-
-            self._mean_action = deterministic_action_fn(self.actor)
-        obs = batch["observation"]
+        if self._smooth_terms is None:
+            self._smooth_terms = _caps_terms(self.actor, s.temporal > 0, s.spatial > 0, s.spatial_sigma)
+            if self.recipe.training.compile:
+                self._smooth_terms = torch.compile(self._smooth_terms)
+        with self._autocast():
+            temporal, spatial = self._smooth_terms(batch["observation"], batch["next", "observation"])
         terms: dict[str, torch.Tensor] = {}
         total: torch.Tensor | float = 0.0
-        with self._autocast():
-            action = self._mean_action(obs)
-            if s.temporal > 0:
-                nxt = self._mean_action(batch["next", "observation"])
-                terms["loss_smooth_temporal"] = torch.linalg.vector_norm(action - nxt, dim=-1).mean()
-                total = total + s.temporal * terms["loss_smooth_temporal"]
-            if s.spatial > 0:
-                noisy = self._mean_action(obs + s.spatial_sigma * torch.randn_like(obs))
-                terms["loss_smooth_spatial"] = torch.linalg.vector_norm(action - noisy, dim=-1).mean()
-                total = total + s.spatial * terms["loss_smooth_spatial"]
+        if temporal is not None:
+            terms["loss_smooth_temporal"] = temporal
+            total = total + s.temporal * temporal
+        if spatial is not None:
+            terms["loss_smooth_spatial"] = spatial
+            total = total + s.spatial * spatial
         return total, terms
 
     def update(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:  # pragma: no cover - abstract
@@ -128,3 +125,27 @@ class Algorithm:
 
     def load_extra_state(self, state: dict[str, Any]) -> None:
         pass
+
+
+def _caps_terms(actor: nn.Module, temporal: bool, spatial: bool, sigma: float):
+    """``(obs, next_obs) -> (temporal term or None, spatial term or None)``: CAPS's
+    mean distances between deterministic actions, from one forward of the actor on
+    the states stacked (each term its own forward would cost a call of the
+    network's Python overhead, which dominates at 64 x 64)."""
+    from uavrl.nets import deterministic_action_fn
+
+    act = deterministic_action_fn(actor)
+
+    def terms(obs: torch.Tensor, next_obs: torch.Tensor) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+        parts = [obs]
+        if temporal:
+            parts.append(next_obs)
+        if spatial:
+            parts.append(obs + sigma * torch.randn_like(obs))
+        actions = act(torch.cat(parts)).split(obs.shape[0])
+        t = torch.linalg.vector_norm(actions[0] - actions[1], dim=-1).mean() if temporal else None
+        sp = torch.linalg.vector_norm(actions[0] - actions[-1], dim=-1).mean() if spatial else None
+        return t, sp
+
+    return terms
+
