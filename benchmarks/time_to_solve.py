@@ -13,6 +13,7 @@ budget and is marked.
 
     pip install -c constraints.txt -e ".[bench]"
     python benchmarks/time_to_solve.py [--seeds 0 1 2] [--sb3-envs 1 8] [--no-write]
+    python benchmarks/time_to_solve.py --sb3-envs --no-write --uavrl env.num_envs=32   # uavrl alone, a lever tried
 """
 
 from __future__ import annotations
@@ -73,7 +74,7 @@ def run_uavrl(seed: int, args) -> tuple[float, int, bool]:
 
     recipe = load_recipe(RECIPE, [f"training.seed={seed}", "tracking.enabled=false", "training.progress=false",
                                   "evaluation.scenarios=[]", f"training.log_every={args.eval_every // 4}",
-                                  "training.output_dir=outputs/bench-time-to-solve", *args.overrides])
+                                  "training.output_dir=outputs/bench-time-to-solve", *args.overrides, *args.uavrl])
     clock = Clock(recipe, args.target, args.episodes, args.eval_every)
 
     def progress(step, metrics, algo):  # noqa: ARG001 - the hook's signature
@@ -149,22 +150,25 @@ def run_sb3(seed: int, n_envs: int, args) -> tuple[float, int, bool]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    ap.add_argument("--sb3-envs", type=int, nargs="+", default=[1, 8])
+    ap.add_argument("--sb3-envs", type=int, nargs="*", default=[1, 8], help="none: uavrl alone")
     ap.add_argument("--eval-every", type=int, default=4000)
     ap.add_argument("--episodes", type=int, default=200)
     ap.add_argument("--target", type=float, default=0.95)
     ap.add_argument("--no-write", action="store_true")
+    ap.add_argument("--uavrl", nargs="+", default=[], metavar="KEY=VALUE",
+                    help="overrides of best-sac.yaml for uavrl's run only (its levers: num_envs, the update ratio, ...)")
     ap.add_argument("overrides", nargs="*", help="KEY=VALUE overrides of best-sac.yaml, for both")
     args = ap.parse_args()
-    rows: dict[str, list[tuple[float, int, bool]]] = {"uavrl best-sac.yaml": []}
+    label = "uavrl best-sac.yaml" + (f" with {' '.join(args.uavrl)}" if args.uavrl else "")
+    rows: dict[str, list[tuple[float, int, bool]]] = {label: []}
     rows.update({f"Stable-Baselines3 SAC, {n} env{'s' if n > 1 else ''}": [] for n in args.sb3_envs})
     for seed in args.seeds:
-        rows["uavrl best-sac.yaml"].append(run_uavrl(seed, args))
+        rows[label].append(run_uavrl(seed, args))
         for n in args.sb3_envs:
             rows[f"Stable-Baselines3 SAC, {n} env{'s' if n > 1 else ''}"].append(run_sb3(seed, n, args))
         print({k: v[-1] for k, v in rows.items()}, flush=True)
     med = {k: statistics.median(t for t, _, _ in v) for k, v in rows.items()}
-    best_sb3 = min(v for k, v in med.items() if k.startswith("Stable"))
+    best_sb3 = min((v for k, v in med.items() if k.startswith("Stable")), default=float("nan"))
     lines = [
         "## Time to a solved policy, beside Stable-Baselines3",
         "",
