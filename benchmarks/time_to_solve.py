@@ -13,7 +13,8 @@ budget and is marked.
 
     pip install -c constraints.txt -e ".[bench]"
     python benchmarks/time_to_solve.py [--seeds 0 1 2] [--sb3-envs 1 8] [--no-write]
-    python benchmarks/time_to_solve.py --sb3-envs --no-write --uavrl env.num_envs=32   # uavrl alone, a lever tried
+    python benchmarks/time_to_solve.py --uavrl "env.num_envs=64 algorithm.updates_per_step=0.0625"
+    python benchmarks/time_to_solve.py --sb3-envs --no-plain --no-write --uavrl "env.num_envs=32"  # a lever alone
 """
 
 from __future__ import annotations
@@ -69,12 +70,12 @@ class Clock:
         return time.perf_counter() - self.t0 - self.paused
 
 
-def run_uavrl(seed: int, args) -> tuple[float, int, bool]:
+def run_uavrl(seed: int, args, levers: list[str]) -> tuple[float, int, bool]:
     from uavrl.train import train
 
     recipe = load_recipe(RECIPE, [f"training.seed={seed}", "tracking.enabled=false", "training.progress=false",
                                   "evaluation.scenarios=[]", f"training.log_every={args.eval_every // 4}",
-                                  "training.output_dir=outputs/bench-time-to-solve", *args.overrides, *args.uavrl])
+                                  "training.output_dir=outputs/bench-time-to-solve", *args.overrides, *levers])
     clock = Clock(recipe, args.target, args.episodes, args.eval_every)
 
     def progress(step, metrics, algo):  # noqa: ARG001 - the hook's signature
@@ -151,19 +152,23 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--sb3-envs", type=int, nargs="*", default=[1, 8], help="none: uavrl alone")
-    ap.add_argument("--eval-every", type=int, default=4000)
+    ap.add_argument("--eval-every", type=int, default=2000)
     ap.add_argument("--episodes", type=int, default=200)
     ap.add_argument("--target", type=float, default=0.95)
     ap.add_argument("--no-write", action="store_true")
-    ap.add_argument("--uavrl", nargs="+", default=[], metavar="KEY=VALUE",
-                    help="overrides of best-sac.yaml for uavrl's run only (its levers: num_envs, the update ratio, ...)")
+    ap.add_argument("--uavrl", action="append", default=[], metavar='"KEY=VALUE ..."',
+                    help="a row of uavrl with these overrides of best-sac.yaml (its levers: num_envs, the update "
+                         "ratio, ...), beside best-sac.yaml as it is; repeatable")
+    ap.add_argument("--no-plain", action="store_true", help="leave out the row of best-sac.yaml as it is")
     ap.add_argument("overrides", nargs="*", help="KEY=VALUE overrides of best-sac.yaml, for both")
     args = ap.parse_args()
-    label = "uavrl best-sac.yaml" + (f" with {' '.join(args.uavrl)}" if args.uavrl else "")
-    rows: dict[str, list[tuple[float, int, bool]]] = {label: []}
+    variants = ([] if args.no_plain else [[]]) + [v.split() for v in args.uavrl]
+    labels = ["uavrl best-sac.yaml" + (f" with `{' '.join(v)}`" if v else "") for v in variants]
+    rows: dict[str, list[tuple[float, int, bool]]] = {label: [] for label in labels}
     rows.update({f"Stable-Baselines3 SAC, {n} env{'s' if n > 1 else ''}": [] for n in args.sb3_envs})
     for seed in args.seeds:
-        rows[label].append(run_uavrl(seed, args))
+        for label, levers in zip(labels, variants, strict=True):
+            rows[label].append(run_uavrl(seed, args, levers))
         for n in args.sb3_envs:
             rows[f"Stable-Baselines3 SAC, {n} env{'s' if n > 1 else ''}"].append(run_sb3(seed, n, args))
         print({k: v[-1] for k, v in rows.items()}, flush=True)
@@ -178,12 +183,12 @@ def main() -> None:
         f"{args.seeds}; torch threads {torch.get_num_threads()}. A run marked * never solved within its budget and "
         "counts as its whole training time.",
         "",
-        "| run | median minutes to solved | per seed (minutes, timesteps) | vs SB3's best |",
+        "| run | median seconds to solved | per seed (seconds, timesteps) | vs SB3's best |",
         "|---|---:|---|---:|",
     ]
     for k, v in rows.items():
-        per = ", ".join(f"{t / 60:.1f}{'' if ok else '*'} ({n:,})" for t, n, ok in v)
-        lines.append(f"| {k} | {med[k] / 60:.1f} | {per} | {med[k] / best_sb3:.2f}x |")
+        per = ", ".join(f"{t:.0f}{'' if ok else '*'} ({n:,})" for t, n, ok in v)
+        lines.append(f"| {k} | {med[k]:.0f} | {per} | {med[k] / best_sb3:.2f}x |")
     publish("time-to-solve", "\n".join(lines), not args.no_write)
 
 
