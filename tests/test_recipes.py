@@ -211,3 +211,4 @@ def test_smoothness_study_removes_one_part_at_a_time():
     assert best.env.observe_previous_action and not recipes["rate-penalty-unobserved"].env.observe_previous_action
     assert recipes["potential-shaping"].env.shaping == "potential"
     assert recipes["fixed-map"].curriculum[-1].scenario == "train_obstacles"
+    assert {r.algorithm.gamma for r in recipes.values()} == {0.99}  # the recipe the study began on
