@@ -231,3 +231,17 @@ def test_redo_trains_one_algorithm_again_and_leaves_the_others(tmp_path, monkeyp
     assert old.info.lifecycle_stage == "deleted" and old.data.tags["uavrl.redone"] == "1"
     assert client.get_run(parent).info.status == "FINISHED"
     assert len(_children(client, parent)) == 2
+
+    # --restore TD3 (the recipe change lost): the earlier child is back, the redone one deleted.
+    from uavrl.study import restore_cells
+
+    with pytest.raises(RecipeError, match="SAC seed 0 has no earlier run to bring back"):
+        restore_cells(study, ["SAC"], TINY)
+    assert main(["study", str(study), *TINY, "--restore", "TD3", "--redo", "TD3"]) == 2
+    assert main(["study", str(study), *TINY, "--restore", "TD3"]) == 0
+    back = {k.data.tags["study_label"]: k for k in _children(client, parent)}
+    assert back["TD3"].info.run_id == before["TD3"] and "uavrl.redone" not in back["TD3"].data.tags
+    assert back["SAC"].info.run_id == before["SAC"] and len(back) == 2
+    later = client.get_run(after["TD3"].info.run_id)
+    assert later.info.lifecycle_stage == "deleted" and later.data.tags["uavrl.redone"] == "1"
+    assert "restored" in capsys.readouterr().err

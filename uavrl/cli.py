@@ -199,6 +199,16 @@ def _workers_command(args: argparse.Namespace, what: str) -> int:
         spec = load(args.recipe, args.overrides)[0]
         storage = args.storage or default_storage(default_tracking_uri(spec.tracking.tracking_uri),
                                                   Path(spec.output_dir) / spec.name)
+        if what == "study" and args.restore:  # nothing to train: the earlier runs come back
+            from uavrl.study import restore_cells
+
+            if args.redo:
+                print("uavrl study: --restore and --redo: expected one of them, not both", file=sys.stderr)
+                return 2
+            pairs = restore_cells(args.recipe, args.restore, args.overrides, storage)
+            print(f"uavrl study: {', '.join(args.restore)}: {len(pairs)} earlier child run(s) restored in MLflow, "
+                  "the later ones deleted (tagged uavrl.redone)", file=sys.stderr)
+            return 0
         if what == "study" and args.redo:  # once, before any worker starts
             from uavrl.study import redo_cells
 
@@ -331,6 +341,9 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--redo", action="append", default=[], metavar="LABEL",
                     help="train and evaluate this algorithm's cells again, every seed (after a fix to its recipe): "
                          "its child runs are deleted in MLflow first; repeatable")
+    st.add_argument("--restore", action="append", default=[], metavar="LABEL",
+                    help="undo the last --redo of this algorithm (its recipe change lost): the child runs it "
+                         "deleted come back and the ones trained since are deleted; trains nothing; repeatable")
     st.set_defaults(func=_study)
 
     tu = sub.add_parser("tune", help="search recipe keys with Optuna (a tune file names the base recipe and the space)")

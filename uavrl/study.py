@@ -284,6 +284,63 @@ def redo_cells(path: str | Path, labels: list[str], overrides: list[str] | None 
     return [k.info.run_id for k in kids]
 
 
+def restore_cells(path: str | Path, labels: list[str], overrides: list[str] | None = None,
+                  storage: str | None = None) -> list[tuple[str, str]]:
+    """Undo the last ``--redo`` of ``labels`` (after a change to the recipe that lost):
+    each seed's child run that the redo deleted comes back, and the one trained since
+    is deleted in its place (soft, tagged ``uavrl.redone``, as a redo does), so the
+    report reads the earlier runs again. Put the recipe file back as it was first.
+    Returns ``(restored, deleted)`` run-id pairs. Refuses, changing nothing, while a
+    cell of ``labels`` is queued or being trained, or when a seed has no earlier run.
+    """
+    from mlflow.entities import ViewType
+    from mlflow.tracking import MlflowClient
+    from optuna.trial import TrialState
+
+    from uavrl.tracking import check_tracking_server, default_tracking_uri
+    from uavrl.workers import default_storage, open_storage, trial_cell
+
+    study, _ = load_study(path, overrides)
+    unknown = sorted(set(labels) - set(study.algorithms))
+    if unknown:
+        raise RecipeError(f"{path}: --restore: expected labels of the study's `algorithms` "
+                          f"({', '.join(study.algorithms)}), got {', '.join(map(repr, unknown))}")
+    uri = default_tracking_uri(study.tracking.tracking_uri)
+    check_tracking_server(uri)
+    store = open_storage(storage or default_storage(uri, Path(study.output_dir) / study.name))
+    import optuna
+
+    try:
+        queue = optuna.load_study(study_name=f"uavrl-study:{study.name}", storage=store)
+    except KeyError:
+        raise RecipeError(f"{path}: --restore: the work store has no study {study.name!r} yet") from None
+    open_ = queue.get_trials(deepcopy=False, states=(TrialState.RUNNING, TrialState.WAITING))
+    if any(trial_cell(t).get("label") in labels for t in open_):
+        raise RecipeError(f"{path}: --restore: cells of {', '.join(labels)} are still queued or training: "
+                          "let the redo finish (or stop its workers) first")
+    client = MlflowClient(uri)
+    parent_id = queue.user_attrs["parent_run_id"]
+    exp_id = client.get_run(parent_id).info.experiment_id
+    pairs = []
+    for label in labels:
+        where = f"tags.`mlflow.parentRunId` = '{parent_id}' and tags.study_label = '{label}'"
+        current = client.search_runs([exp_id], filter_string=where)
+        earlier = client.search_runs([exp_id], filter_string=f"{where} and tags.`uavrl.redone` = '1'",
+                                     run_view_type=ViewType.DELETED_ONLY)
+        for run in current:
+            seed = run.data.tags.get("seed")
+            before = [r for r in earlier if r.data.tags.get("seed") == seed]
+            if not before:
+                raise RecipeError(f"{path}: --restore: {label} seed {seed} has no earlier run to bring back")
+            pairs.append((max(before, key=lambda r: r.info.end_time or 0).info.run_id, run.info.run_id))
+    for restored, deleted in pairs:
+        client.set_tag(deleted, "uavrl.redone", "1")
+        client.delete_run(deleted)
+        client.restore_run(restored)
+        client.delete_tag(restored, "uavrl.redone")
+    return pairs
+
+
 class CellLost(StopTraining):
     """Another worker took this worker's cell (or trial) over: its heartbeats came late."""
 
