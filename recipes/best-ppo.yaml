@@ -7,7 +7,6 @@ extends: best-sac.yaml
 name: best-ppo
 algorithm:
   name: ppo
-  gamma: 0.99   # its cells ran on 0.99; best-sac's 0.995 is not probed with PPO
   lr: 3.0e-4
   batch_size: 64
   ppo: {frames_per_batch: 2048, epochs: 10}

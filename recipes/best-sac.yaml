@@ -10,10 +10,9 @@
 #   smoothing on it is what stops the policy flying into a circle on the line;
 # - SAC v2 (twin target Qs, learned temperature), 64 x 64 networks, 8 UAVs per env
 #   step at 0.5 updates per timestep: minutes on a laptop CPU instead of hours.
-# - gamma 0.995 (the paper's 0.99): probes on seeds 0, 1 and 4 turned 40-60% less
-#   (M_a 16-25 against 28-56) on routes 1-3% shorter; seeds 1 and 4, whose stochastic
-#   policies failed 21-30% of episodes at 0.99, reached 100%, while seed 0 fell to 95%
-#   deterministic with jittered starts (docs/results.md, probes and study `best`).
+# - gamma 0.99, the paper's: at 0.995 (probes on seeds 0, 1 and 4 turned 40-60% less)
+#   the study's seed 0 crashed into test I's first circle from the fixed start, seed
+#   2 flew 554 long and seed 3 solved 74% of the unseen maps (docs/results.md).
 name: best-sac
 env:
   num_envs: 8
@@ -22,7 +21,6 @@ env:
 algorithm:
   name: sac_v2
   lr: 1.0e-3
-  gamma: 0.995
   batch_size: 256
   buffer_size: 100000
   learning_starts: 1000

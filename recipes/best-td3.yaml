@@ -13,7 +13,6 @@ extends: best-sac.yaml
 name: best-td3
 algorithm:
   name: td3
-  gamma: 0.99   # its cells ran on 0.99; best-sac's 0.995 is not probed with TD3
   lr: 3.0e-4
   batch_size: 256
   updates_per_step: 1.0

@@ -11,9 +11,6 @@ algorithms:
   potential-shaping: ablations/potential-shaping.yaml
   fixed-map: ablations/fixed-map.yaml
 seeds: [0, 1, 2]
-# The ablations take best-sac.yaml as it was when this study began, at gamma 0.99
-# (best-sac.yaml has 0.995 since): each row differs from the best-sac row in one part.
-overrides: [algorithm.gamma=0.99]
 evaluation:
   scenarios: [test_unfamiliar, test_sudden_threat]
   episodes: 1000
