@@ -229,6 +229,30 @@ def run_study(path: str | Path, overrides: list[str] | None = None, storage: str
     return parent_id
 
 
+def _study_queue(path: str | Path, labels: list[str], overrides: list[str] | None, storage: str | None,
+                 flag: str):
+    """``(study, tracking uri, work-store queue)`` for ``--redo``/``--restore`` of ``labels``:
+    the labels checked against the study's, the tracking server reached, the queue opened."""
+    import optuna
+
+    from uavrl.tracking import check_tracking_server, default_tracking_uri
+    from uavrl.workers import default_storage, open_storage
+
+    study, _ = load_study(path, overrides)
+    unknown = sorted(set(labels) - set(study.algorithms))
+    if unknown:
+        raise RecipeError(f"{path}: {flag}: expected labels of the study's `algorithms` "
+                          f"({', '.join(study.algorithms)}), got {', '.join(map(repr, unknown))}")
+    uri = default_tracking_uri(study.tracking.tracking_uri)
+    check_tracking_server(uri)
+    store = open_storage(storage or default_storage(uri, Path(study.output_dir) / study.name))
+    try:
+        return study, uri, optuna.load_study(study_name=f"uavrl-study:{study.name}", storage=store)
+    except KeyError:
+        raise RecipeError(f"{path}: {flag}: the work store has no study {study.name!r} yet: "
+                          "there is nothing to undo or redo") from None
+
+
 def redo_cells(path: str | Path, labels: list[str], overrides: list[str] | None = None,
                storage: str | None = None) -> list[str]:
     """Queue the cells of ``labels`` again (every seed), so that the next run of the
@@ -242,24 +266,9 @@ def redo_cells(path: str | Path, labels: list[str], overrides: list[str] | None 
     from mlflow.tracking import MlflowClient
     from optuna.trial import TrialState
 
-    from uavrl.tracking import check_tracking_server, default_tracking_uri
-    from uavrl.workers import default_storage, open_storage, trial_cell
+    from uavrl.workers import trial_cell
 
-    study, _ = load_study(path, overrides)
-    unknown = sorted(set(labels) - set(study.algorithms))
-    if unknown:
-        raise RecipeError(f"{path}: --redo: expected labels of the study's `algorithms` "
-                          f"({', '.join(study.algorithms)}), got {', '.join(map(repr, unknown))}")
-    uri = default_tracking_uri(study.tracking.tracking_uri)
-    check_tracking_server(uri)
-    store = open_storage(storage or default_storage(uri, Path(study.output_dir) / study.name))
-    import optuna
-
-    try:
-        queue = optuna.load_study(study_name=f"uavrl-study:{study.name}", storage=store)
-    except KeyError:
-        raise RecipeError(f"{path}: --redo: the work store has no study {study.name!r} yet: "
-                          "there is nothing to redo") from None
+    study, uri, queue = _study_queue(path, labels, overrides, storage, "--redo")
 
     def cell_of(t) -> tuple[str, int]:
         c = trial_cell(t)
@@ -297,23 +306,9 @@ def restore_cells(path: str | Path, labels: list[str], overrides: list[str] | No
     from mlflow.tracking import MlflowClient
     from optuna.trial import TrialState
 
-    from uavrl.tracking import check_tracking_server, default_tracking_uri
-    from uavrl.workers import default_storage, open_storage, trial_cell
+    from uavrl.workers import trial_cell
 
-    study, _ = load_study(path, overrides)
-    unknown = sorted(set(labels) - set(study.algorithms))
-    if unknown:
-        raise RecipeError(f"{path}: --restore: expected labels of the study's `algorithms` "
-                          f"({', '.join(study.algorithms)}), got {', '.join(map(repr, unknown))}")
-    uri = default_tracking_uri(study.tracking.tracking_uri)
-    check_tracking_server(uri)
-    store = open_storage(storage or default_storage(uri, Path(study.output_dir) / study.name))
-    import optuna
-
-    try:
-        queue = optuna.load_study(study_name=f"uavrl-study:{study.name}", storage=store)
-    except KeyError:
-        raise RecipeError(f"{path}: --restore: the work store has no study {study.name!r} yet") from None
+    study, uri, queue = _study_queue(path, labels, overrides, storage, "--restore")
     open_ = queue.get_trials(deepcopy=False, states=(TrialState.RUNNING, TrialState.WAITING))
     if any(trial_cell(t).get("label") in labels for t in open_):
         raise RecipeError(f"{path}: --restore: cells of {', '.join(labels)} are still queued or training: "
