@@ -14,3 +14,7 @@ algorithm:
 curriculum:
   - {name: open, scenario: train_open, timesteps: 30000}
   - {name: random, scenario: maps/random-four.yaml, timesteps: 170000}
+training:
+  # best-sac.yaml's policy selection is not measured for PPO yet: the study's PPO cells
+  # ran without it, and this recipe stays what they ran.
+  select: {every: 0}

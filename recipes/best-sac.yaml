@@ -10,6 +10,11 @@
 #   smoothing on it is what stops the policy flying into a circle on the line;
 # - SAC v2 (twin target Qs, learned temperature), 64 x 64 networks, 8 UAVs per env
 #   step at 0.5 updates per timestep: minutes on a laptop CPU instead of hours.
+# - policy selection (training.select): every 5,000 timesteps of stage II the actor
+#   flies 200 validation maps (test I's start and target, random circles, half of them
+#   head-on; never the test maps) deterministically and sampled, and the run keeps the
+#   best one: the same seed has ended at 100% and at 0% on the test maps depending on
+#   where training happened to stop (docs/results.md);
 # - gamma 0.99, the paper's: at 0.995 (probes on seeds 0, 1 and 4 turned 40-60% less)
 #   the study's seed 0 crashed into test I's first circle from the fixed start, seed
 #   2 flew 554 long and seed 3 solved 74% of the unseen maps (docs/results.md).
@@ -36,6 +41,7 @@ training:
   seed: 0
   log_every: 1000
   checkpoint_every: 10000
+  select: {every: 5000, episodes: 200, modes: [deterministic, stochastic]}
 evaluation:
   scenarios: [test_unfamiliar, test_sudden_threat]
   episodes: 1000

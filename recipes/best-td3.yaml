@@ -17,3 +17,7 @@ algorithm:
   batch_size: 256
   updates_per_step: 1.0
   td3: {preactivation_l2: 0.1}
+training:
+  # best-sac.yaml's policy selection is not measured for TD3 yet: the study's TD3 cells
+  # ran without it, and this recipe stays what they ran.
+  select: {every: 0}

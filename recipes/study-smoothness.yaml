@@ -11,6 +11,9 @@ algorithms:
   potential-shaping: ablations/potential-shaping.yaml
   fixed-map: ablations/fixed-map.yaml
 seeds: [0, 1, 2]
+# These cells ran before best-sac.yaml had policy selection (training.select): each
+# variant here is best-sac.yaml without it.
+overrides: [training.select.every=0]
 evaluation:
   scenarios: [test_unfamiliar, test_sudden_threat]
   episodes: 1000

@@ -153,9 +153,12 @@ CASES = {
     # SAC: checkpoints at 304, 400 (stage end), 704, 1000 (end); points every 104
     # timesteps and at 400: killed as the checkpoint at 704 lands, between the points at
     # 608 and 712 (the losses of 608-704 are in the checkpoint, the rest is done again).
+    # Policy selection every 200 timesteps of stage 2 (at 600, 800, 1000): the best actor
+    # of 600 is in the checkpoint, and the run's final policy is the same either way.
     "sac": ("quick.yaml", ["network.actor=[16, 16]", "network.critic=[16, 16]", "env.world.max_steps=100",
                            "curriculum.0.timesteps=400", "curriculum.1.timesteps=600", "algorithm.learning_starts=200",
                            "training.checkpoint_every=300", "training.log_every=100",
+                           "training.select.every=200", "training.select.episodes=8",
                            "evaluation.episodes=5", "evaluation.scenarios=[test_unfamiliar]"], ("checkpoint", 704), 1000),
     # PPO: checkpoints at 512 (stage end), 1280, 1536 (end); a point every 256: killed
     # once the point at 768 is in MLflow (the points after 512 come again, each logged once).

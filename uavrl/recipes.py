@@ -36,6 +36,7 @@ __all__ = [
     "SmoothnessSection",
     "AlgorithmSection",
     "NetworkSection",
+    "SelectSection",
     "TrainingSection",
     "EvaluationSection",
     "TrackingSection",
@@ -253,6 +254,34 @@ class NetworkSection:
 
 
 @dataclass(frozen=True)
+class SelectSection:
+    """Keep the best actor of the last stage on validation maps (:mod:`uavrl.selection`).
+
+    ``every`` timesteps of the last curriculum stage (0: off, the last actor is kept),
+    the actor flies ``episodes`` episodes, each on its own random validation map, in
+    each of ``modes``, from starts jittered by ``jitter_radius`` / ``jitter_heading_deg``.
+    """
+
+    every: int = 0
+    episodes: int = 200
+    modes: list[Literal["deterministic", "stochastic"]] = field(default_factory=lambda: ["deterministic"])
+    jitter_radius: float = 5.0
+    jitter_heading_deg: float = 10.0
+
+    def __post_init__(self) -> None:
+        _check(self.every >= 0, "every", "an integer >= 0 (0: off)", self.every)
+        _check(self.episodes >= 1, "episodes", "an integer >= 1", self.episodes)
+        _check(len(self.modes) >= 1 and len(set(self.modes)) == len(self.modes), "modes",
+               "a non-empty list of distinct modes (deterministic, stochastic)", self.modes)
+        _check(self.jitter_radius >= 0, "jitter_radius", "a number >= 0", self.jitter_radius)
+        _check(self.jitter_heading_deg >= 0, "jitter_heading_deg", "a number >= 0", self.jitter_heading_deg)
+
+    @property
+    def enabled(self) -> bool:
+        return self.every > 0
+
+
+@dataclass(frozen=True)
 class TrainingSection:
     seed: int = 0
     device: str = "cpu"
@@ -265,6 +294,7 @@ class TrainingSection:
     compile: bool = False
     output_dir: str = "outputs"
     progress: bool = True
+    select: SelectSection = field(default_factory=SelectSection)
 
     def __post_init__(self) -> None:
         _check(self.checkpoint_every >= 1, "checkpoint_every", "an integer >= 1", self.checkpoint_every)

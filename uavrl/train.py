@@ -56,6 +56,7 @@ from uavrl.recipes import (
     self_contained,
     stage_scenario,
 )
+from uavrl.selection import PolicySelection
 from uavrl.stack import make_env
 from uavrl.tracking import (
     check_tracking_server,
@@ -82,7 +83,7 @@ CHECKPOINT_TAG = "uavrl.checkpoint"
 CHECKPOINT_VERSION = 2
 SPOOL_NAME = "tracking-pending.json"
 #: The sections timed with TorchRL's ``timeit`` and logged as ``time/<name>``.
-TIMED = ("collect", "buffer", "update", "log", "checkpoint")
+TIMED = ("collect", "buffer", "update", "select", "log", "checkpoint")
 
 
 class NonFiniteLoss(RuntimeError):
@@ -482,6 +483,8 @@ class _Run:
         self.evaluation: dict[str, dict[str, float]] = {}
         self.losses: dict[str, list[torch.Tensor]] = {}  # per update, since the last logged point
         self.checkpoint_id = ""
+        select = recipe.training.select
+        self.selection = PolicySelection(select, recipe.env, recipe.training.device) if select.enabled else None
         if ckpt:
             if ckpt.get("version") != CHECKPOINT_VERSION:
                 print(f"resume: a checkpoint of an older uavrl (version {ckpt.get('version')}); it resumes, "
@@ -495,6 +498,8 @@ class _Run:
             self.evaluation = ckpt.get("evaluation") or {}
             self.rng_at_checkpoint = ckpt["rng"]
             self.checkpoint_id = ckpt.get("id", "")
+            if self.selection is not None:
+                self.selection.load_state_dict(ckpt.get("selection"))
             if self.buffer is not None:
                 if ckpt.get("buffer") is not None:
                     load_buffer_state(self.buffer, ckpt["buffer"])
@@ -549,6 +554,7 @@ class _Run:
                 "tracking": self.tracker.pending(),
                 "complete": complete,
                 "evaluation": self.evaluation,
+                "selection": None if self.selection is None else self.selection.state_dict(),
             }
             _STOP["writing"] = True
             try:
@@ -575,6 +581,7 @@ class _Run:
             if not self.complete:
                 for k in range(state.stage, len(recipe.curriculum)):
                     self.run_stage(k)
+                self._restore_selected()
                 self.evaluation = _final_evaluation(recipe, self.algo, tracker, state)
                 _stop_point()
                 _save_outputs(recipe, self.algo, state, tracker, self.out_dir)
@@ -705,6 +712,9 @@ class _Run:
                 bar.update(frames)
                 if state.total_frames - state.last_log >= t.log_every:
                     self._log(losses, tick, k, bar)
+                if self.selection is not None and k == len(recipe.curriculum) - 1 and \
+                        self.selection.due(state.total_frames, state.stage_starts[k]):
+                    self._select()
                 if state.total_frames - state.last_checkpoint >= t.checkpoint_every:
                     self.checkpoint()
                 collector.update_policy_weights_()
@@ -716,6 +726,24 @@ class _Run:
         finally:
             bar.close()
             collector.shutdown()
+
+    def _select(self) -> None:
+        """Fly the actor on the validation maps; the selection keeps it if it is the best."""
+        with timeit("select"):
+            metrics = self.selection.consider(self.algo.actor, self.state.total_frames)
+        self.tracker.log_metrics(metrics, step=self.state.total_frames)
+
+    def _restore_selected(self) -> None:
+        """The run ends with the selected actor (the last stage's best on the validation maps)."""
+        if self.selection is None:
+            return
+        if self.selection.last_at != self.state.total_frames:  # the last actor is a candidate too
+            self._select()
+        frames = self.selection.restore_best(self.algo.actor)
+        if frames is not None:
+            self.tracker.set_tags({"uavrl.selected_timestep": str(frames)})
+            print(f"selection: the actor of timestep {frames} (validation score "
+                  f"{self.selection.best_score[0]:.3f}) is the run's policy", file=sys.stderr)
 
     def _log(self, losses: dict[str, list[torch.Tensor]], tick: list, stage: int, bar) -> None:
         """One logged point: the metrics, then each subscriber in turn (MLflow, the
@@ -755,7 +783,8 @@ class _Run:
         # registry is process-wide); every section of this algorithm at every point,
         # 0 where it was not entered (a first point has no earlier log to time).
         spent = timeit.todict(percall=False)
-        names = TIMED if self.algo.off_policy else tuple(n for n in TIMED if n != "buffer")
+        names = tuple(n for n in TIMED if (n != "buffer" or self.algo.off_policy)
+                      and (n != "select" or self.selection is not None))
         metrics.update({f"time/{name}": spent.get(name, 0.0) for name in names})
         timeit.erase()
         return metrics

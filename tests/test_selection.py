@@ -1,0 +1,133 @@
+"""Policy selection on validation maps (training.select): the best actor of the last
+stage is the run's policy, and it survives a resume."""
+
+import math
+from pathlib import Path
+
+import pytest
+import torch
+from mlflow.tracking import MlflowClient
+from test_train import small
+
+from uavrl import selection as selection_module
+from uavrl.checkpoint import load_checkpoint
+from uavrl.recipes import EnvSection, RecipeError, SelectSection, load_recipe
+from uavrl.scenarios import resolve_scenario
+from uavrl.selection import VALIDATION_MAPS, VALIDATION_SEED, PolicySelection, validate
+from uavrl.train import train
+
+
+def _scripted(monkeypatch, results):
+    """The validation run replaced by one scripted (success, M_a) per call."""
+    calls = iter(results)
+    monkeypatch.setattr(selection_module, "validate", lambda *args, **kwargs: next(calls))
+
+
+def _actor(value: float) -> torch.nn.Linear:
+    net = torch.nn.Linear(2, 1)
+    with torch.no_grad():
+        net.weight.fill_(value)
+        net.bias.fill_(value)
+    return net
+
+
+def test_the_most_successful_actor_is_kept_and_equal_success_goes_to_the_smoother(monkeypatch):
+    _scripted(monkeypatch, [(0.9, 30.0), (1.0, 40.0), (0.95, 10.0), (1.0, 20.0), (1.0, 25.0)])
+    sel = PolicySelection(SelectSection(every=100, episodes=2), EnvSection(), "cpu")
+    assert sel.due(100, stage_start=0) and not sel.due(99, stage_start=0)
+    for i, frames in enumerate((100, 200, 300, 400, 500)):
+        metrics = sel.consider(_actor(float(i)), frames)
+        assert metrics["select/score"] == [0.9, 1.0, 0.95, 1.0, 1.0][i]
+    # 1.0 at M_a 20 (timestep 400) beats 1.0 at 40 and 25; 0.95 at M_a 10 loses to any 1.0.
+    assert sel.best_frames == 400 and metrics["select/best_timestep"] == 400
+    target = _actor(-7.0)
+    assert sel.restore_best(target) == 400
+    assert torch.equal(target.weight, torch.full_like(target.weight, 3.0))
+    assert sel.next_at == 600
+
+
+def test_the_mean_over_modes_is_the_score(monkeypatch):
+    _scripted(monkeypatch, [(1.0, 30.0), (0.5, math.nan), (0.9, 30.0), (0.9, 30.0)])
+    sel = PolicySelection(SelectSection(every=10, modes=["deterministic", "stochastic"]), EnvSection(), "cpu")
+    first = sel.consider(_actor(0.0), 10)
+    second = sel.consider(_actor(1.0), 20)
+    assert first["select/score"] == 0.75 and second["select/score"] == pytest.approx(0.9)
+    assert first["select/stochastic/success_rate"] == 0.5 and "select/stochastic/smoothness" not in first
+    assert sel.best_frames == 20
+
+
+class _Straight(torch.nn.Module):
+    """Flies straight on: action 0."""
+
+    def forward(self, td):
+        return td.set("action", torch.zeros(*td.batch_size, 1, dtype=td["observation"].dtype))
+
+
+def test_the_validation_run_is_the_same_for_every_candidate_on_test_i_like_maps():
+    from uavrl.evaluate import run_episodes
+    from uavrl.physics import OUTCOME
+
+    select = SelectSection(every=1, episodes=100)
+    runs = [run_episodes(_Straight(), VALIDATION_MAPS, 100, "deterministic", 5.0, 10.0, EnvSection(), "cpu",
+                         VALIDATION_SEED) for _ in range(2)]
+    assert torch.equal(runs[0].outcome, runs[1].outcome) and torch.equal(runs[0].steps, runs[1].steps)
+    success = float((runs[0].outcome == OUTCOME["success"]).float().mean())
+    # Test I's start and target, random circles, half of them head-on.
+    test_i = resolve_scenario("test_unfamiliar")
+    assert (VALIDATION_MAPS.start.position, VALIDATION_MAPS.target.position) == (
+        test_i.start.position, test_i.target.position)
+    assert VALIDATION_MAPS.random_obstacles.head_on == 0.5 and not VALIDATION_MAPS.obstacles
+    assert validate(_Straight(), select, EnvSection(), "cpu", "deterministic", VALIDATION_SEED)[0] == success
+
+
+@pytest.mark.parametrize(("key", "value", "expected"), [
+    ("every", "-1", "an integer >= 0"),
+    ("modes", "[]", "a non-empty list of distinct modes"),
+    ("modes", "[greedy]", "one of 'deterministic', 'stochastic'"),
+    ("episodes", "0", "an integer >= 1"),
+])
+def test_bad_select_keys_are_named(tmp_path, key, value, expected):
+    with pytest.raises(RecipeError, match=rf"training\.select\.{key}.*{expected}"):
+        small(tmp_path, f"training.select.{key}={value}")
+
+
+def test_a_run_ends_with_the_selected_actor_and_a_resume_keeps_it(tmp_path):
+    recipe = small(tmp_path, "training.select.every=100", "training.select.episodes=8",
+                   "training.checkpoint_every=100")
+    result = train(recipe)
+    client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    run = client.get_run(result.run_id)
+    scores = client.get_metric_history(result.run_id, "select/score")
+    # Only in the last stage (it starts at 600 timesteps), every 100 timesteps.
+    # Only in the last stage (it starts at 600 timesteps), every 100 timesteps, and its last actor.
+    assert [m.step for m in scores] == [704, 808, 904]
+    selected = int(run.data.tags["uavrl.selected_timestep"])
+    best = client.get_metric_history(result.run_id, "select/best_timestep")[-1].value
+    assert selected == best and selected in {m.step for m in scores}
+    assert "time/select" in run.data.metrics
+    ckpt = load_checkpoint(result.output_dir / "checkpoint.pt")
+    model = load_checkpoint(result.output_dir / "model.pt")
+    kept = ckpt["selection"]["best_actor"]
+    assert ckpt["selection"]["best_frames"] == selected
+    assert all(torch.equal(model["actor"][k], kept[k]) for k in kept)
+    # The selection state goes through a checkpoint whole.
+    again = PolicySelection(recipe.training.select, recipe.env, "cpu")
+    again.load_state_dict(ckpt["selection"])
+    assert again.best_frames == selected and again.best_score == tuple(ckpt["selection"]["best_score"])
+
+
+def test_without_select_the_run_keeps_its_last_actor(tmp_path):
+    recipe = small(tmp_path)
+    assert not recipe.training.select.enabled
+    result = train(recipe)
+    run = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}").get_run(result.run_id)
+    assert "uavrl.selected_timestep" not in run.data.tags and "time/select" not in run.data.metrics
+    assert load_checkpoint(result.output_dir / "checkpoint.pt")["selection"] is None
+
+
+def test_the_recipe_section_reads_from_yaml(tmp_path):
+    path = tmp_path / "r.yaml"
+    quick = Path(__file__).resolve().parent.parent / "recipes" / "quick.yaml"
+    path.write_text(f"extends: {quick}\ntraining:\n  select: {{every: 3000, modes: [deterministic, stochastic]}}\n")
+    r = load_recipe(path)
+    assert r.training.select == SelectSection(every=3000, modes=["deterministic", "stochastic"])
