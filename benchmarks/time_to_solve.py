@@ -73,7 +73,10 @@ class Clock:
 def run_uavrl(seed: int, args, levers: list[str]) -> tuple[float, int, bool]:
     from uavrl.train import train
 
+    # No policy selection (training.select): it chooses the run's final policy among
+    # validations at the end, which a run stopped once solved never reaches; SB3 has none.
     recipe = load_recipe(RECIPE, [f"training.seed={seed}", "tracking.enabled=false", "training.progress=false",
+                                  "training.select.every=0",
                                   "evaluation.scenarios=[]", f"training.log_every={args.eval_every // 4}",
                                   "training.output_dir=outputs/bench-time-to-solve", *args.overrides, *levers])
     clock = Clock(recipe, args.target, args.episodes, args.eval_every)
