@@ -1,8 +1,8 @@
 """Policy selection on validation maps: keep the best policy of the last stage, not the last one.
 
 An off-policy learner's policy keeps moving to the end of training, and where it
-stops is partly luck: the same recipe and seed, retrained on a numerically different
-build, has ended both at 100 % on the test maps and at 0 % (docs/results.md). With
+stops is partly luck: the same recipe and seed, trained on two commits of the code,
+has ended both at 100 % on the test maps and at 0 % (docs/results.md). With
 ``training.select``, every ``every`` timesteps of the last curriculum stage the actor
 is flown on a validation set and the best one so far is kept; the run ends with it
 (the final evaluation, ``model.pt`` and the shipped policy are that actor). The
@@ -32,7 +32,7 @@ from torch import nn
 
 from uavrl.scenarios import RandomObstacles, Scenario, Start, Target
 
-__all__ = ["VALIDATION_SEED", "VALIDATION_MAPS", "PolicySelection"]
+__all__ = ["VALIDATION_SEED", "VALIDATION_MAPS", "PolicySelection", "validate"]
 
 #: The seed of the validation run's generator (its maps and its jitter).
 VALIDATION_SEED = 8_000_000
