@@ -131,3 +131,18 @@ def test_the_recipe_section_reads_from_yaml(tmp_path):
     path.write_text(f"extends: {quick}\ntraining:\n  select: {{every: 3000, modes: [deterministic, stochastic]}}\n")
     r = load_recipe(path)
     assert r.training.select == SelectSection(every=3000, modes=["deterministic", "stochastic"])
+
+
+def test_the_run_ends_with_an_earlier_actor_when_it_validated_best(tmp_path, monkeypatch):
+    seen = []
+
+    def scripted(actor, select, env, device, mode, seed):
+        seen.append({k: v.detach().clone() for k, v in actor.state_dict().items()})
+        return (1.0, 20.0) if len(seen) == 1 else (0.5, 10.0)
+
+    monkeypatch.setattr(selection_module, "validate", scripted)
+    result = train(small(tmp_path, "training.select.every=100"))
+    assert len(seen) == 3  # 704, 808 and the last actor, 904
+    model = load_checkpoint(result.output_dir / "model.pt")["actor"]
+    assert all(torch.equal(model[k], seen[0][k]) for k in model)
+    assert not all(torch.equal(model[k], seen[-1][k]) for k in model)
