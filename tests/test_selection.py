@@ -18,8 +18,8 @@ from uavrl.train import train
 
 
 def _scripted(monkeypatch, results):
-    """The validation run replaced by one scripted (success, M_a) per call."""
-    calls = iter(results)
+    """The validation run replaced by one scripted (success, M_a[, M_l]) per call."""
+    calls = iter(r if len(r) == 3 else (*r, 400.0) for r in results)
     monkeypatch.setattr(selection_module, "validate", lambda *args, **kwargs: next(calls))
 
 
@@ -107,13 +107,13 @@ def test_a_run_ends_with_the_selected_actor_and_a_resume_keeps_it(tmp_path):
     assert "time/select" in run.data.metrics
     ckpt = load_checkpoint(result.output_dir / "checkpoint.pt")
     model = load_checkpoint(result.output_dir / "model.pt")
-    kept = ckpt["selection"]["best_actor"]
-    assert ckpt["selection"]["best_frames"] == selected
-    assert all(torch.equal(model["actor"][k], kept[k]) for k in kept)
-    # The selection state goes through a checkpoint whole.
     again = PolicySelection(recipe.training.select, recipe.env, "cpu")
     again.load_state_dict(ckpt["selection"])
-    assert again.best_frames == selected and again.best_score == tuple(ckpt["selection"]["best_score"])
+    kept = again.best.actor
+    assert again.best_frames == selected
+    assert all(torch.equal(model["actor"][k], kept[k]) for k in kept)
+    # The selection state goes through a checkpoint whole.
+    assert [vars(c) for c in again.candidates] == ckpt["selection"]["candidates"]
 
 
 def test_without_select_the_run_keeps_its_last_actor(tmp_path):
@@ -138,7 +138,7 @@ def test_the_run_ends_with_an_earlier_actor_when_it_validated_best(tmp_path, mon
 
     def scripted(actor, select, env, device, mode, seed):
         seen.append({k: v.detach().clone() for k, v in actor.state_dict().items()})
-        return (1.0, 20.0) if len(seen) == 1 else (0.5, 10.0)
+        return (1.0, 20.0, 400.0) if len(seen) == 1 else (0.5, 10.0, 400.0)
 
     monkeypatch.setattr(selection_module, "validate", scripted)
     result = train(small(tmp_path, "training.select.every=100"))
@@ -146,3 +146,42 @@ def test_the_run_ends_with_an_earlier_actor_when_it_validated_best(tmp_path, mon
     model = load_checkpoint(result.output_dir / "model.pt")["actor"]
     assert all(torch.equal(model[k], seen[0][k]) for k in model)
     assert not all(torch.equal(model[k], seen[-1][k]) for k in model)
+
+
+def test_within_the_tolerance_the_smoother_or_shorter_wins(monkeypatch):
+    # (success, M_a, M_l) at timesteps 100..500; the best success is 1.0 at 400.
+    script = [(0.9, 12.0, 395.0), (0.99, 15.0, 430.0), (0.985, 30.0, 405.0), (1.0, 40.0, 440.0), (0.95, 5.0, 390.0)]
+    chosen = {}
+    for tolerance, prefer in [(0.0, "smoothness"), (0.01, "smoothness"), (0.02, "length"), (0.1, "smoothness")]:
+        _scripted(monkeypatch, script)
+        sel = PolicySelection(SelectSection(every=100, tolerance=tolerance, prefer=prefer), EnvSection(), "cpu")
+        for i, frames in enumerate((100, 200, 300, 400, 500)):
+            sel.consider(_actor(float(i)), frames)
+        chosen[tolerance, prefer] = sel.best_frames
+        target = _actor(-1.0)
+        assert sel.restore_best(target) == sel.best_frames
+        assert torch.equal(target.weight, torch.full_like(target.weight, sel.best_frames / 100 - 1))
+    # 0: the best success alone; 0.01: 0.99 (M_a 15) joins; 0.02 by length: 0.985 (405)
+    # joins; 0.1: 0.9 (M_a 12) and 0.95 (M_a 5) join, and 5 is the least.
+    assert chosen == {(0.0, "smoothness"): 400, (0.01, "smoothness"): 200, (0.02, "length"): 300,
+                      (0.1, "smoothness"): 500}
+
+
+def test_the_choice_is_the_rule_over_every_candidate_whatever_came_later(monkeypatch):
+    # With tolerance 0.02: 0.97 (M_a 10) is chosen until 1.0 arrives and drops it out of the
+    # tolerance; then the earlier 0.98 (M_a 20), which 0.97 had beaten, is the one.
+    _scripted(monkeypatch, [(0.98, 20.0), (0.97, 10.0), (1.0, 30.0)])
+    sel = PolicySelection(SelectSection(every=1, tolerance=0.02), EnvSection(), "cpu")
+    picks = [sel.consider(_actor(float(i)), i + 1)["select/best_timestep"] for i in range(3)]
+    assert picks == [1, 2, 1]
+    again = PolicySelection(SelectSection(every=1, tolerance=0.02), EnvSection(), "cpu")
+    again.load_state_dict(sel.state_dict())
+    assert again.best_frames == 1
+
+
+def test_a_checkpoint_of_the_single_best_form_still_loads():
+    actor = _actor(2.0)
+    sel = PolicySelection(SelectSection(every=10), EnvSection(), "cpu")
+    sel.load_state_dict({"best_score": (0.99, -17.0), "best_frames": 50, "best_actor": actor.state_dict(),
+                         "next_at": 60, "last_at": 50})
+    assert sel.best_frames == 50 and sel.best_score == 0.99 and sel.best.smoothness == 17.0

@@ -260,6 +260,8 @@ class SelectSection:
     ``every`` timesteps of the last curriculum stage (0: off, the last actor is kept),
     the actor flies ``episodes`` episodes, each on its own random validation map, in
     each of ``modes``, from starts jittered by ``jitter_radius`` / ``jitter_heading_deg``.
+    The chosen actor: of those within ``tolerance`` of the best mean success, the one
+    with the least ``prefer`` (``M_a`` or ``M_l`` of the first mode).
     """
 
     every: int = 0
@@ -267,9 +269,12 @@ class SelectSection:
     modes: list[Literal["deterministic", "stochastic"]] = field(default_factory=lambda: ["deterministic"])
     jitter_radius: float = 5.0
     jitter_heading_deg: float = 10.0
+    tolerance: float = 0.0  # candidates within this of the best mean success compete on `prefer`
+    prefer: Literal["smoothness", "length"] = "smoothness"  # M_a or M_l of the first mode
 
     def __post_init__(self) -> None:
         _check(self.every >= 0, "every", "an integer >= 0 (0: off)", self.every)
+        _check(0.0 <= self.tolerance <= 1.0, "tolerance", "a success rate in [0, 1]", self.tolerance)
         _check(self.episodes >= 1, "episodes", "an integer >= 1", self.episodes)
         _check(len(self.modes) >= 1 and len(set(self.modes)) == len(self.modes), "modes",
                "a non-empty list of distinct modes (deterministic, stochastic)", self.modes)

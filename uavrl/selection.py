@@ -17,7 +17,12 @@ seeded by :data:`VALIDATION_SEED`, so every candidate meets the same maps. The t
 maps themselves, and the generalisation set (:mod:`uavrl.generalisation`, fixed maps
 from ``generate_scenario``), are never flown here. The best policy is the one with
 the highest mean success over the validation modes; between equal successes, the one
-that turns least (``M_a`` of the first mode).
+that turns least (``M_a`` of the first mode). With ``tolerance`` > 0, every candidate
+whose success is within ``tolerance`` of the best one competes on the secondary
+measure (``prefer``: ``M_a`` or ``M_l`` of the first mode): one validation episode is
+``1 / episodes`` of success, so the best few candidates often differ by noise alone.
+Every candidate that could still be chosen is kept (an actor is small), so the choice
+is exactly the rule applied to all of them, whatever came after.
 
 Neither TorchRL nor the collectors select checkpoints on a validation set (its
 trainers keep the last policy), so this is ours.
@@ -26,13 +31,14 @@ trainers keep the last policy), so this is ours.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any
 
 from torch import nn
 
 from uavrl.scenarios import RandomObstacles, Scenario, Start, Target
 
-__all__ = ["VALIDATION_SEED", "VALIDATION_MAPS", "PolicySelection", "validate"]
+__all__ = ["VALIDATION_SEED", "VALIDATION_MAPS", "Candidate", "PolicySelection", "choose", "validate"]
 
 #: The seed of the validation run's generator (its maps and its jitter).
 VALIDATION_SEED = 8_000_000
@@ -46,31 +52,70 @@ VALIDATION_MAPS = Scenario(
 )
 
 
-def validate(actor: nn.Module, select, env, device: str, mode: str, seed: int) -> tuple[float, float]:
-    """Success rate and ``M_a`` of ``actor`` on ``select.episodes`` validation maps in ``mode``."""
+def validate(actor: nn.Module, select, env, device: str, mode: str, seed: int) -> tuple[float, float, float]:
+    """Success rate, ``M_a`` and ``M_l`` of ``actor`` on ``select.episodes`` validation maps in ``mode``."""
     from uavrl.evaluate import episode_metrics, run_episodes
 
     ep = run_episodes(actor, VALIDATION_MAPS, select.episodes, mode, select.jitter_radius, select.jitter_heading_deg,
                       env, device, seed)
     m = episode_metrics(ep.outcome, ep.returns, ep.turn, ep.steps, env.world.step_length, env.world.turn_limit_deg)
-    return m["success_rate"], m["smoothness"]
+    return m["success_rate"], m["smoothness"], m["length"]
+
+
+@dataclass
+class Candidate:
+    """One validated actor: its timestep, mean success over the modes, ``M_a`` and ``M_l``
+    of the first mode (NaN where it never succeeded) and its weights."""
+
+    frames: int
+    success: float
+    smoothness: float
+    length: float
+    actor: dict[str, Any]
+
+    def secondary(self, prefer: str) -> float:
+        value = self.smoothness if prefer == "smoothness" else self.length
+        return math.inf if math.isnan(value) else value
+
+
+def choose(candidates: list[Candidate], tolerance: float, prefer: str) -> Candidate:
+    """The rule: of the candidates within ``tolerance`` of the best success, the one with the
+    least ``prefer`` measure; then the more successful; then the earliest."""
+    top = max(c.success for c in candidates)
+    pool = [c for c in candidates if c.success >= top - tolerance - _EPS]
+    return min(pool, key=lambda c: (c.secondary(prefer), -c.success, c.frames))
+
+
+_EPS = 1e-9  # a mean over modes of k / episodes is not exact in binary
 
 
 class PolicySelection:
-    """The best actor so far on the validation maps, its score and when it was seen.
+    """The validated actors that can still be chosen, and the chosen one so far.
 
     ``select`` is the recipe's ``training.select`` section; ``env`` its env section (the
     observation the actor reads). The state (``state_dict``) goes into checkpoints, so a
-    resumed run keeps the best policy of the process before it.
+    resumed run chooses among the candidates of the process before it too.
     """
 
     def __init__(self, select, env, device: str) -> None:
         self.select, self.env, self.device = select, env, device
-        self.best_score: tuple[float, float] | None = None
-        self.best_frames = -1
-        self.best_actor: dict[str, Any] | None = None
+        self.candidates: list[Candidate] = []
         self.next_at: int | None = None  # the timestep of the next validation
         self.last_at = -1  # the timestep of the last one
+
+    @property
+    def best(self) -> Candidate | None:
+        """The chosen candidate so far (None before the first validation)."""
+        return choose(self.candidates, self.select.tolerance, self.select.prefer) if self.candidates else None
+
+    @property
+    def best_frames(self) -> int:
+        return -1 if self.best is None else self.best.frames
+
+    @property
+    def best_score(self) -> float | None:
+        """The chosen candidate's mean success over the modes."""
+        return None if self.best is None else self.best.success
 
     def due(self, frames: int, stage_start: int) -> bool:
         """Whether a validation is due at ``frames`` (the last stage began at ``stage_start``)."""
@@ -79,44 +124,58 @@ class PolicySelection:
         return frames >= self.next_at
 
     def consider(self, actor: nn.Module, frames: int) -> dict[str, float]:
-        """Fly ``actor`` on the validation maps; keep it if it is the best so far.
+        """Fly ``actor`` on the validation maps and add it to the candidates.
         Returns the metrics to log (``select/...``)."""
         s = self.select
         metrics: dict[str, float] = {}
-        successes, smoothness = [], math.nan
+        successes, first = [], (math.nan, math.nan)
         for i, mode in enumerate(s.modes):
-            success, turn = validate(actor, s, self.env, self.device, mode, VALIDATION_SEED)
+            success, turn, length = validate(actor, s, self.env, self.device, mode, VALIDATION_SEED)
             successes.append(success)
             metrics[f"select/{mode}/success_rate"] = success
             if not math.isnan(turn):
                 metrics[f"select/{mode}/smoothness"] = turn
+                metrics[f"select/{mode}/length"] = length
             if i == 0:
-                smoothness = turn
-        score = (sum(successes) / len(successes), -smoothness if not math.isnan(smoothness) else -math.inf)
-        if self.best_score is None or score > self.best_score:
-            self.best_score, self.best_frames = score, frames
-            self.best_actor = {k: v.detach().clone() for k, v in actor.state_dict().items()}
+                first = (turn, length)
+        new = Candidate(frames, sum(successes) / len(successes), first[0], first[1],
+                        {k: v.detach().clone() for k, v in actor.state_dict().items()})
+        self.candidates = _undominated([*self.candidates, new], s.prefer)
         self.next_at, self.last_at = frames + s.every, frames
-        metrics["select/score"] = score[0]
+        metrics["select/score"] = new.success
         metrics["select/best_timestep"] = float(self.best_frames)
         return metrics
 
     def restore_best(self, actor: nn.Module) -> int | None:
-        """Load the best actor into ``actor``; its timestep, or None where none was seen."""
-        if self.best_actor is None:
+        """Load the chosen actor into ``actor``; its timestep, or None where none was seen."""
+        best = self.best
+        if best is None:
             return None
-        actor.load_state_dict(self.best_actor)
-        return self.best_frames
+        actor.load_state_dict(best.actor)
+        return best.frames
 
     def state_dict(self) -> dict[str, Any]:
-        return {"best_score": self.best_score, "best_frames": self.best_frames, "best_actor": self.best_actor,
-                "next_at": self.next_at, "last_at": self.last_at}
+        return {"candidates": [vars(c).copy() for c in self.candidates], "next_at": self.next_at,
+                "last_at": self.last_at}
 
     def load_state_dict(self, state: dict[str, Any] | None) -> None:
         if not state:
             return
-        score = state["best_score"]
-        self.best_score = None if score is None else (float(score[0]), float(score[1]))
-        self.best_frames = int(state["best_frames"])
-        self.best_actor = state["best_actor"]
+        if "candidates" not in state:  # a checkpoint of the code that kept the best actor alone
+            score = state["best_score"]
+            state = {**state, "candidates": [] if score is None else [
+                {"frames": state["best_frames"], "success": score[0], "smoothness": -score[1], "length": math.nan,
+                 "actor": state["best_actor"]}]}
+        self.candidates = [Candidate(int(c["frames"]), float(c["success"]), float(c["smoothness"]),
+                                     float(c["length"]), c["actor"]) for c in state["candidates"]]
         self.next_at, self.last_at = state["next_at"], int(state["last_at"])
+
+
+def _undominated(candidates: list[Candidate], prefer: str) -> list[Candidate]:
+    """Drop the candidates no tolerance can choose: another is at least as successful and
+    sorts before it (less of ``prefer``, then more success, then earlier)."""
+    def rank(c: Candidate) -> tuple[float, float, int]:
+        return c.secondary(prefer), -c.success, c.frames
+
+    return [c for c in candidates
+            if not any(d is not c and d.success >= c.success and rank(d) < rank(c) for d in candidates)]

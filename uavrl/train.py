@@ -743,7 +743,7 @@ class _Run:
         if frames is not None:
             self.tracker.set_tags({"uavrl.selected_timestep": str(frames)})
             print(f"selection: the actor of timestep {frames} (validation score "
-                  f"{self.selection.best_score[0]:.3f}) is the run's policy", file=sys.stderr)
+                  f"{self.selection.best_score:.3f}) is the run's policy", file=sys.stderr)
 
     def _log(self, losses: dict[str, list[torch.Tensor]], tick: list, stage: int, bar) -> None:
         """One logged point: the metrics, then each subscriber in turn (MLflow, the
