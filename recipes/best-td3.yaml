@@ -9,6 +9,9 @@
 # so nothing pulls it back. SAC's log-probability term penalises saturation and TD3
 # has nothing like it, hence a small penalty on the actor's pre-tanh output
 # (td3.preactivation_l2: probes on seeds 0 and 2 gave 100% with M_a 46-58).
+# Policy selection as best-sac.yaml's (training.select, inherited): on that recipe
+# without it seed 1 flew into test I's first circle from the fixed start; a probe of
+# seed 1 with it succeeded on both maps (docs/results.md).
 extends: best-sac.yaml
 name: best-td3
 algorithm:
@@ -17,7 +20,3 @@ algorithm:
   batch_size: 256
   updates_per_step: 1.0
   td3: {preactivation_l2: 0.1}
-training:
-  # best-sac.yaml's policy selection is not measured for TD3 yet: the study's TD3 cells
-  # ran without it, and this recipe stays what they ran.
-  select: {every: 0}
