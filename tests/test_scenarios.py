@@ -118,7 +118,8 @@ def test_random_layouts_and_targets_obey_the_rules(seed, count, clearance):
     gen = torch.Generator().manual_seed(seed)
     start = torch.tensor([[10.0, 10.0]]).expand(16, 2).clone()
     layout = RandomObstacles(count=count, radius=(10.0, 30.0), clearance=clearance)
-    c, r, placed = sample_obstacles(layout, start, 0.0, (300.0, 300.0), gen)
+    c, r, placed, appear = sample_obstacles(layout, start, 0.0, (300.0, 300.0), gen)
+    assert not appear.any()
     for row in range(16):
         live = [(c[row, k], r[row, k]) for k in range(count) if placed[row, k]]
         for k, (ck, rk) in enumerate(live):
@@ -230,10 +231,12 @@ def test_head_on_keeps_every_rule_on_the_paper_like_map(target):
     spread=st.floats(0, 20),
     clearance=st.floats(0, 15),
     head_on=st.sampled_from([0.0, 0.5, 1.0]),
+    emergent=st.sampled_from([0.0, 0.5, 1.0]),
     random_target=st.booleans(),
     jitter=st.floats(0, 6),
 )
-def test_random_maps_keep_every_rule(seed, size, n_fixed, count, low, spread, clearance, head_on, random_target, jitter):
+def test_random_maps_keep_every_rule(seed, size, n_fixed, count, low, spread, clearance, head_on, emergent,
+                                     random_target, jitter):
     """Unseen maps (sizes, fixed circles, counts, radii, clearances), head-on included:
     every placed circle keeps every rule against every other thing, pairwise."""
     gen = torch.Generator().manual_seed(seed)
@@ -254,7 +257,8 @@ def test_random_maps_keep_every_rule(seed, size, n_fixed, count, low, spread, cl
         start=Start(position=start, heading_deg=u(-180, 180), jitter_radius=jitter, jitter_heading_deg=10.0),
         target=Target(position=goal, clearance=u(0, 12), min_start_distance=u(0, 60)),
         obstacles=tuple(fixed),
-        random_obstacles=RandomObstacles(count=count, radius=(low, low + spread), clearance=clearance, head_on=head_on),
+        random_obstacles=RandomObstacles(count=count, radius=(low, low + spread), clearance=clearance, head_on=head_on,
+                                         emergent=emergent),
     )
     try:
         sc.validate()
@@ -348,3 +352,64 @@ def test_unplaceable_random_parts_are_refused_at_load(tmp_path, field):
     assert str(err.value).startswith(f"{path}: {field}: ")
     with pytest.raises(ScenarioError, match=field):
         UAVWorldEnv(str(path))
+
+
+def test_an_emergent_circle_lies_across_the_line_and_appears_before_any_uav_can_reach_it():
+    lay = RandomObstacles(count=3, radius=(20.0, 35.0), clearance=10.0, head_on=0.5, emergent=1.0, emergent_lead=(5.0, 5.0))
+    sc = Scenario(start=Start(position=(17.5, 17.5), heading_deg=45.0, jitter_radius=12.0, jitter_heading_deg=20.0),
+                  target=Target(radius=5.0, clearance=10.0, min_start_distance=150.0), random_obstacles=lay).validate()
+    assert sc.max_obstacles == 4
+    td = resets(sc, n=512, times=1)[0]
+    assert broken_rules(td, sc) == {}
+    appear = td["obstacle_appear_at"]
+    assert (appear[:, :3] == 0).all()  # the others are there from the start
+    placed = appear[:, 3] != NEVER
+    assert placed.float().mean() > 0.6  # the line often has room (the random target can leave none)
+    c, r = td["obstacle_center"][:, 3].double(), td["obstacle_radius"][:, 3].double()
+    start = torch.tensor(sc.start.position, dtype=torch.float64)
+    d, v = td["goal"].double() - start, c - start
+    across = (d[:, 0] * v[:, 1] - d[:, 1] * v[:, 0]).abs() / _norm(d) < 1e-3
+    assert across[placed].all()
+    # Straight from the start's far edge it is 5 (the lead) away when it appears: no path
+    # of that many unit steps from any jittered start gets into it.
+    reach = _norm(c - start) - 12.0 - r - appear[:, 3].double()
+    assert (reach[placed] >= 5.0 - 1e-6).all() and (reach[placed] < 6.0).all()  # the step is floored
+    assert (appear[placed, 3] >= 1).all()
+    off = dataclasses.replace(sc, random_obstacles=dataclasses.replace(lay, emergent=0.0))
+    assert off.max_obstacles == 3
+
+
+def test_an_emergent_random_circle_is_absent_until_its_step_then_collides():
+    from uavrl.stack import make_env
+
+    lay = RandomObstacles(count=1, radius=(25.0, 25.0), clearance=5.0, emergent=1.0, emergent_lead=(0.0, 0.0))
+    sc = Scenario(start=Start(position=(20.0, 150.0), heading_deg=0.0), target=Target(position=(280.0, 150.0)),
+                  random_obstacles=lay).validate()
+    env = make_env(sc, batch_size=16, seed=3)
+    td = env.reset()
+    at = td["obstacle_appear_at"][:, 1].clone()  # each row's own step
+    assert (at != NEVER).all()
+    ended = torch.zeros(16, dtype=torch.int64)
+    for t in range(1, 300):
+        td = env.step(td.set("action", torch.zeros(16, 1)))["next"]
+        live = ended == 0
+        assert torch.equal(td["obstacle_active"][live, 1], t >= at[live])
+        ended[live & td["done"].squeeze(-1)] = t
+        if bool((ended > 0).all()):
+            break
+    # Flying straight along the line (lead 0), each UAV flies into it the step after it
+    # appears, where the row's other circle is off the line.
+    clear = (td["obstacle_center"][:, 0, 1] - 150.0).abs() > td["obstacle_radius"][:, 0] + 1.0
+    assert clear.sum() >= 4 and torch.equal(ended[clear], at[clear] + 1)
+
+
+@pytest.mark.parametrize(("key", "value", "expected"), [
+    ("emergent", 1.5, "a probability in \\[0, 1\\]"),
+    ("emergent_lead", [5, 1], "\\[low, high\\] with 0 <= low <= high"),
+])
+def test_bad_emergent_keys_are_named(tmp_path, key, value, expected):
+    path = tmp_path / "m.yaml"
+    path.write_text(yaml.safe_dump({"name": "m", "target": {"position": [280, 280]},
+                                    "random_obstacles": {"count": 2, key: value}}))
+    with pytest.raises(ScenarioError, match=rf"m.yaml: random_obstacles\.{key}: expected {expected}"):
+        load_scenario(path)

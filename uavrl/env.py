@@ -241,7 +241,7 @@ class UAVWorldEnv(EnvBase):
         layout = s.random_obstacles
         if layout is not None:
             k0 = self.n_fixed
-            c, r, placed = sample_obstacles(
+            c, r, placed, appear_at = sample_obstacles(
                 layout,
                 self._start_position.expand(m, 2),
                 s.start.jitter_radius,
@@ -251,9 +251,11 @@ class UAVWorldEnv(EnvBase):
                 fixed_radii=self._fixed_radius[:k0],
                 goal=goal,
                 goal_keepout=s.target.radius + s.target.clearance,
+                step_length=self.params.step_length,
             )
             centers[:, k0:], radii[:, k0:] = c, r
-            appear[:, k0:] = torch.where(placed, 0, NEVER)
+            appear[:, k0:] = torch.where(placed, appear_at, NEVER)
+            placed = placed[:, : layout.count]  # the emergent slot is empty by chance, not for want of room
             if "random_obstacles" not in self._warned and not bool(placed.all()):
                 self._warn_once(
                     "random_obstacles",

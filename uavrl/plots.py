@@ -85,7 +85,8 @@ def plot_scenario(
             ax.add_patch(Circle(o.center, o.radius, facecolor="#333333", edgecolor="black"))
     if s.random_obstacles is not None:
         r = s.random_obstacles
-        ax.text(4, s.size[1] - 8, f"+ up to {r.count} random circles per episode", fontsize=7, color="white")
+        extra = f", and an emergent one in {r.emergent:.0%} of them" if r.emergent > 0 else ""
+        ax.text(4, s.size[1] - 8, f"+ up to {r.count} random circles per episode{extra}", fontsize=7, color="white")
     tgt_kw = dict(facecolor="none" if s.target.random else "#ff4136", edgecolor="#ff4136", linewidth=1.5)
     ax.add_patch(Circle(shown_goal, s.target.radius, **tgt_kw))
     ax.annotate("target" + (" (random; example)" if s.target.random else ""), shown_goal, xytext=(-10, -14), textcoords="offset points", ha="right", fontsize=8, color="white")

@@ -106,12 +106,26 @@ class RandomObstacles:
     straight line from the start to the target (the case a policy trained on random
     targets rarely sees), under the same rules; where no such place obeys them, it
     is drawn like the others. A circle that finds no place is left out.
+
+    With probability ``emergent``, one more circle (beyond ``count``) is an emergent
+    threat, as test II's: across the start-target line (fractions
+    :data:`EMERGENT_FRACTION`) under the same rules, appearing at the step at which a
+    UAV flying that line straight from the start's far edge (its jitter) would be
+    ``emergent_lead`` (uniform in the range) from its boundary. No UAV can be inside it
+    when it appears: in that many steps none gets nearer than ``emergent_lead``.
     """
 
     count: int
     radius: tuple[float, float] = (20.0, 35.0)
     clearance: float = 10.0
     head_on: float = 0.0
+    emergent: float = 0.0
+    emergent_lead: tuple[float, float] = (0.0, 20.0)
+
+    @property
+    def slots(self) -> int:
+        """Circles drawn per episode at most: ``count``, and one emergent slot if any."""
+        return self.count + int(self.emergent > 0)
 
 
 @dataclass(frozen=True)
@@ -128,7 +142,7 @@ class Scenario:
     @property
     def max_obstacles(self) -> int:
         """Padded obstacle count ``K`` of the env's tensors."""
-        extra = self.random_obstacles.count if self.random_obstacles else 0
+        extra = self.random_obstacles.slots if self.random_obstacles else 0
         return len(self.obstacles) + extra
 
     def validate(self, source: str = "<scenario>") -> Scenario:
@@ -307,7 +321,7 @@ def scenario_from_mapping(data: Mapping[str, Any], source: str = "<scenario>") -
     if data.get("random_obstacles") is not None:
         r = _check_keys(
             data["random_obstacles"],
-            {"count", "radius", "clearance", "head_on"},
+            {"count", "radius", "clearance", "head_on", "emergent", "emergent_lead"},
             source,
             "random_obstacles",
         )
@@ -318,6 +332,8 @@ def scenario_from_mapping(data: Mapping[str, Any], source: str = "<scenario>") -
             radius=_pair(r.get("radius", [20, 35]), source, "random_obstacles.radius"),
             clearance=_number(r.get("clearance", 10.0), source, "random_obstacles.clearance"),
             head_on=_number(r.get("head_on", 0.0), source, "random_obstacles.head_on"),
+            emergent=_number(r.get("emergent", 0.0), source, "random_obstacles.emergent"),
+            emergent_lead=_pair(r.get("emergent_lead", [0, 20]), source, "random_obstacles.emergent_lead"),
         )
 
     scenario = Scenario(
@@ -407,6 +423,11 @@ def _validate(s: Scenario, source: str) -> None:
             raise _fail(source, "random_obstacles.clearance", "a number >= 0", r.clearance)
         if not 0.0 <= r.head_on <= 1.0:
             raise _fail(source, "random_obstacles.head_on", "a probability in [0, 1]", r.head_on)
+        if not 0.0 <= r.emergent <= 1.0:
+            raise _fail(source, "random_obstacles.emergent", "a probability in [0, 1]", r.emergent)
+        if not 0 <= r.emergent_lead[0] <= r.emergent_lead[1]:
+            raise _fail(source, "random_obstacles.emergent_lead", "[low, high] with 0 <= low <= high",
+                        list(r.emergent_lead))
         if 2 * (r.radius[0] + r.clearance) >= min(s.size):
             raise ScenarioError(
                 f"{source}: random_obstacles.radius: {list(r.radius)} with clearance {r.clearance} "
@@ -506,6 +527,8 @@ def _largest_random_circle(s: Scenario) -> tuple[float, float]:
 
 #: Where on the start-to-goal line a head-on circle's centre may lie (fractions).
 HEAD_ON_FRACTION = (0.35, 0.65)
+#: Where on the start-to-goal line an emergent circle's centre may lie (fractions).
+EMERGENT_FRACTION = (0.55, 0.8)
 
 
 def _uniform(shape: tuple[int, ...], low: Tensor | float, high: Tensor | float, gen: torch.Generator, like: Tensor) -> Tensor:
@@ -612,8 +635,10 @@ def sample_obstacles(
     goal_keepout: float = 0.0,
     candidates: int = 32,
     head_on_candidates: int = 16,
-) -> tuple[Tensor, Tensor, Tensor]:
-    """Draw up to ``layout.count`` circles per row: ``centers [n, C, 2], radii [n, C], placed [n, C]``.
+    step_length: float = 1.0,
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Draw up to ``layout.slots`` circles per row: ``centers [n, C, 2], radii [n, C],
+    placed [n, C], appear_at [n, C]`` (int64 steps; 0 for all but the emergent slot).
 
     Every placed circle has its radius in ``layout.radius`` and keeps
     ``layout.clearance`` from the walls, from ``start [n, 2]`` beyond
@@ -626,11 +651,14 @@ def sample_obstacles(
     ``head_on``, first tried across the start-to-goal line: ``head_on_candidates``
     centres on the line (fractions :data:`HEAD_ON_FRACTION`) with radii in range;
     the first that obeys every rule is kept, and where none does the slot is drawn
-    like the others. The loop runs over the ``C`` slots (a handful), each drawing
-    its candidates for every row at once; a slot with no valid candidate stays
-    empty (``placed`` false).
+    like the others. With ``layout.emergent > 0`` and a ``goal``, the last slot is,
+    with that probability, an emergent circle across the line (drawn first) (fractions
+    :data:`EMERGENT_FRACTION`), appearing ``(|c - start| - start_keepout - r - lead) /
+    step_length`` steps in (at least 1); otherwise it stays empty. The loop runs over the ``C``
+    slots (a handful), each drawing its candidates for every row at once; a slot
+    with no valid candidate stays empty (``placed`` false).
     """
-    n, C = start.shape[0], layout.count
+    n, C = start.shape[0], layout.slots
     like = start
     dev = like.device
     centers = torch.zeros(n, C, 2, dtype=like.dtype, device=dev)
@@ -647,10 +675,9 @@ def sample_obstacles(
         x, y = cand[..., 0], cand[..., 1]
         ok = (x - r >= gap) & (x + r <= size[0] - gap) & (y - r >= gap) & (y + r <= size[1] - gap)
         ok = ok & (_norm(cand - start.unsqueeze(-2)) - r >= start_keepout + gap)
-        if k > 0:
-            d = _norm(cand.unsqueeze(-2) - centers[:, None, :k])
-            clear = (d - r.unsqueeze(-1) - radii[:, None, :k] >= gap) | ~placed[:, None, :k]
-            ok = ok & clear.all(-1)
+        # Clear of every circle placed so far (slots not drawn yet are not placed).
+        d = _norm(cand.unsqueeze(-2) - centers[:, None])
+        ok = ok & ((d - r.unsqueeze(-1) - radii[:, None] >= gap) | ~placed[:, None]).all(-1)
         if has_fixed:
             d = _norm(cand.unsqueeze(-2) - fixed_centers.to(like.dtype))
             ok = ok & (d - r.unsqueeze(-1) - fixed_radii.to(like.dtype) >= gap).all(-1)
@@ -659,7 +686,23 @@ def sample_obstacles(
         return ok
 
     head_on = goal_n is not None and layout.head_on > 0 and head_on_candidates > 0
-    for k in range(C):
+    appear = torch.zeros(n, C, dtype=torch.int64, device=dev)
+    # The emergent slot (the last) is drawn first, so that the line has room for it.
+    for k in ([layout.count] if layout.emergent > 0 else []) + list(range(layout.count)):
+        if k == layout.count:  # the emergent slot
+            if goal_n is None:
+                continue
+            pick = torch.rand(n, generator=generator, device=dev, dtype=like.dtype) < layout.emergent
+            frac = _uniform((n, head_on_candidates), *EMERGENT_FRACTION, generator, like)
+            cand = start.unsqueeze(-2) + frac.unsqueeze(-1) * (goal_n - start).unsqueeze(-2)
+            r = _uniform((n, head_on_candidates), lo, hi, generator, like)
+            ok = valid(cand, r, k) & pick.unsqueeze(-1)
+            first = ok.to(torch.int8).argmax(-1)
+            centers[:, k], radii[:, k], placed[:, k] = cand[rows, first], r[rows, first], ok.any(-1)
+            lead = _uniform((n,), *layout.emergent_lead, generator, like)
+            gap_then = _norm(centers[:, k] - start) - start_keepout - radii[:, k] - lead
+            appear[:, k] = torch.floor(gap_then / step_length).clamp(min=1).to(torch.int64)
+            continue
         r = _uniform((n, candidates), lo, hi, generator, like)
         cx = _uniform((n, candidates), 0.0, 1.0, generator, like) * (size[0] - 2 * (r + gap)) + r + gap
         cy = _uniform((n, candidates), 0.0, 1.0, generator, like) * (size[1] - 2 * (r + gap)) + r + gap
@@ -679,7 +722,7 @@ def sample_obstacles(
         centers[:, k] = cand[rows, first]
         radii[:, k] = r[rows, first]
         placed[:, k] = found
-    return centers, radii, placed
+    return centers, radii, placed, appear
 
 
 def generate_scenario(
@@ -702,7 +745,7 @@ def generate_scenario(
     start = torch.stack(
         (_uniform((1,), sx0, sx1, gen, like), _uniform((1,), sy0, sy1, gen, like)), -1
     )
-    centers, radii, placed = sample_obstacles(
+    centers, radii, placed, _ = sample_obstacles(
         RandomObstacles(count, radius, clearance), start, 0.0, size, gen
     )
     target = Target(radius=target_radius, clearance=clearance)
