@@ -185,3 +185,21 @@ def test_a_checkpoint_of_the_single_best_form_still_loads():
     sel.load_state_dict({"best_score": (0.99, -17.0), "best_frames": 50, "best_actor": actor.state_dict(),
                          "next_at": 60, "last_at": 50})
     assert sel.best_frames == 50 and sel.best_score == 0.99 and sel.best.smoothness == 17.0
+
+
+def test_validation_maps_with_emergent_threats_differ_only_by_them():
+    from uavrl.evaluate import run_episodes
+    from uavrl.physics import OUTCOME
+    from uavrl.selection import validation_maps
+
+    assert validation_maps(0.0) is VALIDATION_MAPS
+    maps = validation_maps(0.5)
+    assert maps.random_obstacles.emergent == 0.5 and maps.max_obstacles == VALIDATION_MAPS.max_obstacles + 1
+    plain = run_episodes(_Straight(), VALIDATION_MAPS, 200, "deterministic", 5.0, 10.0, EnvSection(), "cpu",
+                         VALIDATION_SEED)
+    threat = run_episodes(_Straight(), maps, 200, "deterministic", 5.0, 10.0, EnvSection(), "cpu", VALIDATION_SEED)
+    # Flying straight on, some that reached the target before now meet the emergent threat.
+    success = [float((ep.outcome == OUTCOME["success"]).float().mean()) for ep in (plain, threat)]
+    assert success[1] < success[0]
+    with pytest.raises(RecipeError, match=r"training\.select\.emergent.*a probability in \[0, 1\]"):
+        load_recipe(Path(__file__).resolve().parent.parent / "recipes" / "quick.yaml", ["training.select.emergent=2"])

@@ -271,10 +271,12 @@ class SelectSection:
     jitter_heading_deg: float = 10.0
     tolerance: float = 0.0  # candidates within this of the best mean success compete on `prefer`
     prefer: Literal["smoothness", "length"] = "smoothness"  # M_a or M_l of the first mode
+    emergent: float = 0.0  # share of validation maps with an emergent threat across the line (as test II)
 
     def __post_init__(self) -> None:
         _check(self.every >= 0, "every", "an integer >= 0 (0: off)", self.every)
         _check(0.0 <= self.tolerance <= 1.0, "tolerance", "a success rate in [0, 1]", self.tolerance)
+        _check(0.0 <= self.emergent <= 1.0, "emergent", "a probability in [0, 1]", self.emergent)
         _check(self.episodes >= 1, "episodes", "an integer >= 1", self.episodes)
         _check(len(self.modes) >= 1 and len(set(self.modes)) == len(self.modes), "modes",
                "a non-empty list of distinct modes (deterministic, stochastic)", self.modes)

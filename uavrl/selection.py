@@ -11,7 +11,8 @@ stage's last actor is always among the candidates.
 The validation maps are the test maps' geometry with random circles: the start at
 (10, 10) heading 45° and the target at (280, 280), as in test I and II, and four
 circles of radius 20-35 drawn afresh for every episode, in half of the episodes one
-of them across the start-target line (the head-on case that policies fail). One
+of them across the start-target line (the head-on case that policies fail); with
+``emergent``, an emergent threat in that share of them too (as test II's). One
 batched run flies ``episodes`` episodes, each on its own map, from a generator
 seeded by :data:`VALIDATION_SEED`, so every candidate meets the same maps. The test
 maps themselves, and the generalisation set (:mod:`uavrl.generalisation`, fixed maps
@@ -31,14 +32,15 @@ trainers keep the last policy), so this is ours.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 from torch import nn
 
 from uavrl.scenarios import RandomObstacles, Scenario, Start, Target
 
-__all__ = ["VALIDATION_SEED", "VALIDATION_MAPS", "Candidate", "PolicySelection", "choose", "validate"]
+__all__ = ["VALIDATION_SEED", "VALIDATION_MAPS", "Candidate", "PolicySelection", "choose", "validate",
+           "validation_maps"]
 
 #: The seed of the validation run's generator (its maps and its jitter).
 VALIDATION_SEED = 8_000_000
@@ -52,11 +54,20 @@ VALIDATION_MAPS = Scenario(
 )
 
 
+def validation_maps(emergent: float = 0.0) -> Scenario:
+    """:data:`VALIDATION_MAPS`, with an emergent threat across the start-target line in
+    ``emergent`` of the episodes (``training.select.emergent``; test II's kind of case)."""
+    if emergent == 0:
+        return VALIDATION_MAPS
+    return replace(VALIDATION_MAPS, name="validation_emergent",
+                   random_obstacles=replace(VALIDATION_MAPS.random_obstacles, emergent=emergent))
+
+
 def validate(actor: nn.Module, select, env, device: str, mode: str, seed: int) -> tuple[float, float, float]:
     """Success rate, ``M_a`` and ``M_l`` of ``actor`` on ``select.episodes`` validation maps in ``mode``."""
     from uavrl.evaluate import episode_metrics, run_episodes
 
-    ep = run_episodes(actor, VALIDATION_MAPS, select.episodes, mode, select.jitter_radius, select.jitter_heading_deg,
+    ep = run_episodes(actor, validation_maps(select.emergent), select.episodes, mode, select.jitter_radius, select.jitter_heading_deg,
                       env, device, seed)
     m = episode_metrics(ep.outcome, ep.returns, ep.turn, ep.steps, env.world.step_length, env.world.turn_limit_deg)
     return m["success_rate"], m["smoothness"], m["length"]
