@@ -9,6 +9,7 @@ appends one JSON line to ``--out``. The rules see only the validation numbers; t
 maps are here to judge them, never to choose. One seed is a probe, not a result.
 
     python benchmarks/selection_candidates.py TAG RECIPE [overrides ...] [--episodes 1000]
+    python benchmarks/selection_candidates.py --table [FILE]   # the JSON lines as markdown tables
 """
 
 from __future__ import annotations
@@ -29,8 +30,35 @@ from uavrl.train import train
 RULES = [(0.0, "smoothness"), (0.01, "smoothness"), (0.02, "smoothness"), (0.01, "length"), (0.02, "length")]
 
 
+def _cell(v: list[float]) -> str:
+    success, turn, length = v
+    return f"{100 * success:.1f}%" + ("" if turn != turn else f", {turn:.1f}, {length:.0f}")
+
+
+def tables(path: str) -> None:
+    """Every probe of ``path``, one markdown table each."""
+    for line in Path(path).read_text().splitlines():
+        probe = json.loads(line)
+        print(f"`{probe['tag']}`: `{probe['recipe']}` {' '.join(probe['overrides'])} ({probe['min']} min)\n")
+        print("| timestep | chosen by | validation: score, M_a, M_l | test I det. | test I stoch. "
+              "| test II det. | test II stoch. |")
+        print("|---:|---|---|---|---|---|---|")
+        for row in probe["candidates"]:
+            by = ", ".join(k for k, v in probe["picks"].items() if v == row["timestep"])
+            val = (f"{100 * row['val_score']:.1f}%, {row.get('deterministic/smoothness', float('nan')):.1f}, "
+                   f"{row.get('deterministic/length', float('nan')):.0f}")
+            cells = " | ".join(_cell(row[k]) for k in ("unf/det", "unf/sto", "sud/det", "sud/sto"))
+            print(f"| {row['timestep']} | {by} | {val} | {cells} |")
+        print()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
+    if "--table" in __import__("sys").argv:
+        args = __import__("sys").argv
+        i = args.index("--table")
+        tables(args[i + 1] if len(args) > i + 1 else "outputs/probes/selection_candidates.jsonl")
+        return
     ap.add_argument("tag")
     ap.add_argument("recipe")
     ap.add_argument("overrides", nargs="*")
