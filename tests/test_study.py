@@ -220,6 +220,11 @@ def test_redo_trains_one_algorithm_again_and_leaves_the_others(tmp_path, monkeyp
     held = queue._pop_waiting_trial_id()
     with pytest.raises(RecipeError, match="a worker is training a cell of TD3 now"):
         redo_cells(study, ["TD3"], TINY)
+    # Nor a redo of SAC while that worker lives: its process would train SAC's requeued
+    # cell with the SAC recipe it loaded at its start.
+    with pytest.raises(RecipeError, match="a worker is training TD3 seed 0 now; its process holds the recipes"):
+        redo_cells(study, ["SAC"], TINY)
+    assert client.get_run(before["SAC"]).info.lifecycle_stage == "active"  # nothing changed
     _give_back(queue, held)  # the worker gave it back (as a dying claim does)
 
     assert main(["study", str(study), *TINY, "--redo", "TD3"]) == 0  # queued once, not twice

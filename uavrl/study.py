@@ -261,7 +261,9 @@ def redo_cells(path: str | Path, labels: list[str], overrides: list[str] | None 
     Their child runs are deleted in MLflow (soft: MLflow keeps them, tagged
     ``uavrl.redone``, under the run list's "Deleted" state), so the report reads
     only the new ones; each cell gets a new queued trial in the work store. Returns
-    the deleted run ids. Refuses, changing nothing, while a worker holds one of them.
+    the deleted run ids. Refuses, changing nothing, while a worker holds any cell of
+    the study (its process loaded the recipes at its start and would train the cells
+    queued again with those).
     """
     from mlflow.tracking import MlflowClient
     from optuna.trial import TrialState
@@ -278,6 +280,13 @@ def redo_cells(path: str | Path, labels: list[str], overrides: list[str] | None 
     if any(t.state == TrialState.RUNNING and cell_of(t)[0] in labels for t in open_):
         raise RecipeError(f"{path}: --redo: a worker is training a cell of {', '.join(labels)} now: stop the "
                           "study's workers first")
+    # A live worker of any cell read the recipes when its process started: it would train
+    # the cells queued again here on the recipe as it was, not as it is now.
+    busy = sorted({cell_of(t) for t in open_ if t.state == TrialState.RUNNING})
+    if busy:
+        raise RecipeError(f"{path}: --redo: a worker is training {', '.join(f'{a} seed {s}' for a, s in busy)} now; "
+                          "its process holds the recipes as they were when it started and would train the cells "
+                          "queued again on those: stop the study's workers first")
     waiting = {cell_of(t) for t in open_ if t.state == TrialState.WAITING}
     client = MlflowClient(uri)
     parent_id = queue.user_attrs["parent_run_id"]
