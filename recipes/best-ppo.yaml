@@ -17,4 +17,4 @@ curriculum:
 training:
   # best-sac.yaml's policy selection is not measured for PPO yet: the study's PPO cells
   # ran without it, and this recipe stays what they ran.
-  select: {every: 0, emergent: 0.0}
+  select: {every: 0}

@@ -15,11 +15,10 @@
 #   head-on; never the test maps) deterministically and sampled, and the run keeps the
 #   best one: the same seed has ended at 100% and at 0% on the test maps depending on
 #   where training happened to stop (docs/results.md);
-# - emergent threats (maps/random-four-emergent.yaml; select.emergent): in half of the
-#   stage II episodes and of the validation maps a circle appears across the
-#   start-target line mid-flight, as test II's does: a probe of the study's seed 2,
-#   52% with the stochastic policy on test II without them, reached 99.6% with them
-#   (docs/results.md, "Selection candidates");
+# - not (yet) emergent threats in stage II and the validation maps
+#   (maps/random-four-emergent.yaml, select.emergent): a probe of seed 2 with them
+#   lifted its stochastic test II row from 52% to 99.6%, but they are not measured over
+#   the study's seeds (docs/results.md, "Selection candidates").
 # - gamma 0.99, the paper's: at 0.995 (probes on seeds 0, 1 and 4 turned 40-60% less)
 #   the study's seed 0 crashed into test I's first circle from the fixed start, seed
 #   2 flew 554 long and seed 3 solved 74% of the unseen maps (docs/results.md).
@@ -41,12 +40,12 @@ network:
   critic: [64, 64]
 curriculum:
   - {name: open, scenario: train_open, timesteps: 15000}
-  - {name: random, scenario: maps/random-four-emergent.yaml, timesteps: 45000}
+  - {name: random, scenario: maps/random-four.yaml, timesteps: 45000}
 training:
   seed: 0
   log_every: 1000
   checkpoint_every: 10000
-  select: {every: 5000, episodes: 200, modes: [deterministic, stochastic], emergent: 0.5}
+  select: {every: 5000, episodes: 200, modes: [deterministic, stochastic]}
 evaluation:
   scenarios: [test_unfamiliar, test_sudden_threat]
   episodes: 1000

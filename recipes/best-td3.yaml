@@ -20,9 +20,3 @@ algorithm:
   batch_size: 256
   updates_per_step: 1.0
   td3: {preactivation_l2: 0.1}
-# Not (yet) best-sac.yaml's emergent threats: the study's TD3 cells ran without them.
-curriculum:
-  - {name: open, scenario: train_open, timesteps: 15000}
-  - {name: random, scenario: maps/random-four.yaml, timesteps: 45000}
-training:
-  select: {emergent: 0.0}

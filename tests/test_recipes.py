@@ -30,11 +30,8 @@ def test_best_recipes_share_the_rate_penalty_and_the_random_maps():
         assert r.env.action_rate_penalty > 0 and r.env.observe_previous_action
         # CAPS for the off-policy two; with it PPO flew into test I's second circle (docs/results.md)
         assert r.algorithm.smoothness.enabled == (r.algorithm.name != "ppo")
-        # SAC's stage II and validation maps also carry emergent threats (docs/results.md)
-        emergent = r.algorithm.name == "sac_v2"
-        maps = "maps/random-four-emergent.yaml" if emergent else "maps/random-four.yaml"
-        assert r.curriculum[-1].scenario.endswith(maps)
-        assert (r.training.select.emergent > 0) == emergent
+        assert r.curriculum[-1].scenario.endswith("maps/random-four.yaml")
+        assert r.training.select.emergent == 0  # emergent threats: a probe, not the study (docs/results.md)
 
 
 def test_table_1_values():
