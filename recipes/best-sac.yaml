@@ -15,10 +15,10 @@
 #   head-on; never the test maps) deterministically and sampled, and the run keeps the
 #   best one: the same seed has ended at 100% and at 0% on the test maps depending on
 #   where training happened to stop (docs/results.md);
-# - not (yet) emergent threats in stage II and the validation maps
-#   (maps/random-four-emergent.yaml, select.emergent): a probe of seed 2 with them
-#   lifted its stochastic test II row from 52% to 99.6%, but they are not measured over
-#   the study's seeds (docs/results.md, "Selection candidates").
+# - not emergent threats in stage II and the validation maps
+#   (maps/random-four-emergent.yaml, select.emergent): with them a probe of seed 2
+#   lifted its stochastic test II row from 52% to 99.6%, but seed 0 chose an actor that
+#   fails both test maps (docs/results.md, "Selection candidates").
 # - gamma 0.99, the paper's: at 0.995 (probes on seeds 0, 1 and 4 turned 40-60% less)
 #   the study's seed 0 crashed into test I's first circle from the fixed start, seed
 #   2 flew 554 long and seed 3 solved 74% of the unseen maps (docs/results.md).
