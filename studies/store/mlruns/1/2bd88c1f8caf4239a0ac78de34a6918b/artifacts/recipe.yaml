@@ -98,3 +98,13 @@ training:
   precision: float32
   progress: false
   seed: 0
+  select:
+    emergent: 0.0
+    episodes: 200
+    every: 0
+    jitter_heading_deg: 10.0
+    jitter_radius: 5.0
+    modes:
+    - deterministic
+    prefer: smoothness
+    tolerance: 0.0
