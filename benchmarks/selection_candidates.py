@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -54,10 +55,9 @@ def tables(path: str) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    if "--table" in __import__("sys").argv:
-        args = __import__("sys").argv
-        i = args.index("--table")
-        tables(args[i + 1] if len(args) > i + 1 else "outputs/probes/selection_candidates.jsonl")
+    if "--table" in sys.argv:  # its own form: no TAG or RECIPE
+        i = sys.argv.index("--table")
+        tables(sys.argv[i + 1] if len(sys.argv) > i + 1 else "outputs/probes/selection_candidates.jsonl")
         return
     ap.add_argument("tag")
     ap.add_argument("recipe")

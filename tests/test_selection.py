@@ -201,5 +201,8 @@ def test_validation_maps_with_emergent_threats_differ_only_by_them():
     # Flying straight on, some that reached the target before now meet the emergent threat.
     success = [float((ep.outcome == OUTCOME["success"]).float().mean()) for ep in (plain, threat)]
     assert success[1] < success[0]
+    # ... and the selection's validation flies those maps when its section asks for them.
+    assert validate(_Straight(), SelectSection(every=1, episodes=200, emergent=0.5), EnvSection(), "cpu",
+                    "deterministic", VALIDATION_SEED)[0] == pytest.approx(success[1])
     with pytest.raises(RecipeError, match=r"training\.select\.emergent.*a probability in \[0, 1\]"):
         load_recipe(Path(__file__).resolve().parent.parent / "recipes" / "quick.yaml", ["training.select.emergent=2"])

@@ -652,8 +652,8 @@ def sample_obstacles(
     centres on the line (fractions :data:`HEAD_ON_FRACTION`) with radii in range;
     the first that obeys every rule is kept, and where none does the slot is drawn
     like the others. With ``layout.emergent > 0`` and a ``goal``, the last slot is,
-    with that probability, an emergent circle across the line (drawn first) (fractions
-    :data:`EMERGENT_FRACTION`), appearing ``(|c - start| - start_keepout - r - lead) /
+    with that probability, an emergent circle across the line (fractions
+    :data:`EMERGENT_FRACTION`; drawn before the others), appearing ``(|c - start| - start_keepout - r - lead) /
     step_length`` steps in (at least 1); otherwise it stays empty. The loop runs over the ``C``
     slots (a handful), each drawing its candidates for every row at once; a slot
     with no valid candidate stays empty (``placed`` false).
@@ -685,6 +685,11 @@ def sample_obstacles(
             ok = ok & (_norm(cand - goal_n.unsqueeze(-2)) - r >= goal_keepout + gap)
         return ok
 
+    def on_line(fraction: tuple[float, float]) -> Tensor:
+        """``head_on_candidates`` centres per row on its start-to-goal line, ``[n, M, 2]``."""
+        frac = _uniform((n, head_on_candidates), *fraction, generator, like)
+        return start.unsqueeze(-2) + frac.unsqueeze(-1) * (goal_n - start).unsqueeze(-2)
+
     head_on = goal_n is not None and layout.head_on > 0 and head_on_candidates > 0
     appear = torch.zeros(n, C, dtype=torch.int64, device=dev)
     # The emergent slot (the last) is drawn first, so that the line has room for it.
@@ -693,8 +698,7 @@ def sample_obstacles(
             if goal_n is None:
                 continue
             pick = torch.rand(n, generator=generator, device=dev, dtype=like.dtype) < layout.emergent
-            frac = _uniform((n, head_on_candidates), *EMERGENT_FRACTION, generator, like)
-            cand = start.unsqueeze(-2) + frac.unsqueeze(-1) * (goal_n - start).unsqueeze(-2)
+            cand = on_line(EMERGENT_FRACTION)
             r = _uniform((n, head_on_candidates), lo, hi, generator, like)
             ok = valid(cand, r, k) & pick.unsqueeze(-1)
             first = ok.to(torch.int8).argmax(-1)
@@ -709,9 +713,7 @@ def sample_obstacles(
         cand = torch.stack((cx, cy), -1)
         if k == 0 and head_on:
             pick = torch.rand(n, generator=generator, device=dev, dtype=like.dtype) < layout.head_on
-            frac = _uniform((n, head_on_candidates), *HEAD_ON_FRACTION, generator, like)
-            line = start.unsqueeze(-2) + frac.unsqueeze(-1) * (goal_n - start).unsqueeze(-2)
-            cand = torch.cat((line, cand), -2)
+            cand = torch.cat((on_line(HEAD_ON_FRACTION), cand), -2)
             r = torch.cat((_uniform((n, head_on_candidates), lo, hi, generator, like), r), -1)
             ok = valid(cand, r, k)
             ok[:, :head_on_candidates] &= pick.unsqueeze(-1)
