@@ -87,14 +87,24 @@ class EnvSection:
 
 @dataclass(frozen=True)
 class Stage:
-    """One curriculum stage: a scenario (name, YAML path or mapping) and a budget."""
+    """One curriculum stage: a scenario (name, YAML path or mapping) and a budget.
+
+    ``demonstrations``: timesteps flown by the shortest-route expert
+    (:class:`uavrl.experts.ShortestRoutePilot`, clearance ``expert_margin``) on the
+    stage's maps and put into the replay buffer before the stage's own collection
+    (off-policy algorithms only; they are not counted in ``timesteps``).
+    """
 
     scenario: Any = "train_open"
     timesteps: int = 100_000
     name: str | None = None
+    demonstrations: int = 0
+    expert_margin: float = 4.0
 
     def __post_init__(self) -> None:
         _check(self.timesteps >= 1, "timesteps", "an integer >= 1", self.timesteps)
+        _check(self.demonstrations >= 0, "demonstrations", "an integer >= 0", self.demonstrations)
+        _check(self.expert_margin >= 0, "expert_margin", "a number >= 0", self.expert_margin)
 
     @property
     def label(self) -> str:

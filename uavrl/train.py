@@ -645,6 +645,8 @@ class _Run:
             state.stage_starts.append(state.total_frames)
             tracker.set_tags({"stage": f"{k}:{stage.label}"})
         remaining = stage.timesteps - state.stage_frames
+        if stage.demonstrations and state.stage_frames == 0 and self.buffer is not None:
+            self._demonstrate(k)
         if remaining > 0:
             env = make_train_env(recipe, stage, seed=t.seed * 1000 + k)
             try:
@@ -656,6 +658,29 @@ class _Run:
             self.buffer.empty()  # the next stage starts on its own map's transitions
         self.checkpoint()  # end of stage
         _stop_point()
+
+    def _demonstrate(self, k: int) -> None:
+        """The expert's transitions on stage ``k``'s maps, into the replay buffer.
+
+        A manual loop rather than a collector: the expert keeps a route per UAV
+        between steps, and these frames must not count as the stage's timesteps nor
+        reach the training success window.
+        """
+        from uavrl.experts import ShortestRoutePilot
+
+        stage, t = self.recipe.curriculum[k], self.recipe.training
+        env = make_train_env(self.recipe, stage, seed=t.seed * 1000 + 500 + k)
+        pilot = ShortestRoutePilot(margin=stage.expert_margin, turn_limit_deg=self.recipe.env.world.turn_limit_deg)
+        n = env.batch_size[0]
+        try:
+            td = env.reset()
+            with torch.no_grad():
+                for _ in tqdm(range(math.ceil(stage.demonstrations / n)), desc="demonstrations",
+                              disable=not t.progress, file=sys.stderr, mininterval=15.0):
+                    out, td = env.step_and_maybe_reset(pilot(td))
+                    self.buffer.extend(out.select(*TRANSITION_KEYS))
+        finally:
+            env.close()
 
     def _collect_and_learn(self, k: int, env, remaining: int) -> None:
         recipe, algo, state = self.recipe, self.algo, self.state

@@ -1,0 +1,121 @@
+"""A privileged expert: the shortest route round the circles, flown under the turn limit.
+
+:class:`ShortestRoutePilot` sees the whole map (every active circle, the goal), plans
+the shortest path round the circles, each grown by a margin, from where the UAV is
+(:func:`uavrl.planners.shortest_path`), and pursues it under the vehicle's 15° turn
+limit. It plans again when the set of active circles changes (an emergent threat) and
+at each new episode. It is a policy like any other (reads the env's tensordict, writes
+``"action"``), so it is evaluated with the same metrics; it is also what a recipe's
+``algorithm.expert`` imitates in training (:mod:`uavrl.algos.guidance`).
+
+The learned policies see only the 33 (or 34) local numbers; this one reads the map
+itself, so it is a yardstick and a teacher, not a planner the paper's setting allows.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from tensordict import TensorDictBase
+from torch import nn
+
+from uavrl.planners import shortest_path
+
+__all__ = ["ShortestRoutePilot"]
+
+
+def _densify(path: list[tuple[float, float]], circles: list[tuple[float, float, float]], spacing: float) -> list[tuple[float, float]]:
+    """Points every ``spacing`` along the path: straight between two points, along the
+    circle where both lie on the same one (the shortest path's arcs)."""
+    pts = [path[0]]
+    for p, q in zip(path[:-1], path[1:], strict=True):
+        arc = next(
+            (c for c in circles if abs(math.dist(p, c[:2]) - c[2]) < 1e-4 and abs(math.dist(q, c[:2]) - c[2]) < 1e-4),
+            None,
+        )
+        if arc is not None:
+            cx, cy, r = arc
+            a0 = math.atan2(p[1] - cy, p[0] - cx)
+            d = (math.atan2(q[1] - cy, q[0] - cx) - a0 + math.pi) % (2 * math.pi) - math.pi
+            n = max(1, math.ceil(abs(d) * r / spacing))
+            pts += [(cx + r * math.cos(a0 + d * k / n), cy + r * math.sin(a0 + d * k / n)) for k in range(1, n + 1)]
+        else:
+            n = max(1, math.ceil(math.dist(p, q) / spacing))
+            pts += [(p[0] + (q[0] - p[0]) * k / n, p[1] + (q[1] - p[1]) * k / n) for k in range(1, n + 1)]
+    return pts
+
+
+class ShortestRoutePilot(nn.Module):
+    """Pure pursuit of the shortest route round the active circles, each grown by ``margin``.
+
+    Args:
+        margin: clearance kept from each circle's boundary (less where the UAV is
+            already closer than that).
+        lookahead: how far along the route the pursued point lies.
+        turn_limit_deg: the vehicle's turn limit (the action's scale).
+        spacing: distance between the route's points.
+    """
+
+    def __init__(self, margin: float = 4.0, lookahead: float = 6.0, turn_limit_deg: float = 15.0, spacing: float = 1.0) -> None:
+        super().__init__()
+        if margin < 0 or lookahead <= 0 or spacing <= 0:
+            raise ValueError(f"margin >= 0, lookahead > 0 and spacing > 0 expected, got {margin}, {lookahead}, {spacing}")
+        self.margin, self.lookahead, self.spacing = float(margin), float(lookahead), float(spacing)
+        self.turn_limit = math.radians(turn_limit_deg)
+        self._routes: torch.Tensor | None = None  # [N, P, 2], padded with the last point
+        self._progress: torch.Tensor | None = None  # [N] index of the route point reached
+        self._planned_for: torch.Tensor | None = None  # [N, K] the active circles each route avoids
+
+    def _plan(self, row: int, position: torch.Tensor, goal: torch.Tensor, centers: torch.Tensor, radii: torch.Tensor, active: torch.Tensor) -> list[tuple[float, float]]:
+        p = (float(position[0]), float(position[1]))
+        g = (float(goal[0]), float(goal[1]))
+        circles = []
+        for c, r, a in zip(centers.tolist(), radii.tolist(), active.tolist(), strict=True):
+            if a:
+                # Never grow a circle over the UAV: a path has to start outside every one.
+                grow = max(0.0, min(self.margin, math.dist(p, c) - r - 0.5))
+                circles.append((c[0], c[1], r + grow))
+        length, path = shortest_path(p, g, circles)
+        if not math.isfinite(length):
+            path = [p, g]
+        return _densify(path, circles, self.spacing)
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        pos, heading = td["position"], td["heading"].reshape(-1)
+        active = td["obstacle_active"]
+        n = pos.shape[0]
+        replan = td["steps"].reshape(-1) == 0
+        if self._routes is None or self._routes.shape[0] != n or self._planned_for.shape != active.shape:
+            replan = torch.ones(n, dtype=torch.bool, device=pos.device)
+            self._routes = pos.new_zeros(n, 1, 2)
+            self._progress = torch.zeros(n, dtype=torch.long, device=pos.device)
+            self._planned_for = active.clone()
+        replan = replan | (active != self._planned_for).any(-1)
+        rows = replan.nonzero().reshape(-1).tolist()
+        if rows:
+            # One graph search per UAV per plan (once an episode, and again when a threat
+            # appears): a visibility graph is not a batched tensor computation; the
+            # per-step pursuit below is.
+            plans = {i: self._plan(i, pos[i], td["goal"][i], td["obstacle_center"][i], td["obstacle_radius"][i], active[i]) for i in rows}
+            width = max(self._routes.shape[1], max(len(v) for v in plans.values()))
+            routes = torch.cat((self._routes, self._routes[:, -1:].expand(n, width - self._routes.shape[1], 2)), 1)
+            for i, pts in plans.items():
+                t = torch.tensor(pts, dtype=pos.dtype, device=pos.device)
+                routes[i] = torch.cat((t, t[-1:].expand(width - len(pts), 2)))
+            self._routes = routes
+            self._progress[replan] = 0
+            self._planned_for = active.clone()
+        routes, width = self._routes, self._routes.shape[1]
+        # Progress only forward, within a window ahead: the nearest point of a route
+        # that comes back near itself would otherwise jump.
+        window = torch.arange(int(4 * self.lookahead / self.spacing) + 2, device=pos.device)
+        idx = (self._progress.unsqueeze(-1) + window).clamp(max=width - 1)
+        near = (routes.gather(1, idx.unsqueeze(-1).expand(-1, -1, 2)) - pos.unsqueeze(1)).norm(dim=-1)
+        self._progress = idx.gather(1, near.argmin(-1, keepdim=True)).squeeze(-1)
+        target = (self._progress + round(self.lookahead / self.spacing)).clamp(max=width - 1)
+        aim = routes[torch.arange(n, device=pos.device), target] - pos
+        err = torch.atan2(aim[:, 1], aim[:, 0]) - heading
+        err = torch.remainder(err + math.pi, 2 * math.pi) - math.pi
+        td.set("action", (err / self.turn_limit).clamp(-1.0, 1.0).unsqueeze(-1))
+        return td
