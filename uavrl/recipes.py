@@ -234,9 +234,13 @@ class AlgorithmSection:
     td3: TD3Section = field(default_factory=TD3Section)
     ppo: PPOSection = field(default_factory=PPOSection)
     smoothness: SmoothnessSection = field(default_factory=SmoothnessSection)
+    # Weight of ``|mu(s) - a_expert|^2`` on the demonstrations in each batch
+    # (``curriculum.*.demonstrations``), added to the actor's loss (0: none).
+    imitation: float = 0.0
 
     def __post_init__(self) -> None:
         _check(self.lr > 0, "lr", "a number > 0", self.lr)
+        _check(self.imitation >= 0, "imitation", "a number >= 0", self.imitation)
         _check(0 <= self.gamma <= 1, "gamma", "a number in [0, 1]", self.gamma)
         _check(self.batch_size >= 1, "batch_size", "an integer >= 1", self.batch_size)
         if self.name == "sac":
@@ -365,6 +369,16 @@ class Recipe:
 
     def __post_init__(self) -> None:
         _check(len(self.curriculum) >= 1, "curriculum", "at least one stage", self.curriculum)
+        if self.curriculum and any(s.demonstrations for s in self.curriculum):
+            _check(self.algorithm.off_policy, "curriculum", "no demonstrations with PPO (they go into a replay buffer)",
+                   [s.demonstrations for s in self.curriculum])
+        if self.algorithm.imitation > 0:
+            _check(any(s.demonstrations for s in self.curriculum), "algorithm.imitation",
+                   "a stage with demonstrations > 0 where algorithm.imitation > 0 (it imitates them)", self.algorithm.imitation)
+
+    @property
+    def uses_demonstrations(self) -> bool:
+        return any(s.demonstrations for s in self.curriculum)
 
     @property
     def total_timesteps(self) -> int:

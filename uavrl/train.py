@@ -37,7 +37,7 @@ from torchrl.envs import TransformedEnv
 from tqdm.auto import tqdm
 
 from uavrl.algos import Algorithm, make_algorithm
-from uavrl.algos.base import TRANSITION_KEYS
+from uavrl.algos.base import DEMONSTRATION_KEY, TRANSITION_KEYS
 from uavrl.checkpoint import (
     buffer_state,
     load_buffer_state,
@@ -228,11 +228,15 @@ class ReplayLearner:
     def __init__(self, recipe: Recipe, algo: Algorithm, buffer: TensorDictReplayBuffer, state: TrainState) -> None:
         self.a, self.algo, self.buffer, self.state = recipe.algorithm, algo, buffer, state
         self.credit = 0.0
+        self.mark_own = recipe.uses_demonstrations  # the buffer then tells the expert's transitions apart
 
     def learn(self, batch: TensorDictBase) -> Iterator[dict[str, torch.Tensor]]:
         a, buffer = self.a, self.buffer
         with timeit("buffer"):
-            buffer.extend(batch.reshape(-1).select(*TRANSITION_KEYS))
+            flat = batch.reshape(-1).select(*TRANSITION_KEYS)
+            if self.mark_own:
+                flat.set(DEMONSTRATION_KEY, torch.zeros(flat.shape[0], dtype=torch.bool, device=flat.device))
+            buffer.extend(flat)
         frames = self.state.total_frames
         if frames < a.learning_starts or frames < self.state.warmup_until or len(buffer) < a.batch_size:
             return
@@ -678,7 +682,9 @@ class _Run:
                 for _ in tqdm(range(math.ceil(stage.demonstrations / n)), desc="demonstrations",
                               disable=not t.progress, file=sys.stderr, mininterval=15.0):
                     out, td = env.step_and_maybe_reset(pilot(td))
-                    self.buffer.extend(out.select(*TRANSITION_KEYS))
+                    flat = out.select(*TRANSITION_KEYS)
+                    flat.set(DEMONSTRATION_KEY, torch.ones(n, dtype=torch.bool, device=flat.device))
+                    self.buffer.extend(flat)
         finally:
             env.close()
 

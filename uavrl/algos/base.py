@@ -22,6 +22,9 @@ TRANSITION_KEYS = (
     ("next", "terminated"),
 )
 
+# Marks the expert's transitions in the buffer (recipes with demonstrations only).
+DEMONSTRATION_KEY = "demonstration"
+
 
 def make_adam(params: Iterable[torch.Tensor], lr: float, device: torch.device) -> torch.optim.Adam:
     """Adam, with torch's fused kernel where it has one (CPU, CUDA).
@@ -60,6 +63,7 @@ class Algorithm:
         )
         self._compiled_loss: nn.Module | None = None
         self._smooth_terms = None  # (obs, next obs) -> CAPS terms, made on first use
+        self._imitate = None  # obs -> deterministic action, for algorithm.imitation
 
     def compute_loss(self, batch: TensorDictBase) -> TensorDictBase:
         """The loss module's forward on ``batch``, under the recipe's precision.
@@ -101,6 +105,27 @@ class Algorithm:
             terms["loss_smooth_spatial"] = spatial
             total = total + s.spatial * spatial
         return total, terms
+
+    def imitation_loss(self, batch: TensorDictBase) -> tuple[torch.Tensor | float, dict[str, torch.Tensor]]:
+        """``algorithm.imitation`` times the mean squared distance of the deterministic
+        action from the expert's, over the batch's demonstrations (0 where it has none):
+        ``(weighted term, {"loss_imitation": unweighted term})``.
+
+        A behaviour-cloning term (TD3+BC's form, on the expert's transitions only):
+        TorchRL's loss modules have none, so it is added to the actor loss here.
+        """
+        w = self.recipe.algorithm.imitation
+        if w <= 0 or DEMONSTRATION_KEY not in batch:
+            return 0.0, {}
+        from uavrl.nets import deterministic_action_fn
+
+        if self._imitate is None:
+            self._imitate = deterministic_action_fn(self.actor)
+        demo = batch[DEMONSTRATION_KEY].reshape(-1).to(torch.float32)
+        with self._autocast():
+            err = (self._imitate(batch["observation"]) - batch["action"]).pow(2).sum(-1).float()
+        term = (err * demo).sum() / demo.sum().clamp(min=1.0)
+        return w * term, {"loss_imitation": term}
 
     def update(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:  # pragma: no cover - abstract
         raise NotImplementedError
