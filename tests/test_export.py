@@ -263,3 +263,16 @@ def test_bad_input_is_one_line_exit_2_and_leaves_nothing(tmp_path, capsys, monke
         assert message in err and len(err.splitlines()) == 1, err
         out_dir = tmp_path / "o"
         assert not out_dir.exists() or list(out_dir.iterdir()) == []
+
+
+def test_planner_graph_refuses_the_geodesic_attraction(tmp_path):
+    """The planner graph computes the paper's field in closed form; a recipe whose field
+    attracts round the circles exports its policy graph only, and says so."""
+    from uavrl.export import ExportError
+
+    path, _ = _policy_file(tmp_path, "sac", "env.attraction=geodesic")
+    with pytest.raises(ExportError, match="env.attraction is 'geodesic'; --graph planner"):
+        export(path, tmp_path / "p.onnx", graph="planner")
+    assert not (tmp_path / "p.onnx").exists()
+    export(path, tmp_path / "policy.onnx", graph="policy")
+    assert (tmp_path / "policy.onnx").is_file()

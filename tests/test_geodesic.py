@@ -2,6 +2,7 @@
 lengths, the exact shortest path as a yardstick, and the reward as the env pays it."""
 
 import math
+from pathlib import Path
 
 import pytest
 import torch
@@ -16,6 +17,7 @@ from uavrl.stack import make_env
 from uavrl.transforms import GeodesicProgress
 
 SIZE = (300.0, 300.0)
+RECIPES = Path(__file__).resolve().parent.parent / "recipes"
 
 
 def _field(goal, circles, margin=0.0, cells=100):
@@ -102,3 +104,101 @@ def test_the_field_follows_a_circle_that_appears_and_a_batch_indexed_apart():
     assert bool((after >= before - 1e-4).all())  # a circle more never shortens a route
     one = td[1:]
     assert torch.equal(reward.fields(one), after[1:])
+
+
+# --- env.attraction: geodesic (the field's attraction round the circles) -------------
+
+
+def _probes(attraction: str, position, heading_deg: float, scenario="test_unfamiliar"):
+    from dataclasses import replace
+
+    from uavrl.scenarios import Start
+
+    sc = resolve_scenario(scenario)
+    sc = replace(sc, start=Start(position=tuple(position), heading_deg=heading_deg))
+    env = make_env(sc, batch_size=[1], seed=0, attraction=attraction, keep_parts=True)
+    return env.reset()["probe_potential"][0]
+
+
+def test_in_open_space_the_geodesic_attraction_is_the_papers():
+    """Where the goal is in sight of every probe, the distance round the circles is the
+    straight line: the two fields agree (to the grid's bilinear error)."""
+    paper = _probes("paper", (250.0, 150.0), 80.0)  # the goal (280, 280) is 45 from (220, 220)'s line
+    geo = _probes("geodesic", (250.0, 150.0), 80.0)
+    assert geo.tolist() == pytest.approx(paper.tolist(), abs=0.05)
+
+
+def test_behind_a_circle_the_field_slopes_round_it():
+    """At (40, 45), heading 45 deg, test I's first circle (80, 80), r 30, lies ahead and the
+    goal (280, 280) straight beyond it. No probe feels repulsion (the circle is 23 away,
+    the walls 40). The paper's field falls fastest straight ahead, at the circle; the
+    geodesic one falls fastest to the left, along the tangent round the circle's left
+    side: from (40, 45) the tangents to the circle grown by the margin 5 leave at
+    41.2 +- 41.1 deg, i.e. 37 deg left of the heading or 45 deg right, and left is shorter."""
+    far = [5 * k for k in range(1, 6)]  # the 5-unit probe of each direction (-90 ... +90)
+    paper = _probes("paper", (40.0, 45.0), 45.0)
+    geo = _probes("geodesic", (40.0, 45.0), 45.0)
+    assert int(paper[far].argmin()) == 2  # straight ahead
+    assert int(geo[far].argmin()) == 3  # 45 deg left
+    # and the left probe's drop is about a step times cos(45 - 37 deg) (attraction k_att / 2 = 1)
+    assert float(geo[0] - geo[far[3]]) == pytest.approx(5 * math.cos(math.radians(8.0)), abs=0.4)
+
+
+def test_the_papers_reward_on_the_geodesic_field_pays_the_decrease_of_d():
+    """Same route, two envs: the rewards differ by exactly the difference of what the two
+    attractions pay (the repulsion is the same), and the geodesic part is D_t - D_{t+1}."""
+    envs = [make_env("test_unfamiliar", batch_size=[2], seed=0, attraction=a, keep_parts=True)
+            for a in ("paper", "geodesic")]
+    for env in envs:
+        check_env_specs(env)
+    circles = [(*o.center, o.radius) for o in resolve_scenario("test_unfamiliar").obstacles]
+    field = _field([280.0, 280.0], circles, margin=5.0).expand(2, -1, -1)
+    goal = torch.tensor([280.0, 280.0])
+    tds = [env.reset() for env in envs]
+    for t in range(30):
+        outs = []
+        for env, td in zip(envs, tds, strict=True):
+            td["action"] = torch.tensor([[0.6], [-0.3]]) * (1 if t < 12 else -1)
+            outs.append(env.step(td))
+        p0, p1 = outs[0]["position"], outs[0]["next", "position"]
+        assert torch.equal(p1, outs[1]["next", "position"])
+        line = (p0 - goal).norm(dim=-1) - (p1 - goal).norm(dim=-1)
+        geo = field_lookup(field, p0, SIZE).squeeze(-1) - field_lookup(field, p1, SIZE).squeeze(-1)
+        diff = outs[1]["next", "reward"].squeeze(-1) - outs[0]["next", "reward"].squeeze(-1)
+        assert diff.tolist() == pytest.approx((geo - line).tolist(), abs=1e-3)
+        tds = [o["next"].clone() for o in outs]
+
+
+def test_the_memo_solves_each_map_once():
+    """A batch of many UAVs on one map solves one field; its shrinking sub-batches (the
+    evaluation's compaction) solve nothing; a partial reset on random maps solves only
+    the new maps."""
+    from uavrl.geodesic import GeodesicFields
+
+    env = make_env("test_unfamiliar", batch_size=[64], seed=0, attraction="geodesic")
+    memo = env.transform[0].geodesic
+    assert isinstance(memo, GeodesicFields)
+    td = env.reset()
+    assert memo.solved == 1
+    sub = make_env("test_unfamiliar", batch_size=[5], seed=0, attraction="geodesic")
+    sub.transform[0].geodesic = memo
+    sub.reset()
+    assert memo.solved == 1
+    env.rollout(5, tensordict=td, auto_reset=False)
+    assert memo.solved == 1
+    rnd = make_env(generate_scenario(3), batch_size=[4], seed=0, attraction="geodesic")
+    rnd.reset()
+    assert rnd.transform[0].geodesic.solved == 1  # one map for all four rows
+    # maps drawn per episode: four maps, then a reset of one row draws and solves one more
+    per_episode = make_env(str(RECIPES / "maps" / "random-four.yaml"), batch_size=[4], seed=0, attraction="geodesic")
+    td = per_episode.reset()
+    memo = per_episode.transform[0].geodesic
+    assert memo.solved == 4
+    td["_reset"] = torch.tensor([[True], [False], [False], [False]])
+    per_episode.reset(td)
+    assert memo.solved == 5
+
+
+def test_attraction_is_checked():
+    with pytest.raises(ValueError, match=r"attraction: expected one of \['paper', 'geodesic'\], got 'road'"):
+        make_env("test_unfamiliar", attraction="road")

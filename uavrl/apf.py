@@ -128,15 +128,19 @@ def total_potential(
     active: Tensor,
     size: tuple[float, float] | None,
     params: ApfParams = ApfParams(),  # noqa: B008 - frozen dataclass, safe default
+    goal_distance: Tensor | None = None,
 ) -> Tensor:
     """Eq. 15: attractive plus the repulsion of every active obstacle and wall.
 
     Returns ``[..., P]``. ``size`` is the map ``(M_x, M_y)``; walls repel when
-    ``params.walls`` is true and ``size`` is given.
+    ``params.walls`` is true and ``size`` is given. ``goal_distance`` [..., P], when
+    given, is the distance the attraction pays for instead of the straight line (the
+    geodesic one, :class:`uavrl.geodesic.GeodesicFields`).
     """
-    goal_distance = torch.hypot(
-        points[..., 0] - goal[..., None, 0], points[..., 1] - goal[..., None, 1]
-    )
+    if goal_distance is None:
+        goal_distance = torch.hypot(
+            points[..., 0] - goal[..., None, 0], points[..., 1] - goal[..., None, 1]
+        )
     if params.attractive == "improved":
         potential = attractive_improved(goal_distance, params.k_att)
     else:

@@ -209,7 +209,7 @@ class Episodes:
 def _env_kwargs(es: EnvSection) -> dict[str, Any]:
     return {
         "apf": es.apf, "world": es.world, "reward_baseline": es.reward_baseline,
-        "observe_previous_action": es.observe_previous_action,
+        "observe_previous_action": es.observe_previous_action, "attraction": es.attraction,
     }
 
 
@@ -336,7 +336,11 @@ def planning_time(
     sc = with_start_jitter(resolve_scenario(scenario), jitter_radius, jitter_heading_deg)
     es = env_section or EnvSection()
     env = make_env(sc, batch_size=1, device=device, seed=seed, **_env_kwargs(es))
-    kernel = WorldKernel(env.base_env, es.apf, es.reward_baseline, observe_previous_action=es.observe_previous_action)
+    from uavrl.geodesic import GeodesicFields
+
+    geodesic = es.attraction == "geodesic"
+    kernel = WorldKernel(env.base_env, es.apf, es.reward_baseline, observe_previous_action=es.observe_previous_action,
+                         geodesic=GeodesicFields(env.base_env.size) if geodesic else None)
     act = deterministic_action_fn(actor)
 
     def plan_step(position, heading, goal, centers, radii, appear_at, steps, potential, prev_action):
@@ -347,7 +351,7 @@ def planning_time(
     compile_seconds = 0.0
     step_fn = plan_step
     compiled = False
-    if compile:
+    if compile and not geodesic:  # the geodesic memo is Python: the step runs eagerly
         s = kernel.state_from(env.reset())
         t0 = time.perf_counter()
         try:
@@ -361,7 +365,12 @@ def planning_time(
         compile_seconds = time.perf_counter() - t0
     times, per_step, ok = [], [], []
     for _ in range(trajectories):
-        s = kernel.state_from(env.reset())
+        if geodesic:  # a fresh memo: each trajectory pays for solving its map's fields
+            kernel.geodesic = GeodesicFields(env.base_env.size)
+        td0 = env.reset()
+        t_solve = time.perf_counter()
+        s = kernel.state_from(td0)  # the first observation's probes: the map's field is solved here
+        t_solve = time.perf_counter() - t_solve if geodesic else 0.0
         pos, heading, steps, potential, prev = s.position, s.heading, s.steps, s.potential, s.prev_action
         n = 0
         t0 = time.perf_counter()
@@ -372,7 +381,7 @@ def planning_time(
             n += 1
             if int(outcome) != OUTCOME["flying"]:
                 break
-        dt = time.perf_counter() - t0
+        dt = time.perf_counter() - t0 + t_solve
         times.append(dt)
         per_step.append(dt / n)
         ok.append(int(outcome) == OUTCOME["success"])

@@ -325,6 +325,13 @@ def export(source: str | Path, out: str | Path, graph: str = "policy", max_obsta
 
         map_size = stage_scenario(recipe.curriculum[-1]).size
     policy = PolicyGraph(actor).eval()
+    if graph == "planner" and recipe.env.attraction != "paper":
+        # The planner graph computes the paper's field in closed form; the geodesic one
+        # needs a field solved per map (an iterative relaxation), not one graph.
+        raise ExportError(
+            f"{source}: env.attraction is {recipe.env.attraction!r}; --graph planner computes only the paper's "
+            "straight-line attraction (export --graph policy, and feed it the observation)"
+        )
     module: nn.Module = policy if graph == "policy" else PlannerGraph(policy, recipe, map_size).eval()
     args, inputs = _example_inputs(graph, module, 2, k)
     outputs = ["action"] if graph == "policy" else ["action", "next_position", "next_heading"]

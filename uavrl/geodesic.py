@@ -25,7 +25,7 @@ import math
 import torch
 from torch import Tensor
 
-__all__ = ["geodesic_field", "field_lookup", "STENCIL"]
+__all__ = ["geodesic_field", "field_lookup", "GeodesicFields", "STENCIL"]
 
 #: (di, dj) offsets of the 32-neighbour stencil: every direction (di, dj) with
 #: |di|, |dj| <= 3 in lowest terms, at most 18.4 degrees apart.
@@ -116,20 +116,74 @@ def _shifted(t: Tensor, di: int, dj: int, pad: int, scratch: Tensor, fill: float
 
 
 def field_lookup(field: Tensor, position: Tensor, size: tuple[float, float], cells: int = 100) -> Tensor:
-    """The field [B, nx, ny] at ``position`` [B, 2], bilinear between the grid nodes
-    (clamped to the grid). Returns [B, 1]."""
+    """The field [B, nx, ny] at ``position`` [B, 2] (or [B, P, 2]: P points per map),
+    bilinear between the grid nodes (clamped to the grid). Returns [B, 1] ([B, P])."""
+    points = position.dim() == 3
+    pos = position if points else position.unsqueeze(1)  # [B, P, 2]
     h = max(float(size[0]), float(size[1])) / cells
     nx, ny = field.shape[-2:]
-    u = (position[..., 0] / h).clamp(0.0, nx - 1 - 1e-4)
-    v = (position[..., 1] / h).clamp(0.0, ny - 1 - 1e-4)
+    u = (pos[..., 0] / h).clamp(0.0, nx - 1 - 1e-4)
+    v = (pos[..., 1] / h).clamp(0.0, ny - 1 - 1e-4)
     i0, j0 = u.floor().long(), v.floor().long()
     fu, fv = u - i0, v - j0
     flat = field.reshape(field.shape[0], -1)
-    base = i0 * ny + j0
+    base = i0 * ny + j0  # [B, P]
 
     def at(k: Tensor) -> Tensor:
-        return flat.gather(1, k.unsqueeze(-1)).squeeze(-1)
+        return flat.gather(1, k)
 
     f00, f01, f10, f11 = at(base), at(base + 1), at(base + ny), at(base + ny + 1)
     out = (f00 * (1 - fu) * (1 - fv) + f10 * fu * (1 - fv) + f01 * (1 - fu) * fv + f11 * fu * fv)
-    return out.unsqueeze(-1)
+    return out
+
+
+class GeodesicFields:
+    """The geodesic fields of a batch of maps, each solved once and remembered.
+
+    A map is its goal and its circles (centres, radii, active mask: an emergent circle
+    appearing makes a new map). :meth:`fields` returns [B, nx, ny] for the rows of a
+    batch: the same rows as the last call cost one comparison; otherwise each distinct
+    map among the rows is looked up in a memo of the last ``memo`` maps solved and the
+    missing ones are solved together (:func:`geodesic_field`). So a batch of 10,000
+    UAVs on one test map solves one field, a partial reset solves only the new maps,
+    and evaluation's shrinking batches solve nothing. It is a cache, not state: it
+    reads only what it is given, so resumes and reordered batches are served right.
+    """
+
+    def __init__(self, map_size: tuple[float, float], cells: int = 100, margin: float = 5.0,
+                 band_cost: float = 4.0, memo: int = 512) -> None:
+        self.map_size = (float(map_size[0]), float(map_size[1]))
+        self.cells, self.margin, self.band_cost, self.memo = int(cells), float(margin), float(band_cost), int(memo)
+        self._last: tuple[Tensor, Tensor] | None = None  # (keys [B, F], fields [B, nx, ny])
+        self._memo: dict[bytes, Tensor] = {}
+        self.solved = 0  # maps solved so far (a counter for tests and benchmarks)
+
+    def fields(self, goal: Tensor, centers: Tensor, radii: Tensor, active: Tensor) -> Tensor:
+        """[B, nx, ny] for ``goal`` [B, 2], ``centers`` [B, K, 2], ``radii`` [B, K],
+        ``active`` [B, K] (bool)."""
+        b = goal.shape[0]
+        keys = torch.cat((goal, centers.reshape(b, -1), radii, active.to(goal.dtype)), -1)
+        if self._last is not None and self._last[0].shape == keys.shape and torch.equal(self._last[0], keys):
+            return self._last[1]
+        unique, inverse = torch.unique(keys, dim=0, return_inverse=True)
+        k = centers.shape[1]
+        host = unique.detach().to("cpu", torch.float64).numpy()
+        tags = [row.tobytes() for row in host]  # one per distinct map: a few, not one per UAV
+        missing = [i for i, t in enumerate(tags) if t not in self._memo]
+        if missing:
+            rows = torch.tensor(missing, device=keys.device)
+            m = unique[rows]
+            solved = geodesic_field(m[:, :2], m[:, 2:2 + 2 * k].reshape(-1, k, 2), m[:, 2 + 2 * k:2 + 3 * k],
+                                    m[:, 2 + 3 * k:] > 0.5, self.map_size, self.cells, self.margin, self.band_cost)
+            self.solved += len(missing)
+            for i, f in zip(missing, solved, strict=True):
+                if len(self._memo) >= self.memo:
+                    self._memo.pop(next(iter(self._memo)))
+                self._memo[tags[i]] = f
+        out = torch.stack([self._memo[t] for t in tags])[inverse]
+        self._last = (keys.clone(), out)
+        return out
+
+    def distance(self, points: Tensor, goal: Tensor, centers: Tensor, radii: Tensor, active: Tensor) -> Tensor:
+        """The geodesic distance to the goal at ``points`` [B, P, 2] (or [B, 2]): [B, P] ([B, 1])."""
+        return field_lookup(self.fields(goal, centers, radii, active), points, self.map_size, self.cells)

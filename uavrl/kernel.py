@@ -18,6 +18,7 @@ from torch import Tensor
 
 from uavrl.apf import ApfParams
 from uavrl.env import UAVWorldEnv, WorldParams
+from uavrl.geodesic import GeodesicFields
 from uavrl.physics import OUTCOME, crashed, fly, outcome_of, reached
 from uavrl.transforms import (
     body_frame,
@@ -75,7 +76,13 @@ class WorldKernel:
         turn_penalty: float = 0.0,
         compile: bool = False,
         observe_previous_action: bool = False,
+        geodesic: GeodesicFields | None = None,
     ) -> None:
+        # With ``geodesic`` (``env.attraction: geodesic``) the probes' attraction is the
+        # distance round the circles, from fields solved per map in its (Python) memo:
+        # not compiled.
+        self.geodesic = geodesic
+        compile = compile and geodesic is None
         self._probe = torch.compile(probe_potentials, dynamic=True) if compile else probe_potentials
         self.size = world.size
         self.params: WorldParams = world.params
@@ -103,6 +110,9 @@ class WorldKernel:
         return s
 
     def _potentials(self, s: WorldState, active: Tensor) -> Tensor:
+        if self.geodesic is not None:
+            return self._probe(s.position, s.heading, s.goal, s.centers, s.radii, active, self.offsets, self.size,
+                               self.apf, self.geodesic)
         return self._probe(s.position, s.heading, s.goal, s.centers, s.radii, active, self.offsets, self.size, self.apf)
 
     def observation(self, s: WorldState) -> Tensor:

@@ -24,7 +24,7 @@ import yaml
 from uavrl.apf import ApfParams
 from uavrl.env import WorldParams
 from uavrl.scenarios import Scenario, ScenarioError, resolve_scenario
-from uavrl.stack import SHAPINGS, observation_size
+from uavrl.stack import ATTRACTIONS, SHAPINGS, observation_size
 
 __all__ = [
     "RecipeError",
@@ -71,6 +71,9 @@ class EnvSection:
     # "paper": U_t - U_{t+1} - R_0; "potential": U_t - gamma U_{t+1} - R_0;
     # "geodesic": D_t - D_{t+1} - R_0, D the distance to the goal around the circles
     shaping: str = "paper"
+    # "paper": the field attracts by the straight-line distance to the goal (eq. 12);
+    # "geodesic": by the distance round the circles (observation and reward)
+    attraction: str = "paper"
     observe_previous_action: bool = False  # the observation's 34th number: a_{t-1} (False = the paper's 33)
     compile_probes: bool = False
 
@@ -83,6 +86,7 @@ class EnvSection:
         _check(self.turn_penalty >= 0, "turn_penalty", "a number >= 0", self.turn_penalty)
         _check(self.action_rate_penalty >= 0, "action_rate_penalty", "a number >= 0", self.action_rate_penalty)
         _check(self.shaping in SHAPINGS, "shaping", f"one of {list(SHAPINGS)}", self.shaping)
+        _check(self.attraction in ATTRACTIONS, "attraction", f"one of {list(ATTRACTIONS)}", self.attraction)
 
 
 @dataclass(frozen=True)

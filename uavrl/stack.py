@@ -11,6 +11,7 @@ from torchrl.envs import Compose, ExcludeTransform, TransformedEnv
 
 from uavrl.apf import ApfParams
 from uavrl.env import UAVWorldEnv, WorldParams
+from uavrl.geodesic import GeodesicFields
 from uavrl.scenarios import Scenario
 from uavrl.transforms import (
     ActionRatePenalty,
@@ -49,6 +50,9 @@ def observation_size(observe_previous_action: bool = False) -> int:
 
 #: The per-step potential rewards ``make_env`` offers (``shaping=``).
 SHAPINGS = ("paper", "potential", "geodesic")
+#: What the field's attraction pays for (``attraction=``): the straight-line distance
+#: to the goal (the paper's, eq. 12) or the distance round the circles.
+ATTRACTIONS = ("paper", "geodesic")
 
 
 def apf_transforms(
@@ -62,6 +66,7 @@ def apf_transforms(
     shaping: str = "paper",
     shaping_gamma: float = 0.99,
     previous_action: str = "none",
+    attraction: str = "paper",
 ) -> Compose:
     """The paper's transform stack for a world of ``map_size``.
 
@@ -73,9 +78,15 @@ def apf_transforms(
     goal around the circles).
     ``previous_action``: ``"none"``, ``"state"`` (kept as ``"prev_action"`` for an
     action-rate penalty) or ``"observe"`` (also the observation's 34th number).
+    ``attraction``: ``"paper"`` (eq. 12 on the straight-line distance) or
+    ``"geodesic"`` (eq. 12 on the distance round the circles: the field, and so the
+    observation's 26 numbers and the paper's reward, slope down the shortest route).
     """
     if shaping not in SHAPINGS:
         raise ValueError(f"shaping: expected one of {list(SHAPINGS)}, got {shaping!r}")
+    if attraction not in ATTRACTIONS:
+        raise ValueError(f"attraction: expected one of {list(ATTRACTIONS)}, got {attraction!r}")
+    geodesic = GeodesicFields(map_size) if attraction == "geodesic" or shaping == "geodesic" else None
     diagonal = math.hypot(*map_size)
     parts = [name for name, *_ in OBSERVATION_LAYOUT]
     if previous_action not in ("none", "state", "observe"):
@@ -85,8 +96,9 @@ def apf_transforms(
         parts.append(PREVIOUS_ACTION[0])
     return Compose(
         *carry,
-        PotentialProbes(map_size, apf, spacing=probe_spacing, compile=compile_probes),
-        _potential_reward(shaping, map_size, apf or ApfParams(), reward_baseline, shaping_gamma),
+        PotentialProbes(map_size, apf, spacing=probe_spacing, compile=compile_probes,
+                        geodesic=geodesic if attraction == "geodesic" else None),
+        _potential_reward(shaping, map_size, apf or ApfParams(), reward_baseline, shaping_gamma, geodesic),
         PotentialFieldNorm(),
         NearestObstacle(map_size),
         BodyFrame(diagonal, point_key="goal", out_key="goal_body"),
@@ -96,12 +108,13 @@ def apf_transforms(
     )
 
 
-def _potential_reward(shaping: str, map_size: tuple[float, float], apf: ApfParams, baseline: float, gamma: float):
+def _potential_reward(shaping: str, map_size: tuple[float, float], apf: ApfParams, baseline: float, gamma: float,
+                      geodesic: GeodesicFields | None):
     if shaping == "paper":
         return PotentialReward(baseline=baseline)
     if shaping == "potential":
         return PotentialShaping(gamma, baseline=baseline)
-    return GeodesicProgress(map_size, baseline=baseline, scale=apf.k_att / 2)
+    return GeodesicProgress(map_size, baseline=baseline, scale=apf.k_att / 2, geodesic=geodesic)
 
 
 def _concatenate(parts: list[str], keep_parts: bool, keep: tuple[str, ...]) -> list:
@@ -129,6 +142,7 @@ def make_env(
     shaping: str = "paper",
     shaping_gamma: float = 0.99,
     observe_previous_action: bool = False,
+    attraction: str = "paper",
 ) -> TransformedEnv:
     """The batched world with the APF transforms: ``"observation"`` is the paper's 33 numbers.
 
@@ -153,6 +167,10 @@ def make_env(
             (``U_t - shaping_gamma * U_{t+1} - R_0``, policy-invariant shaping) or
             ``"geodesic"`` (``D_t - D_{t+1} - R_0``, ``D`` the distance to the goal
             around the circles: shortest routes, :mod:`uavrl.geodesic`).
+        attraction: ``"paper"`` (the field attracts by the straight-line distance,
+            eq. 12) or ``"geodesic"`` (by the distance round the circles, keeping 5
+            from them: the observation's field and the paper's reward then slope down
+            the shortest route; :class:`uavrl.geodesic.GeodesicFields`).
     """
     if isinstance(apf, Mapping):
         apf = ApfParams(**apf)
@@ -165,6 +183,7 @@ def make_env(
             base.size, apf, reward_baseline, compile_probes, keep_parts,
             probe_spacing=base.params.step_length, shaping=shaping, shaping_gamma=shaping_gamma,
             previous_action="observe" if observe_previous_action else ("state" if action_rate_penalty > 0 else "none"),
+            attraction=attraction,
         ),
     )
     if turn_penalty > 0:

@@ -188,6 +188,7 @@ def make_train_env(recipe: Recipe, stage: Stage, seed: int) -> TransformedEnv:
         shaping=e.shaping,
         shaping_gamma=recipe.algorithm.gamma,
         observe_previous_action=e.observe_previous_action,
+        attraction=e.attraction,
     )
     env.append_transform(RewardSum())
     return env

@@ -43,6 +43,7 @@ from torchrl.data import Bounded, Composite, TensorSpec, Unbounded
 from torchrl.envs import CatTensors, Transform
 
 from uavrl.apf import ApfParams, total_potential, wall_distance
+from uavrl.geodesic import GeodesicFields
 
 __all__ = [
     "probe_offsets",
@@ -107,10 +108,22 @@ def probe_potentials(
     offsets: Tensor,
     size: tuple[float, float] | None,
     params: ApfParams,
+    geodesic: GeodesicFields | None = None,
 ) -> Tensor:
-    """Raw potential ``U`` (eq. 15) at every probe point: ``[..., P]``."""
+    """Raw potential ``U`` (eq. 15) at every probe point: ``[..., P]``.
+
+    With ``geodesic``, the attraction pays for the distance to the goal round the
+    circles instead of the straight line (``env.attraction: geodesic``).
+    """
     points = probe_points(position, heading, offsets)
-    return total_potential(points, goal, centers, radii, active, size, params)
+    goal_distance = None
+    if geodesic is not None:
+        lead = points.shape[:-2]
+        flat = lambda t, tail: t.reshape(-1, *t.shape[len(lead):]) if tail else t  # noqa: E731
+        goal_distance = geodesic.distance(
+            flat(points, True), flat(goal, True), flat(centers, True), flat(radii, True), flat(active, True)
+        ).reshape(points.shape[:-1])
+    return total_potential(points, goal, centers, radii, active, size, params, goal_distance)
 
 
 def minmax_normalise(values: Tensor) -> Tensor:
@@ -228,6 +241,10 @@ class PotentialProbes(_ObservationTransform):
         spacing: distance between probes along a ray, the paper's step length ``l``
             (``make_env`` passes ``WorldParams.step_length``).
         compile: run the probe kernel through ``torch.compile``.
+        geodesic: the attraction pays for the geodesic distance to the goal (round
+            the circles, :class:`uavrl.geodesic.GeodesicFields`) instead of the
+            straight line; ``None``: the paper's field. Not compiled (its memo is
+            Python).
     """
 
     def __init__(
@@ -247,15 +264,17 @@ class PotentialProbes(_ObservationTransform):
         points_per_direction: int = 5,
         spacing: float = 1.0,
         compile: bool = False,
+        geodesic: GeodesicFields | None = None,
     ) -> None:
         super().__init__(in_keys=list(in_keys), out_keys=[out_key])
         self.map_size = None if map_size is None else (float(map_size[0]), float(map_size[1]))
         self.params = params or ApfParams()
+        self.geodesic = geodesic
         self.register_buffer(
             "offsets", probe_offsets(directions_deg, points_per_direction, spacing).float()
         )
         self._kernel: Callable[..., Tensor] = probe_potentials
-        if compile:
+        if compile and geodesic is None:
             self._kernel = torch.compile(probe_potentials, dynamic=True)
 
     @property
@@ -264,6 +283,9 @@ class PotentialProbes(_ObservationTransform):
 
     def _compute(self, pos: Tensor, heading: Tensor, goal: Tensor, centers: Tensor, radii: Tensor, active: Tensor) -> Tensor:
         offsets = self.offsets.to(dtype=pos.dtype)
+        if self.geodesic is not None:
+            return probe_potentials(pos, heading, goal, centers, radii, active, offsets, self.map_size, self.params,
+                                    self.geodesic)
         return self._kernel(pos, heading, goal, centers, radii, active, offsets, self.map_size, self.params)
 
     def _out_spec(self, batch_shape: torch.Size, like: TensorSpec) -> TensorSpec:
@@ -448,11 +470,12 @@ class GeodesicProgress(_RewardTerm):
     circles), so the same greedy policy flies that. ``scale`` defaults to the slope of
     the paper's attraction (``k_att / 2``), so in open space the two rewards agree.
 
-    The field is a grid per row, solved when a row's goal or circles change (a reset,
-    an emergent circle appearing) and kept meanwhile; it is a cache, not state: the
-    transform reads everything it needs from the tensordict, so resumes and batches
-    indexed apart (evaluation's compaction) are served right. TorchRL has no reward
-    transform of this kind.
+    The field is a grid per map (:class:`uavrl.geodesic.GeodesicFields`: solved once
+    per goal and set of circles, an emergent circle appearing making a new one); it is
+    a cache, not state: the transform reads everything it needs from the tensordict, so
+    resumes and batches indexed apart (evaluation's compaction) are served right.
+    ``geodesic`` shares one memo with :class:`PotentialProbes` when both use it. TorchRL
+    has no reward transform of this kind.
     """
 
     def __init__(
@@ -464,53 +487,31 @@ class GeodesicProgress(_RewardTerm):
         margin: float = 5.0,
         band_cost: float = 4.0,
         reward_key: str = "reward",
+        geodesic: GeodesicFields | None = None,
     ) -> None:
         super().__init__(in_keys=["position", "goal", "obstacle_center", "obstacle_radius", "obstacle_active"],
                          out_keys=[reward_key])
-        self.map_size = (float(map_size[0]), float(map_size[1]))
         self.baseline, self.scale = float(baseline), float(scale)
-        self.cells, self.margin, self.band_cost = int(cells), float(margin), float(band_cost)
-        self._key: tuple[Tensor, ...] | None = None  # what the cached fields were solved for
-        self._field: Tensor | None = None
+        self.geodesic = geodesic or GeodesicFields(map_size, cells, margin, band_cost)
 
     def fields(self, td: TensorDictBase) -> Tensor:
-        """The geodesic fields [B, nx, ny] of ``td``'s rows, solved for the rows whose
-        goal or circles differ from the cache's."""
-        from uavrl.geodesic import geodesic_field
+        """The geodesic fields [B, nx, ny] of ``td``'s rows (a flat batch)."""
+        return self.geodesic.fields(*(td.get(k) for k in self.in_keys[1:]))
 
-        key = tuple(td.get(k) for k in self.in_keys[1:])
-        batch = key[0].shape[:-1]
-        flat = tuple(k.reshape(-1, *k.shape[len(batch):]) for k in key)
-        if self._key is None or self._key[0].shape != flat[0].shape or self._key[1].shape != flat[1].shape:
-            stale = torch.ones(flat[0].shape[0], dtype=torch.bool, device=flat[0].device)
-        else:
-            stale = torch.zeros(flat[0].shape[0], dtype=torch.bool, device=flat[0].device)
-            for new, old in zip(flat, self._key, strict=True):
-                stale |= (new != old).reshape(new.shape[0], -1).any(-1)
-        if bool(stale.any()):
-            rows = stale.nonzero().squeeze(-1)
-            goal, centers, radii, active = (k[rows] for k in flat)
-            solved = geodesic_field(goal, centers, radii, active, self.map_size, self.cells, self.margin,
-                                    self.band_cost)
-            if self._field is None or self._field.shape[0] != stale.shape[0]:
-                self._field = solved.new_zeros(stale.shape[0], *solved.shape[1:])
-            self._field[rows] = solved
-            self._key = tuple(k.clone() for k in flat)
-        return self._field
-
-    def distance(self, td: TensorDictBase, field: Tensor | None = None) -> Tensor:
-        """``D`` at ``td``'s positions, [*batch, 1]."""
-        from uavrl.geodesic import field_lookup
-
+    def distance(self, td: TensorDictBase, world: TensorDictBase | None = None) -> Tensor:
+        """``D`` at ``td``'s positions, [*batch, 1], on the map of ``world`` (default ``td``)."""
+        world = td if world is None else world
         pos = td.get("position")
-        field = self.fields(td) if field is None else field
-        return field_lookup(field, pos.reshape(-1, 2), self.map_size, self.cells).reshape(*pos.shape[:-1], 1)
+        maps = [world.get(k) for k in self.in_keys[1:]]
+        lead = pos.shape[:-1]
+        flat = [m.reshape(-1, *m.shape[len(lead):]) for m in maps]
+        return self.geodesic.distance(pos.reshape(-1, 2), *flat).reshape(*lead, 1)
 
     def _term(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> Tensor:
         # One field for both ends of the step: the world after it (a circle that appears
         # on this step is in it), so the difference never jumps.
-        field = self.fields(next_tensordict)
-        return self.scale * (self.distance(tensordict, field) - self.distance(next_tensordict, field)) - self.baseline
+        d0 = self.distance(tensordict, next_tensordict)
+        return self.scale * (d0 - self.distance(next_tensordict)) - self.baseline
 
 
 class PreviousAction(Transform):
