@@ -1,6 +1,7 @@
 """Evaluation: metrics on hand-made episodes, the batched runner, the batch-1 kernel, yardsticks."""
 
 import math
+from dataclasses import replace
 
 import pytest
 import torch
@@ -224,6 +225,35 @@ def test_shortest_path_closed_form_one_obstacle():
     assert shortest_path_length(sc) == pytest.approx(length - 5.0)
 
 
+def test_the_kernel_observes_the_geodesic_field_as_the_env_does():
+    """M_t's batch-1 kernel with env.attraction: geodesic: the same observation and reward
+    as make_env's, through the appearance of test II's threat; planning_time runs it
+    eagerly (the field's memo is Python) and pays for solving the map."""
+    from dataclasses import replace as with_
+
+    from uavrl.algos import make_algorithm
+    from uavrl.geodesic import GeodesicFields
+    from uavrl.recipes import EnvSection, load_recipe
+
+    env = make_env("test_sudden_threat", batch_size=[3], seed=0, attraction="geodesic")
+    kernel = WorldKernel(env.base_env, geodesic=GeodesicFields(env.base_env.size))
+    td = env.reset()
+    state = kernel.state_from(td)
+    gen = torch.Generator().manual_seed(0)
+    for t in range(230):
+        assert torch.allclose(kernel.observation(state), td["observation"], atol=1e-5), t
+        td["action"] = torch.rand(3, 1, generator=gen) * 0.2 - 0.1
+        out = env.step(td)
+        state, reward, _ = kernel.step(state, td["action"])
+        assert torch.allclose(reward, out["next", "reward"], atol=1e-4), t
+        td = step_mdp(out)
+    r = load_recipe("recipes/quick.yaml", ["env.attraction=geodesic"])
+    algo = make_algorithm(r, make_env("train_open").action_spec_unbatched, "cpu")
+    t = planning_time(algo.actor, "test_unfamiliar", with_(EnvSection(), attraction="geodesic"), trajectories=1,
+                      compile=True)
+    assert t["planning_trajectories"] == 1 and t["planning_compiled"] == 0.0
+
+
 def test_apf_planner_one_obstacle_and_local_minimum():
     # Open map: the planner descends the cone straight to the goal.
     sc = Scenario(start=Start(position=(20.0, 150.0), heading_deg=0.0), target=Target(position=(200.0, 150.0)))
@@ -246,6 +276,31 @@ def test_apf_planner_one_obstacle_and_local_minimum():
     assert bound <= ep.steps[0].item() <= 1.1 * bound
     route = torch.as_tensor(ep.routes[0])
     assert (torch.linalg.vector_norm(route - torch.tensor([150.0, 150.0]), dim=-1) >= 30.0).all()
+
+
+def test_apf_planner_on_the_geodesic_field_flies_nearer_the_shortest_route():
+    """Descending the field whose attraction runs round the circles (env.attraction:
+    geodesic), the planner turns for the tangent early instead of when the repulsion is
+    felt: a shorter route than on the paper's field, within 4% of the bound."""
+    from uavrl.geodesic import GeodesicFields
+
+    sc = Scenario(start=Start(position=(20.0, 140.0), heading_deg=0.0), target=Target(position=(280.0, 150.0)),
+                  obstacles=(Obstacle((150.0, 150.0), 30.0),))
+    bound = shortest_path_length(sc)
+    paper = run_episodes(APFPlanner((300.0, 300.0)), sc, episodes=1, record_routes=1)
+    geo = run_episodes(APFPlanner((300.0, 300.0), geodesic=GeodesicFields((300.0, 300.0))), sc, episodes=1,
+                       record_routes=1)
+    assert paper.outcome[0] == geo.outcome[0] == OUTCOME["success"]
+    assert bound <= geo.steps[0].item() <= 1.04 * bound
+    assert geo.steps[0].item() < paper.steps[0].item()
+    route = torch.as_tensor(geo.routes[0])
+    assert (torch.linalg.vector_norm(route - torch.tensor([150.0, 150.0]), dim=-1) >= 30.0).all()
+    # Head on, where the paper's field sends the planner straight into the circle (the
+    # test above): on the geodesic field turning either way beats flying on, so it goes round.
+    head_on = replace(sc, start=Start(position=(20.0, 150.0), heading_deg=0.0))
+    ep = run_episodes(APFPlanner((300.0, 300.0), geodesic=GeodesicFields((300.0, 300.0))), head_on, episodes=1)
+    assert ep.outcome[0] == OUTCOME["success"]
+    assert ep.steps[0].item() <= 1.04 * shortest_path_length(head_on)
 
 
 def test_previous_action_in_the_observation_end_to_end():

@@ -93,6 +93,7 @@ def test_small_study_end_to_end(tmp_path, monkeypatch):
     rows = json.loads(out_json.read_text())
     assert [(r["scenario"], r["mode"], r["episodes"]) for r in rows] == [("test_unfamiliar", "deterministic", 6), ("test_unfamiliar", "stochastic", 6)]
     assert main(["evaluate", "--planner", "apf", "--episodes", "3", "--scenario", "test_unfamiliar"]) == 0
+    assert main(["evaluate", "--planner", "apf-geodesic", "--episodes", "3", "--scenario", "test_unfamiliar"]) == 0
     assert main(["evaluate", "no-such-run", "--episodes", "3"]) == 2
     assert main(["evaluate", "--planner", "apf", "--scenario", "atlantis"]) == 2
 

@@ -22,6 +22,7 @@ from tensordict import TensorDictBase
 from torch import nn
 
 from uavrl.apf import ApfParams, total_potential
+from uavrl.geodesic import GeodesicFields
 from uavrl.scenarios import Obstacle, Scenario, resolve_scenario
 
 __all__ = ["APFPlanner", "shortest_path_length", "shortest_path"]
@@ -35,6 +36,8 @@ class APFPlanner(nn.Module):
         params: the potential field (the env's by default).
         turn_limit_deg, step_length: the vehicle's (as in the env).
         candidates: number of evenly spaced turn commands in [-1, 1] tried each step.
+        geodesic: descend the field whose attraction is the distance round the circles
+            (``env.attraction: geodesic``); ``None``: the paper's field.
     """
 
     def __init__(
@@ -44,9 +47,11 @@ class APFPlanner(nn.Module):
         turn_limit_deg: float = 15.0,
         step_length: float = 1.0,
         candidates: int = 31,
+        geodesic: GeodesicFields | None = None,
     ) -> None:
         super().__init__()
         self.map_size = (float(map_size[0]), float(map_size[1]))
+        self.geodesic = geodesic
         self.params = params or ApfParams()
         self.turn_limit = math.radians(turn_limit_deg)
         self.step_length = float(step_length)
@@ -72,7 +77,8 @@ class APFPlanner(nn.Module):
         nxt = position.unsqueeze(-2) + self.step_length * torch.stack((torch.cos(h), torch.sin(h)), -1)
         # Obstacles as they will be after the step (an emergent one counts from its step on).
         active = appear_at <= steps + 1
-        u = total_potential(nxt, goal, centers, radii, active, self.map_size, self.params)
+        along = None if self.geodesic is None else self.geodesic.distance(nxt, goal, centers, radii, active)
+        u = total_potential(nxt, goal, centers, radii, active, self.map_size, self.params, along)
         u = u + 1e-9 * cmds.abs()  # ties go to the straightest command
         return cmds[u.argmin(-1, keepdim=True)]
 
