@@ -77,6 +77,7 @@ BAD = [
     (["curriculum.0.scenario=atlantis"], "curriculum.0.scenario: scenario: unknown name 'atlantis'"),
     (["env.apf.attractive=cubic"], "env.apf.attractive: expected one of"),
     (["env.shaping=ng"], "env.shaping: expected one of ['paper', 'potential', 'geodesic'], got 'ng'"),
+    (["env.geodesic_margin=-1"], "env.geodesic_margin: expected a number >= 0"),
     (["env.attraction=road"], "env.attraction: expected one of ['paper', 'geodesic'], got 'road'"),
     (["env.action_rate_penalty=-1"], "env.action_rate_penalty: expected a number >= 0"),
     (["training.device=toaster"], "training.device: expected a torch device"),

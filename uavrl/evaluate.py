@@ -210,6 +210,7 @@ def _env_kwargs(es: EnvSection) -> dict[str, Any]:
     return {
         "apf": es.apf, "world": es.world, "reward_baseline": es.reward_baseline,
         "observe_previous_action": es.observe_previous_action, "attraction": es.attraction,
+        "geodesic_margin": es.geodesic_margin,
     }
 
 
@@ -340,7 +341,7 @@ def planning_time(
 
     geodesic = es.attraction == "geodesic"
     kernel = WorldKernel(env.base_env, es.apf, es.reward_baseline, observe_previous_action=es.observe_previous_action,
-                         geodesic=GeodesicFields(env.base_env.size) if geodesic else None)
+                         geodesic=GeodesicFields(env.base_env.size, margin=es.geodesic_margin) if geodesic else None)
     act = deterministic_action_fn(actor)
 
     def plan_step(position, heading, goal, centers, radii, appear_at, steps, potential, prev_action):
@@ -366,7 +367,7 @@ def planning_time(
     times, per_step, ok = [], [], []
     for _ in range(trajectories):
         if geodesic:  # a fresh memo: each trajectory pays for solving its map's fields
-            kernel.geodesic = GeodesicFields(env.base_env.size)
+            kernel.geodesic = GeodesicFields(env.base_env.size, margin=es.geodesic_margin)
         td0 = env.reset()
         t_solve = time.perf_counter()
         s = kernel.state_from(td0)  # the first observation's probes: the map's field is solved here

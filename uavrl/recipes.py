@@ -74,6 +74,7 @@ class EnvSection:
     # "paper": the field attracts by the straight-line distance to the goal (eq. 12);
     # "geodesic": by the distance round the circles (observation and reward)
     attraction: str = "paper"
+    geodesic_margin: float = 5.0  # the clearance the geodesic distance keeps from each circle where it can
     observe_previous_action: bool = False  # the observation's 34th number: a_{t-1} (False = the paper's 33)
     compile_probes: bool = False
 
@@ -87,6 +88,7 @@ class EnvSection:
         _check(self.action_rate_penalty >= 0, "action_rate_penalty", "a number >= 0", self.action_rate_penalty)
         _check(self.shaping in SHAPINGS, "shaping", f"one of {list(SHAPINGS)}", self.shaping)
         _check(self.attraction in ATTRACTIONS, "attraction", f"one of {list(ATTRACTIONS)}", self.attraction)
+        _check(self.geodesic_margin >= 0, "geodesic_margin", "a number >= 0", self.geodesic_margin)
 
 
 @dataclass(frozen=True)

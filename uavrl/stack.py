@@ -67,6 +67,7 @@ def apf_transforms(
     shaping_gamma: float = 0.99,
     previous_action: str = "none",
     attraction: str = "paper",
+    geodesic_margin: float = 5.0,
 ) -> Compose:
     """The paper's transform stack for a world of ``map_size``.
 
@@ -81,12 +82,13 @@ def apf_transforms(
     ``attraction``: ``"paper"`` (eq. 12 on the straight-line distance) or
     ``"geodesic"`` (eq. 12 on the distance round the circles: the field, and so the
     observation's 26 numbers and the paper's reward, slope down the shortest route).
+    ``geodesic_margin``: the clearance that distance keeps from each circle where it can.
     """
     if shaping not in SHAPINGS:
         raise ValueError(f"shaping: expected one of {list(SHAPINGS)}, got {shaping!r}")
     if attraction not in ATTRACTIONS:
         raise ValueError(f"attraction: expected one of {list(ATTRACTIONS)}, got {attraction!r}")
-    geodesic = GeodesicFields(map_size) if attraction == "geodesic" or shaping == "geodesic" else None
+    geodesic = GeodesicFields(map_size, margin=geodesic_margin) if attraction == "geodesic" or shaping == "geodesic" else None
     diagonal = math.hypot(*map_size)
     parts = [name for name, *_ in OBSERVATION_LAYOUT]
     if previous_action not in ("none", "state", "observe"):
@@ -143,6 +145,7 @@ def make_env(
     shaping_gamma: float = 0.99,
     observe_previous_action: bool = False,
     attraction: str = "paper",
+    geodesic_margin: float = 5.0,
 ) -> TransformedEnv:
     """The batched world with the APF transforms: ``"observation"`` is the paper's 33 numbers.
 
@@ -171,6 +174,8 @@ def make_env(
             eq. 12) or ``"geodesic"`` (by the distance round the circles, keeping 5
             from them: the observation's field and the paper's reward then slope down
             the shortest route; :class:`uavrl.geodesic.GeodesicFields`).
+        geodesic_margin: the clearance the geodesic distance (of ``attraction`` or
+            ``shaping``) keeps from each circle where it can.
     """
     if isinstance(apf, Mapping):
         apf = ApfParams(**apf)
@@ -183,7 +188,7 @@ def make_env(
             base.size, apf, reward_baseline, compile_probes, keep_parts,
             probe_spacing=base.params.step_length, shaping=shaping, shaping_gamma=shaping_gamma,
             previous_action="observe" if observe_previous_action else ("state" if action_rate_penalty > 0 else "none"),
-            attraction=attraction,
+            attraction=attraction, geodesic_margin=geodesic_margin,
         ),
     )
     if turn_penalty > 0:

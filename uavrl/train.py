@@ -189,6 +189,7 @@ def make_train_env(recipe: Recipe, stage: Stage, seed: int) -> TransformedEnv:
         shaping_gamma=recipe.algorithm.gamma,
         observe_previous_action=e.observe_previous_action,
         attraction=e.attraction,
+        geodesic_margin=e.geodesic_margin,
     )
     env.append_transform(RewardSum())
     return env
