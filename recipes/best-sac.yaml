@@ -1,6 +1,13 @@
 # uavrl's best SAC: smooth routes that beat the paper's SAC on both test maps
 # (docs/results.md, study recipes/study-best.yaml). What differs from the paper's
 # recipe (sac.yaml), and why:
+# - the potential field attracts by the distance to the goal round the circles
+#   (env.attraction: geodesic) instead of the straight line: the paper's field sends a
+#   greedy policy straight at a circle until its repulsion is felt, then round it (routes
+#   8-12% over the shortest, and the turning where attraction and repulsion balance);
+#   on this one the observation's 26 probe potentials and the paper's reward slope down
+#   the shortest route (probes on seeds 0 and 2: M_l 411-419 against 433-444, M_a 18-27
+#   against 39-89, docs/results.md);
 # - smoothness: CAPS terms in the actor's loss (Mysore et al. 2021) and a penalty on
 #   the change of the turn |a_t - a_{t-1}|, with a_{t-1} observed: the paper's reward
 #   does not discourage the left-right chatter a max-entropy policy falls into;
@@ -25,6 +32,7 @@
 name: best-sac
 env:
   num_envs: 8
+  attraction: geodesic
   action_rate_penalty: 1.0
   observe_previous_action: true   # the observation's 34th number: what the penalty charges against
 algorithm:
