@@ -45,6 +45,20 @@ def test_potential_grid_matches_field():
     assert abs(u[i, j] - np.hypot(xs[j] - 280, ys[i] - 280)) < 1e-9
 
 
+def test_potential_grid_on_the_geodesic_field(tmp_path):
+    """With attraction="geodesic" the drawn field is the env's: the same in sight of the
+    goal, higher behind a circle (the route round it is longer than the straight line)."""
+    sc = get_scenario("test_unfamiliar")
+    xs, ys, paper = potential_grid(sc, (280.0, 280.0), resolution=10.0)
+    _, _, geo = potential_grid(sc, (280.0, 280.0), resolution=10.0, attraction="geodesic")
+    i, j = int(np.argmin(abs(ys - 255))), int(np.argmin(abs(xs - 255)))  # beside the goal
+    assert abs(geo[i, j] - paper[i, j]) < 0.1
+    i, j = int(np.argmin(abs(ys - 35))), int(np.argmin(abs(xs - 35)))  # behind (80, 80) from the goal
+    assert geo[i, j] > paper[i, j] + 5.0
+    assert main(["plot", "scenario", "test_unfamiliar", "--attraction", "geodesic", "--out", str(tmp_path / "f.png")]) == 0
+    assert (tmp_path / "f.png").stat().st_size > 10_000
+
+
 def test_plot_route_flies_the_policy_and_draws_the_shortest_path(tmp_path, monkeypatch, capsys):
     import torch
 

@@ -15,7 +15,7 @@ def _plot_scenario(args: argparse.Namespace) -> int:
     from uavrl.scenarios import ScenarioError
 
     try:
-        fig = plot_scenario(args.scenario, field=not args.no_field)
+        fig = plot_scenario(args.scenario, field=not args.no_field, attraction=args.attraction)
     except ScenarioError as exc:
         print(f"uavrl plot scenario: {exc}", file=sys.stderr)
         return 2
@@ -55,7 +55,8 @@ def _plot_route(args: argparse.Namespace) -> int:
         length, path = shortest_path(s.start.position, s.target.position, [o for o in s.obstacles if o.appear_at == 0])
         if path:
             routes[f"shortest collision-free path ({length:.1f} to the target's centre)"] = path
-    fig = plot_scenario(s, routes=routes, title=f"{s.name}: {Path(args.source).name} ({args.mode})")
+    fig = plot_scenario(s, routes=routes, title=f"{s.name}: {Path(args.source).name} ({args.mode})",
+                        attraction=recipe.env.attraction)
     mark_emergent(fig.axes[0], s, {k: v for k, v in routes.items() if not k.startswith("shortest")})
     path = save_figure(fig, args.out)
     print(f"wrote {path}")
@@ -296,6 +297,8 @@ def build_parser() -> argparse.ArgumentParser:
     ps.add_argument("scenario", help="a paper scenario name or a scenario YAML file")
     ps.add_argument("--out", required=True, help="output image (PNG, SVG, PDF)")
     ps.add_argument("--no-field", action="store_true", help="leave out the potential-field heat map")
+    ps.add_argument("--attraction", choices=["paper", "geodesic"], default="paper",
+                    help="the field's attraction, as env.attraction: the straight line (the paper's) or round the circles")
     ps.set_defaults(func=_plot_scenario)
     pr = plot_sub.add_parser("route", help="a policy's routes on a map",
                              description="Fly a policy on a map (batched, as uavrl evaluate does) and draw its routes "

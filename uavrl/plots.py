@@ -29,8 +29,11 @@ def potential_grid(
     params: ApfParams | None = None,
     resolution: float = 1.0,
     include_emergent: bool = True,
+    attraction: str = "paper",
+    geodesic_margin: float = 5.0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The total potential (eq. 15) on a grid: ``xs [W], ys [H], U [H, W]``."""
+    """The total potential (eq. 15) on a grid: ``xs [W], ys [H], U [H, W]``; with
+    ``attraction="geodesic"`` its attraction is the distance round the circles."""
     params = params or ApfParams()
     xs = torch.arange(resolution / 2, scenario.size[0], resolution, dtype=torch.float64)
     ys = torch.arange(resolution / 2, scenario.size[1], resolution, dtype=torch.float64)
@@ -40,7 +43,15 @@ def potential_grid(
     centers = torch.tensor([o.center for o in obs], dtype=torch.float64).reshape(1, -1, 2)
     radii = torch.tensor([o.radius for o in obs], dtype=torch.float64).reshape(1, -1)
     active = torch.ones_like(radii, dtype=torch.bool)
-    u = total_potential(points, torch.tensor([goal], dtype=torch.float64), centers, radii, active, scenario.size, params)
+    goal_t = torch.tensor([goal], dtype=torch.float64)
+    along = None
+    if attraction == "geodesic":
+        from uavrl.geodesic import GeodesicFields
+
+        along = GeodesicFields(scenario.size, margin=geodesic_margin).distance(points, goal_t, centers, radii, active)
+    elif attraction != "paper":
+        raise ValueError(f"attraction: expected 'paper' or 'geodesic', got {attraction!r}")
+    u = total_potential(points, goal_t, centers, radii, active, scenario.size, params, along)
     return xs.numpy(), ys.numpy(), u.reshape(len(ys), len(xs)).numpy()
 
 
@@ -54,9 +65,11 @@ def plot_scenario(
     ax: Axes | None = None,
     title: str | None = None,
     resolution: float = 1.0,
+    attraction: str = "paper",
 ) -> Figure:
     """Draw the map: obstacles (emergent ones dashed, with their step), start, target,
-    the potential-field heat map, and optional routes (``[T, 2]`` arrays, by name)."""
+    the potential-field heat map (``attraction`` as ``env.attraction``), and optional
+    routes (``[T, 2]`` arrays, by name)."""
     s = resolve_scenario(scenario)
     if ax is None:
         fig, ax = plt.subplots(figsize=(6.4, 6.4 * s.size[1] / s.size[0]), dpi=110)
@@ -64,7 +77,7 @@ def plot_scenario(
         fig = ax.figure
     shown_goal = goal or s.target.position or (s.size[0] * 0.9, s.size[1] * 0.9)
     if field:
-        xs, ys, u = potential_grid(s, shown_goal, params, resolution)
+        xs, ys, u = potential_grid(s, shown_goal, params, resolution, attraction=attraction)
         inside = np.zeros_like(u, dtype=bool)
         gx, gy = np.meshgrid(xs, ys)
         for o in s.obstacles:
