@@ -115,64 +115,69 @@ def _shifted(t: Tensor, di: int, dj: int, pad: int, scratch: Tensor, fill: float
     return buf[:, pad + di: pad + di + nx, pad + dj: pad + dj + ny]
 
 
-def field_lookup(field: Tensor, position: Tensor, size: tuple[float, float], cells: int = 100) -> Tensor:
-    """The field [B, nx, ny] at ``position`` [B, 2] (or [B, P, 2]: P points per map),
-    bilinear between the grid nodes (clamped to the grid). Returns [B, 1] ([B, P])."""
+def field_lookup(field: Tensor, position: Tensor, size: tuple[float, float], cells: int = 100,
+                 rows: Tensor | None = None) -> Tensor:
+    """The field at ``position`` [B, 2] (or [B, P, 2]: P points per row), bilinear between
+    the grid nodes (clamped to the grid). Returns [B, 1] ([B, P]).
+
+    ``field`` is [B, nx, ny], one per row, or with ``rows`` [B] (each row's index into it)
+    [U, nx, ny]: the distinct maps only, so a batch of many UAVs on few maps never
+    copies a field per UAV."""
     points = position.dim() == 3
     pos = position if points else position.unsqueeze(1)  # [B, P, 2]
     h = max(float(size[0]), float(size[1])) / cells
     nx, ny = field.shape[-2:]
     u = (pos[..., 0] / h).clamp(0.0, nx - 1 - 1e-4)
     v = (pos[..., 1] / h).clamp(0.0, ny - 1 - 1e-4)
-    i0, j0 = u.floor().long(), v.floor().long()
-    fu, fv = u - i0, v - j0
-    flat = field.reshape(field.shape[0], -1)
-    base = i0 * ny + j0  # [B, P]
-
-    def at(k: Tensor) -> Tensor:
-        return flat.gather(1, k)
-
-    f00, f01, f10, f11 = at(base), at(base + 1), at(base + ny), at(base + ny + 1)
-    out = (f00 * (1 - fu) * (1 - fv) + f10 * fu * (1 - fv) + f01 * (1 - fu) * fv + f11 * fu * fv)
-    return out
+    iu, jv = u.floor(), v.floor()
+    fu, fv = u - iu, v - jv
+    if rows is None:
+        rows = torch.arange(field.shape[0], device=field.device)
+    base = rows.unsqueeze(-1) * (nx * ny) + iu.long() * ny + jv.long()  # [B, P]
+    corners = torch.tensor((0, 1, ny, ny + 1), device=field.device)
+    f = field.reshape(-1)[base.unsqueeze(-1) + corners]  # [B, P, 4]: (i, j), (i, j+1), (i+1, j), (i+1, j+1)
+    lo = torch.lerp(f[..., 0], f[..., 1], fv)
+    hi = torch.lerp(f[..., 2], f[..., 3], fv)
+    return torch.lerp(lo, hi, fu)
 
 
 class GeodesicFields:
     """The geodesic fields of a batch of maps, each solved once and remembered.
 
     A map is its goal and its circles (centres, radii, active mask: an emergent circle
-    appearing makes a new map). :meth:`fields` returns [B, nx, ny] for the rows of a
-    batch: the same rows as the last call cost one comparison; otherwise each distinct
-    map among the rows is looked up in a memo of the last ``memo`` maps solved and the
-    missing ones are solved together (:func:`geodesic_field`). So a batch of 10,000
-    UAVs on one test map solves one field, a partial reset solves only the new maps,
-    and evaluation's shrinking batches solve nothing. It is a cache, not state: it
-    reads only what it is given, so resumes and reordered batches are served right.
+    appearing makes a new map). :meth:`maps` gives the fields of the distinct maps among
+    a batch's rows and each row's index into them: the same rows as the last call cost
+    one comparison; otherwise each distinct map is looked up in a memo of the last
+    ``memo`` maps solved and the missing ones are solved together
+    (:func:`geodesic_field`). So a batch of 10,000 UAVs on one test map solves and holds
+    one field, a partial reset solves only the new maps, and evaluation's shrinking
+    batches solve nothing. It is a cache, not state: it reads only what it is given, so
+    resumes and reordered batches are served right.
     """
 
     def __init__(self, map_size: tuple[float, float], cells: int = 100, margin: float = 5.0,
                  band_cost: float = 4.0, memo: int = 512) -> None:
         self.map_size = (float(map_size[0]), float(map_size[1]))
         self.cells, self.margin, self.band_cost, self.memo = int(cells), float(margin), float(band_cost), int(memo)
-        self._last: tuple[Tensor, Tensor] | None = None  # (keys [B, F], fields [B, nx, ny])
+        self._last: tuple[Tensor, Tensor, Tensor] | None = None  # (keys [B, F], fields [U, nx, ny], rows [B])
         self._memo: dict[bytes, Tensor] = {}
         self.solved = 0  # maps solved so far (a counter for tests and benchmarks)
 
-    def fields(self, goal: Tensor, centers: Tensor, radii: Tensor, active: Tensor) -> Tensor:
-        """[B, nx, ny] for ``goal`` [B, 2], ``centers`` [B, K, 2], ``radii`` [B, K],
-        ``active`` [B, K] (bool)."""
+    def maps(self, goal: Tensor, centers: Tensor, radii: Tensor, active: Tensor) -> tuple[Tensor, Tensor]:
+        """(fields [U, nx, ny] of the distinct maps, rows [B]: each row's map) for
+        ``goal`` [B, 2], ``centers`` [B, K, 2], ``radii`` [B, K], ``active`` [B, K] (bool)."""
         b = goal.shape[0]
         keys = torch.cat((goal, centers.reshape(b, -1), radii, active.to(goal.dtype)), -1)
         if self._last is not None and self._last[0].shape == keys.shape and torch.equal(self._last[0], keys):
-            return self._last[1]
+            return self._last[1], self._last[2]
         unique, inverse = torch.unique(keys, dim=0, return_inverse=True)
         k = centers.shape[1]
         host = unique.detach().to("cpu", torch.float64).numpy()
         tags = [row.tobytes() for row in host]  # one per distinct map: a few, not one per UAV
         missing = [i for i, t in enumerate(tags) if t not in self._memo]
         if missing:
-            rows = torch.tensor(missing, device=keys.device)
-            m = unique[rows]
+            idx = torch.tensor(missing, device=keys.device)
+            m = unique[idx]
             solved = geodesic_field(m[:, :2], m[:, 2:2 + 2 * k].reshape(-1, k, 2), m[:, 2 + 2 * k:2 + 3 * k],
                                     m[:, 2 + 3 * k:] > 0.5, self.map_size, self.cells, self.margin, self.band_cost)
             self.solved += len(missing)
@@ -180,10 +185,16 @@ class GeodesicFields:
                 if len(self._memo) >= self.memo:
                     self._memo.pop(next(iter(self._memo)))
                 self._memo[tags[i]] = f
-        out = torch.stack([self._memo[t] for t in tags])[inverse]
-        self._last = (keys.clone(), out)
-        return out
+        fields = torch.stack([self._memo[t] for t in tags])
+        self._last = (keys.clone(), fields, inverse)
+        return fields, inverse
+
+    def fields(self, goal: Tensor, centers: Tensor, radii: Tensor, active: Tensor) -> Tensor:
+        """[B, nx, ny]: each row's field (a copy per row; :meth:`distance` avoids it)."""
+        fields, rows = self.maps(goal, centers, radii, active)
+        return fields[rows]
 
     def distance(self, points: Tensor, goal: Tensor, centers: Tensor, radii: Tensor, active: Tensor) -> Tensor:
         """The geodesic distance to the goal at ``points`` [B, P, 2] (or [B, 2]): [B, P] ([B, 1])."""
-        return field_lookup(self.fields(goal, centers, radii, active), points, self.map_size, self.cells)
+        fields, rows = self.maps(goal, centers, radii, active)
+        return field_lookup(fields, points, self.map_size, self.cells, rows)
