@@ -160,12 +160,14 @@ def test_planning_time_runs_at_batch_1():
     assert math.isfinite(t["planning_seconds_per_step"]) and 0 <= t["planning_successes"] <= 2
 
 
-def test_planning_compiled_flies_the_eager_route(monkeypatch):
+@pytest.mark.parametrize("attraction", ["paper", "geodesic"])
+def test_planning_compiled_flies_the_eager_route(monkeypatch, attraction):
     """planning_time(compile=True) really compiles, and the fused step flies the eager route.
 
     A tiny actor with its random initial weights (its turn depends on the observation,
     unlike a zeroed output layer); the routes are read off the kernel's steps (eager)
-    and off the compiled function's outputs.
+    and off the compiled function's outputs. With the geodesic attraction the field is
+    an input of the compiled step, taken anew when the emergent circle appears (step 100).
     """
     from uavrl.env import WorldParams
     from uavrl.nets import make_stochastic_actor
@@ -174,14 +176,15 @@ def test_planning_compiled_flies_the_eager_route(monkeypatch):
     torch.manual_seed(0)
     spec = make_env("train_open").action_spec_unbatched
     actor = make_stochastic_actor(NetworkSection(actor=[16, 16], critic=[16]), spec, torch.device("cpu"))
-    sc = Scenario(start=Start(position=(30.0, 150.0), heading_deg=0.0), target=Target(position=(200.0, 200.0)))
-    section = EnvSection(world=WorldParams(max_steps=300))
+    sc = Scenario(start=Start(position=(30.0, 150.0), heading_deg=0.0), target=Target(position=(200.0, 200.0)),
+                  obstacles=(Obstacle((260.0, 40.0), 20.0, appear_at=100),))
+    section = EnvSection(world=WorldParams(max_steps=300), attraction=attraction)
     eager, fused = [], []
     with monkeypatch.context() as m:
         step = WorldKernel.step
 
-        def recorded(self, s, a):
-            nxt, reward, outcome = step(self, s, a)
+        def recorded(self, s, a, field=None):
+            nxt, reward, outcome = step(self, s, a, field)
             eager.append(nxt.position.clone())
             return nxt, reward, outcome
 
@@ -227,8 +230,8 @@ def test_shortest_path_closed_form_one_obstacle():
 
 def test_the_kernel_observes_the_geodesic_field_as_the_env_does():
     """M_t's batch-1 kernel with env.attraction: geodesic: the same observation and reward
-    as make_env's, through the appearance of test II's threat; planning_time runs it
-    eagerly (the field's memo is Python) and pays for solving the map."""
+    as make_env's, through the appearance of test II's threat; planning_time compiles
+    it with the field as an input (solved from the memo outside the compiled step)."""
     from dataclasses import replace as with_
 
     from uavrl.algos import make_algorithm
@@ -251,7 +254,7 @@ def test_the_kernel_observes_the_geodesic_field_as_the_env_does():
     algo = make_algorithm(r, make_env("train_open").action_spec_unbatched, "cpu")
     t = planning_time(algo.actor, "test_unfamiliar", with_(EnvSection(), attraction="geodesic"), trajectories=1,
                       compile=True)
-    assert t["planning_trajectories"] == 1 and t["planning_compiled"] == 0.0
+    assert t["planning_trajectories"] == 1 and t["planning_compiled"] == 1.0
 
 
 def test_apf_planner_one_obstacle_and_local_minimum():

@@ -344,20 +344,22 @@ def planning_time(
                          geodesic=GeodesicFields(env.base_env.size, margin=es.geodesic_margin) if geodesic else None)
     act = deterministic_action_fn(actor)
 
-    def plan_step(position, heading, goal, centers, radii, appear_at, steps, potential, prev_action):
+    def plan_step(position, heading, goal, centers, radii, appear_at, steps, potential, prev_action, field):
         state = WorldState(position, heading, goal, centers, radii, appear_at, steps, potential, prev_action)
-        nxt, _, outcome = kernel.step(state, act(kernel.observation(state)))
+        nxt, _, outcome = kernel.step(state, act(kernel.observation(state)), field)
         return nxt.position, nxt.heading, nxt.steps, nxt.potential, nxt.prev_action, outcome
 
     compile_seconds = 0.0
     step_fn = plan_step
     compiled = False
-    if compile and not geodesic:  # the geodesic memo is Python: the step runs eagerly
+    if compile:
         s = kernel.state_from(env.reset())
+        f0 = kernel.field_for(s, s.steps + 1) if geodesic else None
         t0 = time.perf_counter()
         try:
             fused = torch.compile(plan_step, dynamic=False)
-            fused(s.position, s.heading, s.goal, s.centers, s.radii, s.appear_at, s.steps, s.potential, s.prev_action)
+            fused(s.position, s.heading, s.goal, s.centers, s.radii, s.appear_at, s.steps, s.potential, s.prev_action,
+                  f0)
             step_fn, compiled = fused, True
         except Exception as exc:  # noqa: BLE001 - no C++ compiler, unsupported op: plan eagerly
             import warnings
@@ -373,11 +375,21 @@ def planning_time(
         s = kernel.state_from(td0)  # the first observation's probes: the map's field is solved here
         t_solve = time.perf_counter() - t_solve if geodesic else 0.0
         pos, heading, steps, potential, prev = s.position, s.heading, s.steps, s.potential, s.prev_action
+        # The geodesic field changes only when a circle appears: the steps at which one
+        # does, known from the map, are when a new field is taken from the memo (solved
+        # then, inside the timed trajectory, as on board); every other step reuses it.
+        appear = sorted({int(t) for t in s.appear_at.flatten().tolist() if int(t) > 0}) if geodesic else []
+        field = None
         n = 0
         t0 = time.perf_counter()
+        if geodesic:
+            field = kernel.field_for(s, steps + 1)
         while True:
+            if appear and n + 1 == appear[0]:  # the step that lands on an appearance
+                appear.pop(0)
+                field = kernel.field_for(s, steps + 1)
             pos, heading, steps, potential, prev, outcome = step_fn(
-                pos, heading, s.goal, s.centers, s.radii, s.appear_at, steps, potential, prev
+                pos, heading, s.goal, s.centers, s.radii, s.appear_at, steps, potential, prev, field
             )
             n += 1
             if int(outcome) != OUTCOME["flying"]:

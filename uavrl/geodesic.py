@@ -25,7 +25,7 @@ import math
 import torch
 from torch import Tensor
 
-__all__ = ["geodesic_field", "field_lookup", "GeodesicFields", "STENCIL"]
+__all__ = ["geodesic_field", "field_lookup", "field_cells", "GeodesicFields", "STENCIL"]
 
 #: (di, dj) offsets of the 32-neighbour stencil: every direction (di, dj) with
 #: |di|, |dj| <= 3 in lowest terms, at most 18.4 degrees apart.
@@ -139,6 +139,12 @@ def field_lookup(field: Tensor, position: Tensor, size: tuple[float, float], cel
     lo = torch.lerp(f[..., 0], f[..., 1], fv)
     hi = torch.lerp(f[..., 2], f[..., 3], fv)
     return torch.lerp(lo, hi, fu)
+
+
+def field_cells(field: Tensor, size: tuple[float, float]) -> int:
+    """The ``cells`` a field [.., nx, ny] of a map of ``size`` was solved with."""
+    w, h = float(size[0]), float(size[1])
+    return int(field.shape[-2] - 1) if w >= h else int(field.shape[-1] - 1)
 
 
 class GeodesicFields:

@@ -109,7 +109,17 @@ class WorldKernel:
         s.prev_action = prev if prev is not None else s.position.new_zeros((*s.position.shape[:-1], 1))
         return s
 
-    def _potentials(self, s: WorldState, active: Tensor) -> Tensor:
+    def field_for(self, s: WorldState, steps: Tensor) -> Tensor:
+        """The geodesic field [N, nx, ny] of the map as it is at ``steps`` (its emergent
+        circles in from their step on), from the memo: solved here if it is new."""
+        if self.geodesic is None:
+            raise ValueError("field_for: this kernel has no geodesic attraction (geodesic=None)")
+        return self.geodesic.fields(s.goal, s.centers, s.radii, s.appear_at <= steps)
+
+    def _potentials(self, s: WorldState, active: Tensor, field: Tensor | None = None) -> Tensor:
+        if field is not None:  # solved beforehand: pure tensor operations (compiles)
+            return probe_potentials(s.position, s.heading, s.goal, s.centers, s.radii, active, self.offsets,
+                                    self.size, self.apf, field=field)
         if self.geodesic is not None:
             return self._probe(s.position, s.heading, s.goal, s.centers, s.radii, active, self.offsets, self.size,
                                self.apf, self.geodesic)
@@ -123,8 +133,11 @@ class WorldKernel:
             s.prev_action if self.observe_previous_action else None,
         )
 
-    def step(self, s: WorldState, action: Tensor) -> tuple[WorldState, Tensor, Tensor]:
-        """One step: the next state, the reward ``[N, 1]`` and the outcome ``[N, 1]`` (0: flying)."""
+    def step(self, s: WorldState, action: Tensor, field: Tensor | None = None) -> tuple[WorldState, Tensor, Tensor]:
+        """One step: the next state, the reward ``[N, 1]`` and the outcome ``[N, 1]`` (0: flying).
+
+        ``field``: with the geodesic attraction, the field of the map as it is after the
+        step (:meth:`field_for` with ``s.steps + 1``); ``None`` looks it up in the memo."""
         p = self.params
         position, heading = fly(s.position, s.heading, action, self.turn_limit, p.step_length)
         steps = s.steps + 1
@@ -136,7 +149,7 @@ class WorldKernel:
             outcome == OUTCOME["success"], p.arrival_reward, torch.where(terminated, p.failure_reward, 0.0)
         ).to(self.dtype)
         nxt = WorldState(position, heading, s.goal, s.centers, s.radii, s.appear_at, steps, torch.empty(0))
-        nxt.potential = self._potentials(nxt, active)
+        nxt.potential = self._potentials(nxt, active, field)
         nxt.prev_action = action.clamp(-1.0, 1.0).to(self.dtype)
         reward = world_reward + ((s.potential[..., :1] - nxt.potential[..., :1]) - self.baseline).to(self.dtype)
         if self.turn_penalty > 0:

@@ -43,7 +43,7 @@ from torchrl.data import Bounded, Composite, TensorSpec, Unbounded
 from torchrl.envs import CatTensors, Transform
 
 from uavrl.apf import ApfParams, total_potential, wall_distance
-from uavrl.geodesic import GeodesicFields
+from uavrl.geodesic import GeodesicFields, field_cells, field_lookup
 
 __all__ = [
     "probe_offsets",
@@ -109,15 +109,21 @@ def probe_potentials(
     size: tuple[float, float] | None,
     params: ApfParams,
     geodesic: GeodesicFields | None = None,
+    field: Tensor | None = None,
 ) -> Tensor:
     """Raw potential ``U`` (eq. 15) at every probe point: ``[..., P]``.
 
     With ``geodesic``, the attraction pays for the distance to the goal round the
-    circles instead of the straight line (``env.attraction: geodesic``).
+    circles instead of the straight line (``env.attraction: geodesic``); ``field``
+    [N, nx, ny] is that distance already solved for each row's map (pure tensor
+    operations, so the batch-1 planning step compiles with it).
     """
     points = probe_points(position, heading, offsets)
     goal_distance = None
-    if geodesic is not None:
+    if field is not None:
+        goal_distance = field_lookup(field, points.reshape(field.shape[0], -1, 2), size, field_cells(field, size)
+                                     ).reshape(points.shape[:-1])
+    elif geodesic is not None:
         lead = points.shape[:-2]
         flat = lambda t, tail: t.reshape(-1, *t.shape[len(lead):]) if tail else t  # noqa: E731
         goal_distance = geodesic.distance(
