@@ -79,8 +79,9 @@ class WorldKernel:
         geodesic: GeodesicFields | None = None,
     ) -> None:
         # With ``geodesic`` (``env.attraction: geodesic``) the probes' attraction is the
-        # distance round the circles, from fields solved per map in its (Python) memo:
-        # not compiled.
+        # distance round the circles. Its memo is Python, so the probe kernel is not
+        # compiled here; a step given the solved ``field`` is plain tensor work and
+        # compiles as a whole (planning_time).
         self.geodesic = geodesic
         compile = compile and geodesic is None
         self._probe = torch.compile(probe_potentials, dynamic=True) if compile else probe_potentials

@@ -124,10 +124,9 @@ def probe_potentials(
         goal_distance = field_lookup(field, points.reshape(field.shape[0], -1, 2), size, field_cells(field, size)
                                      ).reshape(points.shape[:-1])
     elif geodesic is not None:
-        lead = points.shape[:-2]
-        flat = lambda t, tail: t.reshape(-1, *t.shape[len(lead):]) if tail else t  # noqa: E731
+        n = len(points.shape[:-2])  # leading dims, flattened into one batch for the memo
         goal_distance = geodesic.distance(
-            flat(points, True), flat(goal, True), flat(centers, True), flat(radii, True), flat(active, True)
+            *(t.reshape(-1, *t.shape[n:]) for t in (points, goal, centers, radii, active))
         ).reshape(points.shape[:-1])
     return total_potential(points, goal, centers, radii, active, size, params, goal_distance)
 
