@@ -251,3 +251,40 @@ def test_redo_trains_one_algorithm_again_and_leaves_the_others(tmp_path, monkeyp
     later = client.get_run(after["TD3"].info.run_id)
     assert later.info.lifecycle_stage == "deleted" and later.data.tags["uavrl.redone"] == "1"
     assert "restored" in capsys.readouterr().err
+
+
+def test_retime_planning_rewrites_only_the_planning_numbers_of_finished_cells(tmp_path, monkeypatch):
+    """benchmarks/retime_planning.py: M_t of a finished cell timed again, written as a new
+    metric point and into evaluation.json (which the report reads); every other number of
+    the row unchanged; a dry run writes nothing; the cell tagged with the commit."""
+    from uavrl.report import download_json
+    from uavrl.study import PLANNING_KEYS, retime_planning
+    from uavrl.tracking import git_commit
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    monkeypatch.chdir(tmp_path)
+    study = _one_cell_study(tmp_path)
+    parent = run_study(study, TINY)
+    client = MlflowClient(uri)
+    (kid,) = _children(client, parent)
+    before = download_json(client, kid.info.run_id, "evaluation.json")
+    # The tiny policy may fail its trajectory (M_t NaN): the time per step is always there.
+    key = "eval/test_unfamiliar/deterministic/planning_seconds_per_step"
+
+    dry = retime_planning(study, dry_run=True)
+    assert [(c["cell"], c["scenario"], c["row"]) for c in dry] == [("SAC-seed0", "test_unfamiliar", "deterministic")]
+    assert len(client.get_metric_history(kid.info.run_id, key)) == 1  # nothing written
+    assert "uavrl.planning_retimed" not in client.get_run(kid.info.run_id).data.tags
+
+    assert len(retime_planning(study, labels=["SAC"])) == 1
+    assert retime_planning(study, labels=["TD3"], dry_run=True) == []  # no such cell: nothing
+    after = download_json(client, kid.info.run_id, "evaluation.json")
+    assert {k: v for k, v in after[0].items() if k not in PLANNING_KEYS} == {
+        k: v for k, v in before[0].items() if k not in PLANNING_KEYS}
+    history = sorted(client.get_metric_history(kid.info.run_id, key), key=lambda m: m.step)
+    assert [m.value for m in history] == [before[0]["planning_seconds_per_step"], after[0]["planning_seconds_per_step"]]
+    assert history[0].value != history[1].value  # timed again, not copied
+    run = client.get_run(kid.info.run_id)
+    assert run.data.metrics[key] == after[0]["planning_seconds_per_step"]
+    assert run.data.tags["uavrl.planning_retimed"] == git_commit()

@@ -64,7 +64,7 @@ def find_study(study: str, client, experiment: str = "uavrl-studies"):
     return runs[0]
 
 
-def _download_json(client, run_id: str, path: str) -> Any:
+def download_json(client, run_id: str, path: str) -> Any:
     import tempfile
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -87,7 +87,7 @@ def collect_study(client, parent) -> dict[str, Any]:
             "run_id": c.info.run_id,
             "label": c.data.tags.get("study_label", c.data.tags.get("algorithm", "?")),
             "seed": int(c.data.tags.get("seed", 0)),
-            "rows": _download_json(client, c.info.run_id, "evaluation.json"),
+            "rows": download_json(client, c.info.run_id, "evaluation.json"),
             "generalisation": _optional_json(client, c.info.run_id, "generalisation.json"),
             "history": hist,
         })
@@ -101,7 +101,7 @@ def collect_study(client, parent) -> dict[str, Any]:
 def _optional_json(client, run_id: str, path: str) -> Any:
     """A JSON artifact, or None where the run has none (a study without that part)."""
     names = {a.path for a in client.list_artifacts(run_id)}
-    return _download_json(client, run_id, path) if path in names else None
+    return download_json(client, run_id, path) if path in names else None
 
 
 GENERALISATION_METRICS = [

@@ -125,7 +125,7 @@ def _flat_metrics(prefix: str, row: dict[str, Any]) -> dict[str, float]:
     return out
 
 
-def _mode_rows(study: StudyRecipe) -> list[tuple[str, str, float, float]]:
+def mode_rows(study: StudyRecipe) -> list[tuple[str, str, float, float]]:
     """(row label, policy mode, jitter radius, jitter heading): each mode from the fixed
     start (the paper's setup), then, with a jitter section, each mode again with the
     start jittered: ``jitter`` (deterministic) and ``stochastic-jitter``."""
@@ -400,7 +400,7 @@ def _open_parent(study: StudyRecipe, uri: str, out_dir: Path, spool: Path) -> st
     parent.set_tags({STUDY_TAG: study.name, "git_commit": git_commit(), "kind": "study"}, now=True)
     parent.log_params({"algorithms": ",".join(study.algorithms), "seeds": ",".join(map(str, study.seeds)),
                        "episodes": study.evaluation.episodes, "scenarios": ",".join(map(str, study.evaluation.scenarios)),
-                       "modes": ",".join(r[0] for r in _mode_rows(study))})
+                       "modes": ",".join(r[0] for r in mode_rows(study))})
     parent.finish(None)
     state_file.write_text(json.dumps({"parent_run_id": parent.run_id, "tracking_uri": uri}))
     return parent.run_id
@@ -435,7 +435,7 @@ def _run_child(study, label, recipe, seed, parent_id, client, exp_id, uri, train
     tracker = Tracker(study.tracking.experiment, tracking_uri=uri, run_id=run_id)
     tracker.skip_logged_points()
     rows, logged = [], {}
-    for row_label, mode, jr, jh in _mode_rows(study):
+    for row_label, mode, jr, jh in mode_rows(study):
         for r in evaluate_scenarios(actor, ev.scenarios, ev.episodes, mode, jr, jh, trained.env, "cpu", seed * 101,
                                     ev.planning_trajectories, ev.routes, label, ev.compile_planner):
             r["row"] = row_label
@@ -503,7 +503,7 @@ def _yardsticks(study: StudyRecipe, parent, recipes, evaluate_scenarios) -> None
     for sc in study.evaluation.scenarios:
         s = resolve_scenario(sc)
         planner = APFPlanner(s.size, env_section.apf, env_section.world.turn_limit_deg, env_section.world.step_length)
-        for row_label, _, jr, jh in [r for r in _mode_rows(study) if r[1] == "deterministic"]:
+        for row_label, _, jr, jh in [r for r in mode_rows(study) if r[1] == "deterministic"]:
             for r in evaluate_scenarios(planner, [s], min(study.evaluation.episodes, 1000), "deterministic", jr, jh,
                                         env_section, "cpu", 0, 0, study.evaluation.routes, "APF planner"):
                 r["row"] = row_label
@@ -519,3 +519,73 @@ def _yardsticks(study: StudyRecipe, parent, recipes, evaluate_scenarios) -> None
         parent.log_metrics(_flat_metrics("yardstick/apf/gen", generalisation_summary(gen)), step=0)
         parent.log_dict(gen, "yardstick_generalisation.json")
     parent.flush()
+
+
+PLANNING_KEYS = ("planning_seconds", "planning_seconds_per_step", "planning_trajectories", "planning_successes",
+                 "planning_compile_seconds", "planning_compiled")
+
+
+def retime_planning(path: str | Path, tracking_uri: str | None = None, labels: list[str] | None = None,
+                    dry_run: bool = False) -> list[dict[str, Any]]:
+    """Time ``M_t`` again for a study's finished cells, on the code of now, and write it back.
+
+    ``M_t`` is measured when a cell is evaluated, on the code of that moment; after the
+    planning step changes, cells of one study carry times of different code. This times
+    each finished cell again with :func:`uavrl.evaluate.planning_time` (the study's
+    trajectories, compilation, seeds and each row's start jitter, as the evaluation did)
+    and writes the result into the cell's run: the ``eval/<map>/<row>/planning_*``
+    metrics (a new point, so the history keeps the old one) and the rows of its
+    ``evaluation.json``, which ``uavrl report`` reads; nothing else in a row changes.
+    The cell is tagged ``uavrl.planning_retimed`` with the commit that timed it.
+    Returns one dict per (cell, map, row): ``run_id``, ``scenario``, ``row``, ``old``, ``new``.
+    """
+    import tempfile
+
+    from mlflow import MlflowClient
+    from mlflow.entities import Metric
+
+    from uavrl.evaluate import load_policy, planning_time
+    from uavrl.report import download_json, find_study
+    from uavrl.tracking import default_tracking_uri, git_commit
+
+    study, _ = load_study(path)
+    ev = study.evaluation
+    uri = default_tracking_uri(tracking_uri or study.tracking.tracking_uri)
+    client = MlflowClient(uri)
+    parent = find_study(study.name, client, study.tracking.experiment)
+    kids = client.search_runs([parent.info.experiment_id], f"tags.`mlflow.parentRunId` = '{parent.info.run_id}'",
+                              max_results=10_000)
+    commit, changes = git_commit(), []
+    for kid in sorted(kids, key=lambda k: k.info.run_name or ""):
+        label = kid.data.tags.get("study_label", "?")
+        if kid.data.tags.get("uavrl.evaluated") != "1" or (labels and label not in labels):
+            continue
+        seed = int(kid.data.tags.get("seed", 0))
+        actor, recipe = load_policy(kid.info.run_id, uri)
+        rows = download_json(client, kid.info.run_id, "evaluation.json")
+        metrics = []
+        for row_label, _mode, jr, jh in mode_rows(study):
+            for sc in ev.scenarios:
+                # The study times the deterministic planner of every row, as evaluate_scenarios does.
+                t = planning_time(actor, sc, recipe.env, ev.planning_trajectories, jr, jh, "cpu", seed * 101,
+                                  ev.compile_planner)
+                for r in rows:
+                    if r["scenario"] == sc and r.get("row") == row_label:
+                        changes.append({"run_id": kid.info.run_id, "cell": kid.info.run_name, "scenario": sc,
+                                        "row": row_label, "old": r.get("planning_seconds"),
+                                        "new": float(t["planning_seconds"]),
+                                        "compiled": bool(t["planning_compiled"])})
+                        r.update({k: t[k] for k in PLANNING_KEYS})
+                metrics += [(f"eval/{sc}/{row_label}/{k}", float(t[k])) for k in PLANNING_KEYS]
+        if dry_run:
+            continue
+        import time
+
+        now = int(1000 * time.time())
+        client.log_batch(kid.info.run_id, metrics=[Metric(k, v, now, 1) for k, v in metrics])
+        with tempfile.TemporaryDirectory() as tmp:
+            out = Path(tmp) / "evaluation.json"
+            out.write_text(json.dumps(rows, indent=1))
+            client.log_artifact(kid.info.run_id, str(out))
+        client.set_tag(kid.info.run_id, "uavrl.planning_retimed", commit)
+    return changes
