@@ -2,6 +2,8 @@
 beside the bare batched torch step of the same world and a per-UAV gymnasium loop.
 
     python benchmarks/env_throughput.py [--seconds 2] [--sizes 1 64 1024 4096]
+
+The stacked env is timed on the paper's field and on the geodesic one (`env.attraction`).
 """
 
 from __future__ import annotations
@@ -61,8 +63,8 @@ def measure_bare(n: int, seconds: float, compile_kernel: bool = False) -> float:
     return n / per
 
 
-def measure_stacked(n: int, seconds: float, compile_probes: bool = False) -> float:
-    env = make_env(SCENARIO, batch_size=n, seed=0, compile_probes=compile_probes)
+def measure_stacked(n: int, seconds: float, compile_probes: bool = False, attraction: str = "paper") -> float:
+    env = make_env(SCENARIO, batch_size=n, seed=0, compile_probes=compile_probes, attraction=attraction)
     state = {"td": env.reset()}
     gen = torch.Generator().manual_seed(0)
 
@@ -111,18 +113,20 @@ def main() -> None:
         for n in args.sizes:
             record(f"bare N={n}", measure_bare(n, args.seconds))
             record(f"stacked N={n}", measure_stacked(n, args.seconds))
+            record(f"geodesic N={n}", measure_stacked(n, args.seconds, attraction="geodesic"))
         if not args.no_compile:
             record(f"bare N={big} compiled", measure_bare(big, args.seconds, compile_kernel=True))
             record(f"stacked N={big} compiled", measure_stacked(big, args.seconds, compile_probes=True))
     med = {k: statistics.median(v) for k, v in results.items()}
     gym = med["gym loop (1 UAV)"]
     rows = [
-        "| N | stacked env (UAV-steps/s) | bare torch step (UAV-steps/s) | stacked / bare | stacked / gym loop |",
-        "|---:|---:|---:|---:|---:|",
+        "| N | stacked env (UAV-steps/s) | bare torch step (UAV-steps/s) | stacked / bare | stacked / gym loop "
+        "| stacked, geodesic field | geodesic / paper's field |",
+        "|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for n in args.sizes:
-        s, b = med[f"stacked N={n}"], med[f"bare N={n}"]
-        rows.append(f"| {n} | {s:,.0f} | {b:,.0f} | {s / b:.2f} | {s / gym:.0f}x |")
+        s, b, g = med[f"stacked N={n}"], med[f"bare N={n}"], med[f"geodesic N={n}"]
+        rows.append(f"| {n} | {s:,.0f} | {b:,.0f} | {s / b:.2f} | {s / gym:.0f}x | {g:,.0f} | {g / s:.2f} |")
     lines = [
         "## Env throughput",
         "",
@@ -130,6 +134,8 @@ def main() -> None:
         "(`step_and_maybe_reset`). *Stacked env*: `make_env` (world + APF transforms + TorchRL). "
         "*Bare*: the same physics and observation as plain batched torch calls (`uavrl.kernel`, no TensorDict). "
         f"*Gym loop*: the gymnasium view, one UAV per `step`: **{gym:,.0f} steps/s**. "
+        "*Geodesic field*: the stacked env with `attraction=\"geodesic\"` (each map's field solved once, "
+        "then a lookup per probe; the emergent threat makes a second map). "
         f"Medians of {args.rounds} interleaved rounds of {args.seconds:g} s each.",
         "",
         *rows,
