@@ -115,7 +115,7 @@ def plot_scenario(
             route = np.asarray(route)
             ax.plot(route[:, 0], route[:, 1], linewidth=1.6, label=name)
         if isinstance(routes, Mapping):
-            ax.legend(loc="lower right", fontsize=8)
+            ax.legend(loc="best", fontsize=8)
     ax.set_xlim(0, s.size[0])
     ax.set_ylim(0, s.size[1])
     ax.set_aspect("equal")
@@ -140,7 +140,7 @@ def mark_emergent(ax: Axes, scenario: str | Scenario | Mapping[str, Any], routes
         if marked:
             ax.plot([], [], "x", color="red", label=f"position when the obstacle appeared (step {o.appear_at})")
     if marked:
-        ax.legend(loc="lower right", fontsize=7)
+        ax.legend(loc="best", fontsize=7)
 
 
 def plot_training_curves(
