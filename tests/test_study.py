@@ -254,9 +254,14 @@ def test_redo_trains_one_algorithm_again_and_leaves_the_others(tmp_path, monkeyp
 
 
 def test_retime_planning_rewrites_only_the_planning_numbers_of_finished_cells(tmp_path, monkeypatch):
-    """benchmarks/retime_planning.py: M_t of a finished cell timed again, written as a new
-    metric point and into evaluation.json (which the report reads); every other number of
-    the row unchanged; a dry run writes nothing; the cell tagged with the commit."""
+    """benchmarks/retime_planning.py: each finished cell's M_t timed again for every map
+    and row (each row's own start jitter, the cell's seed), written as a new metric point
+    and into evaluation.json (which the report reads), every other number of a row
+    unchanged; a map given as a YAML file is named as the evaluation named it; an
+    unfinished cell is left alone; a dry run writes nothing."""
+    import math
+
+    import uavrl.evaluate as evaluate
     from uavrl.report import download_json
     from uavrl.study import PLANNING_KEYS, retime_planning
     from uavrl.tracking import git_commit
@@ -264,27 +269,56 @@ def test_retime_planning_rewrites_only_the_planning_numbers_of_finished_cells(tm
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
     monkeypatch.chdir(tmp_path)
-    study = _one_cell_study(tmp_path)
+    corner = tmp_path / "corner.yaml"
+    corner.write_text("name: corner\ntarget: {position: [250, 260]}\nobstacles: [{center: [130, 140], radius: 25}]\n")
+    study = tmp_path / "study.yaml"
+    study.write_text(
+        f"name: one\nalgorithms: {{SAC: {ROOT}/recipes/quick.yaml}}\nseeds: [0]\nyardsticks: false\n"
+        f"output_dir: {tmp_path / 'studies'}\n"
+        f"evaluation: {{scenarios: [test_unfamiliar, {corner}], episodes: 4, modes: [deterministic], "
+        "jitter: {radius: 5, heading_deg: 10}, planning_trajectories: 1, compile_planner: false}\n")
     parent = run_study(study, TINY)
     client = MlflowClient(uri)
     (kid,) = _children(client, parent)
+    # An unfinished cell beside it (no model): retiming must leave it alone.
+    exp = client.get_run(parent).info.experiment_id
+    client.create_run(exp, run_name="SAC-seed1",
+                      tags={"mlflow.parentRunId": parent, "study_label": "SAC", "seed": "1"})
     before = download_json(client, kid.info.run_id, "evaluation.json")
-    # The tiny policy may fail its trajectory (M_t NaN): the time per step is always there.
-    key = "eval/test_unfamiliar/deterministic/planning_seconds_per_step"
+    assert sorted((r["scenario"], r["row"]) for r in before) == [
+        ("corner", "deterministic"), ("corner", "jitter"), ("test_unfamiliar", "deterministic"),
+        ("test_unfamiliar", "jitter")]
 
+    calls = []
+
+    def fake_planning_time(actor, scenario, env_section, trajectories, jitter_radius, jitter_heading_deg, device,
+                           seed, compile):
+        calls.append((scenario.name, jitter_radius, jitter_heading_deg, trajectories, seed, compile))
+        n = len(calls)
+        return {"planning_seconds": 100.0 + n, "planning_seconds_per_step": 0.5 + n, "planning_trajectories": 1,
+                "planning_successes": 1, "planning_compile_seconds": 0.0, "planning_compiled": 0.0}
+
+    monkeypatch.setattr(evaluate, "planning_time", fake_planning_time)
+    key = "eval/corner/jitter/planning_seconds"
     dry = retime_planning(study, dry_run=True)
-    assert [(c["cell"], c["scenario"], c["row"]) for c in dry] == [("SAC-seed0", "test_unfamiliar", "deterministic")]
-    assert len(client.get_metric_history(kid.info.run_id, key)) == 1  # nothing written
+    assert {(c["cell"], c["scenario"], c["row"]) for c in dry} == {("SAC-seed0", r["scenario"], r["row"]) for r in before}
+    assert download_json(client, kid.info.run_id, "evaluation.json") == before  # nothing written
+    assert len(client.get_metric_history(kid.info.run_id, key)) == (0 if math.isnan(before[0]["planning_seconds"]) else 1)
     assert "uavrl.planning_retimed" not in client.get_run(kid.info.run_id).data.tags
 
-    assert len(retime_planning(study, labels=["SAC"])) == 1
+    calls.clear()
+    changes = retime_planning(study, labels=["SAC"])
+    # Each row with its own jitter, the cell's seed (0 * 101), the study's trajectories and compilation.
+    assert sorted(calls) == sorted((sc, jr, jh, 1, 0, False) for sc in ("test_unfamiliar", "corner")
+                                   for jr, jh in ((0.0, 0.0), (5.0, 10.0)))
     assert retime_planning(study, labels=["TD3"], dry_run=True) == []  # no such cell: nothing
     after = download_json(client, kid.info.run_id, "evaluation.json")
-    assert {k: v for k, v in after[0].items() if k not in PLANNING_KEYS} == {
-        k: v for k, v in before[0].items() if k not in PLANNING_KEYS}
-    history = sorted(client.get_metric_history(kid.info.run_id, key), key=lambda m: m.step)
-    assert [m.value for m in history] == [before[0]["planning_seconds_per_step"], after[0]["planning_seconds_per_step"]]
-    assert history[0].value != history[1].value  # timed again, not copied
+    new = {(c["scenario"], c["row"]): c["new"] for c in changes}
+    for b, r in zip(before, after, strict=True):
+        assert r["planning_seconds"] == new[(r["scenario"], r["row"])]
+        assert {k: v for k, v in r.items() if k not in PLANNING_KEYS} == {k: v for k, v in b.items() if k not in PLANNING_KEYS}
     run = client.get_run(kid.info.run_id)
-    assert run.data.metrics[key] == after[0]["planning_seconds_per_step"]
+    assert run.data.metrics[key] == new[("corner", "jitter")]
+    assert run.data.metrics["eval/test_unfamiliar/deterministic/planning_seconds_per_step"] == next(
+        r["planning_seconds_per_step"] for r in after if (r["scenario"], r["row"]) == ("test_unfamiliar", "deterministic"))
     assert run.data.tags["uavrl.planning_retimed"] == git_commit()

@@ -537,7 +537,9 @@ def retime_planning(path: str | Path, tracking_uri: str | None = None, labels: l
     metrics (a new point, so the history keeps the old one) and the rows of its
     ``evaluation.json``, which ``uavrl report`` reads; nothing else in a row changes.
     The cell is tagged ``uavrl.planning_retimed`` with the commit that timed it.
-    Returns one dict per (cell, map, row): ``run_id``, ``scenario``, ``row``, ``old``, ``new``.
+    Returns one dict per (cell, map, row): ``run_id``, ``cell`` (the run's name),
+    ``scenario``, ``row``, ``old`` and ``new`` (M_t in seconds, NaN when no timed
+    trajectory succeeded) and ``compiled``.
     """
     import tempfile
 
@@ -546,10 +548,13 @@ def retime_planning(path: str | Path, tracking_uri: str | None = None, labels: l
 
     from uavrl.evaluate import load_policy, planning_time
     from uavrl.report import download_json, find_study
+    from uavrl.scenarios import resolve_scenario
     from uavrl.tracking import default_tracking_uri, git_commit
 
     study, _ = load_study(path)
     ev = study.evaluation
+    if ev.planning_trajectories <= 0:  # the study times no planning: nothing to time again
+        return []
     uri = default_tracking_uri(tracking_uri or study.tracking.tracking_uri)
     client = MlflowClient(uri)
     parent = find_study(study.name, client, study.tracking.experiment)
@@ -566,17 +571,19 @@ def retime_planning(path: str | Path, tracking_uri: str | None = None, labels: l
         metrics = []
         for row_label, _mode, jr, jh in mode_rows(study):
             for sc in ev.scenarios:
+                scenario = resolve_scenario(sc)  # rows and metrics are named by the map's name, as evaluated
                 # The study times the deterministic planner of every row, as evaluate_scenarios does.
-                t = planning_time(actor, sc, recipe.env, ev.planning_trajectories, jr, jh, "cpu", seed * 101,
+                t = planning_time(actor, scenario, recipe.env, ev.planning_trajectories, jr, jh, "cpu", seed * 101,
                                   ev.compile_planner)
                 for r in rows:
-                    if r["scenario"] == sc and r.get("row") == row_label:
-                        changes.append({"run_id": kid.info.run_id, "cell": kid.info.run_name, "scenario": sc,
-                                        "row": row_label, "old": r.get("planning_seconds"),
-                                        "new": float(t["planning_seconds"]),
+                    if r["scenario"] == scenario.name and r.get("row") == row_label:
+                        changes.append({"run_id": kid.info.run_id, "cell": kid.info.run_name,
+                                        "scenario": scenario.name, "row": row_label,
+                                        "old": r.get("planning_seconds"), "new": float(t["planning_seconds"]),
                                         "compiled": bool(t["planning_compiled"])})
                         r.update({k: t[k] for k in PLANNING_KEYS})
-                metrics += [(f"eval/{sc}/{row_label}/{k}", float(t[k])) for k in PLANNING_KEYS]
+                metrics += [(k, v) for k, v in _flat_metrics(f"eval/{scenario.name}/{row_label}",
+                                                               {k: t[k] for k in PLANNING_KEYS}).items()]
         if dry_run:
             continue
         import time
