@@ -276,3 +276,43 @@ def test_a_progress_hook_sees_every_logged_point_and_can_stop_the_run(tmp_path):
     client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
     (run,) = client.search_runs([e.experiment_id for e in client.search_experiments()])
     assert run.info.status == "KILLED" and run.data.tags["uavrl.stopped"] == "enough at 400"
+
+
+@pytest.mark.parametrize("algo", ["sac", "ppo"])
+def test_lr_end_anneals_every_optimiser_linearly_in_the_timesteps(tmp_path, algo):
+    """algorithm.lr_end: at every logged point each optimiser's rate is its own start
+    rate (lr, or SAC's alpha_lr) times 1 - (1 - lr_end / lr) * timesteps / total, as
+    logged; the run ends at lr_end's share; a checkpoint keeps the start rates, so a
+    loaded optimiser anneals from them and not from where it stopped."""
+    from uavrl.algos import make_algorithm
+    from uavrl.stack import make_env
+
+    extra = ["algorithm.name=ppo", "algorithm.ppo={frames_per_batch: 128, epochs: 1}"] if algo == "ppo" else \
+        ["algorithm.sac.alpha_lr=2.0e-3"]
+    recipe = small(tmp_path, "tracking.enabled=false", "algorithm.lr=1.0e-3", "algorithm.lr_end=2.5e-4", *extra)
+    seen = []
+    result = train(recipe, progress=lambda step, m, a: seen.append(
+        (step, {k: o.param_groups[0]["lr"] for k, o in a.optimisers.items()},
+         {k[len("train/lr_"):]: v for k, v in m.items() if k.startswith("train/lr_")})))
+    total = recipe.total_timesteps
+    assert len(seen) >= 3 and seen[-1][0] == result.total_frames >= total
+    start = {k: 2.0e-3 if k == "alpha" else 1.0e-3 for k in seen[0][1]}
+    assert ("alpha" in start) == (algo == "sac")
+    for step, rates, logged in seen:
+        share = 1 - 0.75 * min(step / total, 1.0)
+        assert rates == pytest.approx({k: r * share for k, r in start.items()}, rel=1e-6)
+        assert logged == pytest.approx(rates, rel=1e-6)
+    state = torch.load(result.output_dir / "checkpoint.pt", weights_only=False)["algorithm"]
+    fresh = make_algorithm(recipe, make_env("train_open").action_spec_unbatched, "cpu")
+    fresh.load_state_dict(state)
+    fresh.anneal_lr(0.5)
+    assert {k: o.param_groups[0]["lr"] for k, o in fresh.optimisers.items()} == \
+        pytest.approx({k: r * (1 - 0.75 * 0.5) for k, r in start.items()}, rel=1e-6)
+
+
+def test_without_lr_end_the_rates_stay_put(tmp_path):
+    seen, recipe = [], small(tmp_path, "tracking.enabled=false")
+    train(recipe,
+          progress=lambda step, m, a: seen.append(({o.param_groups[0]["lr"] for o in a.optimisers.values()},
+                                                   any(k.startswith("train/lr_") for k in m))))
+    assert seen and all(rates == {recipe.algorithm.lr} and not logged for rates, logged in seen)

@@ -738,6 +738,7 @@ class _Run:
                 state.total_frames += frames
                 state.stage_frames += frames
                 _record_episodes(batch, state)
+                algo.anneal_lr(state.total_frames / recipe.total_timesteps)
                 for m in learner.learn(batch):
                     _check_finite(m, state.total_frames)
                     for name, v in m.items():
@@ -812,6 +813,9 @@ class _Run:
         for k, v in losses.items():
             if v:
                 metrics[f"loss/{k}" if k.startswith("loss") else f"train/{k}"] = float(torch.stack(v).mean())
+        if self.recipe.algorithm.lr_end is not None:  # the annealed rate of each optimiser
+            for name, opt in self.algo.optimisers.items():
+                metrics[f"train/lr_{name}"] = float(opt.param_groups[0]["lr"])
         # Where the time of this interval went (seconds), from TorchRL's timeit (its
         # registry is process-wide); every section of this algorithm at every point,
         # 0 where it was not entered (a first point has no earlier log to time).

@@ -127,6 +127,25 @@ class Algorithm:
         term = (err * demo).sum() / demo.sum().clamp(min=1.0)
         return w * term, {"loss_imitation": term}
 
+    def anneal_lr(self, fraction: float) -> None:
+        """Set every optimiser's rate for ``fraction`` (0 to 1) of the run done
+        (``algorithm.lr_end``; nothing when it is None): each group's own start rate
+        (kept as ``initial_lr`` in the group, as torch's schedulers do, so it is in
+        the optimiser's checkpointed state) times ``1 + (lr_end / lr - 1) * fraction``.
+
+        A function of the timesteps done rather than a torch ``LRScheduler`` stepped
+        per update: PPO's updates per timestep vary with the rollout, and a resumed
+        run gets the same rate at the same timestep without a scheduler's state.
+        """
+        a = self.recipe.algorithm
+        if a.lr_end is None:
+            return
+        factor = 1.0 + (a.lr_end / a.lr - 1.0) * min(max(fraction, 0.0), 1.0)
+        for opt in self.optimisers.values():
+            for group in opt.param_groups:
+                group.setdefault("initial_lr", group["lr"])
+                group["lr"] = group["initial_lr"] * factor
+
     def update(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:  # pragma: no cover - abstract
         raise NotImplementedError
 
