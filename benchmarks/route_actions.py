@@ -46,7 +46,8 @@ def main() -> None:
     a = torch.tensor(actions)
     averaged = []
     for w in (5, 11, 21):
-        smooth = torch.nn.functional.conv1d(a.view(1, 1, -1), torch.ones(1, 1, w) / w, padding=w // 2).view(-1)
+        # "full" padding: every action counts in w windows, so the first and last turns keep their weight
+        smooth = torch.nn.functional.conv1d(a.view(1, 1, -1), torch.ones(1, 1, w) / w, padding=w - 1).view(-1)
         averaged.append(f"{w} steps {float(smooth.abs().sum()):.1f}")
     print(f"{t + 1} steps, sum |a| {float(a.abs().sum()):.1f}, net turn {float(a.sum()):+.1f}; "
           f"sum |a| averaged over {', '.join(averaged)}")

@@ -54,13 +54,18 @@ def main() -> None:
           "action_rate_penalty": e.action_rate_penalty, "shaping": e.shaping,
           "shaping_gamma": recipe.algorithm.gamma, "attraction": e.attraction, "geodesic_margin": e.geodesic_margin}
     print(f"Reward of {args.recipe_of or args.policies[0]}'s recipe ({recipe.name}: action_rate_penalty "
-          f"{e.action_rate_penalty:g}, turn_penalty {e.turn_penalty:g}, shaping {e.shaping}); fixed start, one route each.\n")
+          f"{e.action_rate_penalty:g}, turn_penalty {e.turn_penalty:g}, shaping {e.shaping}, attraction "
+          f"{e.attraction}); fixed start, one route each.\n")
     print("| map | route | " + " | ".join(f"return, γ = {g:g}" for g in GAMMAS) + " | steps | M_a | reached |")
     print("|---|---|" + "---:|" * (len(GAMMAS) + 3))
     for sc in args.scenario or ["test_unfamiliar", "test_sudden_threat"]:
         flights = []
         for path in args.policies:
             actor, r = load_policy(path)
+            if (r.env.attraction, r.env.geodesic_margin) != (e.attraction, e.geodesic_margin):
+                raise SystemExit(f"{path}: trained on attraction {r.env.attraction!r} (geodesic margin "
+                                 f"{r.env.geodesic_margin:g}), the reward's recipe has {e.attraction!r} "
+                                 f"({e.geodesic_margin:g}): its observation would not be the one it learned on")
             env = make_env(sc, batch_size=1, seed=0, observe_previous_action=r.env.observe_previous_action, **kw)
             flights.append((path, fly(evaluation_policy(actor, "deterministic"), env)))
         for m in (float(x) for x in args.margins.split(",")):

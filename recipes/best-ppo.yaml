@@ -6,7 +6,9 @@
 # either: PPO's deterministic policy does not chatter on the geodesic field, and the
 # penalty spreads each turn over many steps, so the route swings wider (probes on
 # seeds 0 and 1: M_l 408.9 / 411.6 and 405.9 / 408.7 on test I / II against the
-# study's 413.4 / 417.2 and 414.5 / 418.9 with it, M_a alike; docs/results.md).
+# study's 413.4 / 417.2 and 414.5 / 418.9 with it, deterministic M_a alike; the
+# sampled policy turns far more, M_a 80-142; docs/results.md). The previous action
+# stays observed, as probed.
 extends: best-sac.yaml
 name: best-ppo
 env:

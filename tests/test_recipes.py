@@ -71,6 +71,8 @@ BAD = [
     (["algorithm.lr=fast"], "algorithm.lr: expected a number, got 'fast'"),
     (["algorithm.lr=-1"], "algorithm.lr: expected a number > 0"),
     (["algorithm.gamma=1.5"], "algorithm.gamma: expected a number in [0, 1]"),
+    (["algorithm.lr_end=0.5"], "algorithm.lr_end: expected a number in [0, lr = 0.001] or null, got 0.5"),
+    (["algorithm.lr_end=-1"], "algorithm.lr_end: expected a number in [0, lr = 0.001] or null"),
     (["algorithm.name=dqn"], "algorithm.name: expected one of"),
     (["network.actor=[0, 3]"], "network.actor: expected a non-empty list"),
     (["env.num_envs=two"], "env.num_envs: expected an integer"),

@@ -278,30 +278,50 @@ def test_a_progress_hook_sees_every_logged_point_and_can_stop_the_run(tmp_path):
     assert run.info.status == "KILLED" and run.data.tags["uavrl.stopped"] == "enough at 400"
 
 
-@pytest.mark.parametrize("algo", ["sac", "ppo"])
+@pytest.mark.parametrize("algo", ["sac_v2", "td3", "ppo"])
 def test_lr_end_anneals_every_optimiser_linearly_in_the_timesteps(tmp_path, algo):
-    """algorithm.lr_end: at every logged point each optimiser's rate is its own start
-    rate (lr, or SAC's alpha_lr) times 1 - (1 - lr_end / lr) * timesteps / total, as
-    logged; the run ends at lr_end's share; a checkpoint keeps the start rates, so a
-    loaded optimiser anneals from them and not from where it stopped."""
+    """algorithm.lr_end: each batch's updates run at every optimiser's own start rate
+    (lr, or SAC's alpha_lr) times 1 - (1 - lr_end / lr) * (timesteps before the batch) /
+    (the timesteps the run collects, each stage rounded up to whole batches), as logged;
+    a checkpoint keeps the start rates, so a loaded optimiser anneals from them."""
+    import math
+
     from uavrl.algos import make_algorithm
     from uavrl.stack import make_env
 
-    extra = ["algorithm.name=ppo", "algorithm.ppo={frames_per_batch: 128, epochs: 1}"] if algo == "ppo" else \
-        ["algorithm.sac.alpha_lr=2.0e-3"]
+    extra = {"sac_v2": ["algorithm.sac.alpha_lr=2.0e-3"], "td3": ["algorithm.name=td3"],
+             "ppo": ["algorithm.name=ppo", "algorithm.ppo={frames_per_batch: 128, epochs: 1}"]}[algo]
     recipe = small(tmp_path, "tracking.enabled=false", "algorithm.lr=1.0e-3", "algorithm.lr_end=2.5e-4", *extra)
-    seen = []
-    result = train(recipe, progress=lambda step, m, a: seen.append(
-        (step, {k: o.param_groups[0]["lr"] for k, o in a.optimisers.items()},
-         {k[len("train/lr_"):]: v for k, v in m.items() if k.startswith("train/lr_")})))
-    total = recipe.total_timesteps
-    assert len(seen) >= 3 and seen[-1][0] == result.total_frames >= total
-    start = {k: 2.0e-3 if k == "alpha" else 1.0e-3 for k in seen[0][1]}
-    assert ("alpha" in start) == (algo == "sac")
-    for step, rates, logged in seen:
-        share = 1 - 0.75 * min(step / total, 1.0)
-        assert rates == pytest.approx({k: r * share for k, r in start.items()}, rel=1e-6)
-        assert logged == pytest.approx(rates, rel=1e-6)
+    n = recipe.env.num_envs
+    fpb = math.ceil(128 / n) * n if algo == "ppo" else n  # frames per batch
+    planned = sum(math.ceil(t / fpb) * fpb for t in (600, 300))  # small()'s stages
+    seen, since, wrapped = [], [], []  # since: the rates of the updates since the last point
+
+    def hook(step, m, a):
+        if not wrapped:  # from the first point on, note the rates each update runs at
+            name = "update_rollout" if algo == "ppo" else "update"
+            inner = getattr(a, name)
+
+            def noted(*args, **kw):
+                since.append({k: o.param_groups[0]["lr"] for k, o in a.optimisers.items()})
+                return inner(*args, **kw)
+
+            setattr(a, name, noted)
+            wrapped.append(True)
+        seen.append((step, since[-1] if since else None,
+                     {k[len("train/lr_"):]: v for k, v in m.items() if k.startswith("train/lr_")}))
+        since.clear()
+
+    result = train(recipe, progress=hook)
+    assert len(seen) >= 3 and seen[-1][0] == result.total_frames == planned
+    start = {k: 2.0e-3 if k == "alpha" else 1.0e-3 for k in seen[-1][2]}
+    assert set(start) == {"sac_v2": {"actor", "critic", "alpha"}, "td3": {"actor", "critic"}, "ppo": {"all"}}[algo]
+    for step, ran_at, logged in seen:
+        share = 1 - 0.75 * (step - fpb) / planned  # the last batch before this point began at step - fpb
+        assert logged == pytest.approx({k: r * share for k, r in start.items()}, rel=1e-6)
+        if ran_at is not None:  # the updates of that batch ran at that rate
+            assert ran_at == pytest.approx(logged, rel=1e-6)
+    assert sum(r is not None for _, r, _ in seen) >= 2
     state = torch.load(result.output_dir / "checkpoint.pt", weights_only=False)["algorithm"]
     fresh = make_algorithm(recipe, make_env("train_open").action_spec_unbatched, "cpu")
     fresh.load_state_dict(state)

@@ -245,12 +245,14 @@ class AlgorithmSection:
     imitation: float = 0.0
     # The learning rate at the end of the run: every optimiser's rate falls linearly
     # in the timesteps from its own start (lr, sac.alpha_lr) to that times
-    # lr_end / lr (CleanRL's PPO anneals to 0). None: constant.
+    # lr_end / lr (CleanRL's PPO anneals to 0), each batch's updates at the rate of
+    # the timesteps done before it. None: constant.
     lr_end: float | None = None
 
     def __post_init__(self) -> None:
         _check(self.lr > 0, "lr", "a number > 0", self.lr)
-        _check(self.lr_end is None or self.lr_end >= 0, "lr_end", "a number >= 0 or null", self.lr_end)
+        _check(self.lr_end is None or 0 <= self.lr_end <= self.lr, "lr_end", f"a number in [0, lr = {self.lr:g}] or null",
+               self.lr_end)
         _check(self.imitation >= 0, "imitation", "a number >= 0", self.imitation)
         _check(0 <= self.gamma <= 1, "gamma", "a number in [0, 1]", self.gamma)
         _check(self.batch_size >= 1, "batch_size", "an integer >= 1", self.batch_size)

@@ -637,6 +637,14 @@ class _Run:
             )
         return delivered
 
+    @property
+    def planned_frames(self) -> int:
+        """The timesteps the whole run collects: each stage's, rounded up to whole
+        batches (one env step of every UAV off-policy, a rollout for PPO)."""
+        recipe, n = self.recipe, self.recipe.env.num_envs
+        fpb = n if self.algo.off_policy else math.ceil(recipe.algorithm.ppo.frames_per_batch / n) * n
+        return sum(math.ceil(s.timesteps / fpb) * fpb for s in recipe.curriculum)
+
     # -- one stage -------------------------------------------------------------------
     def run_stage(self, k: int) -> None:
         """Collect, learn, log, checkpoint until stage ``k`` has its timesteps."""
@@ -738,7 +746,7 @@ class _Run:
                 state.total_frames += frames
                 state.stage_frames += frames
                 _record_episodes(batch, state)
-                algo.anneal_lr(state.total_frames / recipe.total_timesteps)
+                algo.anneal_lr((state.total_frames - frames) / self.planned_frames)
                 for m in learner.learn(batch):
                     _check_finite(m, state.total_frames)
                     for name, v in m.items():

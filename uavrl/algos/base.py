@@ -128,7 +128,7 @@ class Algorithm:
         return w * term, {"loss_imitation": term}
 
     def anneal_lr(self, fraction: float) -> None:
-        """Set every optimiser's rate for ``fraction`` (0 to 1) of the run done
+        """Set every optimiser's rate for ``fraction`` (0 to 1) of the run's timesteps done
         (``algorithm.lr_end``; nothing when it is None): each group's own start rate
         (kept as ``initial_lr`` in the group, as torch's schedulers do, so it is in
         the optimiser's checkpointed state) times ``1 + (lr_end / lr - 1) * fraction``.
