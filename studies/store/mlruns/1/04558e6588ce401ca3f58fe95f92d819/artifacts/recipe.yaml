@@ -2,9 +2,11 @@ algorithm:
   batch_size: 100
   buffer_size: 1000000
   gamma: 0.99
+  imitation: 0.0
   learning_starts: 1000
   loss_function: l2
   lr: 0.001
+  lr_end: null
   name: td3
   ppo:
     clip_epsilon: 0.2
@@ -33,10 +35,14 @@ algorithm:
     preactivation_l2: 0.0
   updates_per_step: 0.125
 curriculum:
-- name: train_I
+- demonstrations: 0
+  expert_margin: 4.0
+  name: train_I
   scenario: train_open
   timesteps: 100000
-- name: train_II
+- demonstrations: 0
+  expert_margin: 4.0
+  name: train_II
   scenario: train_obstacles
   timesteps: 100000
 env:
@@ -51,7 +57,9 @@ env:
     repulsive: improved
     rho0: 15.0
     walls: true
+  attraction: paper
   compile_probes: false
+  geodesic_margin: 5.0
   num_envs: 8
   observe_previous_action: false
   reward_baseline: 0.5
@@ -99,6 +107,7 @@ training:
   progress: false
   seed: 2
   select:
+    emergent: 0.0
     episodes: 200
     every: 0
     jitter_heading_deg: 10.0
