@@ -638,12 +638,16 @@ class _Run:
         return delivered
 
     @property
+    def frames_per_batch(self) -> int:
+        """One env step of every UAV off-policy, a rollout of whole env steps for PPO."""
+        n = self.recipe.env.num_envs
+        return n if self.algo.off_policy else math.ceil(self.recipe.algorithm.ppo.frames_per_batch / n) * n
+
+    @property
     def planned_frames(self) -> int:
-        """The timesteps the whole run collects: each stage's, rounded up to whole
-        batches (one env step of every UAV off-policy, a rollout for PPO)."""
-        recipe, n = self.recipe, self.recipe.env.num_envs
-        fpb = n if self.algo.off_policy else math.ceil(recipe.algorithm.ppo.frames_per_batch / n) * n
-        return sum(math.ceil(s.timesteps / fpb) * fpb for s in recipe.curriculum)
+        """The timesteps the whole run collects: each stage's, rounded up to whole batches."""
+        fpb = self.frames_per_batch
+        return sum(math.ceil(s.timesteps / fpb) * fpb for s in self.recipe.curriculum)
 
     # -- one stage -------------------------------------------------------------------
     def run_stage(self, k: int) -> None:
@@ -701,13 +705,14 @@ class _Run:
     def _collect_and_learn(self, k: int, env, remaining: int) -> None:
         recipe, algo, state = self.recipe, self.algo, self.state
         t, a = recipe.training, recipe.algorithm
-        n = env.batch_size[0]
-        if algo.off_policy:  # one env step of all UAVs per batch
-            fpb, init_random = n, max(0, a.learning_starts - state.total_frames)
+        fpb = self.frames_per_batch
+        if algo.off_policy:
+            init_random = max(0, a.learning_starts - state.total_frames)
             learner = ReplayLearner(recipe, algo, self.buffer, state)
-        else:  # a rollout of about frames_per_batch timesteps
-            fpb, init_random = math.ceil(a.ppo.frames_per_batch / n) * n, 0
+        else:
+            init_random = 0
             learner = RolloutLearner(recipe, k, algo)
+        planned = self.planned_frames  # for algorithm.lr_end
         to_collect = math.ceil(remaining / fpb) * fpb
         collector = make_collector(env, algo.policy, fpb, to_collect, init_random)
         resumed = self.stage_resume
@@ -746,7 +751,7 @@ class _Run:
                 state.total_frames += frames
                 state.stage_frames += frames
                 _record_episodes(batch, state)
-                algo.anneal_lr((state.total_frames - frames) / self.planned_frames)
+                algo.anneal_lr((state.total_frames - frames) / planned)
                 for m in learner.learn(batch):
                     _check_finite(m, state.total_frames)
                     for name, v in m.items():
