@@ -74,6 +74,8 @@ BAD = [
     (["algorithm.gamma=1.5"], "algorithm.gamma: expected a number in [0, 1]"),
     (["algorithm.lr_end=0.5"], "algorithm.lr_end: expected a number in [0, lr = 0.001] or null, got 0.5"),
     (["algorithm.lr_end=-1"], "algorithm.lr_end: expected a number in [0, lr = 0.001] or null"),
+    (["algorithm.n_steps=0"], "algorithm.n_steps: expected an integer >= 1, got 0"),
+    (["algorithm.name=ppo", "algorithm.n_steps=3"], "algorithm.n_steps: expected 1 for ppo"),
     (["algorithm.name=dqn"], "algorithm.name: expected one of"),
     (["network.actor=[0, 3]"], "network.actor: expected a non-empty list"),
     (["env.num_envs=two"], "env.num_envs: expected an integer"),

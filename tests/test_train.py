@@ -336,3 +336,90 @@ def test_without_lr_end_the_rates_stay_put(tmp_path):
           progress=lambda step, m, a: seen.append(({o.param_groups[0]["lr"] for o in a.optimisers.values()},
                                                    any(k.startswith("train/lr_") for k in m))))
     assert seen and all(rates == {recipe.algorithm.lr} and not logged for rates, logged in seen)
+
+
+def test_n_step_transitions():
+    """algorithm.n_steps: rewards summed with gamma over the next n steps, the state n
+    steps on, the steps between; a window cut at the episode's end carries that step's
+    terminated flag (TorchRL's MultiStepTransform alone leaves the first step's); the
+    one-step next observation kept for CAPS; each UAV's last n steps held back."""
+    from tensordict import TensorDict
+
+    from uavrl.algos.base import ONE_STEP_NEXT_OBSERVATION
+    from uavrl.train import NStepReturns
+
+    n_step = NStepReturns(3, 0.5)
+    crash = 4  # UAV 0 crashes at step 4 and starts again at step 5; UAV 1 flies on
+    got = []
+    for t in range(9):
+        end = torch.tensor([[t == crash], [False]])
+        obs = torch.tensor([[float(t if t <= crash else 100 + t)], [float(t)]]).unsqueeze(-1)
+        batch = TensorDict({
+            "observation": obs, "action": obs.clone(), ("next", "observation"): obs + 0.5,
+            ("next", "reward"): torch.tensor([[[2.0 ** t]], [[1.0]]]),
+            ("next", "done"): end.unsqueeze(-1), ("next", "terminated"): end.unsqueeze(-1),
+        }, [2, 1])
+        out = n_step(batch)
+        if t < 3:
+            assert out is None  # the first n steps wait for their future
+            continue
+        assert out.shape == (2,)
+        got.append(out)
+    first = got[0]  # the transitions of step 0, complete at step 3
+    assert first["observation"].flatten().tolist() == [0.0, 0.0]
+    assert first["next", "observation"].flatten().tolist() == [2.5, 2.5]  # step 2's next
+    assert first["steps_to_next_obs"].flatten().tolist() == [3, 3]
+    assert first["next", "reward"].flatten().tolist() == [1 + 0.5 * 2 + 0.25 * 4, 1.75]
+    assert first[ONE_STEP_NEXT_OBSERVATION].flatten().tolist() == [0.5, 0.5]
+    assert not first["next", "terminated"].any()
+    cut = got[3]  # step 3's window for UAV 0 ends with the crash at step 4
+    assert cut["observation"][0].item() == 3.0 and cut["next", "observation"][0].item() == 4.5
+    assert cut["steps_to_next_obs"][0].item() == 2 and cut["next", "reward"][0].item() == 8 + 0.5 * 16
+    assert cut["next", "terminated"][0].item() and cut["next", "done"][0].item()
+    assert not cut["next", "terminated"][1].item() and cut["steps_to_next_obs"][1].item() == 3
+    after = got[5]  # step 5: UAV 0's new episode does not reach back into the crash
+    assert after["observation"][0].item() == 105.0 and after["next", "observation"][0].item() == 107.5
+    assert not after["next", "terminated"][0].item()
+
+
+@pytest.mark.parametrize("algo", ["sac_v2", "td3"])
+def test_n_step_returns_train_and_reach_the_critic_target(tmp_path, algo):
+    """A run with algorithm.n_steps fills the buffer with n-step transitions, and the loss
+    module's target raises gamma to their steps: the critic's loss on a batch changes
+    with steps_to_next_obs, unless every transition ends its episode (no bootstrap)."""
+    from uavrl.algos import make_algorithm
+    from uavrl.algos.base import ONE_STEP_NEXT_OBSERVATION
+    from uavrl.stack import make_env
+
+    extra = ["algorithm.name=td3"] if algo == "td3" else []
+    recipe = small(tmp_path, "tracking.enabled=false", "algorithm.n_steps=3", "algorithm.smoothness={temporal: 1.0}",
+                   *extra, steps=(300, 200))
+    logged = set()
+    result = train(recipe, progress=lambda step, metrics, a: logged.update(metrics))
+    assert result.total_frames >= 500 and "loss/loss_smooth_temporal" in logged and "loss/loss_qvalue" in logged
+    algo_ = make_algorithm(recipe, make_env("train_open").action_spec_unbatched, "cpu")
+    from uavrl.train import NStepReturns
+
+    env = make_env("train_open", batch_size=4)
+    td = env.rollout(12, algo_.policy, break_when_any_done=False)  # [4 UAVs, 12 steps]
+    n_step = NStepReturns(3, recipe.algorithm.gamma)
+    buffer_batch = n_step(td)
+    assert buffer_batch is not None and buffer_batch.shape == (4 * 9,)
+    assert set(buffer_batch["steps_to_next_obs"].unique().tolist()) <= {1, 2, 3}
+    assert (buffer_batch[ONE_STEP_NEXT_OBSERVATION] != buffer_batch["next", "observation"]).any()
+    losses = {}
+    for steps in (1, 3):
+        b = buffer_batch.clone()
+        b.set("steps_to_next_obs", torch.full_like(b["steps_to_next_obs"], steps))
+        torch.manual_seed(0)
+        losses[steps] = algo_.compute_loss(b)["loss_qvalue"].item()
+    assert losses[1] != pytest.approx(losses[3], rel=1e-4)
+    b = buffer_batch.clone()
+    b.set(("next", "terminated"), torch.ones_like(b["next", "terminated"]))
+    b.set(("next", "done"), torch.ones_like(b["next", "done"]))
+    ended = []
+    for steps in (1, 3):
+        b.set("steps_to_next_obs", torch.full_like(b["steps_to_next_obs"], steps))
+        torch.manual_seed(0)
+        ended.append(algo_.compute_loss(b)["loss_qvalue"].item())
+    assert ended[0] == pytest.approx(ended[1], rel=1e-6)

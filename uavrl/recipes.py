@@ -248,9 +248,16 @@ class AlgorithmSection:
     # lr_end / lr (CleanRL's PPO anneals to 0), each batch's updates at the rate of
     # the timesteps done before it. None: constant.
     lr_end: float | None = None
+    # SAC and TD3: the critic's target from n-step returns, r_t + ... + gamma^(n-1) r_(t+n-1)
+    # + gamma^n Q(s_(t+n), .), cut at the end of an episode (1: the one-step target).
+    n_steps: int = 1
 
     def __post_init__(self) -> None:
         _check(self.lr > 0, "lr", "a number > 0", self.lr)
+        _check(self.n_steps >= 1, "n_steps", "an integer >= 1", self.n_steps)
+        _check(self.n_steps == 1 or self.name != "ppo", "n_steps",
+               "1 for ppo (its advantage is GAE's, algorithm.ppo.gae_lambda); n-step returns are for sac, sac_v2, td3",
+               self.n_steps)
         _check(self.lr_end is None or 0 <= self.lr_end <= self.lr, "lr_end", f"a number in [0, lr = {self.lr:g}] or null",
                self.lr_end)
         _check(self.imitation >= 0, "imitation", "a number >= 0", self.imitation)

@@ -37,7 +37,7 @@ from torchrl.envs import TransformedEnv
 from tqdm.auto import tqdm
 
 from uavrl.algos import Algorithm, make_algorithm
-from uavrl.algos.base import DEMONSTRATION_KEY, TRANSITION_KEYS
+from uavrl.algos.base import DEMONSTRATION_KEY, ONE_STEP_NEXT_OBSERVATION, TRANSITION_KEYS
 from uavrl.checkpoint import (
     buffer_state,
     load_buffer_state,
@@ -217,6 +217,53 @@ def make_collector(env, policy, frames_per_batch: int, total_frames: int, init_r
     )
 
 
+class NStepReturns:
+    """Each collected ``[UAVs, time]`` batch as n-step transitions (``algorithm.n_steps``),
+    through TorchRL's ``MultiStepTransform``: ``("next", "reward")`` the discounted sum
+    of the next n rewards, ``("next", ...)`` the state n steps on (or where the episode
+    ended), ``steps_to_next_obs`` the steps between, which TorchRL's value estimators
+    raise gamma to. The transform holds back each UAV's last n steps until their
+    future has been collected; a new stage or a resumed run starts a new one (the
+    envs restart their episodes), dropping those few.
+
+    ``MultiStepTransform`` moves every ``"next"`` entry to the window's last step
+    but the done flags, which it leaves at the first: a window that ends in a
+    collision would then bootstrap from the crash's observation as if the flight
+    went on (``tests/test_train.py::test_n_step_transitions``). Copies of the flags
+    under other names travel with the observation and replace them.
+    """
+
+    _CARRIED = ("terminated", "done")
+
+    def __init__(self, n_steps: int, gamma: float) -> None:
+        from torchrl.envs.transforms import MultiStepTransform
+
+        self.transform = MultiStepTransform(n_steps, gamma)
+
+    def __call__(self, batch: TensorDictBase) -> TensorDictBase | None:
+        """The n-step transitions whose window is complete (``None`` while the first n
+        steps are held back), flattened, with :data:`TRANSITION_KEYS`,
+        ``steps_to_next_obs`` and :data:`ONE_STEP_NEXT_OBSERVATION`."""
+        td = batch.select(*TRANSITION_KEYS)
+        td.set(ONE_STEP_NEXT_OBSERVATION, td.get(("next", "observation")))
+        for k in self._CARRIED:
+            td.set(("next", f"{k}_carried"), td.get(("next", k)))
+        out = self.transform.inv(td)
+        if out is None:
+            return None
+        for k in self._CARRIED:
+            out.set(("next", k), out.get(("next", f"{k}_carried")))
+        return out.select(*TRANSITION_KEYS, ONE_STEP_NEXT_OBSERVATION, "steps_to_next_obs").reshape(-1)
+
+    @staticmethod
+    def one_step(flat: TensorDictBase) -> TensorDictBase:
+        """``flat`` (single-step transitions: the expert's) with the keys an n-step
+        buffer holds."""
+        flat.set(ONE_STEP_NEXT_OBSERVATION, flat.get(("next", "observation")))
+        flat.set("steps_to_next_obs", torch.ones(flat.shape, dtype=torch.int64, device=flat.device))
+        return flat
+
+
 # ---------------------------------------------------------------------------
 # Learners: what happens to each collected batch
 
@@ -231,14 +278,16 @@ class ReplayLearner:
         self.a, self.algo, self.buffer, self.state = recipe.algorithm, algo, buffer, state
         self.credit = 0.0
         self.mark_own = recipe.uses_demonstrations  # the buffer then tells the expert's transitions apart
+        self.n_step = NStepReturns(self.a.n_steps, self.a.gamma) if self.a.n_steps > 1 else None
 
     def learn(self, batch: TensorDictBase) -> Iterator[dict[str, torch.Tensor]]:
         a, buffer = self.a, self.buffer
         with timeit("buffer"):
-            flat = batch.reshape(-1).select(*TRANSITION_KEYS)
-            if self.mark_own:
-                flat.set(DEMONSTRATION_KEY, torch.zeros(flat.shape[0], dtype=torch.bool, device=flat.device))
-            buffer.extend(flat)
+            flat = batch.reshape(-1).select(*TRANSITION_KEYS) if self.n_step is None else self.n_step(batch)
+            if flat is not None:
+                if self.mark_own:
+                    flat.set(DEMONSTRATION_KEY, torch.zeros(flat.shape[0], dtype=torch.bool, device=flat.device))
+                buffer.extend(flat)
         frames = self.state.total_frames
         if frames < a.learning_starts or frames < self.state.warmup_until or len(buffer) < a.batch_size:
             return
@@ -697,6 +746,8 @@ class _Run:
                               disable=not t.progress, file=sys.stderr, mininterval=15.0):
                     out, td = env.step_and_maybe_reset(pilot(td))
                     flat = out.select(*TRANSITION_KEYS)
+                    if self.recipe.algorithm.n_steps > 1:
+                        flat = NStepReturns.one_step(flat)
                     flat.set(DEMONSTRATION_KEY, torch.ones(n, dtype=torch.bool, device=flat.device))
                     self.buffer.extend(flat)
         finally:

@@ -25,6 +25,10 @@ TRANSITION_KEYS = (
 # Marks the expert's transitions in the buffer (recipes with demonstrations only).
 DEMONSTRATION_KEY = "demonstration"
 
+# With n-step returns (``algorithm.n_steps`` > 1) ("next", "observation") is the
+# observation n steps on; the one a single step on stays here, for CAPS's temporal term.
+ONE_STEP_NEXT_OBSERVATION = "one_step_next_observation"
+
 
 def make_adam(params: Iterable[torch.Tensor], lr: float, device: torch.device) -> torch.optim.Adam:
     """Adam, with torch's fused kernel where it has one (CPU, CUDA).
@@ -95,7 +99,9 @@ class Algorithm:
             if self.recipe.training.compile:
                 self._smooth_terms = torch.compile(self._smooth_terms)
         with self._autocast():
-            temporal, spatial = self._smooth_terms(batch["observation"], batch["next", "observation"])
+            next_obs = batch.get(ONE_STEP_NEXT_OBSERVATION, None)
+            next_obs = batch["next", "observation"] if next_obs is None else next_obs
+            temporal, spatial = self._smooth_terms(batch["observation"], next_obs)
         terms: dict[str, torch.Tensor] = {}
         total: torch.Tensor | float = 0.0
         if temporal is not None:
