@@ -155,7 +155,8 @@ CASES = {
     # 608 and 712 (the losses of 608-704 are in the checkpoint, the rest is done again).
     # Policy selection every 200 timesteps of stage 2 (at 600, 800, 1000): the best actor
     # of 600 is in the checkpoint, and the run's final policy is the same either way.
-    "sac": ("quick.yaml", ["network.actor=[16, 16]", "network.critic=[16, 16]", "env.world.max_steps=100",
+    # 3-step returns: the steps held back for their future are in the checkpoint too.
+    "sac": ("quick.yaml", ["algorithm.n_steps=3", "network.actor=[16, 16]", "network.critic=[16, 16]", "env.world.max_steps=100",
                            "curriculum.0.timesteps=400", "curriculum.1.timesteps=600", "algorithm.learning_starts=200",
                            "training.checkpoint_every=300", "training.log_every=100",
                            "training.select.every=200", "training.select.episodes=8",

@@ -223,8 +223,8 @@ class NStepReturns:
     of the next n rewards, ``("next", ...)`` the state n steps on (or where the episode
     ended), ``steps_to_next_obs`` the steps between, which TorchRL's value estimators
     raise gamma to. The transform holds back each UAV's last n steps until their
-    future has been collected; a new stage or a resumed run starts a new one (the
-    envs restart their episodes), dropping those few.
+    future has been collected (a new stage drops them: its envs start new episodes);
+    they are in the checkpoint, so a resumed run goes on from them (:meth:`state_dict`).
 
     ``MultiStepTransform`` moves every ``"next"`` entry to the window's last step
     but the done flags, which it leaves at the first: a window that ends in a
@@ -254,6 +254,15 @@ class NStepReturns:
         for k in self._CARRIED:
             out.set(("next", k), out.get(("next", f"{k}_carried")))
         return out.select(*TRANSITION_KEYS, ONE_STEP_NEXT_OBSERVATION, "steps_to_next_obs").reshape(-1)
+
+    def state_dict(self) -> dict[str, Any] | None:
+        window = self.transform._buffer  # the held-back steps; TorchRL offers no accessor
+        return None if window is None else {"data": window.to_dict(), "batch_size": list(window.batch_size)}
+
+    def load_state_dict(self, state: dict[str, Any] | None) -> None:
+        from tensordict import TensorDict
+
+        self.transform._buffer = None if state is None else TensorDict(state["data"], batch_size=state["batch_size"])
 
     @staticmethod
     def one_step(flat: TensorDictBase) -> TensorDictBase:
@@ -301,10 +310,12 @@ class ReplayLearner:
             yield metrics
 
     def state_dict(self) -> dict[str, Any]:
-        return {"credit": self.credit}
+        return {"credit": self.credit, "n_step": None if self.n_step is None else self.n_step.state_dict()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.credit = float(state["credit"])
+        if self.n_step is not None:
+            self.n_step.load_state_dict(state.get("n_step"))
 
 
 class RolloutLearner:
