@@ -348,9 +348,9 @@ def test_n_step_transitions():
     from uavrl.algos.base import ONE_STEP_NEXT_OBSERVATION
     from uavrl.train import NStepReturns
 
-    n_step = NStepReturns(3, 0.5)
+    n_step = NStepReturns(3, 0.5, chunk=1)
     crash = 4  # UAV 0 crashes at step 4 and starts again at step 5; UAV 1 flies on
-    got = []
+    got, batches = [], []
     for t in range(9):
         end = torch.tensor([[t == crash], [False]])
         obs = torch.tensor([[float(t if t <= crash else 100 + t)], [float(t)]]).unsqueeze(-1)
@@ -359,6 +359,7 @@ def test_n_step_transitions():
             ("next", "reward"): torch.tensor([[[2.0 ** t]], [[1.0]]]),
             ("next", "done"): end.unsqueeze(-1), ("next", "terminated"): end.unsqueeze(-1),
         }, [2, 1])
+        batches.append(batch)
         out = n_step(batch)
         if t < 3:
             assert out is None  # the first n steps wait for their future
@@ -380,6 +381,22 @@ def test_n_step_transitions():
     after = got[5]  # step 5: UAV 0's new episode does not reach back into the crash
     assert after["observation"][0].item() == 105.0 and after["next", "observation"][0].item() == 107.5
     assert not after["next", "terminated"][0].item()
+    # Gathered 4 steps at a time, through a checkpoint: the same transitions, in UAV-major
+    # chunks (each call flattens [UAVs, steps]).
+    chunked, out_chunks = NStepReturns(3, 0.5, chunk=4), []
+    for t, b in enumerate(batches):
+        if t == 6:
+            state = chunked.state_dict()
+            chunked = NStepReturns(3, 0.5, chunk=4)
+            chunked.load_state_dict(state)
+        out = chunked(b)
+        if out is not None:
+            out_chunks.append(out.reshape(2, -1))
+    alone = torch.stack([o["observation"] for o in got], 1)  # [UAVs, steps]
+    together = torch.cat([o["observation"] for o in out_chunks], 1)
+    assert together.shape[1] == 5 and torch.equal(together, alone[:, :5])  # steps 0-4 by step 7
+    assert torch.equal(torch.cat([o["next", "reward"] for o in out_chunks], 1),
+                       torch.stack([o["next", "reward"] for o in got], 1)[:, :5])
 
 
 @pytest.mark.parametrize("algo", ["sac_v2", "td3"])
@@ -402,7 +419,7 @@ def test_n_step_returns_train_and_reach_the_critic_target(tmp_path, algo):
 
     env = make_env("train_open", batch_size=4)
     td = env.rollout(12, algo_.policy, break_when_any_done=False)  # [4 UAVs, 12 steps]
-    n_step = NStepReturns(3, recipe.algorithm.gamma)
+    n_step = NStepReturns(3, recipe.algorithm.gamma, chunk=12)
     buffer_batch = n_step(td)
     assert buffer_batch is not None and buffer_batch.shape == (4 * 9,)
     assert set(buffer_batch["steps_to_next_obs"].unique().tolist()) <= {1, 2, 3}

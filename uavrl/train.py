@@ -235,19 +235,32 @@ class NStepReturns:
 
     _CARRIED = ("terminated", "done")
 
-    def __init__(self, n_steps: int, gamma: float) -> None:
+    def __init__(self, n_steps: int, gamma: float, chunk: int = 16) -> None:
+        """``chunk``: env steps gathered per call of the transform. An off-policy batch
+        is one env step of every UAV, and the transform costs about 3 ms a call
+        whatever its length (as much as an update of best-sac.yaml's networks), so it
+        runs once per ``chunk`` steps (0.2 ms a step at 16); the buffer gets those
+        transitions up to ``chunk`` steps later."""
         from torchrl.envs.transforms import MultiStepTransform
 
         self.transform = MultiStepTransform(n_steps, gamma)
+        self.chunk = chunk
+        self._pending: list[TensorDictBase] = []  # collected steps not yet through the transform
 
     def __call__(self, batch: TensorDictBase) -> TensorDictBase | None:
-        """The n-step transitions whose window is complete (``None`` while the first n
-        steps are held back), flattened, with :data:`TRANSITION_KEYS`,
-        ``steps_to_next_obs`` and :data:`ONE_STEP_NEXT_OBSERVATION`."""
+        """The n-step transitions whose window is complete, flattened, with
+        :data:`TRANSITION_KEYS`, ``steps_to_next_obs`` and
+        :data:`ONE_STEP_NEXT_OBSERVATION`; ``None`` while fewer than ``chunk`` steps are
+        pending or the first n steps are held back."""
         td = batch.select(*TRANSITION_KEYS)
         td.set(ONE_STEP_NEXT_OBSERVATION, td.get(("next", "observation")))
         for k in self._CARRIED:
             td.set(("next", f"{k}_carried"), td.get(("next", k)))
+        self._pending.append(td)
+        if sum(p.shape[-1] for p in self._pending) < self.chunk:
+            return None
+        td = torch.cat(self._pending, -1) if len(self._pending) > 1 else self._pending[0]
+        self._pending = []
         out = self.transform.inv(td)
         if out is None:
             return None
@@ -255,14 +268,24 @@ class NStepReturns:
             out.set(("next", k), out.get(("next", f"{k}_carried")))
         return out.select(*TRANSITION_KEYS, ONE_STEP_NEXT_OBSERVATION, "steps_to_next_obs").reshape(-1)
 
-    def state_dict(self) -> dict[str, Any] | None:
-        window = self.transform._buffer  # the held-back steps; TorchRL offers no accessor
-        return None if window is None else {"data": window.to_dict(), "batch_size": list(window.batch_size)}
+    def state_dict(self) -> dict[str, Any]:
+        """The steps held back: the transform's window (TorchRL offers no accessor for
+        it) and those pending."""
+        def packed(td: TensorDictBase | None) -> dict[str, Any] | None:
+            return None if td is None else {"data": td.to_dict(), "batch_size": list(td.batch_size)}
 
-    def load_state_dict(self, state: dict[str, Any] | None) -> None:
+        pending = torch.cat(self._pending, -1) if self._pending else None
+        return {"window": packed(self.transform._buffer), "pending": packed(pending)}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
         from tensordict import TensorDict
 
-        self.transform._buffer = None if state is None else TensorDict(state["data"], batch_size=state["batch_size"])
+        def unpacked(d: dict[str, Any] | None) -> TensorDictBase | None:
+            return None if d is None else TensorDict(d["data"], batch_size=d["batch_size"])
+
+        self.transform._buffer = unpacked(state["window"])
+        pending = unpacked(state["pending"])
+        self._pending = [] if pending is None else [pending]
 
     @staticmethod
     def one_step(flat: TensorDictBase) -> TensorDictBase:
