@@ -2,9 +2,11 @@
 # timesteps (200,000) for about the wall clock of SAC's 60,000. Without the CAPS
 # terms: with them, PPO's deterministic policy turned for the target after the first
 # circle of test I and flew into the second (0% on both test maps, seed 0); without
-# them, 100% on both (docs/results.md, probes). The action-rate penalty stays:
-# without it four of five seeds flew 4-6 shorter routes, but seed 4's deterministic
-# policy chattered (M_a 116.5 / 151.6; docs/results/best-ppo-no-rate-penalty/).
+# them, 100% on both (docs/results.md, probes). No action-rate penalty: with it every
+# seed flew 3-6 longer routes. Without it and without policy selection, seed 4's last
+# actor chattered (M_a 116.5 / 151.6; docs/results/best-ppo-no-rate-penalty/), so the
+# run keeps, of the actors with the best validation success, the smoothest (training.select,
+# every 20,480 timesteps of stage II: ten PPO batches).
 extends: best-sac.yaml
 name: best-ppo
 algorithm:
@@ -16,7 +18,7 @@ algorithm:
 curriculum:
   - {name: open, scenario: train_open, timesteps: 30000}
   - {name: random, scenario: maps/random-four.yaml, timesteps: 170000}
+env:
+  action_rate_penalty: 0.0
 training:
-  # best-sac.yaml's policy selection is not measured for PPO yet: the study's PPO cells
-  # ran without it, and this recipe stays what they ran.
-  select: {every: 0}
+  select: {every: 20480, episodes: 200, modes: [deterministic]}

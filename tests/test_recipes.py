@@ -27,8 +27,10 @@ def test_best_recipes_share_the_field_and_the_random_maps():
     assert len(study.seeds) >= 5 and study.evaluation.episodes == 10_000 and study.evaluation.generalisation.maps == 100
     assert {r.algorithm.name for r in recipes.values()} == {"sac_v2", "td3", "ppo"}
     for r in recipes.values():
-        # the rate penalty for all three: without it one PPO seed in five chattered (docs/results.md)
-        assert r.env.attraction == "geodesic" and r.env.action_rate_penalty > 0 and r.env.observe_previous_action
+        assert r.env.attraction == "geodesic" and r.env.observe_previous_action
+        # the rate penalty for SAC and TD3; PPO flies shorter without it, and its policy
+        # selection keeps the seed that chattered without both (docs/results.md) smooth
+        assert (r.env.action_rate_penalty > 0) == (r.algorithm.name != "ppo") and r.training.select.every > 0
         # CAPS for the off-policy two; with it PPO flew into test I's second circle (docs/results.md)
         assert r.algorithm.smoothness.enabled == (r.algorithm.name != "ppo")
         assert r.curriculum[-1].scenario.endswith("maps/random-four.yaml")
