@@ -15,6 +15,7 @@ algorithm:
   batch_size: 64
   ppo: {frames_per_batch: 2048, epochs: 10}
   smoothness: {temporal: 0.0, spatial: 0.0}
+  n_steps: 1   # PPO's advantage is GAE's; best-sac.yaml's n-step targets are off-policy
 curriculum:
   - {name: open, scenario: train_open, timesteps: 30000}
   - {name: random, scenario: maps/random-four.yaml, timesteps: 170000}

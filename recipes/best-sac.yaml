@@ -17,6 +17,9 @@
 #   smoothing on it is what stops the policy flying into a circle on the line;
 # - SAC v2 (twin target Qs, learned temperature), 64 x 64 networks, 8 UAVs per env
 #   step at 0.5 updates per timestep: minutes on a laptop CPU instead of hours.
+# - 3-step critic targets (algorithm.n_steps): probes of seeds 0 and 4 flew 4-5
+#   shorter (409.7 / 412.7 and 410.6 / 416.3) and seed 4 turned less (17.4 / 25.6
+#   against 28.1 / 36.2) and lost none of its sampled episodes (docs/results.md);
 # - policy selection (training.select): every 5,000 timesteps of stage II the actor
 #   flies 200 validation maps (test I's start and target, random circles, half of them
 #   head-on; never the test maps) deterministically and sampled, and the run keeps the
@@ -42,6 +45,7 @@ algorithm:
   buffer_size: 100000
   learning_starts: 1000
   updates_per_step: 0.5
+  n_steps: 3
   smoothness: {temporal: 1.0, spatial: 0.5}
 network:
   actor: [64, 64]
