@@ -3,7 +3,7 @@
 # terms: with them, PPO's deterministic policy turned for the target after the first
 # circle of test I and flew into the second (0% on both test maps, seed 0); without
 # them, 100% on both (docs/results.md, probes). No action-rate penalty: with it every
-# seed flew 3-6 longer routes. Without it and without policy selection, seed 4's last
+# seed flew 2-6 longer routes. Without it and without policy selection, seed 4's last
 # actor chattered (M_a 116.5 / 151.6; docs/results/best-ppo-no-rate-penalty/), so the
 # run keeps, of the actors with the best validation success, the smoothest (training.select,
 # every 20,480 timesteps of stage II: ten PPO batches).

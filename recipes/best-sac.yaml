@@ -17,9 +17,10 @@
 #   smoothing on it is what stops the policy flying into a circle on the line;
 # - SAC v2 (twin target Qs, learned temperature), 64 x 64 networks, 8 UAVs per env
 #   step at 0.5 updates per timestep: minutes on a laptop CPU instead of hours.
-# - 3-step critic targets (algorithm.n_steps): probes of seeds 0 and 4 flew 4-5
-#   shorter (409.7 / 412.7 and 410.6 / 416.3) and seed 4 turned less (17.4 / 25.6
-#   against 28.1 / 36.2) and lost none of its sampled episodes (docs/results.md);
+# - 3-step critic targets (algorithm.n_steps): a probe of seed 0 flew 4.7 / 6.2
+#   shorter (409.7 / 412.7), one of seed 4 (the study's worst SAC seed) 2.4 / 0.8
+#   shorter, turned less (17.4 / 25.6 against 27.8 / 39.8) and lost 0 / 0.3% of its
+#   sampled episodes against 2.2 / 2.1% (jittered rows, docs/results.md);
 # - policy selection (training.select): every 5,000 timesteps of stage II the actor
 #   flies 200 validation maps (test I's start and target, random circles, half of them
 #   head-on; never the test maps) deterministically and sampled, and the run keeps the

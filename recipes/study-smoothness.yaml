@@ -11,9 +11,10 @@ algorithms:
   potential-shaping: ablations/potential-shaping.yaml
   fixed-map: ablations/fixed-map.yaml
 seeds: [0, 1, 2]
-# These cells ran before best-sac.yaml had policy selection (training.select): each
-# variant here is best-sac.yaml without it.
-overrides: [training.select.every=0]
+# These cells ran before best-sac.yaml had policy selection (training.select), the
+# geodesic attraction (env.attraction) and 3-step critic targets (algorithm.n_steps):
+# each variant here is best-sac.yaml without them.
+overrides: [training.select.every=0, env.attraction=paper, algorithm.n_steps=1]
 evaluation:
   scenarios: [test_unfamiliar, test_sudden_threat]
   episodes: 1000

@@ -399,44 +399,66 @@ def test_n_step_transitions():
                        torch.stack([o["next", "reward"] for o in got], 1)[:, :5])
 
 
-@pytest.mark.parametrize("algo", ["sac_v2", "td3"])
-def test_n_step_returns_train_and_reach_the_critic_target(tmp_path, algo):
-    """A run with algorithm.n_steps fills the buffer with n-step transitions, and the loss
-    module's target raises gamma to their steps: the critic's loss on a batch changes
-    with steps_to_next_obs, unless every transition ends its episode (no bootstrap)."""
-    from uavrl.algos import make_algorithm
+def test_an_n_step_run_fills_its_buffer_with_n_step_transitions(tmp_path):
+    """A run with algorithm.n_steps: its (checkpointed) replay buffer holds transitions
+    of up to 3 steps, mostly 3, each with its one-step next observation; CAPS trains."""
     from uavrl.algos.base import ONE_STEP_NEXT_OBSERVATION
-    from uavrl.stack import make_env
+    from uavrl.checkpoint import load_buffer_state, load_checkpoint
+    from uavrl.train import make_replay_buffer
 
-    extra = ["algorithm.name=td3"] if algo == "td3" else []
     recipe = small(tmp_path, "tracking.enabled=false", "algorithm.n_steps=3", "algorithm.smoothness={temporal: 1.0}",
-                   *extra, steps=(300, 200))
+                   steps=(300, 200))
     logged = set()
     result = train(recipe, progress=lambda step, metrics, a: logged.update(metrics))
-    assert result.total_frames >= 500 and "loss/loss_smooth_temporal" in logged and "loss/loss_qvalue" in logged
-    algo_ = make_algorithm(recipe, make_env("train_open").action_spec_unbatched, "cpu")
+    assert "loss/loss_smooth_temporal" in logged
+    buffer = make_replay_buffer(recipe)
+    load_buffer_state(buffer, load_checkpoint(result.output_dir / "checkpoint.pt")["buffer"])
+    data = buffer[:]
+    steps = data["steps_to_next_obs"]
+    assert set(steps.unique().tolist()) <= {1, 2, 3} and (steps == 3).float().mean() > 0.8
+    one_step = data[ONE_STEP_NEXT_OBSERVATION]
+    assert (one_step[steps == 1] == data["next", "observation"][steps == 1]).all()
+    assert (one_step[steps == 3] != data["next", "observation"][steps == 3]).any(-1).all()
+
+
+@pytest.mark.parametrize("algo", ["sac", "sac_v2", "td3"])
+def test_n_step_returns_reach_the_critic_target(algo):
+    """The loss module's value estimator sees each transition's steps_to_next_obs (what
+    TorchRL raises gamma to), for every off-policy form; the critic's loss changes with
+    it, unless every transition ends its episode (no bootstrap)."""
+    from uavrl.algos import make_algorithm
+    from uavrl.stack import make_env
     from uavrl.train import NStepReturns
 
-    env = make_env("train_open", batch_size=4)
-    td = env.rollout(12, algo_.policy, break_when_any_done=False)  # [4 UAVs, 12 steps]
-    n_step = NStepReturns(3, recipe.algorithm.gamma, chunk=12)
-    buffer_batch = n_step(td)
-    assert buffer_batch is not None and buffer_batch.shape == (4 * 9,)
-    assert set(buffer_batch["steps_to_next_obs"].unique().tolist()) <= {1, 2, 3}
-    assert (buffer_batch[ONE_STEP_NEXT_OBSERVATION] != buffer_batch["next", "observation"]).any()
+    recipe = load_recipe(QUICK, [*SMALL, f"algorithm.name={algo}", "algorithm.n_steps=3"])
+    algo = make_algorithm(recipe, make_env("train_open").action_spec_unbatched, "cpu")
+    rollout = make_env("train_open", batch_size=4).rollout(12, algo.policy, break_when_any_done=False)
+    batch = NStepReturns(3, recipe.algorithm.gamma, chunk=12)(rollout)  # [4 UAVs, 12 steps] -> 4 x 9
+    assert batch is not None and batch.shape == (4 * 9,)
+    seen = []
+    estimator = algo.loss.value_estimator
+    inner = estimator.value_estimate
+
+    def noted(td, *args, **kw):
+        seen.append(td.get("steps_to_next_obs", None))
+        return inner(td, *args, **kw)
+
+    estimator.value_estimate = noted
     losses = {}
     for steps in (1, 3):
-        b = buffer_batch.clone()
+        b = batch.clone()
         b.set("steps_to_next_obs", torch.full_like(b["steps_to_next_obs"], steps))
         torch.manual_seed(0)
-        losses[steps] = algo_.compute_loss(b)["loss_qvalue"].item()
-    assert losses[1] != pytest.approx(losses[3], rel=1e-4)
-    b = buffer_batch.clone()
+        losses[steps] = algo.compute_loss(b)["loss_qvalue"].item()
+        assert seen and seen[-1] is not None and (seen[-1] == steps).all()
+    if algo.name != "sac":  # the paper's form bootstraps from its V net, near 0 untrained
+        assert losses[1] != pytest.approx(losses[3], rel=1e-4)
+    b = batch.clone()
     b.set(("next", "terminated"), torch.ones_like(b["next", "terminated"]))
     b.set(("next", "done"), torch.ones_like(b["next", "done"]))
     ended = []
     for steps in (1, 3):
         b.set("steps_to_next_obs", torch.full_like(b["steps_to_next_obs"], steps))
         torch.manual_seed(0)
-        ended.append(algo_.compute_loss(b)["loss_qvalue"].item())
+        ended.append(algo.compute_loss(b)["loss_qvalue"].item())
     assert ended[0] == pytest.approx(ended[1], rel=1e-6)

@@ -129,7 +129,8 @@ class TrainState:
     curve: list[tuple[int, float, float]] = field(default_factory=list)  # (step, return_ma50, success_ma50)
     stage_starts: list[int] = field(default_factory=list)  # total_frames where each stage began
     # No off-policy updates before this timestep: set on a resume whose buffer was
-    # not checkpointed, so the first updates sample ``learning_starts`` fresh transitions.
+    # not checkpointed, so the first updates sample ``learning_starts`` fresh transitions
+    # (less the few that n-step returns still hold back).
     warmup_until: int = 0
 
     def as_dict(self) -> dict[str, Any]:
@@ -223,7 +224,8 @@ class NStepReturns:
     of the next n rewards, ``("next", ...)`` the state n steps on (or where the episode
     ended), ``steps_to_next_obs`` the steps between, which TorchRL's value estimators
     raise gamma to. The transform holds back each UAV's last n steps until their
-    future has been collected (a new stage drops them: its envs start new episodes);
+    future has been collected (a new stage drops them, up to ``chunk + n - 1`` steps
+    of each UAV: its envs start new episodes);
     they are in the checkpoint, so a resumed run goes on from them (:meth:`state_dict`).
 
     ``MultiStepTransform`` moves every ``"next"`` entry to the window's last step
@@ -235,7 +237,7 @@ class NStepReturns:
 
     _CARRIED = ("terminated", "done")
 
-    def __init__(self, n_steps: int, gamma: float, chunk: int = 16) -> None:
+    def __init__(self, n_steps: int, gamma: float, chunk: int = 16, device: str | torch.device | None = None) -> None:
         """``chunk``: env steps gathered per call of the transform. An off-policy batch
         is one env step of every UAV, and the transform costs about 3 ms a call
         whatever its length (as much as an update of best-sac.yaml's networks), so it
@@ -245,6 +247,7 @@ class NStepReturns:
 
         self.transform = MultiStepTransform(n_steps, gamma)
         self.chunk = chunk
+        self.device = device  # where a checkpoint's held-back steps go back to (it is read onto the CPU)
         self._pending: list[TensorDictBase] = []  # collected steps not yet through the transform
 
     def __call__(self, batch: TensorDictBase) -> TensorDictBase | None:
@@ -281,7 +284,7 @@ class NStepReturns:
         from tensordict import TensorDict
 
         def unpacked(d: dict[str, Any] | None) -> TensorDictBase | None:
-            return None if d is None else TensorDict(d["data"], batch_size=d["batch_size"])
+            return None if d is None else TensorDict(d["data"], batch_size=d["batch_size"], device=self.device)
 
         self.transform._buffer = unpacked(state["window"])
         pending = unpacked(state["pending"])
@@ -310,7 +313,8 @@ class ReplayLearner:
         self.a, self.algo, self.buffer, self.state = recipe.algorithm, algo, buffer, state
         self.credit = 0.0
         self.mark_own = recipe.uses_demonstrations  # the buffer then tells the expert's transitions apart
-        self.n_step = NStepReturns(self.a.n_steps, self.a.gamma) if self.a.n_steps > 1 else None
+        self.n_step = (NStepReturns(self.a.n_steps, self.a.gamma, device=recipe.training.device)
+                       if self.a.n_steps > 1 else None)
 
     def learn(self, batch: TensorDictBase) -> Iterator[dict[str, torch.Tensor]]:
         a, buffer = self.a, self.buffer
@@ -338,7 +342,7 @@ class ReplayLearner:
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.credit = float(state["credit"])
         if self.n_step is not None:
-            self.n_step.load_state_dict(state.get("n_step"))
+            self.n_step.load_state_dict(state["n_step"])
 
 
 class RolloutLearner:
