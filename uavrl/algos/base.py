@@ -99,8 +99,7 @@ class Algorithm:
             if self.recipe.training.compile:
                 self._smooth_terms = torch.compile(self._smooth_terms)
         with self._autocast():
-            next_obs = batch.get(ONE_STEP_NEXT_OBSERVATION, None)
-            next_obs = batch["next", "observation"] if next_obs is None else next_obs
+            next_obs = batch.get(ONE_STEP_NEXT_OBSERVATION, batch["next", "observation"])
             temporal, spatial = self._smooth_terms(batch["observation"], next_obs)
         terms: dict[str, torch.Tensor] = {}
         total: torch.Tensor | float = 0.0
