@@ -83,6 +83,13 @@ def test_plot_route_flies_the_policy_and_draws_the_shortest_path(tmp_path, monke
     policy = [name for name in labels if name.startswith("sac_v2 ")]
     assert len(policy) == 2 and all("Σ|a|" in name and "length" in name for name in policy)
     assert any(name.startswith("shortest collision-free path (395.0") for name in labels)
+    # Many routes: one legend line per outcome with its count, not one per route.
+    drawn.clear()
+    assert main(["plot", "route", str(src), "--out", str(out), "--episodes", "12", "--mode", "stochastic"]) == 0
+    legend = [t.get_text() for t in drawn["fig"].axes[0].get_legend().get_texts()]
+    grouped = [t for t in legend if t.startswith("sac_v2: ")]
+    assert grouped and sum(int(t.split(" of 12")[0].rsplit(" ", 1)[1]) for t in grouped) == 12
+    assert all("mean Σ|a|" in t for t in grouped) and len(legend) <= 5
     assert main(["plot", "route", str(tmp_path / "none.pt"), "--out", str(tmp_path / "x.png")]) == 2
     assert main(["plot", "route", str(src), "--scenario", "nowhere", "--out", str(tmp_path / "x.png")]) == 2
     assert not (tmp_path / "x.png").exists()

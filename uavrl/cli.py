@@ -29,7 +29,13 @@ def _plot_route(args: argparse.Namespace) -> int:
 
     from uavrl.evaluate import load_policy, run_episodes
     from uavrl.planners import shortest_path
-    from uavrl.plots import mark_emergent, plot_scenario, save_figure
+    from uavrl.plots import (
+        ROUTE_LEGEND_MAX,
+        mark_emergent,
+        plot_route_outcomes,
+        plot_scenario,
+        save_figure,
+    )
     from uavrl.scenarios import ScenarioError, resolve_scenario
 
     if args.episodes < 1:
@@ -48,16 +54,24 @@ def _plot_route(args: argparse.Namespace) -> int:
     ep = run_episodes(actor, s, args.episodes, args.mode, args.jitter_radius, args.jitter_heading, recipe.env,
                       seed=args.seed, record_routes=args.episodes)
     lengths = [float(np.linalg.norm(np.diff(r, axis=0), axis=1).sum()) for r in ep.routes]
-    names = [f"{recipe.algorithm.name} {i + 1}" if args.episodes > 1 else recipe.algorithm.name for i in range(args.episodes)]
-    routes = {f"{name}: {o}, Σ|a| {float(t):.1f}, length {n:.1f}": r
-              for name, r, o, t, n in zip(names, ep.routes, ep.route_outcomes, ep.turn, lengths, strict=True)}
+    shortest = {}
     if s.target.position is not None:
         length, path = shortest_path(s.start.position, s.target.position, [o for o in s.obstacles if o.appear_at == 0])
         if path:
-            routes[f"shortest collision-free path ({length:.1f} to the target's centre)"] = path
-    fig = plot_scenario(s, routes=routes, title=f"{s.name}: {Path(args.source).name} ({args.mode})",
-                        attraction=recipe.env.attraction)
-    mark_emergent(fig.axes[0], s, {k: v for k, v in routes.items() if not k.startswith("shortest")})
+            shortest[f"shortest collision-free path ({length:.1f} to the target's centre)"] = path
+    title = f"{s.name}: {Path(args.source).name} ({args.mode})"
+    if args.episodes > ROUTE_LEGEND_MAX:  # one legend line per outcome, not per route
+        fig = plot_scenario(s, routes=shortest, title=title, attraction=recipe.env.attraction)
+        plot_route_outcomes(fig.axes[0], recipe.algorithm.name, ep.routes, ep.route_outcomes,
+                            [float(t) for t in ep.turn], lengths)
+        mark_emergent(fig.axes[0], s, {str(i): r for i, r in enumerate(ep.routes)})
+    else:
+        names = [f"{recipe.algorithm.name} {i + 1}" if args.episodes > 1 else recipe.algorithm.name
+                 for i in range(args.episodes)]
+        routes = {f"{name}: {o}, Σ|a| {float(t):.1f}, length {n:.1f}": r
+                  for name, r, o, t, n in zip(names, ep.routes, ep.route_outcomes, ep.turn, lengths, strict=True)}
+        fig = plot_scenario(s, routes=routes | shortest, title=title, attraction=recipe.env.attraction)
+        mark_emergent(fig.axes[0], s, routes)
     path = save_figure(fig, args.out)
     print(f"wrote {path}")
     return 0

@@ -20,7 +20,7 @@ from matplotlib.patches import Circle  # noqa: E402
 from uavrl.apf import ApfParams, total_potential  # noqa: E402
 from uavrl.scenarios import Scenario, resolve_scenario  # noqa: E402
 
-__all__ = ["potential_grid", "plot_scenario", "mark_emergent", "plot_training_curves", "save_figure"]
+__all__ = ["ROUTE_LEGEND_MAX", "potential_grid", "plot_scenario", "mark_emergent", "plot_route_outcomes", "plot_training_curves", "save_figure"]
 
 
 def potential_grid(
@@ -123,6 +123,34 @@ def plot_scenario(
     ax.set_ylabel("y")
     ax.set_title(title or s.name)
     return fig
+
+
+#: Above this many routes, a legend line each would cover the map: group them by outcome.
+ROUTE_LEGEND_MAX = 8
+
+_OUTCOME_STYLE = {"success": dict(color="#ffffff", alpha=0.45, linewidth=1.0, zorder=3),
+                  "crash": dict(color="#ff4136", alpha=0.95, linewidth=1.8, zorder=4),
+                  "range_exceeded": dict(color="#ff851b", alpha=0.95, linewidth=1.8, zorder=4)}
+
+
+def plot_route_outcomes(
+    ax: Axes, name: str, routes: Sequence[np.ndarray], outcomes: Sequence[str], turns: Sequence[float],
+    lengths: Sequence[float],
+) -> None:
+    """Draw many routes coloured by outcome, failures on top, with one legend line per
+    outcome: how many of the routes, and their mean ``Σ|a|`` and length."""
+    n = len(routes)
+    for outcome in sorted(set(outcomes), key=lambda o: o != "success"):
+        idx = [i for i, o in enumerate(outcomes) if o == outcome]
+        style = _OUTCOME_STYLE.get(outcome, _OUTCOME_STYLE["crash"])
+        for k, i in enumerate(idx):
+            route = np.asarray(routes[i])
+            label = (f"{name}: {outcome} {len(idx)} of {n} (mean Σ|a| {np.mean([turns[j] for j in idx]):.1f}, "
+                     f"length {np.mean([lengths[j] for j in idx]):.1f})") if k == 0 else None
+            ax.plot(route[:, 0], route[:, 1], label=label, **style)
+            if outcome != "success":
+                ax.plot([route[-1, 0]], [route[-1, 1]], "o", color=style["color"], markersize=4, zorder=5)
+    ax.legend(loc="best", fontsize=8)
 
 
 def mark_emergent(ax: Axes, scenario: str | Scenario | Mapping[str, Any], routes: Mapping[str, np.ndarray]) -> None:

@@ -205,21 +205,25 @@ class SmoothnessSection:
     Added to the actor's loss: ``temporal * |pi(s_t) - pi(s_t+1)|`` (consecutive
     states of a transition) and ``spatial * |pi(s) - pi(s + eps)|`` with
     ``eps ~ N(0, spatial_sigma^2)`` per observation number; ``pi`` is the
-    deterministic action. 0 and 0: the paper's losses.
+    deterministic action. ``magnitude * |pi(s)|`` (not CAPS: an L1 term on the action
+    itself, which sets the deterministic turn to exactly 0 where the critic barely
+    prefers a side; the slow weave of smooth policies). 0, 0 and 0: the paper's losses.
     """
 
     temporal: float = 0.0
     spatial: float = 0.0
     spatial_sigma: float = 0.05
+    magnitude: float = 0.0
 
     def __post_init__(self) -> None:
         _check(self.temporal >= 0, "temporal", "a number >= 0", self.temporal)
         _check(self.spatial >= 0, "spatial", "a number >= 0", self.spatial)
         _check(self.spatial_sigma > 0, "spatial_sigma", "a number > 0", self.spatial_sigma)
+        _check(self.magnitude >= 0, "magnitude", "a number >= 0", self.magnitude)
 
     @property
     def enabled(self) -> bool:
-        return self.temporal > 0 or self.spatial > 0
+        return self.temporal > 0 or self.spatial > 0 or self.magnitude > 0
 
 
 @dataclass(frozen=True)

@@ -83,7 +83,8 @@ class Algorithm:
             return self._compiled_loss(batch)
 
     def smoothness_loss(self, batch: TensorDictBase) -> tuple[torch.Tensor | float, dict[str, torch.Tensor]]:
-        """CAPS's temporal and spatial terms on ``batch`` (``algorithm.smoothness``):
+        """CAPS's temporal and spatial terms, and the magnitude term, on ``batch``
+        (``algorithm.smoothness``):
         ``(weighted sum to add to the actor's loss, {name: unweighted term})``.
 
         TorchRL's loss modules have no hook for a regulariser of the policy, so the
@@ -95,12 +96,13 @@ class Algorithm:
         if not s.enabled:
             return 0.0, {}
         if self._smooth_terms is None:
-            self._smooth_terms = _caps_terms(self.actor, s.temporal > 0, s.spatial > 0, s.spatial_sigma)
+            self._smooth_terms = _caps_terms(self.actor, s.temporal > 0, s.spatial > 0, s.spatial_sigma,
+                                             s.magnitude > 0)
             if self.recipe.training.compile:
                 self._smooth_terms = torch.compile(self._smooth_terms)
         with self._autocast():
             next_obs = batch.get(ONE_STEP_NEXT_OBSERVATION, batch["next", "observation"])
-            temporal, spatial = self._smooth_terms(batch["observation"], next_obs)
+            temporal, spatial, magnitude = self._smooth_terms(batch["observation"], next_obs)
         terms: dict[str, torch.Tensor] = {}
         total: torch.Tensor | float = 0.0
         if temporal is not None:
@@ -109,6 +111,9 @@ class Algorithm:
         if spatial is not None:
             terms["loss_smooth_spatial"] = spatial
             total = total + s.spatial * spatial
+        if magnitude is not None:
+            terms["loss_smooth_magnitude"] = magnitude
+            total = total + s.magnitude * magnitude
         return total, terms
 
     def imitation_loss(self, batch: TensorDictBase) -> tuple[torch.Tensor | float, dict[str, torch.Tensor]]:
@@ -176,16 +181,16 @@ class Algorithm:
         pass
 
 
-def _caps_terms(actor: nn.Module, temporal: bool, spatial: bool, sigma: float):
-    """``(obs, next_obs) -> (temporal term or None, spatial term or None)``: CAPS's
-    mean distances between deterministic actions, from one forward of the actor on
+def _caps_terms(actor: nn.Module, temporal: bool, spatial: bool, sigma: float, magnitude: bool = False):
+    """``(obs, next_obs) -> (temporal, spatial, magnitude term, each or None)``: CAPS's
+    mean distances between deterministic actions and the mean ``|pi(s)|``, from one forward of the actor on
     the states stacked (each term its own forward would cost a call of the
     network's Python overhead, which dominates at 64 x 64)."""
     from uavrl.nets import deterministic_action_fn
 
     act = deterministic_action_fn(actor)
 
-    def terms(obs: torch.Tensor, next_obs: torch.Tensor) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+    def terms(obs: torch.Tensor, next_obs: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
         parts = [obs]
         if temporal:
             parts.append(next_obs)
@@ -194,7 +199,8 @@ def _caps_terms(actor: nn.Module, temporal: bool, spatial: bool, sigma: float):
         actions = act(torch.cat(parts)).split(obs.shape[0])
         t = torch.linalg.vector_norm(actions[0] - actions[1], dim=-1).mean() if temporal else None
         sp = torch.linalg.vector_norm(actions[0] - actions[-1], dim=-1).mean() if spatial else None
-        return t, sp
+        m = actions[0].abs().sum(-1).mean() if magnitude else None
+        return t, sp, m
 
     return terms
 
