@@ -158,10 +158,14 @@ def test_exported_policy_equals_the_deterministic_action(tmp_path, algo_name):
         assert np.abs(np.load(tmp_path / "a.npy") - ref[:500].numpy()).max() <= 1e-5
 
 
-def _uavrl_route(actor, scenario, observe_previous_action: bool):
+def _uavrl_route(actor, scenario, observe_previous_action: bool, attraction: str = "paper"):
     """uavrl's own deterministic route at batch 1 (positions per step, outcome) and the env's tensors."""
-    env = make_env(scenario, batch_size=1, seed=0, observe_previous_action=observe_previous_action)
-    kernel = WorldKernel(env.base_env, observe_previous_action=observe_previous_action)
+    from uavrl.geodesic import GeodesicFields
+
+    env = make_env(scenario, batch_size=1, seed=0, observe_previous_action=observe_previous_action,
+                   attraction=attraction)
+    geodesic = GeodesicFields(env.base_env.size) if attraction == "geodesic" else None
+    kernel = WorldKernel(env.base_env, observe_previous_action=observe_previous_action, geodesic=geodesic)
     td = env.reset()
     state = kernel.state_from(td)
     act = deterministic_action_fn(actor)
@@ -175,11 +179,27 @@ def _uavrl_route(actor, scenario, observe_previous_action: bool):
     return torch.stack(route).numpy(), int(outcome), td, env.base_env
 
 
+def _deploy_block(name: str) -> str:
+    """The code of docs/deploy.md's block marked ``<!-- NAME -->``."""
+    text = (ROOT / "docs" / "deploy.md").read_text()
+    return re.search(rf"<!-- {re.escape(name)} -->\s*```python\n(.*?)```", text, re.S).group(1)
+
+
+def _numpy_field():
+    """docs/deploy.md's numpy ``geodesic_field`` (the on-board solve of a geodesic planner's input)."""
+    space: dict = {}
+    exec(_deploy_block("example: field"), space)  # noqa: S102 - the doc's own code, run as written
+    return space["geodesic_field"]
+
+
 def _onnx_route(path: Path, td, world, k: int, observe_previous_action: bool):
-    """The same flight through the exported planner in ONNX Runtime; outcome from uavrl's physics."""
+    """The same flight through the exported planner in ONNX Runtime; outcome from uavrl's physics.
+    A geodesic planner is fed docs/deploy.md's numpy field, solved again when a circle appears."""
     from uavrl.physics import crashed, outcome_of, reached
 
     sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    meta = read_metadata(path)
+    field_of = _numpy_field() if "field" in meta["inputs"] else None
     k0 = td["obstacle_center"].shape[1]
     center = np.zeros((1, k, 2), np.float32)
     radius = np.zeros((1, k), np.float32)
@@ -196,6 +216,12 @@ def _onnx_route(path: Path, td, world, k: int, observe_previous_action: bool):
                 "range_used": np.array([[step / max_steps]], np.float32)}
         if observe_previous_action:
             feed["prev_action"] = prev
+        if field_of is not None:
+            live = appear[0] <= step
+            circles = [(*center[0, i], radius[0, i]) for i in range(k) if live[i]]
+            f = meta["field"]
+            feed["field"] = field_of(goal[0], circles, tuple(meta["map_size"]), f["cells"], f["margin"],
+                                     f["band_cost"])[None]
         prev, pos, heading = sess.run(["action", "next_position", "next_heading"], feed)
         route.append(pos[0].copy())
         p = torch.from_numpy(pos)
@@ -208,31 +234,35 @@ def _onnx_route(path: Path, td, world, k: int, observe_previous_action: bool):
     return np.stack(route), int(outcome)
 
 
-@pytest.mark.parametrize("observe", [False, True])
-def test_exported_planner_flies_uavrl_s_route(tmp_path, observe):
+@pytest.mark.parametrize(("observe", "attraction"), [(False, "paper"), (True, "paper"), (True, "geodesic")])
+def test_exported_planner_flies_uavrl_s_route(tmp_path, observe, attraction):
     algo_name, suffix = ("sac_v2", ".onnx") if observe else ("td3", ".onnx")
-    src, actor = _policy_file(tmp_path, algo_name, f"env.observe_previous_action={str(observe).lower()}")
+    src, actor = _policy_file(tmp_path, algo_name, f"env.observe_previous_action={str(observe).lower()}",
+                              f"env.attraction={attraction}")
     out = tmp_path / f"planner{suffix}"
     assert main(["export", str(src), "--out", str(out), "--graph", "planner", "--max-obstacles", "6"]) == 0
     meta = read_metadata(out)
     assert meta["max_obstacles"] == 6 and meta["map_size"] == [300.0, 300.0] and meta["turn_limit_deg"] == 15.0
     assert meta["apf"]["rho0"] == 15.0 and ("prev_action" in meta["inputs"]) == observe
+    assert meta["attraction"] == attraction and ("field" in meta["inputs"]) == (attraction == "geodesic")
+    if attraction == "geodesic":
+        assert meta["field"] == {"shape": [101, 101], "cells": 100, "margin": 5.0, "band_cost": 4.0}
     scenarios = ["test_sudden_threat", {"target": {"position": [250, 260]},
                                         "obstacles": [{"center": [120, 130], "radius": 30}, {"center": [200, 150], "radius": 25}]}]
     for sc in scenarios:
-        ref, ref_outcome, td, world = _uavrl_route(actor, sc, observe)
+        ref, ref_outcome, td, world = _uavrl_route(actor, sc, observe, attraction)
         got, outcome = _onnx_route(out, td, world, 6, observe)
         assert got.shape == ref.shape and np.abs(got - ref).max() <= 1e-3
         assert outcome == ref_outcome
-    if observe:  # the file docs/deploy.md's example flies (it feeds prev_action when the graph has it)
+    if observe:  # the file docs/deploy.md's example flies (it feeds prev_action and field when the graph has them)
         _run_deploy_example(tmp_path, out)
 
 
 def _run_deploy_example(tmp_path, planner: Path) -> None:
     """docs/deploy.md's example, as written, in a process where torch cannot be imported."""
-    text = (ROOT / "docs" / "deploy.md").read_text()
-    code = re.search(r"<!-- example -->\s*```python\n(.*?)```", text, re.S).group(1)
-    assert len(code.strip().splitlines()) <= 30
+    code = _deploy_block("example")
+    assert len(code.strip().splitlines()) <= 35
+    code = _deploy_block("example: field") + "\n\n" + code
     if planner.name != "planner.onnx":
         (tmp_path / "planner.onnx").write_bytes(planner.read_bytes())
     block = tmp_path / "block"
@@ -265,14 +295,24 @@ def test_bad_input_is_one_line_exit_2_and_leaves_nothing(tmp_path, capsys, monke
         assert not out_dir.exists() or list(out_dir.iterdir()) == []
 
 
-def test_planner_graph_refuses_the_geodesic_attraction(tmp_path):
-    """The planner graph computes the paper's field in closed form; a recipe whose field
-    attracts round the circles exports its policy graph only, and says so."""
-    from uavrl.export import ExportError
+def test_numpy_field_of_the_deploy_doc_is_uavrl_s(tmp_path):
+    """docs/deploy.md's numpy geodesic_field against uavrl's on the paper's test maps (test
+    II's threat absent and present) and random maps, to 1e-4 of the distance."""
+    from uavrl.geodesic import geodesic_field
+    from uavrl.scenarios import generate_scenario, get_scenario
 
-    path, _ = _policy_file(tmp_path, "sac", "env.attraction=geodesic")
-    with pytest.raises(ExportError, match="env.attraction is 'geodesic'; --graph planner"):
-        export(path, tmp_path / "p.onnx", graph="planner")
-    assert not (tmp_path / "p.onnx").exists()
-    export(path, tmp_path / "policy.onnx", graph="policy")
-    assert (tmp_path / "policy.onnx").is_file()
+    field_of = _numpy_field()
+    maps = [get_scenario("test_unfamiliar"), get_scenario("test_sudden_threat"), get_scenario("train_open"),
+            *(generate_scenario(seed) for seed in (11, 12))]
+    for sc in maps:
+        goal = sc.target.position or (270.0, 250.0)
+        for late in sorted({o.appear_at for o in sc.obstacles} | {0}):
+            obs = [o for o in sc.obstacles if o.appear_at <= late]
+            k = max(len(obs), 1)
+            center, radius, active = torch.zeros(1, k, 2), torch.zeros(1, k), torch.zeros(1, k, dtype=torch.bool)
+            for i, o in enumerate(obs):
+                center[0, i], radius[0, i], active[0, i] = torch.tensor(o.center), o.radius, True
+            ref = geodesic_field(torch.tensor([goal]), center, radius, active, sc.size)[0].numpy()
+            got = field_of(goal, [(*o.center, o.radius) for o in obs], sc.size)
+            assert got.shape == ref.shape and got.dtype == np.float32
+            assert np.abs(got - ref).max() <= 1e-4 * ref.max(), (sc.name, late)

@@ -338,7 +338,8 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("source", help="model.pt, checkpoint.pt, a run folder, an MLflow run id, or policies/*.pt")
     ex.add_argument("--out", required=True, help="FILE.onnx (ONNX, the [export] extra) or FILE.pt2 (torch.export)")
     ex.add_argument("--graph", choices=["policy", "planner"], default="policy",
-                    help="policy: observation -> action; planner: the world -> action and next pose (default: policy)")
+                    help="policy: observation -> action; planner: the world -> action and next pose, with the "
+                         "map's geodesic field as an input for a geodesic-field policy (default: policy)")
     ex.add_argument("--max-obstacles", type=int, default=None,
                     help="planner: obstacle slots K (default: the paper's largest scenario, 5)")
     ex.set_defaults(func=_export)

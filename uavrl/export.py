@@ -14,6 +14,11 @@ dimension dynamic:
   masked), ``range_used [B, 1]`` (steps flown / max steps), plus ``prev_action [B, 1]``
   for a policy that observes it; outputs ``action``, ``next_position``,
   ``next_heading``. The same pure functions as :class:`uavrl.kernel.WorldKernel`.
+  For a policy trained on the field that attracts round the circles
+  (``env.attraction: geodesic``) the field is an input, ``field [B, nx, ny]``, the
+  geodesic distance to the goal on the grid of :func:`uavrl.geodesic.geodesic_field`
+  (solved once per map and again when a circle appears; docs/deploy.md solves it
+  with numpy alone), before ``prev_action``.
 
 Formats, from the file's suffix: ``.onnx`` (``torch.onnx.export``, dynamo exporter;
 the metadata in the model's ``metadata_props``) and ``.pt2`` (a ``torch.export``
@@ -36,12 +41,14 @@ import torch
 from torch import Tensor, nn
 
 from uavrl.apf import ApfParams
+from uavrl.geodesic import GEODESIC_BAND_COST, GEODESIC_CELLS, geodesic_grid_shape
 from uavrl.kernel import assemble_observation
 from uavrl.physics import fly
 from uavrl.recipes import Recipe
 from uavrl.transforms import probe_offsets, probe_potentials
 
-__all__ = ["FORMATS", "GRAPHS", "ExportError", "PolicyGraph", "PlannerGraph", "export", "read_metadata"]
+__all__ = ["FORMATS", "GRAPHS", "ExportError", "PolicyGraph", "PlannerGraph", "GeodesicPlannerGraph", "export",
+           "read_metadata"]
 
 FORMATS = (".onnx", ".pt2")
 GRAPHS = ("policy", "planner")
@@ -240,6 +247,32 @@ class PlannerGraph(nn.Module):
         return action, next_position, next_heading
 
 
+class GeodesicPlannerGraph(PlannerGraph):
+    """The planning step of a policy trained with ``env.attraction: geodesic``.
+
+    The geodesic distance is solved per map by an iterative relaxation
+    (:func:`uavrl.geodesic.geodesic_field`), which is no single graph, so it comes in as
+    the input ``field`` [B, nx, ny] and the graph looks it up at the probe points,
+    bilinear, as the env does (:func:`uavrl.geodesic.field_lookup`); the rest is the
+    env's own functions (the lean form is written for the paper's closed-form field).
+    """
+
+    def __init__(self, policy: PolicyGraph, recipe: Recipe, map_size: tuple[float, float]) -> None:
+        super().__init__(policy, recipe, map_size, lean=False)
+        self.field_shape = tuple(geodesic_grid_shape(self.size))
+
+    def forward(self, position: Tensor, heading: Tensor, goal: Tensor, obstacle_center: Tensor, obstacle_radius: Tensor,
+                obstacle_active: Tensor, range_used: Tensor, field: Tensor, prev_action: Tensor | None = None
+                ) -> tuple[Tensor, Tensor, Tensor]:
+        potential = probe_potentials(position, heading, goal, obstacle_center, obstacle_radius, obstacle_active,
+                                     self.offsets, self.size, self.apf, field=field)
+        obs = assemble_observation(position, heading, goal, obstacle_center, obstacle_radius, obstacle_active,
+                                   range_used, potential, self.size, self.size_t, self.diagonal, prev_action)
+        action = self.policy(obs)
+        next_position, next_heading = fly(position, heading, action, self.turn_limit, self.step_length)
+        return action, next_position, next_heading
+
+
 def _largest_paper_obstacles() -> int:
     from uavrl.scenarios import PAPER_SCENARIOS
 
@@ -271,6 +304,10 @@ def _metadata(recipe: Recipe, graph: str, observation_size: int, map_size: tuple
         meta["map_size"] = list(map_size)
         meta["max_obstacles"] = max_obstacles
         meta["apf"] = asdict(recipe.env.apf)
+        meta["attraction"] = recipe.env.attraction
+        if recipe.env.attraction == "geodesic":
+            meta["field"] = {"shape": list(geodesic_grid_shape(map_size)), "cells": GEODESIC_CELLS,
+                             "margin": recipe.env.geodesic_margin, "band_cost": GEODESIC_BAND_COST}
     return meta
 
 
@@ -283,6 +320,9 @@ def _example_inputs(graph: str, module: nn.Module, batch: int, k: int) -> tuple[
             torch.rand(batch, k, generator=g) * 10 + 10, torch.ones(batch, k, dtype=torch.bool),
             torch.rand(batch, 1, generator=g)]
     names = ["position", "heading", "goal", "obstacle_center", "obstacle_radius", "obstacle_active", "range_used"]
+    if isinstance(module, GeodesicPlannerGraph):
+        args.append(torch.rand(batch, *module.field_shape, generator=g) * 400)
+        names.append("field")
     if module.observe_previous_action:
         args.append(torch.zeros(batch, 1))
         names.append("prev_action")
@@ -325,14 +365,11 @@ def export(source: str | Path, out: str | Path, graph: str = "policy", max_obsta
 
         map_size = stage_scenario(recipe.curriculum[-1]).size
     policy = PolicyGraph(actor).eval()
-    if graph == "planner" and recipe.env.attraction != "paper":
-        # The planner graph computes the paper's field in closed form; the geodesic one
-        # needs a field solved per map (an iterative relaxation), not one graph.
-        raise ExportError(
-            f"{source}: env.attraction is {recipe.env.attraction!r}; --graph planner computes only the paper's "
-            "straight-line attraction (export --graph policy, and feed it the observation)"
-        )
-    module: nn.Module = policy if graph == "policy" else PlannerGraph(policy, recipe, map_size).eval()
+    module: nn.Module = policy
+    if graph == "planner":
+        geodesic = recipe.env.attraction == "geodesic"
+        module = (GeodesicPlannerGraph(policy, recipe, map_size) if geodesic else PlannerGraph(policy, recipe, map_size)
+                  ).eval()
     args, inputs = _example_inputs(graph, module, 2, k)
     outputs = ["action"] if graph == "policy" else ["action", "next_position", "next_heading"]
     meta = _metadata(recipe, graph, policy.observation_size, map_size, k, inputs, outputs, str(source))

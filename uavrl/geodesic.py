@@ -25,7 +25,13 @@ import math
 import torch
 from torch import Tensor
 
-__all__ = ["geodesic_field", "field_lookup", "field_cells", "GeodesicFields", "STENCIL"]
+__all__ = ["GEODESIC_BAND_COST", "GEODESIC_CELLS", "geodesic_field", "geodesic_grid_shape", "field_lookup",
+           "field_cells", "GeodesicFields", "STENCIL"]
+
+#: Grid cells along the map's longer side, and the cost inside a circle above open
+#: space's 1: the defaults every field of the env is solved with.
+GEODESIC_CELLS = 100
+GEODESIC_BAND_COST = 4.0
 
 #: (di, dj) offsets of the 32-neighbour stencil: every direction (di, dj) with
 #: |di|, |dj| <= 3 in lowest terms, at most 18.4 degrees apart.
@@ -55,9 +61,9 @@ def geodesic_field(
     radii: Tensor,
     active: Tensor,
     size: tuple[float, float],
-    cells: int = 100,
+    cells: int = GEODESIC_CELLS,
     margin: float = 5.0,
-    band_cost: float = 4.0,
+    band_cost: float = GEODESIC_BAND_COST,
     check_every: int = 16,
 ) -> Tensor:
     """The geodesic distance to ``goal`` [B, 2] at the nodes of a grid over the map.
@@ -66,9 +72,8 @@ def geodesic_field(
     not there). The grid has ``cells`` cells along the longer side, the same spacing
     on both; node ``(i, j)`` is the point ``(i h, j h)``. Returns [B, nx, ny].
     """
-    w, hgt = float(size[0]), float(size[1])
-    h = max(w, hgt) / cells
-    nx, ny = math.ceil(w / h) + 1, math.ceil(hgt / h) + 1
+    h = max(float(size[0]), float(size[1])) / cells
+    nx, ny = geodesic_grid_shape(size, cells)
     dev, dt = goal.device, goal.dtype
     xs = torch.arange(nx, device=dev, dtype=dt) * h
     ys = torch.arange(ny, device=dev, dtype=dt) * h
@@ -95,6 +100,13 @@ def geodesic_field(
     return dist
 
 
+def geodesic_grid_shape(size: tuple[float, float], cells: int = GEODESIC_CELLS) -> tuple[int, int]:
+    """``(nx, ny)``: the nodes of the field's grid over a map of ``size``."""
+    w, hgt = float(size[0]), float(size[1])
+    h = max(w, hgt) / cells
+    return math.ceil(w / h) + 1, math.ceil(hgt / h) + 1
+
+
 def _sees_goal(xs: Tensor, ys: Tensor, goal: Tensor, centers: Tensor, radii: Tensor, active: Tensor) -> Tensor:
     """[B, nx, ny]: the segment from the node to the goal misses every active circle."""
     px, py = xs.view(1, -1, 1, 1), ys.view(1, 1, -1, 1)
@@ -115,7 +127,7 @@ def _shifted(t: Tensor, di: int, dj: int, pad: int, scratch: Tensor, fill: float
     return buf[:, pad + di: pad + di + nx, pad + dj: pad + dj + ny]
 
 
-def field_lookup(field: Tensor, position: Tensor, size: tuple[float, float], cells: int = 100,
+def field_lookup(field: Tensor, position: Tensor, size: tuple[float, float], cells: int = GEODESIC_CELLS,
                  rows: Tensor | None = None) -> Tensor:
     """The field at ``position`` [B, 2] (or [B, P, 2]: P points per row), bilinear between
     the grid nodes (clamped to the grid). Returns [B, 1] ([B, P]).
@@ -161,8 +173,8 @@ class GeodesicFields:
     resumes and reordered batches are served right.
     """
 
-    def __init__(self, map_size: tuple[float, float], cells: int = 100, margin: float = 5.0,
-                 band_cost: float = 4.0, memo: int = 512) -> None:
+    def __init__(self, map_size: tuple[float, float], cells: int = GEODESIC_CELLS, margin: float = 5.0,
+                 band_cost: float = GEODESIC_BAND_COST, memo: int = 512) -> None:
         self.map_size = (float(map_size[0]), float(map_size[1]))
         self.cells, self.margin, self.band_cost, self.memo = int(cells), float(margin), float(band_cost), int(memo)
         self._last: tuple[Tensor, Tensor, Tensor] | None = None  # (keys [B, F], fields [U, nx, ny], rows [B])

@@ -43,7 +43,13 @@ from torchrl.data import Bounded, Composite, TensorSpec, Unbounded
 from torchrl.envs import CatTensors, Transform
 
 from uavrl.apf import ApfParams, total_potential, wall_distance
-from uavrl.geodesic import GeodesicFields, field_cells, field_lookup
+from uavrl.geodesic import (
+    GEODESIC_BAND_COST,
+    GEODESIC_CELLS,
+    GeodesicFields,
+    field_cells,
+    field_lookup,
+)
 
 __all__ = [
     "probe_offsets",
@@ -488,9 +494,9 @@ class GeodesicProgress(_RewardTerm):
         map_size: tuple[float, float],
         baseline: float = 0.5,
         scale: float = 1.0,
-        cells: int = 100,
+        cells: int = GEODESIC_CELLS,
         margin: float = 5.0,
-        band_cost: float = 4.0,
+        band_cost: float = GEODESIC_BAND_COST,
         reward_key: str = "reward",
         geodesic: GeodesicFields | None = None,
     ) -> None:
