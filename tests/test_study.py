@@ -252,6 +252,21 @@ def test_redo_trains_one_algorithm_again_and_leaves_the_others(tmp_path, monkeyp
     assert later.info.lifecycle_stage == "deleted" and later.data.tags["uavrl.redone"] == "1"
     assert "restored" in capsys.readouterr().err
 
+    # A redo stopped before its cells were trained (its workers stopped once its first
+    # seeds said enough): --restore drops the queued cells and brings the earlier run back.
+    assert redo_cells(study, ["TD3"], TINY) == [before["TD3"]]
+    held = queue._pop_waiting_trial_id()
+    with pytest.raises(RecipeError, match="a worker is training a cell of TD3 now: stop the study's workers"):
+        restore_cells(study, ["TD3"], TINY)
+    _give_back(queue, held)  # stopped: the cell is queued again, as SIGTERM leaves it
+    assert restore_cells(study, ["TD3"], TINY) == [(before["TD3"], None)]
+    assert client.get_run(before["TD3"]).info.lifecycle_stage == "active"
+    waiting = queue.get_trials(deepcopy=False, states=(optuna.trial.TrialState.WAITING,))
+    assert waiting == []
+    assert run_study(study, TINY) == parent  # nothing left to train
+    again = {k.data.tags["study_label"]: k.info.run_id for k in _children(client, parent)}
+    assert again == before and client.get_run(parent).info.status == "FINISHED"
+
 
 def test_retime_planning_rewrites_only_the_planning_numbers_of_finished_cells(tmp_path, monkeypatch):
     """benchmarks/retime_planning.py: each finished cell's M_t timed again for every map

@@ -229,8 +229,9 @@ def _workers_command(args: argparse.Namespace, what: str) -> int:
                 print("uavrl study: --restore and --redo: expected one of them, not both", file=sys.stderr)
                 return 2
             pairs = restore_cells(args.recipe, args.restore, args.overrides, storage)
-            print(f"uavrl study: {', '.join(args.restore)}: {len(pairs)} earlier child run(s) restored in MLflow, "
-                  "the later ones deleted (tagged uavrl.redone)", file=sys.stderr)
+            print(f"uavrl study: {', '.join(args.restore)}: {len({r for r, _ in pairs})} earlier child run(s) "
+                  f"restored in MLflow, {sum(d is not None for _, d in pairs)} later one(s) deleted (tagged "
+                  "uavrl.redone), the redo's cells still queued dropped", file=sys.stderr)
             return 0
         if what == "study" and args.redo:  # once, before any worker starts
             from uavrl.study import redo_cells

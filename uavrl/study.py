@@ -28,6 +28,7 @@ import copy
 import json
 import math
 import sys
+import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
@@ -294,22 +295,37 @@ def redo_cells(path: str | Path, labels: list[str], overrides: list[str] | None 
     kids = [k for label in labels for k in client.search_runs(  # (MLflow's filters have no IN for tags)
         [exp_id], filter_string=f"tags.`mlflow.parentRunId` = '{parent_id}' and tags.study_label = '{label}'")]
     for kid in kids:
-        client.set_tag(kid.info.run_id, "uavrl.redone", "1")
-        client.delete_run(kid.info.run_id)
+        _set_aside(client, kid.info.run_id)
     for cell in study_cells(study):
         if cell["label"] in labels and (cell["label"], cell["seed"]) not in waiting:
             queue.enqueue_trial(cell)
     return [k.info.run_id for k in kids]
 
 
+def _set_aside(client, run_id: str) -> None:
+    """Delete a child run (soft) as a redo or restore does: tagged ``uavrl.redone``, and
+    when (``uavrl.redone_at``, ns), so a restore brings back the one set aside last."""
+    client.set_tag(run_id, "uavrl.redone", "1")
+    client.set_tag(run_id, "uavrl.redone_at", str(time.time_ns()))
+    client.delete_run(run_id)
+
+
+def _set_aside_when(run) -> tuple[int, int]:
+    """When a run was set aside; runs set aside before the tag existed rank by their end."""
+    return int(run.data.tags.get("uavrl.redone_at", 0)), run.info.end_time or 0
+
+
 def restore_cells(path: str | Path, labels: list[str], overrides: list[str] | None = None,
-                  storage: str | None = None) -> list[tuple[str, str]]:
+                  storage: str | None = None) -> list[tuple[str, str | None]]:
     """Undo the last ``--redo`` of ``labels`` (after a change to the recipe that lost):
-    each seed's child run that the redo deleted comes back, and the one trained since
-    is deleted in its place (soft, tagged ``uavrl.redone``, as a redo does), so the
-    report reads the earlier runs again. Put the recipe file back as it was first.
-    Returns ``(restored, deleted)`` run-id pairs. Refuses, changing nothing, while a
-    cell of ``labels`` is queued or being trained, or when a seed has no earlier run.
+    each seed's child run that the redo deleted comes back, and the one trained since,
+    if any, is deleted in its place (soft, tagged ``uavrl.redone``, as a redo does), so
+    the report reads the earlier runs again. A redo stopped partway (its workers
+    stopped once its first seeds said enough) is undone too: its cells still queued
+    are dropped from the work store (failed, not trained), and the seeds it never
+    started get their earlier runs back. Put the recipe file back as it was first.
+    Returns ``(restored, deleted or None)`` run-id pairs. Refuses, changing nothing,
+    while a worker trains a cell of ``labels``, or when a seed has no earlier run.
     """
     from mlflow.entities import ViewType
     from mlflow.tracking import MlflowClient
@@ -319,29 +335,33 @@ def restore_cells(path: str | Path, labels: list[str], overrides: list[str] | No
 
     study, uri, queue = _study_queue(path, labels, overrides, storage, "--restore")
     open_ = queue.get_trials(deepcopy=False, states=(TrialState.RUNNING, TrialState.WAITING))
-    if any(trial_cell(t).get("label") in labels for t in open_):
-        raise RecipeError(f"{path}: --restore: cells of {', '.join(labels)} are still queued or training: "
-                          "let the redo finish (or stop its workers) first")
+    if any(t.state == TrialState.RUNNING and trial_cell(t).get("label") in labels for t in open_):
+        raise RecipeError(f"{path}: --restore: a worker is training a cell of {', '.join(labels)} now: "
+                          "stop the study's workers first (or let the redo finish)")
     client = MlflowClient(uri)
     parent_id = queue.user_attrs["parent_run_id"]
     exp_id = client.get_run(parent_id).info.experiment_id
-    pairs = []
+    pairs: list[tuple[str, str | None]] = []
     for label in labels:
         where = f"tags.`mlflow.parentRunId` = '{parent_id}' and tags.study_label = '{label}'"
         current = client.search_runs([exp_id], filter_string=where)
         earlier = client.search_runs([exp_id], filter_string=f"{where} and tags.`uavrl.redone` = '1'",
                                      run_view_type=ViewType.DELETED_ONLY)
-        for run in current:
-            seed = run.data.tags.get("seed")
-            before = [r for r in earlier if r.data.tags.get("seed") == seed]
+        for seed in sorted({int(c["seed"]) for c in study_cells(study) if c["label"] == label}):
+            before = [r for r in earlier if r.data.tags.get("seed") == str(seed)]
             if not before:
                 raise RecipeError(f"{path}: --restore: {label} seed {seed} has no earlier run to bring back")
-            pairs.append((max(before, key=lambda r: r.info.end_time or 0).info.run_id, run.info.run_id))
+            restored = max(before, key=_set_aside_when).info.run_id
+            since = [r.info.run_id for r in current if r.data.tags.get("seed") == str(seed)]
+            pairs += [(restored, d) for d in since] or [(restored, None)]
     for restored, deleted in pairs:
-        client.set_tag(deleted, "uavrl.redone", "1")
-        client.delete_run(deleted)
+        if deleted is not None:
+            _set_aside(client, deleted)
         client.restore_run(restored)
         client.delete_tag(restored, "uavrl.redone")
+    for t in open_:  # the redo's cells still queued: dropped, their earlier runs stand
+        if t.state == TrialState.WAITING and trial_cell(t).get("label") in labels:
+            queue._storage.set_trial_state_values(t._trial_id, TrialState.FAIL)
     return pairs
 
 
