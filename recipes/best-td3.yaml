@@ -20,4 +20,4 @@ algorithm:
   batch_size: 256
   updates_per_step: 1.0
   td3: {preactivation_l2: 0.1}
-  n_steps: 3   # 3-step critic targets, as best-sac.yaml (study: --redo TD3, docs/results.md)
+  n_steps: 1   # 3-step targets lost with TD3: seed 1 failed test II (study --redo TD3, docs/results.md)

@@ -33,7 +33,7 @@ def test_best_recipes_share_the_field_and_the_random_maps():
         assert (r.env.action_rate_penalty > 0) == (r.algorithm.name != "ppo") and r.training.select.every > 0
         # CAPS for the off-policy two; with it PPO flew into test I's second circle (docs/results.md)
         assert r.algorithm.smoothness.enabled == (r.algorithm.name != "ppo")
-        assert r.algorithm.n_steps == (1 if r.algorithm.name == "ppo" else 3)
+        assert r.algorithm.n_steps == (3 if r.algorithm.name == "sac_v2" else 1)  # TD3: lost with 3 (docs/results.md)
         assert r.curriculum[-1].scenario.endswith("maps/random-four.yaml")
         assert r.training.select.emergent == 0  # emergent threats: a probe, not the study (docs/results.md)
 
