@@ -2,9 +2,12 @@ algorithm:
   batch_size: 256
   buffer_size: 1000000
   gamma: 0.99
+  imitation: 0.0
   learning_starts: 1000
   loss_function: l2
   lr: 0.0003
+  lr_end: null
+  n_steps: 1
   name: sac
   ppo:
     clip_epsilon: 0.2
@@ -33,10 +36,14 @@ algorithm:
     preactivation_l2: 0.0
   updates_per_step: 0.125
 curriculum:
-- name: train_I
+- demonstrations: 0
+  expert_margin: 4.0
+  name: train_I
   scenario: train_open
   timesteps: 100000
-- name: train_II
+- demonstrations: 0
+  expert_margin: 4.0
+  name: train_II
   scenario: train_obstacles
   timesteps: 100000
 env:
@@ -51,7 +58,9 @@ env:
     repulsive: improved
     rho0: 15.0
     walls: true
+  attraction: paper
   compile_probes: false
+  geodesic_margin: 5.0
   num_envs: 8
   observe_previous_action: false
   reward_baseline: 0.5
