@@ -10,7 +10,15 @@ labelled with the pilot's action at the state reached (DAgger). After each round
 fit's last batch error, and the clone on both test maps and on the training maps
 (200 jittered episodes each: success, M_a, M_l).
 
-    python benchmarks/clone_pilot.py [--rounds 5] [--steps 1500]
+With ``--attraction geodesic`` the observation's potentials are those of the field
+that attracts round the circles (best-sac.yaml's), whose slope already points down the
+shortest route.
+
+``--temporal T --spatial S`` add CAPS's terms to the fit (as ``algorithm.smoothness``
+does to an actor's loss): ``T |pi(s) - pi(s')|`` on each labelled transition and
+``S |pi(s) - pi(s + eps)|``, ``eps ~ N(0, 0.05^2)``.
+
+    python benchmarks/clone_pilot.py [--rounds 5] [--steps 1500] [--attraction geodesic] [--temporal 1 --spatial 0.5]
 """
 
 from __future__ import annotations
@@ -43,13 +51,16 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--steps", type=int, default=1500, help="env steps of 64 UAVs per round")
+    ap.add_argument("--attraction", choices=["paper", "geodesic"], default="paper")
+    ap.add_argument("--temporal", type=float, default=0.0)
+    ap.add_argument("--spatial", type=float, default=0.0)
     args = ap.parse_args()
     torch.set_num_threads(1)
     torch.manual_seed(0)
     n = 64
-    env = make_env(MAPS[2], batch_size=n, seed=1, observe_previous_action=True)
+    env = make_env(MAPS[2], batch_size=n, seed=1, observe_previous_action=True, attraction=args.attraction)
     pilot, clone = ShortestRoutePilot(margin=4.0), Clone()
-    xs, ys = [], []
+    xs, xn, ys = [], [], []
     t0 = time.perf_counter()
     print("| round | pilot's share | labelled states | fit error | test I: M_s, M_a, M_l | test II | training maps |")
     print("|---:|---:|---:|---:|---|---|---|")
@@ -63,23 +74,30 @@ def main() -> None:
                 ys.append(label)
                 act = clone.net(td["observation"])
                 td.set("action", torch.where(torch.rand(n, 1) < beta, label, act))
-                td = env.step_and_maybe_reset(td)[1]
-        x, y = torch.cat(xs), torch.cat(ys)
+                out, td = env.step_and_maybe_reset(td)
+                xn.append(out["next", "observation"].clone())
+        x, x1, y = torch.cat(xs), torch.cat(xn), torch.cat(ys)
         opt = torch.optim.Adam(clone.parameters(), 1e-3)
         for _ in range(3 if rnd < args.rounds - 1 else 6):
             perm = torch.randperm(len(x))
             for i in range(0, len(x), 256):
                 b = perm[i : i + 256]
-                loss = (clone.net(x[b]) - y[b]).pow(2).mean()
+                mu = clone.net(x[b])
+                loss = (mu - y[b]).pow(2).mean()
+                fit = loss
+                if args.temporal > 0:
+                    loss = loss + args.temporal * (mu - clone.net(x1[b])).abs().mean()
+                if args.spatial > 0:
+                    loss = loss + args.spatial * (mu - clone.net(x[b] + 0.05 * torch.randn_like(x[b]))).abs().mean()
                 opt.zero_grad()
                 loss.backward()
                 opt.step()
-        es = EnvSection(observe_previous_action=True)
+        es = EnvSection(observe_previous_action=True, attraction=args.attraction)
         cells = []
         for sc in MAPS:
             m = evaluate_policy(clone, sc, 200, jitter_radius=5, jitter_heading_deg=10, env_section=es)
             cells.append(f"{100 * m['success_rate']:.1f}%, {m['smoothness']:.1f}, {m['length']:.1f}")
-        print(f"| {rnd} | {beta:.1f} | {len(x):,} | {loss.item():.4f} | " + " | ".join(cells) + " |", flush=True)
+        print(f"| {rnd} | {beta:.1f} | {len(x):,} | {fit.item():.4f} | " + " | ".join(cells) + " |", flush=True)
     print(f"\n{time.perf_counter() - t0:.0f} s")
 
 

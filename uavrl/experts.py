@@ -4,9 +4,11 @@
 the shortest path round the circles, each grown by a margin, from where the UAV is
 (:func:`uavrl.planners.shortest_path`), and pursues it under the vehicle's 15° turn
 limit. It plans again when the set of active circles changes (an emergent threat) and
-at each new episode. It is a policy like any other (reads the env's tensordict, writes
-``"action"``), so it is evaluated with the same metrics; it is also what a recipe's
-``algorithm.expert`` imitates in training (:mod:`uavrl.algos.guidance`).
+at each new episode (and, with ``replan_distance``, when the UAV is that far off its
+route: then it labels any state a learner reaches with the shortest route from there).
+It is a policy like any other (reads the env's tensordict, writes ``"action"``), so it
+is evaluated with the same metrics; it is also what a recipe's ``algorithm.guidance``
+imitates in training (:mod:`uavrl.guidance`).
 
 The learned policies see only the 33 (or 34) local numbers; this one reads the map
 itself, so it is a yardstick and a teacher, not a planner the paper's setting allows.
@@ -55,13 +57,22 @@ class ShortestRoutePilot(nn.Module):
         lookahead: how far along the route the pursued point lies.
         turn_limit_deg: the vehicle's turn limit (the action's scale).
         spacing: distance between the route's points.
+        replan_distance: plan again from where the UAV is once it is farther than this
+            from its route (``None``: only at a new episode or when the circles change).
+            A learner's states are then labelled with the route from where it is, not
+            with a way back to the route planned at the episode's start.
     """
 
-    def __init__(self, margin: float = 4.0, lookahead: float = 6.0, turn_limit_deg: float = 15.0, spacing: float = 1.0) -> None:
+    def __init__(self, margin: float = 4.0, lookahead: float = 6.0, turn_limit_deg: float = 15.0, spacing: float = 1.0,
+                 replan_distance: float | None = None) -> None:
         super().__init__()
         if margin < 0 or lookahead <= 0 or spacing <= 0:
             raise ValueError(f"margin >= 0, lookahead > 0 and spacing > 0 expected, got {margin}, {lookahead}, {spacing}")
+        if replan_distance is not None and replan_distance <= 0:
+            raise ValueError(f"replan_distance: expected a number > 0 or None, got {replan_distance!r}")
         self.margin, self.lookahead, self.spacing = float(margin), float(lookahead), float(spacing)
+        self.replan_distance = None if replan_distance is None else float(replan_distance)
+        self.planned = 0  # routes planned so far (a counter for tests and benchmarks)
         self.turn_limit = math.radians(turn_limit_deg)
         self._routes: torch.Tensor | None = None  # [N, P, 2], padded with the last point
         self._progress: torch.Tensor | None = None  # [N] index of the route point reached
@@ -92,6 +103,8 @@ class ShortestRoutePilot(nn.Module):
             self._progress = torch.zeros(n, dtype=torch.long, device=pos.device)
             self._planned_for = active.clone()
         replan = replan | (active != self._planned_for).any(-1)
+        if self.replan_distance is not None:
+            replan = replan | (self._near(pos)[0].amin(-1) > self.replan_distance)
         rows = replan.nonzero().reshape(-1).tolist()
         if rows:
             # One graph search per UAV per plan (once an episode, and again when a threat
@@ -106,12 +119,9 @@ class ShortestRoutePilot(nn.Module):
             self._routes = routes
             self._progress[replan] = 0
             self._planned_for = active.clone()
+            self.planned += len(rows)
         routes, width = self._routes, self._routes.shape[1]
-        # Progress only forward, within a window ahead: the nearest point of a route
-        # that comes back near itself would otherwise jump.
-        window = torch.arange(int(4 * self.lookahead / self.spacing) + 2, device=pos.device)
-        idx = (self._progress.unsqueeze(-1) + window).clamp(max=width - 1)
-        near = (routes.gather(1, idx.unsqueeze(-1).expand(-1, -1, 2)) - pos.unsqueeze(1)).norm(dim=-1)
+        near, idx = self._near(pos)
         self._progress = idx.gather(1, near.argmin(-1, keepdim=True)).squeeze(-1)
         target = (self._progress + round(self.lookahead / self.spacing)).clamp(max=width - 1)
         aim = routes[torch.arange(n, device=pos.device), target] - pos
@@ -119,3 +129,13 @@ class ShortestRoutePilot(nn.Module):
         err = torch.remainder(err + math.pi, 2 * math.pi) - math.pi
         td.set("action", (err / self.turn_limit).clamp(-1.0, 1.0).unsqueeze(-1))
         return td
+
+    def _near(self, pos: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(distances [N, W], route indices [N, W])`` from each UAV to the points of
+        its route in a window from its progress on: progress only goes forward, within
+        the window, or the nearest point of a route that comes back near itself would jump."""
+        routes, width = self._routes, self._routes.shape[1]
+        window = torch.arange(int(4 * self.lookahead / self.spacing) + 2, device=pos.device)
+        idx = (self._progress.unsqueeze(-1) + window).clamp(max=width - 1)
+        near = (routes.gather(1, idx.unsqueeze(-1).expand(-1, -1, 2)) - pos.unsqueeze(1)).norm(dim=-1)
+        return near, idx

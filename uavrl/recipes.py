@@ -34,6 +34,7 @@ __all__ = [
     "TD3Section",
     "PPOSection",
     "SmoothnessSection",
+    "GuidanceSection",
     "AlgorithmSection",
     "NetworkSection",
     "SelectSection",
@@ -227,6 +228,26 @@ class SmoothnessSection:
 
 
 @dataclass(frozen=True)
+class GuidanceSection:
+    """Imitate the shortest-route pilot on the states the policy flies (:mod:`uavrl.guidance`).
+
+    ``weight * |pi(s) - a_pilot(s)|^2`` is added to the actor's loss on every
+    transition (``pi`` the deterministic action; 0: off, the paper's losses); the pilot
+    keeps ``margin`` from the circles and plans again once a UAV is
+    ``replan_distance`` off its route. The pilot reads the whole map in training only.
+    """
+
+    weight: float = 0.0
+    margin: float = 4.0
+    replan_distance: float = 3.0
+
+    def __post_init__(self) -> None:
+        _check(self.weight >= 0, "weight", "a number >= 0", self.weight)
+        _check(self.margin >= 0, "margin", "a number >= 0", self.margin)
+        _check(self.replan_distance > 0, "replan_distance", "a number > 0", self.replan_distance)
+
+
+@dataclass(frozen=True)
 class AlgorithmSection:
     """``sac``: the paper's 2018 form (V net + target V); ``sac_v2``: twin target Qs,
     learned temperature; ``td3``; ``ppo``. Table 1's values are the defaults of sac."""
@@ -244,6 +265,7 @@ class AlgorithmSection:
     td3: TD3Section = field(default_factory=TD3Section)
     ppo: PPOSection = field(default_factory=PPOSection)
     smoothness: SmoothnessSection = field(default_factory=SmoothnessSection)
+    guidance: GuidanceSection = field(default_factory=GuidanceSection)
     # Weight of ``|mu(s) - a_expert|^2`` on the demonstrations in each batch
     # (``curriculum.*.demonstrations``), added to the actor's loss (0: none).
     imitation: float = 0.0

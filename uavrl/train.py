@@ -37,7 +37,12 @@ from torchrl.envs import TransformedEnv
 from tqdm.auto import tqdm
 
 from uavrl.algos import Algorithm, make_algorithm
-from uavrl.algos.base import DEMONSTRATION_KEY, ONE_STEP_NEXT_OBSERVATION, TRANSITION_KEYS
+from uavrl.algos.base import (
+    DEMONSTRATION_KEY,
+    EXPERT_ACTION_KEY,
+    ONE_STEP_NEXT_OBSERVATION,
+    TRANSITION_KEYS,
+)
 from uavrl.checkpoint import (
     buffer_state,
     load_buffer_state,
@@ -237,8 +242,10 @@ class NStepReturns:
 
     _CARRIED = ("terminated", "done")
 
-    def __init__(self, n_steps: int, gamma: float, chunk: int = 16, device: str | torch.device | None = None) -> None:
-        """``chunk``: env steps gathered per call of the transform. An off-policy batch
+    def __init__(self, n_steps: int, gamma: float, chunk: int = 16, device: str | torch.device | None = None,
+                 extra_keys: tuple[str, ...] = ()) -> None:
+        """``extra_keys``: keys of a transition's own state kept beside
+        :data:`TRANSITION_KEYS` (the pilot's label). ``chunk``: env steps gathered per call of the transform. An off-policy batch
         is one env step of every UAV, and the transform costs about 3 ms a call
         whatever its length (as much as an update of best-sac.yaml's networks), so it
         runs once per ``chunk`` steps (0.2 ms a step at 16); the buffer gets those
@@ -248,6 +255,7 @@ class NStepReturns:
         self.transform = MultiStepTransform(n_steps, gamma)
         self.chunk = chunk
         self.device = device  # where a checkpoint's held-back steps go back to (it is read onto the CPU)
+        self.keys = (*TRANSITION_KEYS, *extra_keys)
         self._pending: list[TensorDictBase] = []  # collected steps not yet through the transform
 
     def __call__(self, batch: TensorDictBase) -> TensorDictBase | None:
@@ -255,7 +263,7 @@ class NStepReturns:
         :data:`TRANSITION_KEYS`, ``steps_to_next_obs`` and
         :data:`ONE_STEP_NEXT_OBSERVATION`; ``None`` while fewer than ``chunk`` steps are
         pending or the first n steps are held back."""
-        td = batch.select(*TRANSITION_KEYS)
+        td = batch.select(*self.keys)
         td.set(ONE_STEP_NEXT_OBSERVATION, td.get(("next", "observation")))
         for k in self._CARRIED:
             td.set(("next", f"{k}_carried"), td.get(("next", k)))
@@ -269,7 +277,7 @@ class NStepReturns:
             return None
         for k in self._CARRIED:
             out.set(("next", k), out.get(("next", f"{k}_carried")))
-        return out.select(*TRANSITION_KEYS, ONE_STEP_NEXT_OBSERVATION, "steps_to_next_obs").reshape(-1)
+        return out.select(*self.keys, ONE_STEP_NEXT_OBSERVATION, "steps_to_next_obs").reshape(-1)
 
     def state_dict(self) -> dict[str, Any]:
         """The steps held back: the transform's window (TorchRL offers no accessor for
@@ -303,6 +311,16 @@ class NStepReturns:
 # Learners: what happens to each collected batch
 
 
+def pilot_labels(recipe: Recipe):
+    """The pilot that labels each collected batch (``algorithm.guidance``), or ``None``."""
+    g = recipe.algorithm.guidance
+    if g.weight <= 0:
+        return None
+    from uavrl.guidance import PilotLabels
+
+    return PilotLabels(g, recipe.env.world.turn_limit_deg)
+
+
 class ReplayLearner:
     """SAC, TD3: every collected batch goes into the replay buffer; once past
     ``learning_starts``, ``updates_per_step`` updates per timestep (fractions carried
@@ -313,13 +331,19 @@ class ReplayLearner:
         self.a, self.algo, self.buffer, self.state = recipe.algorithm, algo, buffer, state
         self.credit = 0.0
         self.mark_own = recipe.uses_demonstrations  # the buffer then tells the expert's transitions apart
-        self.n_step = (NStepReturns(self.a.n_steps, self.a.gamma, device=recipe.training.device)
+        self.labels = pilot_labels(recipe)
+        self.keys = (*TRANSITION_KEYS, EXPERT_ACTION_KEY) if self.labels else TRANSITION_KEYS
+        self.n_step = (NStepReturns(self.a.n_steps, self.a.gamma, device=recipe.training.device,
+                                    extra_keys=self.keys[len(TRANSITION_KEYS):])
                        if self.a.n_steps > 1 else None)
 
     def learn(self, batch: TensorDictBase) -> Iterator[dict[str, torch.Tensor]]:
         a, buffer = self.a, self.buffer
+        if self.labels is not None:
+            with timeit("guidance"):
+                self.labels(batch)
         with timeit("buffer"):
-            flat = batch.reshape(-1).select(*TRANSITION_KEYS) if self.n_step is None else self.n_step(batch)
+            flat = batch.reshape(-1).select(*self.keys) if self.n_step is None else self.n_step(batch)
             if flat is not None:
                 if self.mark_own:
                     flat.set(DEMONSTRATION_KEY, torch.zeros(flat.shape[0], dtype=torch.bool, device=flat.device))
@@ -351,8 +375,12 @@ class RolloutLearner:
     def __init__(self, recipe: Recipe, k: int, algo: Algorithm) -> None:
         self.algo = algo
         self.generator = torch.Generator().manual_seed(recipe.training.seed * 7919 + k)
+        self.labels = pilot_labels(recipe)
 
     def learn(self, batch: TensorDictBase) -> Iterator[dict[str, torch.Tensor]]:
+        if self.labels is not None:
+            with timeit("guidance"):
+                self.labels(batch)
         with timeit("update"):
             metrics = self.algo.update_rollout(batch, self.generator)
         yield metrics

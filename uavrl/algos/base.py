@@ -25,6 +25,9 @@ TRANSITION_KEYS = (
 # Marks the expert's transitions in the buffer (recipes with demonstrations only).
 DEMONSTRATION_KEY = "demonstration"
 
+# The pilot's action at each collected state (algorithm.guidance; uavrl.guidance sets it).
+EXPERT_ACTION_KEY = "expert_action"
+
 # With n-step returns (``algorithm.n_steps`` > 1) ("next", "observation") is the
 # observation n steps on; the one a single step on stays here, for CAPS's temporal term.
 ONE_STEP_NEXT_OBSERVATION = "one_step_next_observation"
@@ -117,25 +120,39 @@ class Algorithm:
         return total, terms
 
     def imitation_loss(self, batch: TensorDictBase) -> tuple[torch.Tensor | float, dict[str, torch.Tensor]]:
-        """``algorithm.imitation`` times the mean squared distance of the deterministic
-        action from the expert's, over the batch's demonstrations (0 where it has none):
-        ``(weighted term, {"loss_imitation": unweighted term})``.
+        """Behaviour-cloning terms on the deterministic action ``mu(s)``, for the actor's
+        loss: ``algorithm.imitation * |mu(s) - a|^2`` over the batch's demonstrations
+        (the expert's own transitions, ``a`` its action; 0 where it has none) and
+        ``algorithm.guidance.weight * |mu(s) - a_pilot(s)|^2`` over every transition
+        the pilot labelled (:mod:`uavrl.guidance`). ``(weighted sum, {name: unweighted
+        term})``.
 
-        A behaviour-cloning term (TD3+BC's form, on the expert's transitions only):
-        TorchRL's loss modules have none, so it is added to the actor loss here.
+        TD3+BC's form: TorchRL's loss modules have no such term, so it is added to the
+        actor loss here.
         """
         w = self.recipe.algorithm.imitation
-        if w <= 0 or DEMONSTRATION_KEY not in batch:
+        g = self.recipe.algorithm.guidance.weight
+        demos = w > 0 and DEMONSTRATION_KEY in batch
+        guided = g > 0 and EXPERT_ACTION_KEY in batch
+        if not (demos or guided):
             return 0.0, {}
         from uavrl.nets import deterministic_action_fn
 
         if self._imitate is None:
             self._imitate = deterministic_action_fn(self.actor)
-        demo = batch[DEMONSTRATION_KEY].reshape(-1).to(torch.float32)
         with self._autocast():
-            err = (self._imitate(batch["observation"]) - batch["action"]).pow(2).sum(-1).float()
-        term = (err * demo).sum() / demo.sum().clamp(min=1.0)
-        return w * term, {"loss_imitation": term}
+            mu = self._imitate(batch["observation"])
+        total: torch.Tensor | float = 0.0
+        terms: dict[str, torch.Tensor] = {}
+        if demos:
+            demo = batch[DEMONSTRATION_KEY].reshape(-1).to(torch.float32)
+            err = (mu - batch["action"]).pow(2).sum(-1).float()
+            terms["loss_imitation"] = (err * demo).sum() / demo.sum().clamp(min=1.0)
+            total = total + w * terms["loss_imitation"]
+        if guided:
+            terms["loss_guidance"] = (mu - batch[EXPERT_ACTION_KEY]).pow(2).sum(-1).float().mean()
+            total = total + g * terms["loss_guidance"]
+        return total, terms
 
     def anneal_lr(self, fraction: float) -> None:
         """Set every optimiser's rate for ``fraction`` (0 to 1) of the run's timesteps done

@@ -50,7 +50,9 @@ class PPO(Algorithm):
                 batch = flat[order[start : start + mb]]
                 out = self.compute_loss(batch)
                 smooth, smooth_terms = self.smoothness_loss(batch)
-                total = out["loss_objective"] + smooth + out["loss_critic"] + out.get("loss_entropy", 0.0)
+                imitate, imitation_terms = self.imitation_loss(batch)
+                smooth_terms.update(imitation_terms)
+                total = out["loss_objective"] + smooth + imitate + out["loss_critic"] + out.get("loss_entropy", 0.0)
                 opt = self.optimisers["all"]
                 opt.zero_grad(set_to_none=True)
                 total.backward()

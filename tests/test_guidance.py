@@ -1,0 +1,168 @@
+"""Guidance by the shortest-route pilot (``algorithm.guidance``): the pilot replans off
+its route, labels collected batches in order, and its term pulls every algorithm's
+actor to its actions on the learner's own states."""
+
+import math
+from pathlib import Path
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from uavrl.algos.base import EXPERT_ACTION_KEY
+from uavrl.experts import ShortestRoutePilot
+from uavrl.guidance import PilotLabels
+from uavrl.recipes import GuidanceSection, RecipeError, load_recipe
+from uavrl.scenarios import Obstacle, Scenario, Start, Target
+from uavrl.stack import make_env
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _scenario():
+    # One circle across the start-target line: the route goes round one side of it.
+    return Scenario(name="t", size=(300.0, 300.0), obstacles=(Obstacle(center=(100.0, 100.0), radius=25.0),),
+                    start=Start(position=(10.0, 10.0), heading_deg=45.0),
+                    target=Target(position=(280.0, 280.0), radius=5.0))
+
+
+def _displaced(td, dx: float, dy: float):
+    td = td.clone()
+    td["position"] = td["position"] + torch.tensor([dx, dy])
+    return td
+
+
+def test_replans_from_where_the_uav_is_once_it_is_off_its_route():
+    env = make_env(_scenario(), batch_size=1, seed=0)
+    td = env.reset()
+    plain, replanning = ShortestRoutePilot(), ShortestRoutePilot(replan_distance=3.0)
+    plain(td.clone())
+    replanning(td.clone())
+    assert plain.planned == replanning.planned == 1
+    # Two units off the route (the route leaves the start for one side of the circle):
+    # no replan, both pursue the route they have.
+    near = _displaced(td, 0.0, 2.0)
+    near["steps"] = near["steps"] + 1
+    assert float(replanning(near.clone())["action"]) == pytest.approx(float(plain(near.clone())["action"]), abs=1e-6)
+    assert replanning.planned == 1
+    # Far to the other side of the line, past the circle's middle: the plain pilot turns
+    # back to its old route, the replanning one follows the route from there.
+    far = _displaced(td, 60.0, 20.0)
+    far["steps"] = far["steps"] + 2
+    back, fresh = float(plain(far.clone())["action"]), float(replanning(far.clone())["action"])
+    assert replanning.planned == 2 and plain.planned == 1
+    fresh_pilot = ShortestRoutePilot()
+    start_here = far.clone()
+    start_here["steps"] = torch.zeros_like(start_here["steps"])
+    assert fresh == pytest.approx(float(fresh_pilot(start_here)["action"]), abs=1e-6)
+    assert abs(back - fresh) > 0.1
+
+
+def test_replan_distance_must_be_positive():
+    with pytest.raises(ValueError, match="replan_distance"):
+        ShortestRoutePilot(replan_distance=0.0)
+
+
+def test_labels_are_the_pilot_flown_step_by_step_over_the_batch():
+    env = make_env("recipes/maps/random-four.yaml", batch_size=4, seed=3)
+    rollout = env.rollout(60, break_when_any_done=False)  # [4, 60], random-ish (zero) actions
+    labels = PilotLabels(GuidanceSection(weight=1.0), 15.0)
+    first, second = rollout[:, :25].clone(), rollout[:, 25:].clone()
+    labels(first)
+    labels(second)  # the next batch: the pilot's routes carry over
+    got = torch.cat((first[EXPERT_ACTION_KEY], second[EXPERT_ACTION_KEY]), 1)
+    assert got.shape == (4, 60, 1)
+    pilot = ShortestRoutePilot(margin=4.0, replan_distance=3.0)
+    want = torch.stack([pilot(rollout[:, t].clone())["action"] for t in range(60)], 1)
+    assert torch.allclose(got, want)
+    assert float(got.abs().max()) <= 1.0 and float(got.abs().max()) > 0.05  # it steers, within the limit
+
+
+def _batch(n: int = 64):
+    g = torch.Generator().manual_seed(0)
+    return TensorDict({
+        "observation": torch.rand(n, 33, generator=g),
+        "action": torch.rand(n, 1, generator=g) * 2 - 1,
+        EXPERT_ACTION_KEY: torch.rand(n, 1, generator=g) * 2 - 1,
+        "next": {"observation": torch.rand(n, 33, generator=g), "reward": torch.randn(n, 1, generator=g),
+                 "done": torch.zeros(n, 1, dtype=torch.bool), "terminated": torch.zeros(n, 1, dtype=torch.bool)},
+    }, batch_size=[n])
+
+
+def _guided(name: str, weight: float):
+    from uavrl.algos import make_algorithm
+
+    torch.manual_seed(0)
+    base = "quick-ppo.yaml" if name == "ppo" else "quick.yaml"
+    recipe = load_recipe(ROOT / "recipes" / base, [
+        f"algorithm.name={name}", "network.actor=[32, 32]", "network.critic=[32, 32]",
+        f"algorithm.guidance={{weight: {weight}}}",
+    ])
+    return make_algorithm(recipe, make_env("train_open").action_spec_unbatched, "cpu")
+
+
+@pytest.mark.parametrize("name", ["sac_v2", "td3", "ppo"])
+def test_guidance_term_is_the_squared_error_to_the_pilot_on_every_transition(name):
+    from uavrl.nets import deterministic_action_fn
+
+    algo, batch = _guided(name, 3.0), _batch()
+    weighted, terms = algo.imitation_loss(batch)
+    act = deterministic_action_fn(algo.actor)(batch["observation"])
+    expected = (act - batch[EXPERT_ACTION_KEY]).pow(2).sum(-1).mean()
+    assert float(terms["loss_guidance"]) == pytest.approx(float(expected), rel=1e-5)
+    assert float(weighted) == pytest.approx(3.0 * float(expected), rel=1e-5)
+    assert "loss_imitation" not in terms  # the taken actions are not imitated
+    # Off: no term, whatever the batch holds.
+    assert _guided(name, 0.0).imitation_loss(batch) == (0.0, {})
+
+
+@pytest.mark.parametrize("name", ["sac_v2", "td3"])
+def test_updates_with_guidance_bring_the_actor_to_the_pilot(name):
+    algo, batch = _guided(name, 50.0), _batch()
+    before = float(algo.imitation_loss(batch)[1]["loss_guidance"])
+    for _ in range(150):
+        algo.update(batch)
+    assert float(algo.imitation_loss(batch)[1]["loss_guidance"]) < 0.5 * before
+
+
+def _train(tmp_path, name: str, weight: float):
+    from uavrl.train import train
+
+    base = "quick-ppo.yaml" if name == "ppo" else "quick.yaml"
+    over = [
+        "curriculum=[{scenario: recipes/maps/random-four.yaml, timesteps: 1536}]", "env.num_envs=8",
+        "network.actor=[32, 32]", "network.critic=[32, 32]", "training.progress=false", "tracking.enabled=false",
+        "evaluation.episodes=2", "evaluation.scenarios=[test_unfamiliar]", f"training.output_dir={tmp_path / str(weight)}",
+        f"algorithm.guidance={{weight: {weight}}}", "training.seed=0",
+    ]
+    over += ["algorithm.ppo.frames_per_batch=256", "algorithm.batch_size=128"] if name == "ppo" else [
+        "algorithm.learning_starts=256", "algorithm.updates_per_step=0.5", "algorithm.batch_size=128"]
+    return train(load_recipe(ROOT / "recipes" / base, over))
+
+
+@pytest.mark.parametrize("name", ["sac_v2", "ppo"])
+def test_training_with_guidance_turns_as_the_pilot_would(tmp_path, name):
+    """A real (short) run: on states of random flights over maps it never trained on
+    (another seed), labelled by the pilot as training labels them, the actor's action
+    is far nearer the pilot's with guidance than the same run's without it."""
+    from uavrl.evaluate import load_policy
+    from uavrl.nets import deterministic_action_fn
+
+    env = make_env("recipes/maps/random-four.yaml", batch_size=16, seed=99)
+    torch.manual_seed(5)
+    flights = PilotLabels(GuidanceSection(weight=1.0), 15.0)(env.rollout(80, break_when_any_done=False)).reshape(-1)
+
+    def error(weight: float) -> float:
+        actor, _ = load_policy(_train(tmp_path, name, weight).output_dir / "model.pt")
+        with torch.no_grad():
+            act = deterministic_action_fn(actor)(flights["observation"])
+        return float((act - flights[EXPERT_ACTION_KEY]).pow(2).mean())
+
+    guided, unguided = error(10.0), error(0.0)
+    assert math.isfinite(guided) and guided < 0.75 * unguided  # the same run without the term: 1.0
+
+
+def test_bad_guidance_values_are_named():
+    for key, value in (("weight", -1), ("margin", -2), ("replan_distance", 0)):
+        with pytest.raises(RecipeError, match=rf"algorithm\.guidance\.{key}"):
+            load_recipe(ROOT / "recipes" / "quick.yaml", [f"algorithm.guidance.{key}={value}"])
