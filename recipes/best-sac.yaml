@@ -17,6 +17,15 @@
 #   smoothing on it is what stops the policy flying into a circle on the line;
 # - SAC v2 (twin target Qs, learned temperature), 64 x 64 networks, 8 UAVs per env
 #   step at 0.5 updates per timestep: minutes on a laptop CPU instead of hours.
+# - guidance by the shortest-route pilot (algorithm.guidance, uavrl/guidance.py): each
+#   collected state is labelled with what the pilot (the whole map's shortest route,
+#   planned again from where the UAV is once it is 3 off its route, aimed 12 ahead)
+#   would do, and 3 x |pi(s) - a_pilot|^2 joins the actor's loss; on the geodesic field
+#   the observation carries the pilot's action (a DAgger clone flies 397-405 long).
+#   Probes of seed 0: weight 1: M_l 407.2 / 410.1, M_a 15.0 / 19.0; weight 3: 402.2 /
+#   404.2, 17.3 / 21.6; weight 10 with the aim 12 ahead: 396.8 / 398.7, 21.1 / 26.1
+#   (without guidance 409.7 / 412.7, 17.3 / 22.1). The pilot is a teacher in training
+#   only: the policy flies on its observation.
 # - 3-step critic targets (algorithm.n_steps): a probe of seed 0 flew 4.7 / 6.2
 #   shorter (409.7 / 412.7), one of seed 4 (the study's worst SAC seed) 2.4 / 0.8
 #   shorter, turned less (17.4 / 25.6 against 27.8 / 39.8) and lost 0 / 0.3% of its
@@ -48,6 +57,7 @@ algorithm:
   updates_per_step: 0.5
   n_steps: 3
   smoothness: {temporal: 1.0, spatial: 0.5}
+  guidance: {weight: 3.0, lookahead: 12.0}   # the shortest-route pilot's action on every state flown (DAgger)
 network:
   actor: [64, 64]
   critic: [64, 64]

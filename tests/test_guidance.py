@@ -163,6 +163,6 @@ def test_training_with_guidance_turns_as_the_pilot_would(tmp_path, name):
 
 
 def test_bad_guidance_values_are_named():
-    for key, value in (("weight", -1), ("margin", -2), ("replan_distance", 0)):
+    for key, value in (("weight", -1), ("margin", -2), ("lookahead", 0), ("replan_distance", 0)):
         with pytest.raises(RecipeError, match=rf"algorithm\.guidance\.{key}"):
             load_recipe(ROOT / "recipes" / "quick.yaml", [f"algorithm.guidance.{key}={value}"])

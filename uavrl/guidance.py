@@ -40,8 +40,8 @@ class PilotLabels:
     """
 
     def __init__(self, section: GuidanceSection, turn_limit_deg: float) -> None:
-        self.pilot = ShortestRoutePilot(margin=section.margin, turn_limit_deg=turn_limit_deg,
-                                        replan_distance=section.replan_distance)
+        self.pilot = ShortestRoutePilot(margin=section.margin, lookahead=section.lookahead,
+                                        turn_limit_deg=turn_limit_deg, replan_distance=section.replan_distance)
 
     @torch.no_grad()
     def __call__(self, batch: TensorDictBase) -> TensorDictBase:

@@ -233,17 +233,20 @@ class GuidanceSection:
 
     ``weight * |pi(s) - a_pilot(s)|^2`` is added to the actor's loss on every
     transition (``pi`` the deterministic action; 0: off, the paper's losses); the pilot
-    keeps ``margin`` from the circles and plans again once a UAV is
+    keeps ``margin`` from the circles, aims ``lookahead`` along its route (a longer
+    one turns more gently back onto it) and plans again once a UAV is
     ``replan_distance`` off its route. The pilot reads the whole map in training only.
     """
 
     weight: float = 0.0
     margin: float = 4.0
+    lookahead: float = 6.0
     replan_distance: float = 3.0
 
     def __post_init__(self) -> None:
         _check(self.weight >= 0, "weight", "a number >= 0", self.weight)
         _check(self.margin >= 0, "margin", "a number >= 0", self.margin)
+        _check(self.lookahead > 0, "lookahead", "a number > 0", self.lookahead)
         _check(self.replan_distance > 0, "replan_distance", "a number > 0", self.replan_distance)
 
 
