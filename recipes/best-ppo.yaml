@@ -16,6 +16,7 @@ algorithm:
   ppo: {frames_per_batch: 2048, epochs: 10}
   smoothness: {temporal: 0.0, spatial: 0.0}
   n_steps: 1   # PPO's advantage is GAE's; best-sac.yaml's n-step targets are off-policy
+  guidance: {weight: 0.0}   # best-sac.yaml's guidance: not yet measured over this recipe's seeds (the study's cells ran without it)
 curriculum:
   - {name: open, scenario: train_open, timesteps: 30000}
   - {name: random, scenario: maps/random-four.yaml, timesteps: 170000}

@@ -21,3 +21,4 @@ algorithm:
   updates_per_step: 1.0
   td3: {preactivation_l2: 0.1}
   n_steps: 1   # 3-step targets lost with TD3: seed 1 failed test II (study --redo TD3, docs/results.md)
+  guidance: {weight: 0.0}   # best-sac.yaml's guidance: not yet measured over this recipe's seeds (the study's cells ran without it)
