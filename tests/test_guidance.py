@@ -166,3 +166,23 @@ def test_bad_guidance_values_are_named():
     for key, value in (("weight", -1), ("margin", -2), ("lookahead", 0), ("replan_distance", 0)):
         with pytest.raises(RecipeError, match=rf"algorithm\.guidance\.{key}"):
             load_recipe(ROOT / "recipes" / "quick.yaml", [f"algorithm.guidance.{key}={value}"])
+
+
+def test_guidance_beside_demonstrations_labels_the_pilot_s_own_transitions_too(tmp_path):
+    from uavrl.checkpoint import load_checkpoint
+    from uavrl.train import train
+
+    recipe = load_recipe(ROOT / "recipes" / "quick.yaml", [
+        "curriculum=[{scenario: recipes/maps/random-four.yaml, timesteps: 96, demonstrations: 64}]", "env.num_envs=2",
+        "network.actor=[16]", "network.critic=[16]", "algorithm.learning_starts=10000", "algorithm.n_steps=3",
+        "algorithm.guidance={weight: 1.0}", "training.progress=false", "tracking.enabled=false",
+        "evaluation.episodes=2", "evaluation.scenarios=[test_unfamiliar]", f"training.output_dir={tmp_path}",
+    ])
+    result = train(recipe)
+    data = load_checkpoint(next(result.output_dir.glob("checkpoint.pt")))["buffer"]["_storage"]["_storage"]
+    labels, actions = data[EXPERT_ACTION_KEY].reshape(-1), data["action"].reshape(-1)
+    n = labels.shape[0]
+    assert n >= 64 + 64  # the demonstrations and most of the stage's own (3-step windows held back)
+    assert torch.equal(labels[:64], actions[:64])  # the pilot flew them: its label is its action
+    assert not torch.equal(labels[64:n], actions[64:n])  # random actions, labelled by the pilot
+    assert float(labels.abs().max()) <= 1.0

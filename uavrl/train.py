@@ -812,6 +812,8 @@ class _Run:
                               disable=not t.progress, file=sys.stderr, mininterval=15.0):
                     out, td = env.step_and_maybe_reset(pilot(td))
                     flat = out.select(*TRANSITION_KEYS)
+                    if self.recipe.algorithm.guidance.weight > 0:  # the pilot's label is its own action
+                        flat.set(EXPERT_ACTION_KEY, flat["action"])
                     if self.recipe.algorithm.n_steps > 1:
                         flat = NStepReturns.one_step(flat)
                     flat.set(DEMONSTRATION_KEY, torch.ones(n, dtype=torch.bool, device=flat.device))
