@@ -6,6 +6,8 @@ algorithm:
   learning_starts: 1000
   loss_function: l2
   lr: 0.001
+  lr_end: null
+  n_steps: 1
   name: td3
   ppo:
     clip_epsilon: 0.2
@@ -22,6 +24,7 @@ algorithm:
     fixed_alpha: null
     target_entropy: null
   smoothness:
+    magnitude: 0.0
     spatial: 0.0
     spatial_sigma: 0.05
     temporal: 0.0

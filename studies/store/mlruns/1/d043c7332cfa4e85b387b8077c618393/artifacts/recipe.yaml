@@ -6,6 +6,8 @@ algorithm:
   learning_starts: 1000
   loss_function: l2
   lr: 0.0003
+  lr_end: null
+  n_steps: 1
   name: sac
   ppo:
     clip_epsilon: 0.2
@@ -22,6 +24,7 @@ algorithm:
     fixed_alpha: null
     target_entropy: null
   smoothness:
+    magnitude: 0.0
     spatial: 0.0
     spatial_sigma: 0.05
     temporal: 0.0
@@ -56,7 +59,9 @@ env:
     repulsive: improved
     rho0: 15.0
     walls: true
+  attraction: paper
   compile_probes: false
+  geodesic_margin: 5.0
   num_envs: 8
   observe_previous_action: false
   reward_baseline: 0.5
