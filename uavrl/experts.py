@@ -103,8 +103,10 @@ class ShortestRoutePilot(nn.Module):
             self._progress = torch.zeros(n, dtype=torch.long, device=pos.device)
             self._planned_for = active.clone()
         replan = replan | (active != self._planned_for).any(-1)
+        near_idx = None
         if self.replan_distance is not None:
-            replan = replan | (self._near(pos)[0].amin(-1) > self.replan_distance)
+            near_idx = self._near(pos)
+            replan = replan | (near_idx[0].amin(-1) > self.replan_distance)
         rows = replan.nonzero().reshape(-1).tolist()
         if rows:
             # One graph search per UAV per plan (once an episode, and again when a threat
@@ -120,8 +122,9 @@ class ShortestRoutePilot(nn.Module):
             self._progress[replan] = 0
             self._planned_for = active.clone()
             self.planned += len(rows)
+            near_idx = None  # the routes changed
         routes, width = self._routes, self._routes.shape[1]
-        near, idx = self._near(pos)
+        near, idx = near_idx if near_idx is not None else self._near(pos)
         self._progress = idx.gather(1, near.argmin(-1, keepdim=True)).squeeze(-1)
         target = (self._progress + round(self.lookahead / self.spacing)).clamp(max=width - 1)
         aim = routes[torch.arange(n, device=pos.device), target] - pos
