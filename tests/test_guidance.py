@@ -10,6 +10,7 @@ import torch
 from tensordict import TensorDict
 
 from uavrl.algos.base import EXPERT_ACTION_KEY
+from uavrl.evaluate import evaluate_policy
 from uavrl.experts import ShortestRoutePilot
 from uavrl.guidance import PilotLabels
 from uavrl.recipes import GuidanceSection, RecipeError, load_recipe
@@ -63,16 +64,53 @@ def test_replan_distance_must_be_positive():
         ShortestRoutePilot(replan_distance=0.0)
 
 
-def test_labels_are_the_pilot_flown_step_by_step_over_the_batch():
+@pytest.mark.parametrize("lookahead", [6.0, 12.0])
+def test_line_of_sight_labels_a_uav_beside_its_route_as_a_plan_from_there_would(lookahead):
+    env = make_env(_scenario(), batch_size=1, seed=0)
+    td = env.reset()
+    plain = ShortestRoutePilot(lookahead=lookahead, replan_distance=3.0)
+    sighted = ShortestRoutePilot(lookahead=lookahead, replan_distance=3.0, line_of_sight=True)
+    plain(td.clone())
+    sighted(td.clone())
+    route = plain._routes[0]
+    along = (route[10] - route[0]) / (route[10] - route[0]).norm()
+    for side in (1.0, -1.0):
+        # Two units beside the route's first leg (within replan_distance), heading along it.
+        beside = _displaced(td, *(2.0 * side * torch.stack((-along[1], along[0]))).tolist())
+        beside["position"] = beside["position"] - td["position"] + route[20]
+        beside["heading"] = torch.atan2(along[1], along[0]).reshape(beside["heading"].shape)
+        beside["steps"] = beside["steps"] + 1
+        back, sighted_action = float(plain(beside.clone())["action"]), float(sighted(beside.clone())["action"])
+        assert plain.planned == sighted.planned == 1  # neither planned again
+        fresh = beside.clone()
+        fresh["steps"] = torch.zeros_like(fresh["steps"])
+        from_here = float(ShortestRoutePilot(lookahead=lookahead)(fresh)["action"])
+        # The plain pilot turns hard back onto its route; the sighted one heads for the
+        # leg's tangent point, as a route planned from there does (a slight turn).
+        assert abs(back) > 0.5 and back * side < 0
+        assert sighted_action == pytest.approx(from_here, abs=0.02)
+        assert abs(sighted_action) < 0.15
+
+
+def test_line_of_sight_pilot_flies_the_maps_without_a_collision():
+    es = load_recipe(ROOT / "recipes" / "best-sac.yaml").env
+    for scenario in ("test_unfamiliar", "test_sudden_threat", "recipes/maps/random-four.yaml"):
+        pilot = ShortestRoutePilot(lookahead=12.0, replan_distance=3.0, line_of_sight=True)
+        m = evaluate_policy(pilot, scenario, episodes=16, jitter_radius=5, jitter_heading_deg=10, env_section=es)
+        assert m["success_rate"] == 1.0, scenario
+
+
+@pytest.mark.parametrize("line_of_sight", [False, True])
+def test_labels_are_the_pilot_flown_step_by_step_over_the_batch(line_of_sight):
     env = make_env("recipes/maps/random-four.yaml", batch_size=4, seed=3)
     rollout = env.rollout(60, break_when_any_done=False)  # [4, 60], random-ish (zero) actions
-    labels = PilotLabels(GuidanceSection(weight=1.0), 15.0)
+    labels = PilotLabels(GuidanceSection(weight=1.0, line_of_sight=line_of_sight), 15.0)
     first, second = rollout[:, :25].clone(), rollout[:, 25:].clone()
     labels(first)
     labels(second)  # the next batch: the pilot's routes carry over
     got = torch.cat((first[EXPERT_ACTION_KEY], second[EXPERT_ACTION_KEY]), 1)
     assert got.shape == (4, 60, 1)
-    pilot = ShortestRoutePilot(margin=4.0, replan_distance=3.0)
+    pilot = ShortestRoutePilot(margin=4.0, replan_distance=3.0, line_of_sight=line_of_sight)
     want = torch.stack([pilot(rollout[:, t].clone())["action"] for t in range(60)], 1)
     assert torch.allclose(got, want)
     assert float(got.abs().max()) <= 1.0 and float(got.abs().max()) > 0.05  # it steers, within the limit
@@ -163,7 +201,7 @@ def test_training_with_guidance_turns_as_the_pilot_would(tmp_path, name):
 
 
 def test_bad_guidance_values_are_named():
-    for key, value in (("weight", -1), ("margin", -2), ("lookahead", 0), ("replan_distance", 0)):
+    for key, value in (("weight", -1), ("margin", -2), ("lookahead", 0), ("replan_distance", 0), ("line_of_sight", 2)):
         with pytest.raises(RecipeError, match=rf"algorithm\.guidance\.{key}"):
             load_recipe(ROOT / "recipes" / "quick.yaml", [f"algorithm.guidance.{key}={value}"])
 

@@ -61,10 +61,17 @@ class ShortestRoutePilot(nn.Module):
             from its route (``None``: only at a new episode or when the circles change).
             A learner's states are then labelled with the route from where it is, not
             with a way back to the route planned at the episode's start.
+        line_of_sight: aim at the farthest point of the route (every point up to
+            ``4 * lookahead`` ahead, then one every ``lookahead``) that a straight line
+            from the UAV reaches clear of every grown circle, where that is farther than
+            ``lookahead``: a UAV beside its route
+            then heads for the route's next tangent point, as a route planned from
+            there would, instead of back onto the route first (which costs a turn
+            there and one back).
     """
 
     def __init__(self, margin: float = 4.0, lookahead: float = 6.0, turn_limit_deg: float = 15.0, spacing: float = 1.0,
-                 replan_distance: float | None = None) -> None:
+                 replan_distance: float | None = None, line_of_sight: bool = False) -> None:
         super().__init__()
         if margin < 0 or lookahead <= 0 or spacing <= 0:
             raise ValueError(f"margin >= 0, lookahead > 0 and spacing > 0 expected, got {margin}, {lookahead}, {spacing}")
@@ -72,11 +79,13 @@ class ShortestRoutePilot(nn.Module):
             raise ValueError(f"replan_distance: expected a number > 0 or None, got {replan_distance!r}")
         self.margin, self.lookahead, self.spacing = float(margin), float(lookahead), float(spacing)
         self.replan_distance = None if replan_distance is None else float(replan_distance)
+        self.line_of_sight = bool(line_of_sight)
         self.planned = 0  # routes planned so far (a counter for tests and benchmarks)
         self.turn_limit = math.radians(turn_limit_deg)
         self._routes: torch.Tensor | None = None  # [N, P, 2], padded with the last point
         self._progress: torch.Tensor | None = None  # [N] index of the route point reached
         self._planned_for: torch.Tensor | None = None  # [N, K] the active circles each route avoids
+        self._grown: torch.Tensor | None = None  # [N, K] each circle's radius as its route was planned round it
 
     def _plan(self, row: int, position: torch.Tensor, goal: torch.Tensor, centers: torch.Tensor, radii: torch.Tensor, active: torch.Tensor) -> list[tuple[float, float]]:
         p = (float(position[0]), float(position[1]))
@@ -102,6 +111,7 @@ class ShortestRoutePilot(nn.Module):
             self._routes = pos.new_zeros(n, 1, 2)
             self._progress = torch.zeros(n, dtype=torch.long, device=pos.device)
             self._planned_for = active.clone()
+            self._grown = td["obstacle_radius"].clone()
         replan = replan | (active != self._planned_for).any(-1)
         near_idx = None
         if self.replan_distance is not None:
@@ -121,17 +131,45 @@ class ShortestRoutePilot(nn.Module):
             self._routes = routes
             self._progress[replan] = 0
             self._planned_for = active.clone()
+            # The radii _plan grew the circles to (the same rule, batched).
+            radii = td["obstacle_radius"]
+            gap = (pos.unsqueeze(1) - td["obstacle_center"]).norm(dim=-1) - radii
+            self._grown = torch.where(replan.unsqueeze(-1), radii + (gap - 0.5).clamp(0.0, self.margin), self._grown)
             self.planned += len(rows)
             near_idx = None  # the routes changed
         routes, width = self._routes, self._routes.shape[1]
         near, idx = near_idx if near_idx is not None else self._near(pos)
         self._progress = idx.gather(1, near.argmin(-1, keepdim=True)).squeeze(-1)
         target = (self._progress + round(self.lookahead / self.spacing)).clamp(max=width - 1)
+        if self.line_of_sight:
+            target = torch.maximum(target, self._farthest_visible(pos, td["obstacle_center"], active))
         aim = routes[torch.arange(n, device=pos.device), target] - pos
         err = torch.atan2(aim[:, 1], aim[:, 0]) - heading
         err = torch.remainder(err + math.pi, 2 * math.pi) - math.pi
         td.set("action", (err / self.turn_limit).clamp(-1.0, 1.0).unsqueeze(-1))
         return td
+
+    def _farthest_visible(self, pos: torch.Tensor, centers: torch.Tensor, active: torch.Tensor) -> torch.Tensor:
+        """[N] index of the farthest route point ahead that the straight
+        line from the UAV reaches clear of every active circle grown as its route was
+        planned round it (less a tolerance for the route's own tangents: a line is never
+        nearer a circle than the route); the progress where none is."""
+        routes, width = self._routes, self._routes.shape[1]
+        # Every point up to 4 lookaheads ahead, then one every lookahead to the route's end:
+        # the far points only decide which way a straight leg points.
+        step, near = max(1, round(self.lookahead / self.spacing)), int(4 * self.lookahead / self.spacing)
+        ahead = torch.cat((torch.arange(near + 1, device=pos.device), torch.arange(near + step, max(width, near + step), step, device=pos.device)))
+        idx = (self._progress.unsqueeze(-1) + ahead).clamp(max=width - 1)
+        q = routes.gather(1, idx.unsqueeze(-1).expand(-1, -1, 2))  # [N, W, 2]
+        # Grown as at the plan, not by the UAV's clearance now: that would let each step's
+        # line graze a little nearer than the last one's.
+        grown = self._grown - 0.25 * self.spacing
+        seg = q - pos.unsqueeze(1)  # [N, W, 2]
+        rel = centers.unsqueeze(1) - pos.unsqueeze(1).unsqueeze(2)  # [N, 1, K, 2]
+        t = ((rel * seg.unsqueeze(2)).sum(-1) / seg.square().sum(-1, keepdim=True).clamp(min=1e-9)).clamp(0.0, 1.0)
+        closest = (rel - t.unsqueeze(-1) * seg.unsqueeze(2)).norm(dim=-1)  # [N, W, K] circle centre to the segment
+        clear = ((closest >= grown.unsqueeze(1)) | ~active.unsqueeze(1)).all(-1)  # [N, W]
+        return torch.where(clear, idx, self._progress.unsqueeze(-1)).amax(-1)
 
     def _near(self, pos: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(distances [N, W], route indices [N, W])`` from each UAV to the points of

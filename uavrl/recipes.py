@@ -235,13 +235,17 @@ class GuidanceSection:
     transition (``pi`` the deterministic action; 0: off, the paper's losses); the pilot
     keeps ``margin`` from the circles, aims ``lookahead`` along its route (a longer
     one turns more gently back onto it) and plans again once a UAV is
-    ``replan_distance`` off its route. The pilot reads the whole map in training only.
+    ``replan_distance`` off its route; with ``line_of_sight`` it aims at the farthest
+    point of its route a straight line reaches clear of the circles (a UAV beside its
+    route heads for the next tangent point instead of back onto the route). The pilot
+    reads the whole map in training only.
     """
 
     weight: float = 0.0
     margin: float = 4.0
     lookahead: float = 6.0
     replan_distance: float = 3.0
+    line_of_sight: bool = False
 
     def __post_init__(self) -> None:
         _check(self.weight >= 0, "weight", "a number >= 0", self.weight)
