@@ -14,11 +14,15 @@ With ``--attraction geodesic`` the observation's potentials are those of the fie
 that attracts round the circles (best-sac.yaml's), whose slope already points down the
 shortest route.
 
+``--lookahead``, ``--replan-distance`` and ``--line-of-sight`` set the pilot as
+``algorithm.guidance`` does (its defaults: 6, never, off).
+
 ``--temporal T --spatial S`` add CAPS's terms to the fit (as ``algorithm.smoothness``
 does to an actor's loss): ``T |pi(s) - pi(s')|`` on each labelled transition and
 ``S |pi(s) - pi(s + eps)|``, ``eps ~ N(0, 0.05^2)``.
 
     python benchmarks/clone_pilot.py [--rounds 5] [--steps 1500] [--attraction geodesic] [--temporal 1 --spatial 0.5]
+        [--lookahead 12 --replan-distance 3 --line-of-sight]
 """
 
 from __future__ import annotations
@@ -54,12 +58,17 @@ def main() -> None:
     ap.add_argument("--attraction", choices=["paper", "geodesic"], default="paper")
     ap.add_argument("--temporal", type=float, default=0.0)
     ap.add_argument("--spatial", type=float, default=0.0)
+    ap.add_argument("--lookahead", type=float, default=6.0, help="the pilot's (algorithm.guidance.lookahead)")
+    ap.add_argument("--replan-distance", type=float, default=None, help="the pilot's (algorithm.guidance.replan_distance)")
+    ap.add_argument("--line-of-sight", action="store_true", help="the pilot's (algorithm.guidance.line_of_sight)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     torch.manual_seed(0)
     n = 64
     env = make_env(MAPS[2], batch_size=n, seed=1, observe_previous_action=True, attraction=args.attraction)
-    pilot, clone = ShortestRoutePilot(margin=4.0), Clone()
+    pilot = ShortestRoutePilot(margin=4.0, lookahead=args.lookahead, replan_distance=args.replan_distance,
+                               line_of_sight=args.line_of_sight)
+    clone = Clone()
     xs, xn, ys = [], [], []
     t0 = time.perf_counter()
     print("| round | pilot's share | labelled states | fit error | test I: M_s, M_a, M_l | test II | training maps |")
