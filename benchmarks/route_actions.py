@@ -5,7 +5,10 @@ happens". At the end: the route's Σ|a| (M_a), its net turn Σa, and Σ|a| of th
 averaged over 5, 11 and 21 steps: what is left after the averaging is the route's
 shape (its swings), what goes is step-to-step noise.
 
-    python benchmarks/route_actions.py MODEL [--scenario test_unfamiliar] [--min-action 0.3]
+With ``--beside-pilot K`` it flies the shortest-route pilot from the same start too and
+prints both routes K steps at a time (net turn, Σ|a|, position) instead of the large turns.
+
+    python benchmarks/route_actions.py MODEL [--scenario test_unfamiliar] [--min-action 0.3] [--beside-pilot 10]
 """
 
 from __future__ import annotations
@@ -16,7 +19,30 @@ import torch
 from torchrl.envs.utils import step_mdp
 
 from uavrl.evaluate import _env_kwargs, evaluation_policy, load_policy
+from uavrl.experts import ShortestRoutePilot
 from uavrl.stack import make_env
+
+
+def fly(policy, scenario: str, recipe) -> tuple[list[float], list[tuple[float, float]]]:
+    """One route from the fixed start: each step's action and position, printing the
+    steps whose turn is at least ``--min-action`` (set on the function)."""
+    env = make_env(scenario, batch_size=1, seed=0, **_env_kwargs(recipe.env))
+    td, actions, positions = env.reset(), [], []
+    with torch.no_grad():
+        for t in range(recipe.env.world.max_steps + 1):
+            td = policy(td)
+            a = float(td["action"][0, 0])
+            gap = (td["position"][0] - td["obstacle_center"][0]).norm(dim=-1) - td["obstacle_radius"][0]
+            gap = float(gap[td["obstacle_active"][0]].min())
+            positions.append((float(td["position"][0, 0]), float(td["position"][0, 1])))
+            td = env.step(td)
+            actions.append(a)
+            if fly.min_action is not None and abs(a) >= fly.min_action:
+                print(f"step {t:4d}  a {a:+.2f}  gap {gap:5.1f}  reward {float(td['next', 'reward'][0, 0]):+.3f}")
+            if bool(td["next", "done"].any()):
+                break
+            td = step_mdp(td)
+    return actions, positions
 
 
 def main() -> None:
@@ -24,32 +50,35 @@ def main() -> None:
     ap.add_argument("model")
     ap.add_argument("--scenario", default="test_unfamiliar")
     ap.add_argument("--min-action", type=float, default=0.3)
+    ap.add_argument("--beside-pilot", type=int, default=0, metavar="K",
+                    help="also fly the shortest-route pilot (4 clear, aim 12, line of sight) and print "
+                         "both routes every K steps: net turn and sum |a| over the K steps, position")
     args = ap.parse_args()
     torch.set_num_threads(1)
     actor, recipe = load_policy(args.model)
-    env = make_env(args.scenario, batch_size=1, seed=0, **_env_kwargs(recipe.env))
-    policy = evaluation_policy(actor, "deterministic")
-    td, actions = env.reset(), []
-    with torch.no_grad():
-        for t in range(recipe.env.world.max_steps + 1):
-            td = policy(td)
-            a = float(td["action"][0, 0])
-            gap = (td["position"][0] - td["obstacle_center"][0]).norm(dim=-1) - td["obstacle_radius"][0]
-            gap = float(gap[td["obstacle_active"][0]].min())
-            td = env.step(td)
-            actions.append(a)
-            if abs(a) >= args.min_action:
-                print(f"step {t:4d}  a {a:+.2f}  gap {gap:5.1f}  reward {float(td['next', 'reward'][0, 0]):+.3f}")
-            if bool(td["next", "done"].any()):
-                break
-            td = step_mdp(td)
+    fly.min_action = None if args.beside_pilot else args.min_action
+    actions, positions = fly(evaluation_policy(actor, "deterministic"), args.scenario, recipe)
+    if args.beside_pilot:
+        pilot = ShortestRoutePilot(margin=4.0, lookahead=12.0, replan_distance=3.0, line_of_sight=True)
+        p_actions, p_positions = fly(pilot, args.scenario, recipe)
+        k = args.beside_pilot
+        print("| steps | policy: net turn, sum abs, position | pilot: net turn, sum abs, position |")
+        print("|---|---|---|")
+        for t in range(0, max(len(actions), len(p_actions)), k):
+            cells = []
+            for acts, pos in ((actions, positions), (p_actions, p_positions)):
+                w = acts[t:t + k]
+                x, y = pos[min(t, len(pos) - 1)]
+                cells.append(f"{sum(w):+.2f}, {sum(map(abs, w)):.2f}, ({x:.0f}, {y:.0f})" if w else "")
+            print(f"| {t}-{t + k - 1} | {cells[0]} | {cells[1]} |")
+        print(f"pilot: {len(p_actions)} steps, sum |a| {sum(map(abs, p_actions)):.1f}, net turn {sum(p_actions):+.1f}")
     a = torch.tensor(actions)
     averaged = []
     for w in (5, 11, 21):
         # "full" padding: every action counts in w windows, so the first and last turns keep their weight
         smooth = torch.nn.functional.conv1d(a.view(1, 1, -1), torch.ones(1, 1, w) / w, padding=w - 1).view(-1)
         averaged.append(f"{w} steps {float(smooth.abs().sum()):.1f}")
-    print(f"{t + 1} steps, sum |a| {float(a.abs().sum()):.1f}, net turn {float(a.sum()):+.1f}; "
+    print(f"{len(actions)} steps, sum |a| {float(a.abs().sum()):.1f}, net turn {float(a.sum()):+.1f}; "
           f"sum |a| averaged over {', '.join(averaged)}")
 
 
