@@ -23,9 +23,9 @@ from uavrl.experts import ShortestRoutePilot
 from uavrl.stack import make_env
 
 
-def fly(policy, scenario: str, recipe) -> tuple[list[float], list[tuple[float, float]]]:
+def fly(policy, scenario: str, recipe, min_action: float | None = None) -> tuple[list[float], list[tuple[float, float]]]:
     """One route from the fixed start: each step's action and position, printing the
-    steps whose turn is at least ``--min-action`` (set on the function)."""
+    steps whose turn is at least ``min_action`` (none: nothing printed)."""
     env = make_env(scenario, batch_size=1, seed=0, **_env_kwargs(recipe.env))
     td, actions, positions = env.reset(), [], []
     with torch.no_grad():
@@ -37,7 +37,7 @@ def fly(policy, scenario: str, recipe) -> tuple[list[float], list[tuple[float, f
             positions.append((float(td["position"][0, 0]), float(td["position"][0, 1])))
             td = env.step(td)
             actions.append(a)
-            if fly.min_action is not None and abs(a) >= fly.min_action:
+            if min_action is not None and abs(a) >= min_action:
                 print(f"step {t:4d}  a {a:+.2f}  gap {gap:5.1f}  reward {float(td['next', 'reward'][0, 0]):+.3f}")
             if bool(td["next", "done"].any()):
                 break
@@ -51,15 +51,16 @@ def main() -> None:
     ap.add_argument("--scenario", default="test_unfamiliar")
     ap.add_argument("--min-action", type=float, default=0.3)
     ap.add_argument("--beside-pilot", type=int, default=0, metavar="K",
-                    help="also fly the shortest-route pilot (4 clear, aim 12, line of sight) and print "
+                    help="also fly the shortest-route pilot (4 clear, aim 12, replanning 3 off its route, line of sight) and print "
                          "both routes every K steps: net turn and sum |a| over the K steps, position")
     args = ap.parse_args()
     torch.set_num_threads(1)
     actor, recipe = load_policy(args.model)
-    fly.min_action = None if args.beside_pilot else args.min_action
-    actions, positions = fly(evaluation_policy(actor, "deterministic"), args.scenario, recipe)
+    actions, positions = fly(evaluation_policy(actor, "deterministic"), args.scenario, recipe,
+                             None if args.beside_pilot else args.min_action)
     if args.beside_pilot:
-        pilot = ShortestRoutePilot(margin=4.0, lookahead=12.0, replan_distance=3.0, line_of_sight=True)
+        pilot = ShortestRoutePilot(margin=4.0, lookahead=12.0, replan_distance=3.0, line_of_sight=True,
+                                   turn_limit_deg=recipe.env.world.turn_limit_deg)
         p_actions, p_positions = fly(pilot, args.scenario, recipe)
         k = args.beside_pilot
         print("| steps | policy: net turn, sum abs, position | pilot: net turn, sum abs, position |")

@@ -113,6 +113,8 @@ def test_labels_are_the_pilot_flown_step_by_step_over_the_batch(line_of_sight):
     pilot = ShortestRoutePilot(margin=4.0, replan_distance=3.0, line_of_sight=line_of_sight)
     want = torch.stack([pilot(rollout[:, t].clone())["action"] for t in range(60)], 1)
     assert torch.allclose(got, want)
+    other = ShortestRoutePilot(margin=4.0, replan_distance=3.0, line_of_sight=not line_of_sight)
+    assert not torch.allclose(got, torch.stack([other(rollout[:, t].clone())["action"] for t in range(60)], 1))
     assert float(got.abs().max()) <= 1.0 and float(got.abs().max()) > 0.05  # it steers, within the limit
 
 

@@ -142,14 +142,14 @@ class ShortestRoutePilot(nn.Module):
         self._progress = idx.gather(1, near.argmin(-1, keepdim=True)).squeeze(-1)
         target = (self._progress + round(self.lookahead / self.spacing)).clamp(max=width - 1)
         if self.line_of_sight:
-            target = torch.maximum(target, self._farthest_visible(pos, td["obstacle_center"], active))
+            target = torch.maximum(target, self._farthest_visible(pos, td["obstacle_center"], td["obstacle_radius"], active))
         aim = routes[torch.arange(n, device=pos.device), target] - pos
         err = torch.atan2(aim[:, 1], aim[:, 0]) - heading
         err = torch.remainder(err + math.pi, 2 * math.pi) - math.pi
         td.set("action", (err / self.turn_limit).clamp(-1.0, 1.0).unsqueeze(-1))
         return td
 
-    def _farthest_visible(self, pos: torch.Tensor, centers: torch.Tensor, active: torch.Tensor) -> torch.Tensor:
+    def _farthest_visible(self, pos: torch.Tensor, centers: torch.Tensor, radii: torch.Tensor, active: torch.Tensor) -> torch.Tensor:
         """[N] index of the farthest route point ahead that the straight
         line from the UAV reaches clear of every active circle grown as its route was
         planned round it (less a tolerance for the route's own tangents: a line is never
@@ -163,7 +163,8 @@ class ShortestRoutePilot(nn.Module):
         q = routes.gather(1, idx.unsqueeze(-1).expand(-1, -1, 2))  # [N, W, 2]
         # Grown as at the plan, not by the UAV's clearance now: that would let each step's
         # line graze a little nearer than the last one's.
-        grown = self._grown - 0.25 * self.spacing
+        # Never below the circle itself (margin 0, or a route planned from within 0.5 of it).
+        grown = torch.maximum(self._grown - 0.25 * self.spacing, radii)
         seg = q - pos.unsqueeze(1)  # [N, W, 2]
         rel = centers.unsqueeze(1) - pos.unsqueeze(1).unsqueeze(2)  # [N, 1, K, 2]
         t = ((rel * seg.unsqueeze(2)).sum(-1) / seg.square().sum(-1, keepdim=True).clamp(min=1e-9)).clamp(0.0, 1.0)
