@@ -2,6 +2,11 @@ algorithm:
   batch_size: 256
   buffer_size: 1000000
   gamma: 0.99
+  guidance:
+    lookahead: 6.0
+    margin: 4.0
+    replan_distance: 3.0
+    weight: 0.0
   imitation: 0.0
   learning_starts: 1000
   loss_function: l2
@@ -24,6 +29,7 @@ algorithm:
     fixed_alpha: null
     target_entropy: null
   smoothness:
+    magnitude: 0.0
     spatial: 0.0
     spatial_sigma: 0.05
     temporal: 0.0
