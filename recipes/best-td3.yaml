@@ -14,7 +14,7 @@
 # seed 1 with it succeeded on both maps (docs/results.md).
 # Guidance by the shortest-route pilot as best-sac.yaml's (algorithm.guidance): the
 # study's TD3 cells before it (kept as deleted runs, docs/results/best-td3-no-guidance)
-# turned 31.0 / 38.9 on average, one seed chattering (71.0 / 90.7).
+# turned 31.0 / 38.9 on average, one seed chattering (71.0 / 90.7); with it 16.8 / 21.1.
 extends: best-sac.yaml
 name: best-td3
 algorithm:
@@ -24,4 +24,4 @@ algorithm:
   updates_per_step: 1.0
   td3: {preactivation_l2: 0.1}
   n_steps: 1   # 3-step targets lost with TD3: seed 1 failed test II (study --redo TD3, docs/results.md)
-  guidance: {weight: 3.0, lookahead: 12.0}   # best-sac.yaml's: a probe of seed 0 flew 400.8 / 403.3 (its cell without it 411.4 / 414.9)
+  guidance: {weight: 3.0, lookahead: 12.0}   # best-sac.yaml's: the study's five seeds fly 402.8 / 405.0 and turn 16.8 / 21.1 (before: 411.8 / 414.6, 31.0 / 38.9)
