@@ -87,15 +87,11 @@ class ShortestRoutePilot(nn.Module):
         self._planned_for: torch.Tensor | None = None  # [N, K] the active circles each route avoids
         self._grown: torch.Tensor | None = None  # [N, K] each circle's radius as its route was planned round it
 
-    def _plan(self, row: int, position: torch.Tensor, goal: torch.Tensor, centers: torch.Tensor, radii: torch.Tensor, active: torch.Tensor) -> list[tuple[float, float]]:
+    def _plan(self, row: int, position: torch.Tensor, goal: torch.Tensor, centers: torch.Tensor, grown: torch.Tensor, active: torch.Tensor) -> list[tuple[float, float]]:
+        """The densified shortest route round the active circles, of radii ``grown``."""
         p = (float(position[0]), float(position[1]))
         g = (float(goal[0]), float(goal[1]))
-        circles = []
-        for c, r, a in zip(centers.tolist(), radii.tolist(), active.tolist(), strict=True):
-            if a:
-                # Never grow a circle over the UAV: a path has to start outside every one.
-                grow = max(0.0, min(self.margin, math.dist(p, c) - r - 0.5))
-                circles.append((c[0], c[1], r + grow))
+        circles = [(c[0], c[1], r) for c, r, a in zip(centers.tolist(), grown.tolist(), active.tolist(), strict=True) if a]
         length, path = shortest_path(p, g, circles)
         if not math.isfinite(length):
             path = [p, g]
@@ -122,7 +118,12 @@ class ShortestRoutePilot(nn.Module):
             # One graph search per UAV per plan (once an episode, and again when a threat
             # appears): a visibility graph is not a batched tensor computation; the
             # per-step pursuit below is.
-            plans = {i: self._plan(i, pos[i], td["goal"][i], td["obstacle_center"][i], td["obstacle_radius"][i], active[i]) for i in rows}
+            # Each circle grown by the margin, but never over the UAV: a path has to start
+            # outside every one. The pursuit's line of sight keeps these radii.
+            radii = td["obstacle_radius"]
+            gap = (pos.unsqueeze(1) - td["obstacle_center"]).norm(dim=-1) - radii
+            self._grown = torch.where(replan.unsqueeze(-1), radii + (gap - 0.5).clamp(0.0, self.margin), self._grown)
+            plans = {i: self._plan(i, pos[i], td["goal"][i], td["obstacle_center"][i], self._grown[i], active[i]) for i in rows}
             width = max(self._routes.shape[1], max(len(v) for v in plans.values()))
             routes = torch.cat((self._routes, self._routes[:, -1:].expand(n, width - self._routes.shape[1], 2)), 1)
             for i, pts in plans.items():
@@ -131,10 +132,6 @@ class ShortestRoutePilot(nn.Module):
             self._routes = routes
             self._progress[replan] = 0
             self._planned_for = active.clone()
-            # The radii _plan grew the circles to (the same rule, batched).
-            radii = td["obstacle_radius"]
-            gap = (pos.unsqueeze(1) - td["obstacle_center"]).norm(dim=-1) - radii
-            self._grown = torch.where(replan.unsqueeze(-1), radii + (gap - 0.5).clamp(0.0, self.margin), self._grown)
             self.planned += len(rows)
             near_idx = None  # the routes changed
         routes, width = self._routes, self._routes.shape[1]
