@@ -11,8 +11,9 @@ from tensordict import TensorDict
 
 from uavrl.algos.base import EXPERT_ACTION_KEY
 from uavrl.evaluate import evaluate_policy
-from uavrl.experts import ShortestRoutePilot
+from uavrl.experts import ShortestRoutePilot, _densify
 from uavrl.guidance import PilotLabels
+from uavrl.planners import shortest_path
 from uavrl.recipes import GuidanceSection, RecipeError, load_recipe
 from uavrl.scenarios import Obstacle, Scenario, Start, Target
 from uavrl.stack import make_env
@@ -98,6 +99,43 @@ def test_line_of_sight_pilot_flies_the_maps_without_a_collision():
         pilot = ShortestRoutePilot(lookahead=12.0, replan_distance=3.0, line_of_sight=True)
         m = evaluate_policy(pilot, scenario, episodes=16, jitter_radius=5, jitter_heading_deg=10, env_section=es)
         assert m["success_rate"] == 1.0, scenario
+
+
+def _mirror_map(shift: float = 0.0):
+    # Symmetric about the start-target diagonal when shift is 0 (test I's two routes round
+    # (80, 80) are mirror images, equally short); shift moves the circle off it, to the left.
+    return [(80.0 - shift, 80.0 + shift, 30.0), (220.0, 220.0, 30.0)]
+
+
+def test_veer_left_breaks_a_mirror_tie_to_the_left_and_reports_the_true_length():
+    start, goal = (10.0, 10.0), (280.0, 280.0)
+    left_of_line = lambda p: (goal[0] - start[0]) * (p[1] - start[1]) - (goal[1] - start[1]) * (p[0] - start[0]) > 0  # noqa: E731
+    plain, path = shortest_path(start, goal, _mirror_map())
+    veered, vpath = shortest_path(start, goal, _mirror_map(), veer_left=5.0)
+    assert veered == pytest.approx(plain, abs=1e-9)  # a tie: the same length either side
+    assert left_of_line(vpath[1])
+    # The mirror image of the left route is the right one, point for point (the circle a
+    # hair left of the line: the right route is the shorter by a rounding).
+    mirrored = shortest_path(start, goal, _mirror_map(1e-9))[1]
+    assert not left_of_line(mirrored[1]) and len(mirrored) == len(vpath)
+    assert torch.allclose(torch.tensor(mirrored).flip(-1), torch.tensor(vpath), atol=1e-6)
+    # The circle moved left of the line by 2: going right is shorter by ~1.8 < 5, so the
+    # search still veers left, and the length is that route's own, legs and arcs.
+    length, p2 = shortest_path(start, goal, _mirror_map(2.0), veer_left=5.0)
+    right, _ = shortest_path(start, goal, _mirror_map(2.0))
+    assert left_of_line(p2[1]) and 0.0 < length - right < 5.0
+    dense = torch.tensor(_densify(p2, _mirror_map(2.0), 0.01))
+    assert length == pytest.approx(float((dense[1:] - dense[:-1]).norm(dim=-1).sum()), abs=1e-3)
+    # Past the charge the shorter side wins.
+    far_length, far = shortest_path(start, goal, _mirror_map(10.0), veer_left=5.0)
+    assert not left_of_line(far[1]) and far_length == pytest.approx(shortest_path(start, goal, _mirror_map(10.0))[0])
+
+
+def test_veer_left_pilot_turns_left_at_test_i_s_symmetric_start():
+    td = make_env("test_unfamiliar", batch_size=1, seed=0).reset()
+    assert float(ShortestRoutePilot(veer_left=5.0)(td.clone())["action"]) > 0.5  # positive: left
+    with pytest.raises(ValueError, match="veer_left"):
+        ShortestRoutePilot(veer_left=-1.0)
 
 
 @pytest.mark.parametrize("line_of_sight", [False, True])
@@ -203,7 +241,8 @@ def test_training_with_guidance_turns_as_the_pilot_would(tmp_path, name):
 
 
 def test_bad_guidance_values_are_named():
-    for key, value in (("weight", -1), ("margin", -2), ("lookahead", 0), ("replan_distance", 0), ("line_of_sight", 2)):
+    for key, value in (("weight", -1), ("margin", -2), ("lookahead", 0), ("replan_distance", 0), ("line_of_sight", 2),
+                       ("veer_left", -1)):
         with pytest.raises(RecipeError, match=rf"algorithm\.guidance\.{key}"):
             load_recipe(ROOT / "recipes" / "quick.yaml", [f"algorithm.guidance.{key}={value}"])
 

@@ -68,18 +68,25 @@ class ShortestRoutePilot(nn.Module):
             then heads for the route's next tangent point, as a route planned from
             there would, instead of back onto the route first (which costs a turn
             there and one back).
+        veer_left: plan with a route whose first leg heads right of its circle charged
+            this much extra length (:func:`uavrl.planners.shortest_path`): where two
+            routes are about as short (a map symmetric about the start-target line), the
+            labels near the line all say the same side instead of flipping across it.
     """
 
     def __init__(self, margin: float = 4.0, lookahead: float = 6.0, turn_limit_deg: float = 15.0, spacing: float = 1.0,
-                 replan_distance: float | None = None, line_of_sight: bool = False) -> None:
+                 replan_distance: float | None = None, line_of_sight: bool = False, veer_left: float = 0.0) -> None:
         super().__init__()
         if margin < 0 or lookahead <= 0 or spacing <= 0:
             raise ValueError(f"margin >= 0, lookahead > 0 and spacing > 0 expected, got {margin}, {lookahead}, {spacing}")
         if replan_distance is not None and replan_distance <= 0:
             raise ValueError(f"replan_distance: expected a number > 0 or None, got {replan_distance!r}")
+        if veer_left < 0:
+            raise ValueError(f"veer_left: expected a number >= 0, got {veer_left!r}")
         self.margin, self.lookahead, self.spacing = float(margin), float(lookahead), float(spacing)
         self.replan_distance = None if replan_distance is None else float(replan_distance)
         self.line_of_sight = bool(line_of_sight)
+        self.veer_left = float(veer_left)
         self.planned = 0  # routes planned so far (a counter for tests and benchmarks)
         self.turn_limit = math.radians(turn_limit_deg)
         self._routes: torch.Tensor | None = None  # [N, P, 2], padded with the last point
@@ -92,7 +99,7 @@ class ShortestRoutePilot(nn.Module):
         p = (float(position[0]), float(position[1]))
         g = (float(goal[0]), float(goal[1]))
         circles = [(c[0], c[1], r) for c, r, a in zip(centers.tolist(), grown.tolist(), active.tolist(), strict=True) if a]
-        length, path = shortest_path(p, g, circles)
+        length, path = shortest_path(p, g, circles, veer_left=self.veer_left)
         if not math.isfinite(length):
             path = [p, g]
         return _densify(path, circles, self.spacing)

@@ -156,14 +156,28 @@ def _arc_clear(c, r, a0, a1, circles, own, samples=16) -> bool:
 
 
 def shortest_path(
-    start: Sequence[float], goal: Sequence[float], obstacles: Sequence[Obstacle] | Sequence[tuple[float, float, float]]
+    start: Sequence[float],
+    goal: Sequence[float],
+    obstacles: Sequence[Obstacle] | Sequence[tuple[float, float, float]],
+    veer_left: float = 0.0,
 ) -> tuple[float, list[tuple[float, float]]]:
-    """Length and waypoints of the shortest path from ``start`` to ``goal`` around circles."""
+    """Length and waypoints of the shortest path from ``start`` to ``goal`` around circles.
+
+    ``veer_left`` charges a path whose first leg heads right of the circle it goes for
+    (passing it on its right-hand side, seen from ``start``) that much extra length in
+    the search: of two paths that differ by less, the one veering left wins. A tie
+    between mirror-image routes (a map symmetric about the start-target line) is then
+    broken the same way every time, not by rounding. The length returned is the path's
+    own.
+    """
+    if veer_left < 0:
+        raise ValueError(f"veer_left: expected a number >= 0, got {veer_left!r}")
     circles = [(o.center[0], o.center[1], o.radius) if isinstance(o, Obstacle) else tuple(o) for o in obstacles]
     start, goal = (float(start[0]), float(start[1])), (float(goal[0]), float(goal[1]))
     nodes: list[tuple[float, float]] = [start, goal]
     on_circle: list[int | None] = [None, None]
     edges: dict[int, list[tuple[int, float]]] = {0: [], 1: []}
+    charged: set[int] = set()  # the nodes whose leg from the start carries veer_left
 
     def add_node(p, circle):
         nodes.append(p)
@@ -181,7 +195,12 @@ def shortest_path(
         for ci, (cx, cy, r) in enumerate(circles):
             for t in _point_tangents(p, (cx, cy), r):
                 if _segment_clear(p, t, circles, skip=(ci,)):
-                    add_edge(idx, add_node(t, ci), math.dist(p, t))
+                    # From the start: t right of the ray to the centre is a leg veering right.
+                    right = idx == 0 and (cx - p[0]) * (t[1] - p[1]) - (cy - p[1]) * (t[0] - p[0]) < 0
+                    k = add_node(t, ci)
+                    add_edge(idx, k, math.dist(p, t) + (veer_left if right else 0.0))
+                    if right:
+                        charged.add(k)
     for i, (x1, y1, r1) in enumerate(circles):
         for j in range(i + 1, len(circles)):
             x2, y2, r2 = circles[j]
@@ -215,11 +234,12 @@ def shortest_path(
                 heapq.heappush(heap, (nd, v))
     if 1 not in dist:
         return math.inf, []
-    path, u = [goal], 1
+    path, u, first = [goal], 1, 1
     while u != 0:
-        u = prev[u]
+        first, u = u, prev[u]
         path.append(nodes[u])
-    return dist[1], path[::-1]
+    # The search's cost has the charge in it; the length is the legs' and arcs' own.
+    return dist[1] - (veer_left if first in charged else 0.0), path[::-1]
 
 
 def shortest_path_length(scenario: str | Scenario, include_emergent: bool = False) -> float:

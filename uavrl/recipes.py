@@ -237,8 +237,10 @@ class GuidanceSection:
     one turns more gently back onto it) and plans again once a UAV is
     ``replan_distance`` off its route; with ``line_of_sight`` it aims at the farthest
     point of its route a straight line reaches clear of the circles (a UAV beside its
-    route heads for the next tangent point instead of back onto the route). The pilot
-    reads the whole map in training only.
+    route heads for the next tangent point instead of back onto the route); with
+    ``veer_left`` > 0 it plans with a route whose first leg heads right of a circle
+    charged that much extra length, so where two routes are about as short its labels
+    all pick the left one. The pilot reads the whole map in training only.
     """
 
     weight: float = 0.0
@@ -246,9 +248,11 @@ class GuidanceSection:
     lookahead: float = 6.0
     replan_distance: float = 3.0
     line_of_sight: bool = False
+    veer_left: float = 0.0
 
     def __post_init__(self) -> None:
         _check(self.weight >= 0, "weight", "a number >= 0", self.weight)
+        _check(self.veer_left >= 0, "veer_left", "a number >= 0", self.veer_left)
         _check(self.margin >= 0, "margin", "a number >= 0", self.margin)
         _check(self.lookahead > 0, "lookahead", "a number > 0", self.lookahead)
         _check(self.replan_distance > 0, "replan_distance", "a number > 0", self.replan_distance)
