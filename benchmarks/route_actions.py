@@ -7,8 +7,12 @@ shape (its swings), what goes is step-to-step noise.
 
 With ``--beside-pilot K`` it flies the shortest-route pilot from the same start too and
 prints both routes K steps at a time (net turn, Σ|a|, position) instead of the large turns.
+With ``--labels K`` it prints, K steps at a time along the policy's own route, what its
+recipe's guidance pilot (``algorithm.guidance``: margin, aim, replanning, line of
+sight, ``veer_left``) labels those states with, as in training: the policy's and the
+labels' net turn and Σ|a|, Σ|a - label| and how far the UAV is from the pilot's route.
 
-    python benchmarks/route_actions.py MODEL [--scenario test_unfamiliar] [--min-action 0.3] [--beside-pilot 10]
+    python benchmarks/route_actions.py MODEL [--scenario test_unfamiliar] [--min-action 0.3] [--beside-pilot 10] [--labels 20]
 """
 
 from __future__ import annotations
@@ -23,13 +27,20 @@ from uavrl.experts import ShortestRoutePilot
 from uavrl.stack import make_env
 
 
-def fly(policy, scenario: str, recipe, min_action: float | None = None) -> tuple[list[float], list[tuple[float, float]]]:
+def fly(policy, scenario: str, recipe, min_action: float | None = None,
+        labeller: ShortestRoutePilot | None = None) -> tuple[list[float], list[tuple[float, float]]]:
     """One route from the fixed start: each step's action and position, printing the
-    steps whose turn is at least ``min_action`` (none: nothing printed)."""
+    steps whose turn is at least ``min_action`` (none: nothing printed). With
+    ``labeller`` (a pilot: it keeps its route between steps, as in training), each
+    state is labelled first; the labels and the distances to its route go to
+    ``labeller.seen``."""
     env = make_env(scenario, batch_size=1, seed=0, **_env_kwargs(recipe.env))
     td, actions, positions = env.reset(), [], []
     with torch.no_grad():
         for t in range(recipe.env.world.max_steps + 1):
+            if labeller is not None:
+                label = float(labeller(td.clone())["action"][0, 0])
+                labeller.seen.append((label, float(labeller._near(td["position"])[0].amin())))
             td = policy(td)
             a = float(td["action"][0, 0])
             gap = (td["position"][0] - td["obstacle_center"][0]).norm(dim=-1) - td["obstacle_radius"][0]
@@ -53,11 +64,32 @@ def main() -> None:
     ap.add_argument("--beside-pilot", type=int, default=0, metavar="K",
                     help="also fly the shortest-route pilot (4 clear, aim 12, replanning 3 off its route, line of sight) and print "
                          "both routes every K steps: net turn and sum |a| over the K steps, position")
+    ap.add_argument("--labels", type=int, default=0, metavar="K",
+                    help="label the policy's route with its recipe's guidance pilot and print K steps at a time: "
+                         "net turn and sum |a| of the policy and of the labels, sum |a - label|, the largest distance to the pilot's route")
     args = ap.parse_args()
     torch.set_num_threads(1)
     actor, recipe = load_policy(args.model)
+    labeller = None
+    if args.labels:
+        g = recipe.algorithm.guidance
+        labeller = ShortestRoutePilot(margin=g.margin, lookahead=g.lookahead, replan_distance=g.replan_distance,
+                                      line_of_sight=g.line_of_sight, veer_left=g.veer_left,
+                                      turn_limit_deg=recipe.env.world.turn_limit_deg)
+        labeller.seen = []
     actions, positions = fly(evaluation_policy(actor, "deterministic"), args.scenario, recipe,
-                             None if args.beside_pilot else args.min_action)
+                             None if args.beside_pilot or args.labels else args.min_action, labeller)
+    if labeller is not None:
+        k = args.labels
+        print(f"labels by the pilot of {recipe.algorithm.guidance}")
+        print("| steps | policy: net turn, sum abs | labels: net turn, sum abs | sum abs(a - label) | farthest from the pilot's route |")
+        print("|---|---|---|---|---|")
+        for t in range(0, len(actions), k):
+            a, seen = actions[t:t + k], labeller.seen[t:t + k]
+            lab = [x for x, _ in seen]
+            print(f"| {t}-{t + len(a) - 1} | {sum(a):+.2f}, {sum(map(abs, a)):.2f} | {sum(lab):+.2f}, {sum(map(abs, lab)):.2f} | "
+                  f"{sum(abs(x - y) for x, y in zip(a, lab, strict=True)):.2f} | {max(d for _, d in seen):.2f} |")
+        print(f"labels: sum |label| {sum(abs(x) for x, _ in labeller.seen):.1f}, routes planned {labeller.planned}")
     if args.beside_pilot:
         pilot = ShortestRoutePilot(margin=4.0, lookahead=12.0, replan_distance=3.0, line_of_sight=True,
                                    turn_limit_deg=recipe.env.world.turn_limit_deg)
