@@ -10,7 +10,9 @@ prints both routes K steps at a time (net turn, Σ|a|, position) instead of the 
 With ``--labels K`` it prints, K steps at a time along the policy's own route, what its
 recipe's guidance pilot (``algorithm.guidance``: margin, aim, replanning, line of
 sight, ``veer_left``) labels those states with, as in training: the policy's and the
-labels' net turn and Σ|a|, Σ|a - label| and how far the UAV is from the pilot's route.
+labels' net turn and Σ|a|, Σ|a - label| and how far the UAV is from the pilot's route
+before each label (it plans again past ``replan_distance``). Both print the routes
+instead of the large turns of ``--min-action``.
 
     python benchmarks/route_actions.py MODEL [--scenario test_unfamiliar] [--min-action 0.3] [--beside-pilot 10] [--labels 20]
 """
@@ -39,8 +41,11 @@ def fly(policy, scenario: str, recipe, min_action: float | None = None,
     with torch.no_grad():
         for t in range(recipe.env.world.max_steps + 1):
             if labeller is not None:
+                # The distance to the route as it was before this step's label: the
+                # labeller replans once the UAV is replan_distance off (0 at the start).
+                off = 0.0 if labeller._routes is None else float(labeller._near(td["position"])[0].amin())
                 label = float(labeller(td.clone())["action"][0, 0])
-                labeller.seen.append((label, float(labeller._near(td["position"])[0].amin())))
+                labeller.seen.append((label, off))
             td = policy(td)
             a = float(td["action"][0, 0])
             gap = (td["position"][0] - td["obstacle_center"][0]).norm(dim=-1) - td["obstacle_radius"][0]

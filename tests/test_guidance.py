@@ -131,11 +131,29 @@ def test_veer_left_breaks_a_mirror_tie_to_the_left_and_reports_the_true_length()
     assert not left_of_line(far[1]) and far_length == pytest.approx(shortest_path(start, goal, _mirror_map(10.0))[0])
 
 
+def test_veer_left_is_not_dodged_by_a_hook_round_the_near_side():
+    # Just outside one circle, a charge larger than the arc between the two tangent
+    # points: heading left and doubling back across the circle's front to pass it on the
+    # right is no way round the charge (the right-first route is the one, charged).
+    start, goal, circle = (0.0, -34.5), (60.0, 60.0), [(0.0, 0.0, 34.0)]
+    plain, path = shortest_path(start, goal, circle)
+    veered, vpath = shortest_path(start, goal, circle, veer_left=20.0)
+    assert path[1][0] > 0 and veered == pytest.approx(plain, abs=1e-9)
+    assert torch.allclose(torch.tensor(vpath), torch.tensor(path))
+
+
 def test_veer_left_pilot_turns_left_at_test_i_s_symmetric_start():
     td = make_env("test_unfamiliar", batch_size=1, seed=0).reset()
     assert float(ShortestRoutePilot(veer_left=5.0)(td.clone())["action"]) > 0.5  # positive: left
-    with pytest.raises(ValueError, match="veer_left"):
-        ShortestRoutePilot(veer_left=-1.0)
+    # The recipe's key reaches the labelling pilot.
+    labels = PilotLabels(GuidanceSection(weight=1.0, veer_left=5.0), 15.0)
+    assert float(labels(td.clone().unsqueeze(-1))[EXPERT_ACTION_KEY].reshape(-1)[0]) > 0.5
+    assert float(PilotLabels(GuidanceSection(weight=1.0), 15.0)(td.clone().unsqueeze(-1))[EXPERT_ACTION_KEY].reshape(-1)[0]) < 0.5
+    for bad in (-1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="veer_left"):
+            ShortestRoutePilot(veer_left=bad)
+        with pytest.raises(ValueError, match="veer_left"):
+            shortest_path((0, 0), (1, 1), [], veer_left=bad)
 
 
 @pytest.mark.parametrize("line_of_sight", [False, True])
@@ -242,7 +260,7 @@ def test_training_with_guidance_turns_as_the_pilot_would(tmp_path, name):
 
 def test_bad_guidance_values_are_named():
     for key, value in (("weight", -1), ("margin", -2), ("lookahead", 0), ("replan_distance", 0), ("line_of_sight", 2),
-                       ("veer_left", -1)):
+                       ("veer_left", -1), ("veer_left", ".inf")):
         with pytest.raises(RecipeError, match=rf"algorithm\.guidance\.{key}"):
             load_recipe(ROOT / "recipes" / "quick.yaml", [f"algorithm.guidance.{key}={value}"])
 

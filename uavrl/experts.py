@@ -72,6 +72,7 @@ class ShortestRoutePilot(nn.Module):
             this much extra length (:func:`uavrl.planners.shortest_path`): where two
             routes are about as short (a map symmetric about the start-target line), the
             labels near the line all say the same side instead of flipping across it.
+            Every plan charges it, from wherever the UAV is (a replan too).
     """
 
     def __init__(self, margin: float = 4.0, lookahead: float = 6.0, turn_limit_deg: float = 15.0, spacing: float = 1.0,
@@ -81,8 +82,8 @@ class ShortestRoutePilot(nn.Module):
             raise ValueError(f"margin >= 0, lookahead > 0 and spacing > 0 expected, got {margin}, {lookahead}, {spacing}")
         if replan_distance is not None and replan_distance <= 0:
             raise ValueError(f"replan_distance: expected a number > 0 or None, got {replan_distance!r}")
-        if veer_left < 0:
-            raise ValueError(f"veer_left: expected a number >= 0, got {veer_left!r}")
+        if not (math.isfinite(veer_left) and veer_left >= 0):
+            raise ValueError(f"veer_left: expected a finite number >= 0, got {veer_left!r}")
         self.margin, self.lookahead, self.spacing = float(margin), float(lookahead), float(spacing)
         self.replan_distance = None if replan_distance is None else float(replan_distance)
         self.line_of_sight = bool(line_of_sight)

@@ -170,14 +170,19 @@ def shortest_path(
     broken the same way every time, not by rounding. The length returned is the path's
     own.
     """
-    if veer_left < 0:
-        raise ValueError(f"veer_left: expected a number >= 0, got {veer_left!r}")
+    if not (math.isfinite(veer_left) and veer_left >= 0):
+        raise ValueError(f"veer_left: expected a finite number >= 0, got {veer_left!r}")
     circles = [(o.center[0], o.center[1], o.radius) if isinstance(o, Obstacle) else tuple(o) for o in obstacles]
     start, goal = (float(start[0]), float(start[1])), (float(goal[0]), float(goal[1]))
     nodes: list[tuple[float, float]] = [start, goal]
     on_circle: list[int | None] = [None, None]
     edges: dict[int, list[tuple[int, float]]] = {0: [], 1: []}
     charged: set[int] = set()  # the nodes whose leg from the start carries veer_left
+    # The way round its circle a leg from the start goes on at its tangent point (+1
+    # counterclockwise: the leg heads right of the circle; -1 clockwise): the arcs that
+    # leave such a point the other way are kinks, never on a shortest path, but with a
+    # charge on one side a hook through the other side's point would dodge it.
+    onward: dict[int, int] = {}
 
     def add_node(p, circle):
         nodes.append(p)
@@ -189,6 +194,14 @@ def shortest_path(
         edges[i].append((j, w))
         edges[j].append((i, w))
 
+    def add_arc(k, m, w, way):
+        """The arc from ``k`` to ``m`` going ``way`` (+1 counterclockwise) round, both ways
+        along it, leaving out a direction that leaves a start's tangent point backwards."""
+        if onward.get(k, way) == way:
+            edges[k].append((m, w))
+        if onward.get(m, -way) == -way:
+            edges[m].append((k, w))
+
     if _segment_clear(start, goal, circles):
         add_edge(0, 1, math.dist(start, goal))
     for idx, p in ((0, start), (1, goal)):
@@ -199,6 +212,8 @@ def shortest_path(
                     right = idx == 0 and (cx - p[0]) * (t[1] - p[1]) - (cy - p[1]) * (t[0] - p[0]) < 0
                     k = add_node(t, ci)
                     add_edge(idx, k, math.dist(p, t) + (veer_left if right else 0.0))
+                    if idx == 0:
+                        onward[k] = 1 if right else -1
                     if right:
                         charged.add(k)
     for i, (x1, y1, r1) in enumerate(circles):
@@ -215,9 +230,9 @@ def shortest_path(
             for m in pts[a_i + 1 :]:
                 a0, a1 = angles[k], angles[m]
                 delta = (a1 - a0) % (2 * math.pi)
-                for lo, span in ((a0, delta), (a1, 2 * math.pi - delta)):
+                for lo, span, way in ((a0, delta, 1), (a1, 2 * math.pi - delta, -1)):
                     if _arc_clear((cx, cy), r, lo, lo + span, circles, ci):
-                        add_edge(k, m, r * span)
+                        add_arc(k, m, r * span, way)
     dist = {0: 0.0}
     prev: dict[int, int] = {}
     heap = [(0.0, 0)]

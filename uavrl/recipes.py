@@ -239,8 +239,9 @@ class GuidanceSection:
     point of its route a straight line reaches clear of the circles (a UAV beside its
     route heads for the next tangent point instead of back onto the route); with
     ``veer_left`` > 0 it plans with a route whose first leg heads right of a circle
-    charged that much extra length, so where two routes are about as short its labels
-    all pick the left one. The pilot reads the whole map in training only.
+    charged that much extra length (at every plan, from where the UAV is), so where two
+    routes are about as short its labels all pick the left one. The pilot reads the
+    whole map in training only.
     """
 
     weight: float = 0.0
@@ -252,7 +253,7 @@ class GuidanceSection:
 
     def __post_init__(self) -> None:
         _check(self.weight >= 0, "weight", "a number >= 0", self.weight)
-        _check(self.veer_left >= 0, "veer_left", "a number >= 0", self.veer_left)
+        _check(math.isfinite(self.veer_left) and self.veer_left >= 0, "veer_left", "a finite number >= 0", self.veer_left)
         _check(self.margin >= 0, "margin", "a number >= 0", self.margin)
         _check(self.lookahead > 0, "lookahead", "a number > 0", self.lookahead)
         _check(self.replan_distance > 0, "replan_distance", "a number > 0", self.replan_distance)
