@@ -26,16 +26,17 @@ from torchrl.envs.utils import step_mdp
 
 from uavrl.evaluate import _env_kwargs, evaluation_policy, load_policy
 from uavrl.experts import ShortestRoutePilot
+from uavrl.guidance import PilotLabels
 from uavrl.stack import make_env
 
 
 def fly(policy, scenario: str, recipe, min_action: float | None = None,
-        labeller: ShortestRoutePilot | None = None) -> tuple[list[float], list[tuple[float, float]]]:
+        labeller: ShortestRoutePilot | None = None,
+        seen: list[tuple[float, float]] | None = None) -> tuple[list[float], list[tuple[float, float]]]:
     """One route from the fixed start: each step's action and position, printing the
     steps whose turn is at least ``min_action`` (none: nothing printed). With
     ``labeller`` (a pilot: it keeps its route between steps, as in training), each
-    state is labelled first; the labels and the distances to its route go to
-    ``labeller.seen``."""
+    state is labelled first; ``(label, distance to its route)`` go to ``seen``."""
     env = make_env(scenario, batch_size=1, seed=0, **_env_kwargs(recipe.env))
     td, actions, positions = env.reset(), [], []
     with torch.no_grad():
@@ -45,7 +46,7 @@ def fly(policy, scenario: str, recipe, min_action: float | None = None,
                 # labeller replans once the UAV is replan_distance off (0 at the start).
                 off = 0.0 if labeller._routes is None else float(labeller._near(td["position"])[0].amin())
                 label = float(labeller(td.clone())["action"][0, 0])
-                labeller.seen.append((label, off))
+                seen.append((label, off))
             td = policy(td)
             a = float(td["action"][0, 0])
             gap = (td["position"][0] - td["obstacle_center"][0]).norm(dim=-1) - td["obstacle_radius"][0]
@@ -75,26 +76,22 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(1)
     actor, recipe = load_policy(args.model)
-    labeller = None
-    if args.labels:
-        g = recipe.algorithm.guidance
-        labeller = ShortestRoutePilot(margin=g.margin, lookahead=g.lookahead, replan_distance=g.replan_distance,
-                                      line_of_sight=g.line_of_sight, veer_left=g.veer_left,
-                                      turn_limit_deg=recipe.env.world.turn_limit_deg)
-        labeller.seen = []
+    # The pilot training labels with, built as training builds it.
+    labeller = PilotLabels(recipe.algorithm.guidance, recipe.env.world.turn_limit_deg).pilot if args.labels else None
+    seen: list[tuple[float, float]] = []
     actions, positions = fly(evaluation_policy(actor, "deterministic"), args.scenario, recipe,
-                             None if args.beside_pilot or args.labels else args.min_action, labeller)
+                             None if args.beside_pilot or args.labels else args.min_action, labeller, seen)
     if labeller is not None:
         k = args.labels
         print(f"labels by the pilot of {recipe.algorithm.guidance}")
         print("| steps | policy: net turn, sum abs | labels: net turn, sum abs | sum abs(a - label) | farthest from the pilot's route |")
         print("|---|---|---|---|---|")
         for t in range(0, len(actions), k):
-            a, seen = actions[t:t + k], labeller.seen[t:t + k]
-            lab = [x for x, _ in seen]
+            a, window = actions[t:t + k], seen[t:t + k]
+            lab = [x for x, _ in window]
             print(f"| {t}-{t + len(a) - 1} | {sum(a):+.2f}, {sum(map(abs, a)):.2f} | {sum(lab):+.2f}, {sum(map(abs, lab)):.2f} | "
-                  f"{sum(abs(x - y) for x, y in zip(a, lab, strict=True)):.2f} | {max(d for _, d in seen):.2f} |")
-        print(f"labels: sum |label| {sum(abs(x) for x, _ in labeller.seen):.1f}, routes planned {labeller.planned}")
+                  f"{sum(abs(x - y) for x, y in zip(a, lab, strict=True)):.2f} | {max(d for _, d in window):.2f} |")
+        print(f"labels: sum |label| {sum(abs(x) for x, _ in seen):.1f}, routes planned {labeller.planned}")
     if args.beside_pilot:
         pilot = ShortestRoutePilot(margin=4.0, lookahead=12.0, replan_distance=3.0, line_of_sight=True,
                                    turn_limit_deg=recipe.env.world.turn_limit_deg)

@@ -177,11 +177,11 @@ def shortest_path(
     nodes: list[tuple[float, float]] = [start, goal]
     on_circle: list[int | None] = [None, None]
     edges: dict[int, list[tuple[int, float]]] = {0: [], 1: []}
-    charged: set[int] = set()  # the nodes whose leg from the start carries veer_left
     # The way round its circle a leg from the start goes on at its tangent point (+1
     # counterclockwise: the leg heads right of the circle; -1 clockwise): the arcs that
     # leave such a point the other way are kinks, never on a shortest path, but with a
-    # charge on one side a hook through the other side's point would dodge it.
+    # charge on one side a hook through the other side's point would dodge it. The +1
+    # points are those whose leg from the start carries veer_left.
     onward: dict[int, int] = {}
 
     def add_node(p, circle):
@@ -214,8 +214,6 @@ def shortest_path(
                     add_edge(idx, k, math.dist(p, t) + (veer_left if right else 0.0))
                     if idx == 0:
                         onward[k] = 1 if right else -1
-                    if right:
-                        charged.add(k)
     for i, (x1, y1, r1) in enumerate(circles):
         for j in range(i + 1, len(circles)):
             x2, y2, r2 = circles[j]
@@ -254,7 +252,7 @@ def shortest_path(
         first, u = u, prev[u]
         path.append(nodes[u])
     # The search's cost has the charge in it; the length is the legs' and arcs' own.
-    return dist[1] - (veer_left if first in charged else 0.0), path[::-1]
+    return dist[1] - (veer_left if onward.get(first) == 1 else 0.0), path[::-1]
 
 
 def shortest_path_length(scenario: str | Scenario, include_emergent: bool = False) -> float:
