@@ -283,3 +283,31 @@ def test_guidance_beside_demonstrations_labels_the_pilot_s_own_transitions_too(t
     assert torch.equal(labels[:64], actions[:64])  # the pilot flew them: its label is its action
     assert not torch.equal(labels[64:n], actions[64:n])  # random actions, labelled by the pilot
     assert float(labels.abs().max()) <= 1.0
+
+
+def test_demonstrations_with_guidance_are_flown_by_the_guidance_pilot(tmp_path, monkeypatch):
+    # The demonstrator's action is stored as the label of its own transitions, so it
+    # must be the labelling pilot (its lookahead, veer_left), not one built from
+    # expert_margin and the pilot's defaults.
+    import uavrl.guidance
+    from uavrl.experts import ShortestRoutePilot
+    from uavrl.train import train
+
+    flown: list[tuple[float, float, float]] = []
+
+    class Recording(ShortestRoutePilot):
+        def forward(self, td):
+            flown.append((self.margin, self.lookahead, self.veer_left))
+            return super().forward(td)
+
+    monkeypatch.setattr(uavrl.guidance, "ShortestRoutePilot", Recording)
+    recipe = load_recipe(ROOT / "recipes" / "quick.yaml", [
+        "curriculum=[{scenario: recipes/maps/random-four.yaml, timesteps: 16, demonstrations: 8, expert_margin: 9}]",
+        "env.num_envs=2", "network.actor=[16]", "network.critic=[16]", "algorithm.learning_starts=10000",
+        "algorithm.guidance={weight: 1.0, margin: 3.0, lookahead: 20.0, veer_left: 2.0}", "training.progress=false",
+        "tracking.enabled=false", "evaluation.episodes=1", "evaluation.scenarios=[test_unfamiliar]",
+        f"training.output_dir={tmp_path}",
+    ])
+    train(recipe)
+    assert len(flown) == 4 + 8  # 4 demonstration steps of 2 UAVs, then the labels of the stage's 8 steps
+    assert set(flown) == {(3.0, 20.0, 2.0)}

@@ -99,7 +99,9 @@ class Stage:
     ``demonstrations``: timesteps flown by the shortest-route expert
     (:class:`uavrl.experts.ShortestRoutePilot`, clearance ``expert_margin``) on the
     stage's maps and put into the replay buffer before the stage's own collection
-    (off-policy algorithms only; they are not counted in ``timesteps``).
+    (off-policy algorithms only; they are not counted in ``timesteps``). With
+    ``algorithm.guidance`` on, the demonstrator is the guidance pilot, with its settings
+    (its action is the label of its own transitions), and ``expert_margin`` is unused.
     """
 
     scenario: Any = "train_open"

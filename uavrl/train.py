@@ -803,7 +803,12 @@ class _Run:
 
         stage, t = self.recipe.curriculum[k], self.recipe.training
         env = make_train_env(self.recipe, stage, seed=t.seed * 1000 + 500 + k)
-        pilot = ShortestRoutePilot(margin=stage.expert_margin, turn_limit_deg=self.recipe.env.world.turn_limit_deg)
+        labels = pilot_labels(self.recipe)
+        # With guidance on, the demonstrator is the labelling pilot itself (its margin,
+        # aim, replanning, line of sight, veer_left): its action is stored as the label
+        # of its own transitions, so it must be the action the labeller would give.
+        pilot = labels.pilot if labels is not None else ShortestRoutePilot(
+            margin=stage.expert_margin, turn_limit_deg=self.recipe.env.world.turn_limit_deg)
         n = env.batch_size[0]
         try:
             td = env.reset()
@@ -812,7 +817,7 @@ class _Run:
                               disable=not t.progress, file=sys.stderr, mininterval=15.0):
                     out, td = env.step_and_maybe_reset(pilot(td))
                     flat = out.select(*TRANSITION_KEYS)
-                    if self.recipe.algorithm.guidance.weight > 0:  # the pilot's label is its own action
+                    if labels is not None:  # the pilot's label is its own action
                         flat.set(EXPERT_ACTION_KEY, flat["action"])
                     if self.recipe.algorithm.n_steps > 1:
                         flat = NStepReturns.one_step(flat)
