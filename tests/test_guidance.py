@@ -258,9 +258,42 @@ def test_training_with_guidance_turns_as_the_pilot_would(tmp_path, name):
     assert math.isfinite(guided) and guided < 0.75 * unguided  # the same run without the term: 1.0
 
 
+def test_gain_turns_that_share_of_the_heading_error_each_step():
+    # A UAV 2 beside the start of its route, heading along it: the full-gain pilot
+    # turns back by the angle to the point it pursues (within the limit), the one at
+    # gain g by g times that; the labelling pilot of a recipe with a gain does the same.
+    env = make_env(_scenario(), batch_size=1, seed=0)
+    td = env.reset()
+    full, gentle = ShortestRoutePilot(lookahead=12.0), ShortestRoutePilot(lookahead=12.0, gain=0.3)
+    full(td.clone())
+    gentle(td.clone())
+    beside = _displaced(td, -1.5, 1.5)
+    beside["steps"] = beside["steps"] + 1
+    a_full, a_gentle = float(full(beside.clone())["action"]), float(gentle(beside.clone())["action"])
+    assert 0.05 < abs(a_full) < 1.0  # not saturated: the share is exact
+    assert a_gentle == pytest.approx(0.3 * a_full, rel=1e-5)
+    labels = PilotLabels(GuidanceSection(weight=1.0, lookahead=12.0, gain=0.3), 15.0)
+    assert labels.pilot.gain == 0.3
+    both = torch.stack((td, beside), dim=1)  # [1 UAV, 2 steps]
+    assert float(labels(both)[EXPERT_ACTION_KEY].reshape(-1)[1]) == pytest.approx(a_gentle, rel=1e-5)
+    for bad in (0.0, 1.5, math.inf, math.nan):
+        with pytest.raises(ValueError, match="gain"):
+            ShortestRoutePilot(gain=bad)
+
+
+def test_the_pilot_at_a_low_gain_still_flies_both_test_maps():
+    # The teacher's own routes at gain 0.3 (benchmarks/pilot_sweep.py --gain): the
+    # turn back onto the route is spread over steps, the route is the same.
+    for scenario in ("test_unfamiliar", "test_sudden_threat"):
+        m = evaluate_policy(ShortestRoutePilot(lookahead=12.0, replan_distance=3.0, gain=0.3), scenario, episodes=8,
+                            jitter_radius=5.0, jitter_heading_deg=10.0)
+        assert m["success_rate"] == 1.0, scenario
+        assert m["length"] < 400 and m["smoothness"] < 12, (scenario, m)
+
+
 def test_bad_guidance_values_are_named():
     for key, value in (("weight", -1), ("margin", -2), ("lookahead", 0), ("replan_distance", 0), ("line_of_sight", 2),
-                       ("veer_left", -1), ("veer_left", ".inf")):
+                       ("veer_left", -1), ("veer_left", ".inf"), ("gain", 0), ("gain", 1.5)):
         with pytest.raises(RecipeError, match=rf"algorithm\.guidance\.{key}"):
             load_recipe(ROOT / "recipes" / "quick.yaml", [f"algorithm.guidance.{key}={value}"])
 

@@ -73,10 +73,15 @@ class ShortestRoutePilot(nn.Module):
             routes are about as short (a map symmetric about the start-target line), the
             labels near the line all say the same side instead of flipping across it.
             Every plan charges it, from wherever the UAV is (a replan too).
+        gain: the share of the heading error to the pursued point turned each step
+            (within the turn limit): 1 turns onto it at once; less turns onto it over
+            several steps, so a UAV beside its route is labelled with a gentle turn
+            back instead of the turn limit.
     """
 
     def __init__(self, margin: float = 4.0, lookahead: float = 6.0, turn_limit_deg: float = 15.0, spacing: float = 1.0,
-                 replan_distance: float | None = None, line_of_sight: bool = False, veer_left: float = 0.0) -> None:
+                 replan_distance: float | None = None, line_of_sight: bool = False, veer_left: float = 0.0,
+                 gain: float = 1.0) -> None:
         super().__init__()
         if margin < 0 or lookahead <= 0 or spacing <= 0:
             raise ValueError(f"margin >= 0, lookahead > 0 and spacing > 0 expected, got {margin}, {lookahead}, {spacing}")
@@ -84,6 +89,9 @@ class ShortestRoutePilot(nn.Module):
             raise ValueError(f"replan_distance: expected a number > 0 or None, got {replan_distance!r}")
         if not (math.isfinite(veer_left) and veer_left >= 0):
             raise ValueError(f"veer_left: expected a finite number >= 0, got {veer_left!r}")
+        if not (math.isfinite(gain) and 0 < gain <= 1):
+            raise ValueError(f"gain: expected a number in (0, 1], got {gain!r}")
+        self.gain = float(gain)
         self.margin, self.lookahead, self.spacing = float(margin), float(lookahead), float(spacing)
         self.replan_distance = None if replan_distance is None else float(replan_distance)
         self.line_of_sight = bool(line_of_sight)
@@ -151,7 +159,7 @@ class ShortestRoutePilot(nn.Module):
         aim = routes[torch.arange(n, device=pos.device), target] - pos
         err = torch.atan2(aim[:, 1], aim[:, 0]) - heading
         err = torch.remainder(err + math.pi, 2 * math.pi) - math.pi
-        td.set("action", (err / self.turn_limit).clamp(-1.0, 1.0).unsqueeze(-1))
+        td.set("action", (err * (self.gain / self.turn_limit)).clamp(-1.0, 1.0).unsqueeze(-1))
         return td
 
     def _farthest_visible(self, pos: torch.Tensor, centers: torch.Tensor, radii: torch.Tensor, active: torch.Tensor) -> torch.Tensor:

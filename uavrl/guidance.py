@@ -42,7 +42,8 @@ class PilotLabels:
     def __init__(self, section: GuidanceSection, turn_limit_deg: float) -> None:
         self.pilot = ShortestRoutePilot(margin=section.margin, lookahead=section.lookahead,
                                         turn_limit_deg=turn_limit_deg, replan_distance=section.replan_distance,
-                                        line_of_sight=section.line_of_sight, veer_left=section.veer_left)
+                                        line_of_sight=section.line_of_sight, veer_left=section.veer_left,
+                                        gain=section.gain)
 
     @torch.no_grad()
     def __call__(self, batch: TensorDictBase) -> TensorDictBase:

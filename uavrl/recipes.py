@@ -242,7 +242,9 @@ class GuidanceSection:
     route heads for the next tangent point instead of back onto the route); with
     ``veer_left`` > 0 it plans with a route whose first leg heads right of a circle
     charged that much extra length (at every plan, from where the UAV is), so where two
-    routes are about as short its labels all pick the left one. The pilot reads the
+    routes are about as short its labels all pick the left one; ``gain`` < 1 turns only
+    that share of the heading error to the pursued point each step (a UAV beside the
+    route is labelled with a gentle turn back, not the turn limit). The pilot reads the
     whole map in training only.
     """
 
@@ -252,9 +254,11 @@ class GuidanceSection:
     replan_distance: float = 3.0
     line_of_sight: bool = False
     veer_left: float = 0.0
+    gain: float = 1.0
 
     def __post_init__(self) -> None:
         _check(self.weight >= 0, "weight", "a number >= 0", self.weight)
+        _check(math.isfinite(self.gain) and 0 < self.gain <= 1, "gain", "a number in (0, 1]", self.gain)
         _check(math.isfinite(self.veer_left) and self.veer_left >= 0, "veer_left", "a finite number >= 0", self.veer_left)
         _check(self.margin >= 0, "margin", "a number >= 0", self.margin)
         _check(self.lookahead > 0, "lookahead", "a number > 0", self.lookahead)
