@@ -291,6 +291,26 @@ def test_the_pilot_at_a_low_gain_still_flies_both_test_maps():
         assert m["length"] < 400 and m["smoothness"] < 12, (scenario, m)
 
 
+def test_a_wide_margin_narrows_to_half_a_gap_between_circles():
+    # Test II's threat leaves gaps of 10 between circles: a pilot keeping 8 from every
+    # circle would find them closed and fly round everything (41% success, 439 long,
+    # before the margin narrowed); it keeps half the gap there (4.5) and 8 elsewhere.
+    m = evaluate_policy(ShortestRoutePilot(margin=8.0, lookahead=12.0, replan_distance=3.0), "test_sudden_threat",
+                        episodes=8, jitter_radius=5.0, jitter_heading_deg=10.0)
+    assert m["success_rate"] == 1.0 and m["length"] < 405, m
+    # Two circles 10 apart: the route planned between them keeps 4.5 from each.
+    pilot = ShortestRoutePilot(margin=8.0)
+    td = TensorDict({"position": torch.tensor([[150.0, 10.0]]), "heading": torch.tensor([[math.pi / 2]]),
+                     "goal": torch.tensor([[150.0, 290.0]]), "steps": torch.zeros(1, 1, dtype=torch.long),
+                     "obstacle_center": torch.tensor([[[115.0, 150.0], [185.0, 150.0]]]),
+                     "obstacle_radius": torch.tensor([[30.0, 30.0]]),
+                     "obstacle_active": torch.tensor([[True, True]])}, batch_size=[1])
+    pilot(td)
+    assert pilot._grown.tolist() == [[34.5, 34.5]]
+    route = pilot._routes[0]
+    assert float(route[:, 0].sub(150.0).abs().max()) < 1e-4  # straight through the gap's middle
+
+
 def test_bad_guidance_values_are_named():
     for key, value in (("weight", -1), ("margin", -2), ("lookahead", 0), ("replan_distance", 0), ("line_of_sight", 2),
                        ("veer_left", -1), ("veer_left", ".inf"), ("gain", 0), ("gain", 1.5)):

@@ -53,7 +53,8 @@ class ShortestRoutePilot(nn.Module):
 
     Args:
         margin: clearance kept from each circle's boundary (less where the UAV is
-            already closer than that).
+            already closer than that, and at most half the gap to the nearest other
+            circle less 0.5, so a wide margin never closes a gap the UAV fits through).
         lookahead: how far along the route the pursued point lies.
         turn_limit_deg: the vehicle's turn limit (the action's scale).
         spacing: distance between the route's points.
@@ -136,9 +137,15 @@ class ShortestRoutePilot(nn.Module):
             # per-step pursuit below is.
             # Each circle grown by the margin, but never over the UAV: a path has to start
             # outside every one. The pursuit's line of sight keeps these radii.
-            radii = td["obstacle_radius"]
-            gap = (pos.unsqueeze(1) - td["obstacle_center"]).norm(dim=-1) - radii
-            self._grown = torch.where(replan.unsqueeze(-1), radii + (gap - 0.5).clamp(0.0, self.margin), self._grown)
+            # Nor into another circle's share of the gap between them: a margin wider than
+            # half a gap would close it, so there the route keeps half the gap (less 0.5).
+            radii, centers = td["obstacle_radius"], td["obstacle_center"]
+            gap = (pos.unsqueeze(1) - centers).norm(dim=-1) - radii
+            between = (centers.unsqueeze(2) - centers.unsqueeze(1)).norm(dim=-1) - radii.unsqueeze(2) - radii.unsqueeze(1)
+            others = active.unsqueeze(1) & active.unsqueeze(2) & ~torch.eye(active.shape[-1], dtype=torch.bool, device=pos.device)
+            room = (between.masked_fill(~others, math.inf).amin(-1) / 2 - 0.5).clamp(min=0.0).clamp(max=self.margin)
+            clear = torch.minimum((gap - 0.5).clamp(min=0.0), room)
+            self._grown = torch.where(replan.unsqueeze(-1), radii + clear, self._grown)
             plans = {i: self._plan(i, pos[i], td["goal"][i], td["obstacle_center"][i], self._grown[i], active[i]) for i in rows}
             width = max(self._routes.shape[1], max(len(v) for v in plans.values()))
             routes = torch.cat((self._routes, self._routes[:, -1:].expand(n, width - self._routes.shape[1], 2)), 1)
