@@ -25,7 +25,11 @@
 #   Probes of seed 0: weight 1: M_l 407.2 / 410.1, M_a 15.0 / 19.0; weight 3: 402.2 /
 #   404.2, 17.3 / 21.6; weight 10 with the aim 12 ahead: 396.8 / 398.7, 21.1 / 26.1
 #   (without guidance 409.7 / 412.7, 17.3 / 22.1). The pilot is a teacher in training
-#   only: the policy flies on its observation.
+#   only: the policy flies on its observation. Its labels turn half the heading error
+#   to the point it pursues each step (gain 0.5), not all of it: the policy flies 1-3
+#   beside the pilot's route, where full-gain labels sit at the turn limit; probes of
+#   seeds 0 and 1 turned 1.0-1.8 less (13.8 / 17.7, 13.7 / 17.4) on routes 3-5 longer
+#   (405.2 / 407.7, 405.7 / 408.3) than the study's same seeds at gain 1.
 # - 3-step critic targets (algorithm.n_steps): a probe of seed 0 flew 4.7 / 6.2
 #   shorter (409.7 / 412.7), one of seed 4 (the study's worst SAC seed) 2.4 / 0.8
 #   shorter, turned less (17.4 / 25.6 against 27.8 / 39.8) and lost 0 / 0.3% of its
@@ -57,7 +61,7 @@ algorithm:
   updates_per_step: 0.5
   n_steps: 3
   smoothness: {temporal: 1.0, spatial: 0.5}
-  guidance: {weight: 3.0, lookahead: 12.0}   # the shortest-route pilot's action on every state flown (DAgger)
+  guidance: {weight: 3.0, lookahead: 12.0, gain: 0.5}   # the shortest-route pilot's action on every state flown (DAgger), turning half its heading error a step
 network:
   actor: [64, 64]
   critic: [64, 64]

@@ -24,4 +24,4 @@ algorithm:
   updates_per_step: 1.0
   td3: {preactivation_l2: 0.1}
   n_steps: 1   # 3-step targets lost with TD3: seed 1 failed test II (study --redo TD3, docs/results.md)
-  guidance: {weight: 3.0, lookahead: 12.0}   # best-sac.yaml's: the study's five seeds fly 402.8 / 405.0 and turn 16.8 / 21.1 (before: 411.8 / 414.6, 31.0 / 38.9)
+  guidance: {weight: 3.0, lookahead: 12.0, gain: 1.0}   # gain 1: best-sac.yaml's 0.5 is not measured on TD3. At this weight and aim the study's five seeds fly 402.8 / 405.0 and turn 16.8 / 21.1 (before: 411.8 / 414.6, 31.0 / 38.9)
