@@ -7,7 +7,8 @@ would be the lever for the policy's turning.
 
     python benchmarks/field_descent.py [--scenario test_unfamiliar] [--margin 4] [--start 10 14] [--spacing 1 3]
 
-The exact field takes about 90 s on one core (10,201 searches).
+The circles are those present from the start (a threat that appears later is left
+out). The exact field takes about 90 s on one core (10,201 searches).
 """
 
 from __future__ import annotations
@@ -25,8 +26,9 @@ from uavrl.scenarios import get_scenario
 def exact_field(circles: list[tuple[float, float, float]], goal: tuple[float, float], size: tuple[float, float],
                 margin: float, cells: int = GEODESIC_CELLS) -> torch.Tensor:
     """[1, nx, ny] shortest-path length to ``goal`` from each grid node, the circles grown
-    by ``margin`` but never over the node (as the route pilot plans); a node inside a
-    circle is moved out to 0.6 from it and charged 5 per unit moved."""
+    by ``margin`` but never over the node (the route pilot's growth, without its
+    narrowing in gaps: test I's gaps are 24.9 or wider); a node inside a circle is moved
+    out to 0.6 from it and charged 5 per unit moved."""
     nx, ny = geodesic_grid_shape(size, cells)
     h = max(size) / cells
     out = torch.zeros(1, nx, ny, dtype=torch.float64)

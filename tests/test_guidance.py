@@ -294,7 +294,8 @@ def test_the_pilot_at_a_low_gain_still_flies_both_test_maps():
 def test_a_wide_margin_narrows_to_half_a_gap_between_circles():
     # Test II's threat leaves gaps of 10 between circles: a pilot keeping 8 from every
     # circle would find them closed and fly round everything (41% success, 439 long,
-    # before the margin narrowed); it keeps half the gap there (4.5) and 8 elsewhere.
+    # before the margin narrowed); a circle with a neighbour that near keeps half the
+    # gap (4.5) all round, the others 8.
     m = evaluate_policy(ShortestRoutePilot(margin=8.0, lookahead=12.0, replan_distance=3.0), "test_sudden_threat",
                         episodes=8, jitter_radius=5.0, jitter_heading_deg=10.0)
     assert m["success_rate"] == 1.0 and m["length"] < 405, m
@@ -309,11 +310,28 @@ def test_a_wide_margin_narrows_to_half_a_gap_between_circles():
     assert pilot._grown.tolist() == [[34.5, 34.5]]
     route = pilot._routes[0]
     assert float(route[:, 0].sub(150.0).abs().max()) < 1e-4  # straight through the gap's middle
+    # An inactive neighbour (a threat not yet there) narrows nothing; an overlapping
+    # pair (no passage) keeps the full margin, so the route goes round both with it.
+    inactive = td.clone()
+    inactive["obstacle_active"] = torch.tensor([[True, False]])
+    pilot = ShortestRoutePilot(margin=8.0)
+    pilot(inactive)
+    assert pilot._grown[0, 0].item() == 38.0
+    overlapping = td.clone()
+    overlapping["obstacle_center"] = torch.tensor([[[130.0, 150.0], [170.0, 150.0]]])  # 20 apart: overlapping
+    pilot = ShortestRoutePilot(margin=8.0)
+    pilot(overlapping)
+    assert pilot._grown.tolist() == [[38.0, 38.0]]
+    gap_of_2 = td.clone()
+    gap_of_2["obstacle_center"] = torch.tensor([[[119.0, 150.0], [181.0, 150.0]]])  # 2 apart: no passage either
+    pilot = ShortestRoutePilot(margin=8.0)
+    pilot(gap_of_2)
+    assert pilot._grown.tolist() == [[38.0, 38.0]]
 
 
 def test_bad_guidance_values_are_named():
     for key, value in (("weight", -1), ("margin", -2), ("lookahead", 0), ("replan_distance", 0), ("line_of_sight", 2),
-                       ("veer_left", -1), ("veer_left", ".inf"), ("gain", 0), ("gain", 1.5)):
+                       ("veer_left", -1), ("veer_left", ".inf"), ("gain", 0), ("gain", 1.5), ("gain", ".nan")):
         with pytest.raises(RecipeError, match=rf"algorithm\.guidance\.{key}"):
             load_recipe(ROOT / "recipes" / "quick.yaml", [f"algorithm.guidance.{key}={value}"])
 
@@ -350,17 +368,17 @@ def test_demonstrations_with_guidance_are_flown_by_the_guidance_pilot(tmp_path, 
 
     class Recording(ShortestRoutePilot):
         def forward(self, td):
-            flown.append((self.margin, self.lookahead, self.veer_left))
+            flown.append((self.margin, self.lookahead, self.veer_left, self.gain))
             return super().forward(td)
 
     monkeypatch.setattr(uavrl.guidance, "ShortestRoutePilot", Recording)
     recipe = load_recipe(ROOT / "recipes" / "quick.yaml", [
         "curriculum=[{scenario: recipes/maps/random-four.yaml, timesteps: 16, demonstrations: 8, expert_margin: 9}]",
         "env.num_envs=2", "network.actor=[16]", "network.critic=[16]", "algorithm.learning_starts=10000",
-        "algorithm.guidance={weight: 1.0, margin: 3.0, lookahead: 20.0, veer_left: 2.0}", "training.progress=false",
+        "algorithm.guidance={weight: 1.0, margin: 3.0, lookahead: 20.0, veer_left: 2.0, gain: 0.5}", "training.progress=false",
         "tracking.enabled=false", "evaluation.episodes=1", "evaluation.scenarios=[test_unfamiliar]",
         f"training.output_dir={tmp_path}",
     ])
     train(recipe)
     assert len(flown) == 4 + 8  # 4 demonstration steps of 2 UAVs, then the labels of the stage's 8 steps
-    assert set(flown) == {(3.0, 20.0, 2.0)}
+    assert set(flown) == {(3.0, 20.0, 2.0, 0.5)}

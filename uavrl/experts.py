@@ -54,7 +54,8 @@ class ShortestRoutePilot(nn.Module):
     Args:
         margin: clearance kept from each circle's boundary (less where the UAV is
             already closer than that, and at most half the gap to the nearest other
-            circle less 0.5, so a wide margin never closes a gap the UAV fits through).
+            circle less 0.5 where that gap is 3 or more, so a wide margin never closes a
+            gap the UAV fits through).
         lookahead: how far along the route the pursued point lies.
         turn_limit_deg: the vehicle's turn limit (the action's scale).
         spacing: distance between the route's points.
@@ -138,11 +139,14 @@ class ShortestRoutePilot(nn.Module):
             # Each circle grown by the margin, but never over the UAV: a path has to start
             # outside every one. The pursuit's line of sight keeps these radii.
             # Nor into another circle's share of the gap between them: a margin wider than
-            # half a gap would close it, so there the route keeps half the gap (less 0.5).
+            # half a gap would close it, so a circle whose nearest neighbour is that close
+            # keeps half the gap (less 0.5) all round. A gap under 3 (overlapping circles
+            # included) is no passage: such a pair keeps the full margin, as before.
             radii, centers = td["obstacle_radius"], td["obstacle_center"]
             gap = (pos.unsqueeze(1) - centers).norm(dim=-1) - radii
             between = (centers.unsqueeze(2) - centers.unsqueeze(1)).norm(dim=-1) - radii.unsqueeze(2) - radii.unsqueeze(1)
-            others = active.unsqueeze(1) & active.unsqueeze(2) & ~torch.eye(active.shape[-1], dtype=torch.bool, device=pos.device)
+            others = (active.unsqueeze(1) & active.unsqueeze(2) & (between >= 3.0)
+                      & ~torch.eye(active.shape[-1], dtype=torch.bool, device=pos.device))
             room = (between.masked_fill(~others, math.inf).amin(-1) / 2 - 0.5).clamp(min=0.0).clamp(max=self.margin)
             clear = torch.minimum((gap - 0.5).clamp(min=0.0), room)
             self._grown = torch.where(replan.unsqueeze(-1), radii + clear, self._grown)

@@ -235,7 +235,8 @@ class GuidanceSection:
 
     ``weight * |pi(s) - a_pilot(s)|^2`` is added to the actor's loss on every
     transition (``pi`` the deterministic action; 0: off, the paper's losses); the pilot
-    keeps ``margin`` from the circles, aims ``lookahead`` along its route (a longer
+    keeps ``margin`` from the circles (at most half the gap to a circle's nearest
+    neighbour, less 0.5, where that gap is 3 or more), aims ``lookahead`` along its route (a longer
     one turns more gently back onto it) and plans again once a UAV is
     ``replan_distance`` off its route; with ``line_of_sight`` it aims at the farthest
     point of its route a straight line reaches clear of the circles (a UAV beside its
