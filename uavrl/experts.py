@@ -147,7 +147,7 @@ class ShortestRoutePilot(nn.Module):
             between = (centers.unsqueeze(2) - centers.unsqueeze(1)).norm(dim=-1) - radii.unsqueeze(2) - radii.unsqueeze(1)
             others = (active.unsqueeze(1) & active.unsqueeze(2) & (between >= 3.0)
                       & ~torch.eye(active.shape[-1], dtype=torch.bool, device=pos.device))
-            room = (between.masked_fill(~others, math.inf).amin(-1) / 2 - 0.5).clamp(min=0.0).clamp(max=self.margin)
+            room = (between.masked_fill(~others, math.inf).amin(-1) / 2 - 0.5).clamp(max=self.margin)  # >= 1: gaps >= 3 only
             clear = torch.minimum((gap - 0.5).clamp(min=0.0), room)
             self._grown = torch.where(replan.unsqueeze(-1), radii + clear, self._grown)
             plans = {i: self._plan(i, pos[i], td["goal"][i], td["obstacle_center"][i], self._grown[i], active[i]) for i in rows}
