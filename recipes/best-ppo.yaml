@@ -7,6 +7,9 @@
 # actor chattered (M_a 116.5 / 151.6; docs/results/best-ppo-no-rate-penalty/), so the
 # run keeps, of the actors with the best validation success, the smoothest (training.select,
 # every 20,480 timesteps of stage II: ten PPO batches).
+# Guidance by the shortest-route pilot as best-sac.yaml's (algorithm.guidance, gain 0.5:
+# the pilot turns half its heading error a step): the study's PPO cells without it are
+# kept as deleted runs and in docs/results/best-ppo-no-guidance/.
 extends: best-sac.yaml
 name: best-ppo
 algorithm:
@@ -16,7 +19,7 @@ algorithm:
   ppo: {frames_per_batch: 2048, epochs: 10}
   smoothness: {temporal: 0.0, spatial: 0.0}
   n_steps: 1   # PPO's advantage is GAE's; best-sac.yaml's n-step targets are off-policy
-  guidance: {weight: 0.0}   # best-sac.yaml's guidance: not yet measured over this recipe's seeds (the study's cells ran without it)
+  guidance: {weight: 3.0, lookahead: 12.0, gain: 0.5}   # best-sac.yaml's, stated: the probe of seed 0 flew 396.5 / 397.4 and turned 15.3 / 19.5 (the study's seed 0 without guidance: 409.6 / 412.5, 16.6 / 20.5); at gain 1 it flew 396 / 397.5 but turned 19.4 / 27.8
 curriculum:
   - {name: open, scenario: train_open, timesteps: 30000}
   - {name: random, scenario: maps/random-four.yaml, timesteps: 170000}
