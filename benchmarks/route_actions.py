@@ -20,8 +20,10 @@ instead of the large turns of ``--min-action``.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 
 import torch
+import yaml
 from torchrl.envs.utils import step_mdp
 
 from uavrl.evaluate import _env_kwargs, evaluation_policy, load_policy
@@ -73,17 +75,26 @@ def main() -> None:
     ap.add_argument("--labels", type=int, default=0, metavar="K",
                     help="label the policy's route with its recipe's guidance pilot and print K steps at a time: "
                          "net turn and sum |a| of the policy and of the labels, sum |a - label|, the largest distance to the pilot's route")
+    ap.add_argument("--guidance", action="append", default=[], metavar="KEY=VALUE",
+                    help="with --labels: change one setting of the recipe's guidance pilot (e.g. replan_distance=1), "
+                         "to see the labels another setting would train with; repeatable")
     args = ap.parse_args()
     torch.set_num_threads(1)
     actor, recipe = load_policy(args.model)
+    section = recipe.algorithm.guidance
+    for item in args.guidance:
+        key, _, value = item.partition("=")
+        if key not in {f.name for f in dataclasses.fields(section)}:
+            ap.error(f"--guidance {item}: expected KEY=VALUE with KEY one of {[f.name for f in dataclasses.fields(section)]}")
+        section = dataclasses.replace(section, **{key: yaml.safe_load(value)})
     # The pilot training labels with, built as training builds it.
-    labeller = PilotLabels(recipe.algorithm.guidance, recipe.env.world.turn_limit_deg).pilot if args.labels else None
+    labeller = PilotLabels(section, recipe.env.world.turn_limit_deg).pilot if args.labels else None
     seen: list[tuple[float, float]] = []
     actions, positions = fly(evaluation_policy(actor, "deterministic"), args.scenario, recipe,
                              None if args.beside_pilot or args.labels else args.min_action, labeller, seen)
     if labeller is not None:
         k = args.labels
-        print(f"labels by the pilot of {recipe.algorithm.guidance}")
+        print(f"labels by the pilot of {section}")
         print("| steps | policy: net turn, sum abs | labels: net turn, sum abs | sum abs(a - label) | farthest from the pilot's route |")
         print("|---|---|---|---|---|")
         for t in range(0, len(actions), k):
