@@ -11,10 +11,12 @@ With ``--labels K`` it prints, K steps at a time along the policy's own route, w
 recipe's guidance pilot (``algorithm.guidance``: margin, aim, replanning, line of
 sight, ``veer_left``) labels those states with, as in training: the policy's and the
 labels' net turn and Σ|a|, Σ|a - label| and how far the UAV is from the pilot's route
-before each label (it plans again past ``replan_distance``). Both print the routes
-instead of the large turns of ``--min-action``.
+before each label (it plans again past ``replan_distance``); ``--guidance KEY=VALUE``
+changes one setting of that pilot, to see the labels another setting would train with.
+Both print the routes instead of the large turns of ``--min-action``.
 
-    python benchmarks/route_actions.py MODEL [--scenario test_unfamiliar] [--min-action 0.3] [--beside-pilot 10] [--labels 20]
+    python benchmarks/route_actions.py MODEL [--scenario test_unfamiliar] [--min-action 0.3] [--beside-pilot 10]
+        [--labels 20 [--guidance replan_distance=1]]
 """
 
 from __future__ import annotations
