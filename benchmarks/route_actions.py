@@ -83,12 +83,18 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(1)
     actor, recipe = load_policy(args.model)
+    if args.guidance and not args.labels:
+        ap.error("--guidance changes the labels of --labels: give --labels K too")
     section = recipe.algorithm.guidance
     for item in args.guidance:
-        key, _, value = item.partition("=")
-        if key not in {f.name for f in dataclasses.fields(section)}:
-            ap.error(f"--guidance {item}: expected KEY=VALUE with KEY one of {[f.name for f in dataclasses.fields(section)]}")
-        section = dataclasses.replace(section, **{key: yaml.safe_load(value)})
+        key, eq, value = item.partition("=")
+        names = [f.name for f in dataclasses.fields(section)]
+        if not eq or not value or key not in names:
+            ap.error(f"--guidance {item}: expected KEY=VALUE with KEY one of {names}")
+        try:
+            section = dataclasses.replace(section, **{key: yaml.safe_load(value)})
+        except (ValueError, TypeError) as err:
+            ap.error(f"--guidance {item}: {err}")
     # The pilot training labels with, built as training builds it.
     labeller = PilotLabels(section, recipe.env.world.turn_limit_deg).pilot if args.labels else None
     seen: list[tuple[float, float]] = []
