@@ -81,14 +81,14 @@ def main() -> None:
                     help="with --labels: change one setting of the recipe's guidance pilot (e.g. replan_distance=1), "
                          "to see the labels another setting would train with; repeatable")
     args = ap.parse_args()
-    torch.set_num_threads(1)
-    actor, recipe = load_policy(args.model)
     if args.guidance and not args.labels:
         ap.error("--guidance changes the labels of --labels: give --labels K too")
+    torch.set_num_threads(1)
+    actor, recipe = load_policy(args.model)
     section = recipe.algorithm.guidance
+    names = [f.name for f in dataclasses.fields(section)]
     for item in args.guidance:
         key, eq, value = item.partition("=")
-        names = [f.name for f in dataclasses.fields(section)]
         if not eq or not value or key not in names:
             ap.error(f"--guidance {item}: expected KEY=VALUE with KEY one of {names}")
         try:
