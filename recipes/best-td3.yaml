@@ -14,7 +14,10 @@
 # seed 1 with it succeeded on both maps (docs/results.md).
 # Guidance by the shortest-route pilot as best-sac.yaml's (algorithm.guidance): the
 # study's TD3 cells before it (kept as deleted runs, docs/results/best-td3-no-guidance)
-# turned 31.0 / 38.9 on average, one seed chattering (71.0 / 90.7); with it 16.8 / 21.1.
+# turned 31.0 / 38.9 on average, one seed chattering (71.0 / 90.7); with it 16.8 / 21.1
+# at gain 1 (those cells kept as deleted runs, docs/results/best-td3-gain1). At gain 0.5,
+# as best-sac.yaml's, probes of seeds 0, 3 and 4 turned 17.5 / 21.8, 15.8 / 21.2 and
+# 15.9 / 19.9 (their gain-1 cells 17.6 / 23.8, 16.7 / 21.9, 18.4 / 23.2).
 extends: best-sac.yaml
 name: best-td3
 algorithm:
@@ -24,4 +27,4 @@ algorithm:
   updates_per_step: 1.0
   td3: {preactivation_l2: 0.1}
   n_steps: 1   # 3-step targets lost with TD3: seed 1 failed test II (study --redo TD3, docs/results.md)
-  guidance: {weight: 3.0, lookahead: 12.0, gain: 1.0}   # gain 1: best-sac.yaml's 0.5 is not measured on TD3. At this weight and aim the study's five seeds fly 402.8 / 405.0 and turn 16.8 / 21.1 (before: 411.8 / 414.6, 31.0 / 38.9)
+  guidance: {weight: 3.0, lookahead: 12.0, gain: 0.5}   # as best-sac.yaml's (header)
