@@ -231,3 +231,50 @@ def test_resume_without_a_checkpointed_buffer_waits_learning_starts_again(tmp_pa
     first = 400 + 400
     assert min(update_frames) == first
     assert len(update_frames) == 8 * len(range(first, 1001, 8))  # 8 UAVs, one update per timestep
+
+
+def test_training_seconds_add_up_over_a_resume_and_leave_out_the_evaluation(tmp_path, monkeypatch):
+    """The run's ``uavrl.train_seconds`` is the first process's training up to its
+    checkpoint plus the second's, on a clock this test drives: 100 s per collected batch,
+    a million per evaluation (which must not count)."""
+    import types
+
+    import uavrl.evaluate as ev
+    import uavrl.train as tr
+    from uavrl.recipes import load_recipe
+
+    clock = types.SimpleNamespace(now=0.0)
+    monkeypatch.setattr(tr, "time", types.SimpleNamespace(perf_counter=lambda: clock.now, strftime=time.strftime))
+    recipe = load_recipe(ROOT / "recipes" / "quick.yaml", [
+        "network.actor=[16, 16]", "network.critic=[16, 16]", "training.progress=false",
+        f"tracking.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}", f"training.output_dir={tmp_path / 'out'}",
+        "curriculum=[{scenario: train_open, timesteps: 1000}]", "evaluation.scenarios=[test_unfamiliar]",
+        "evaluation.episodes=2", "training.checkpoint_every=100000", "training.log_every=200",
+    ])
+    real_record, real_evaluate = tr._record_episodes, ev.evaluate_policy
+
+    def record(batch, state, stop_at=None):  # 8 UAVs: one batch is 8 timesteps
+        clock.now += 100.0
+        real_record(batch, state)
+        if state.total_frames == stop_at:
+            tr._STOP["requested"] = True  # as a Ctrl-C would
+
+    def evaluate(*args, **kwargs):
+        clock.now += 1e6
+        return real_evaluate(*args, **kwargs)
+
+    monkeypatch.setattr(ev, "evaluate_policy", evaluate)
+    monkeypatch.setattr(tr, "_record_episodes", lambda b, s: record(b, s, stop_at=400))
+    with pytest.raises(SystemExit):
+        tr.train(recipe)
+    (out,) = (tmp_path / "out").iterdir()
+    assert load_checkpoint(out / "checkpoint.pt")["state"]["train_seconds"] == 50 * 100.0
+    monkeypatch.setattr(tr, "_record_episodes", record)
+    result = tr.train(None, resume=out)
+    assert result.train_seconds == (50 + 75) * 100.0
+    client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    run = client.get_run(result.run_id)
+    assert run.data.tags["uavrl.train_seconds"] == "12500.0"
+    seconds = [m.value for m in sorted(client.get_metric_history(result.run_id, "perf/train_seconds"), key=lambda m: m.step)]
+    assert seconds == sorted(seconds) and seconds[-1] == 12500.0
+    assert load_checkpoint(out / "checkpoint.pt")["state"]["train_seconds"] == 12500.0  # the complete run's

@@ -48,6 +48,10 @@ def test_small_study_end_to_end(tmp_path, monkeypatch):
     assert run_study(study, TINY) == parent
     again = client.search_runs([p.info.experiment_id], filter_string=f"tags.`mlflow.parentRunId` = '{parent}'")
     assert {k.info.run_id for k in again} == before
+    # Every child has its training minutes; one, as a run from before that tag, has not.
+    old = next(k for k in kids if k.data.tags["study_label"] == "TD3" and k.data.tags["seed"] == "1")
+    assert all(float(k.data.tags["uavrl.train_seconds"]) > 0 for k in kids)
+    client.delete_tag(old.info.run_id, "uavrl.train_seconds")
     # The report, from MLflow alone, in a fresh process.
     out = tmp_path / "report"
     r = subprocess.run([sys.executable, "-m", "uavrl.cli", "report", "tiny", "--out", str(out), "--ship", str(tmp_path / "ship")],
@@ -61,6 +65,16 @@ def test_small_study_end_to_end(tmp_path, monkeypatch):
     assert "### Generalisation: 3 unseen random maps" in md
     assert "| test_unfamiliar | the paper's SAC | 1 | 100.0% |" in md  # the paper's numbers beside ours
     assert "| SAC | 1 |" in md and "M_s stochastic-jitter" in md  # every seed on its own line, every row
+    seed_rows = {tuple(line.split(" | ")[:2]): line for line in md.splitlines() if line.startswith("| ") and
+                 line.split(" | ")[1:2] in (["0"], ["1"])}
+    for k in kids:
+        line = seed_rows[(f"| {k.data.tags['study_label']}", k.data.tags["seed"])]
+        if k.info.run_id == old.info.run_id:  # the sum of its time/* sections, marked
+            spent = sum(m.value for name in ("collect", "buffer", "update", "select", "log", "checkpoint")
+                        for m in client.get_metric_history(k.info.run_id, f"time/{name}"))
+            assert line.endswith(f"| ≈ {spent / 60:.1f} |") and "≈ marks a run trained before that tag" in md
+        else:
+            assert line.endswith(f"| {float(k.data.tags['uavrl.train_seconds']) / 60:.1f} |"), line
     gen = {r["algorithm"]: r for r in csv.DictReader((out / "generalisation.csv").open())}
     assert set(gen) == {"SAC", "PPO", "TD3", "APF planner (yardstick)"} and gen["SAC"]["seeds"] == "2"
     assert (out / "generalisation_failures.png").stat().st_size > 10_000  # tiny policies fail somewhere

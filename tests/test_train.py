@@ -72,6 +72,9 @@ def test_each_algorithm_trains_and_is_tracked(tmp_path, algo):
     assert run.data.tags["algorithm"] == algo and run.data.tags["seed"] == "0"
     assert "git_commit" in run.data.tags and run.data.tags["stage"].startswith("1:")
     assert "train/success_rate_ma50" in run.data.metrics and "perf/steps_per_second" in run.data.metrics
+    # The training's wall clock: at every point, and the run's tag once training is over.
+    assert 0 < run.data.metrics["perf/train_seconds"] <= float(run.data.tags["uavrl.train_seconds"]) + 0.05
+    assert abs(float(run.data.tags["uavrl.train_seconds"]) - result.train_seconds) <= 0.05
     # Where the time goes: TorchRL's timeit sections, seconds per logged interval.
     assert {"time/collect", "time/update", "time/log"} <= set(run.data.metrics)
     assert ("time/buffer" in run.data.metrics) == (algo != "ppo")

@@ -118,7 +118,8 @@ def _train(args: argparse.Namespace) -> int:
         return 2
     except NonFiniteLoss:
         return 1
-    print(f"finished {result.total_frames} timesteps; training success (last 50 episodes) {result.final_success_rate:.2f}")
+    print(f"finished {result.total_frames} timesteps in {result.train_seconds / 60:.1f} minutes of training; "
+          f"training success (last 50 episodes) {result.final_success_rate:.2f}")
     for name, r in result.evaluation.items():
         print(f"  eval {name}: success {r['success_rate']:.2%}, return {r['return']:.1f}, length {r['length']:.1f}")
     if result.run_id and result.url:

@@ -90,12 +90,26 @@ def collect_study(client, parent) -> dict[str, Any]:
             "rows": download_json(client, c.info.run_id, "evaluation.json"),
             "generalisation": _optional_json(client, c.info.run_id, "generalisation.json"),
             "history": hist,
+            **_train_minutes(client, c),
         })
     yard = _optional_json(client, parent.info.run_id, "yardsticks.json") or []
     yard_gen = _optional_json(client, parent.info.run_id, "yardstick_generalisation.json")
     out.sort(key=lambda c: (c["label"], c["seed"]))
     return {"children": out, "yardsticks": yard, "yardstick_generalisation": yard_gen,
             "name": parent.data.tags.get("uavrl.study", parent.info.run_name)}
+
+
+def _train_minutes(client, run) -> dict[str, Any]:
+    """A child's minutes of training: its tag ``uavrl.train_seconds`` (the whole wall clock
+    of its training, resumes summed), or for a run trained before that tag existed the
+    sum of its ``time/*`` sections (collect, update, ... at every logged point), which
+    leaves out only the setup of each stage; ``train_minutes_from`` says which."""
+    from uavrl.train import TIMED, TRAIN_SECONDS_TAG
+
+    if TRAIN_SECONDS_TAG in run.data.tags:
+        return {"train_minutes": float(run.data.tags[TRAIN_SECONDS_TAG]) / 60, "train_minutes_from": "clock"}
+    spent = sum(m.value for name in TIMED for m in client.get_metric_history(run.info.run_id, f"time/{name}"))
+    return {"train_minutes": spent / 60 if spent else math.nan, "train_minutes_from": "sections"}
 
 
 def _optional_json(client, run_id: str, path: str) -> Any:
@@ -354,21 +368,29 @@ def _paper_table(data: dict[str, Any]) -> str:
 
 def _seeds_table(data: dict[str, Any]) -> str:
     """Every seed on its own line: success in each row and the deterministic route's M_a and
-    M_l on each test map, and success on the unseen maps (targets are asked of every seed)."""
+    M_l on each test map, success on the unseen maps (targets are asked of every seed) and
+    the minutes its training took."""
     from uavrl.generalisation import generalisation_summary
 
     rows = list(dict.fromkeys(r["row"] for c in data["children"] for r in c["rows"]))
     scenarios = list(dict.fromkeys(r["scenario"] for c in data["children"] for r in c["rows"]))
     order = " / ".join(scenarios)
-    md = ["### Every seed", "", f"Each cell: {order}.", "",
-          "| algorithm | seed | " + " | ".join(f"M_s {r}" for r in rows) + " | M_a det. | M_l det. | unseen maps |",
-          "|---|---:|" + "---:|" * (len(rows) + 3)]
+    legend = f"Each cell: {order}. Training: minutes of wall clock to the trained policy (tag `uavrl.train_seconds`)"
+    if any(c.get("train_minutes_from") == "sections" for c in data["children"]):
+        legend += ("; ≈ marks a run trained before that tag: the sum of its `time/*` sections, "
+                   "which leaves out each stage's setup")
+    md = ["### Every seed", "", legend + ".", "",
+          "| algorithm | seed | " + " | ".join(f"M_s {r}" for r in rows)
+          + " | M_a det. | M_l det. | unseen maps | training (min) |",
+          "|---|---:|" + "---:|" * (len(rows) + 4)]
     for c in data["children"]:
         cells = [" / ".join(_fmt(_row_metric(c, sc, r, "success_rate"), "{:.1%}") for sc in scenarios) for r in rows]
         for key in ("smoothness", "length"):
             cells.append(" / ".join(_fmt(_row_metric(c, sc, "deterministic", key), "{:.1f}") for sc in scenarios))
         gen = generalisation_summary(c["generalisation"])["success_rate"] if c.get("generalisation") else math.nan
         cells.append(_fmt(gen, "{:.1%}"))
+        minutes = _fmt(c.get("train_minutes", math.nan), "{:.1f}")
+        cells.append(("≈ " if c.get("train_minutes_from") == "sections" and minutes != "–" else "") + minutes)
         md.append(f"| {c['label']} | {c['seed']} | " + " | ".join(cells) + " |")
     return "\n".join([*md, ""])
 

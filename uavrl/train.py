@@ -89,6 +89,8 @@ CHECKPOINT_VERSION = 2
 SPOOL_NAME = "tracking-pending.json"
 #: The sections timed with TorchRL's ``timeit`` and logged as ``time/<name>``.
 TIMED = ("collect", "buffer", "update", "select", "log", "checkpoint")
+#: The tag of a finished run's training wall clock in seconds (every process of it summed).
+TRAIN_SECONDS_TAG = "uavrl.train_seconds"
 
 
 class NonFiniteLoss(RuntimeError):
@@ -137,6 +139,9 @@ class TrainState:
     # not checkpointed, so the first updates sample ``learning_starts`` fresh transitions
     # (less the few that n-step returns still hold back).
     warmup_until: int = 0
+    # Wall-clock seconds of training so far (every stage, setup and selection, not the
+    # final evaluation), summed over the processes of a resumed run.
+    train_seconds: float = 0.0
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -149,6 +154,7 @@ class TrainState:
             "curve": self.curve,
             "stage_starts": self.stage_starts,
             "warmup_until": self.warmup_until,
+            "train_seconds": self.train_seconds,
         }
 
     @classmethod
@@ -158,7 +164,8 @@ class TrainState:
         w.outcomes.extend(d["window"]["outcomes"])
         w.episodes = d["window"]["episodes"]
         return cls(d["stage"], d["stage_frames"], d["total_frames"], d["last_checkpoint"], d["last_log"], w,
-                   [tuple(x) for x in d["curve"]], list(d.get("stage_starts", [])), int(d.get("warmup_until", 0)))
+                   [tuple(x) for x in d["curve"]], list(d.get("stage_starts", [])), int(d.get("warmup_until", 0)),
+                   float(d.get("train_seconds", 0.0)))
 
 
 @dataclass
@@ -170,6 +177,7 @@ class TrainResult:
     evaluation: dict[str, dict[str, float]]
     url: str | None = None  # the run's page on a tracking server
     delivered: bool = True  # False: tracking was unreachable at the end; see output_dir / SPOOL_NAME
+    train_seconds: float = 0.0  # wall clock of training, resumed processes summed (not the evaluation)
 
 
 # ---------------------------------------------------------------------------
@@ -604,6 +612,7 @@ class _Run:
         self.evaluation: dict[str, dict[str, float]] = {}
         self.losses: dict[str, list[torch.Tensor]] = {}  # per update, since the last logged point
         self.checkpoint_id = ""
+        self.clock: float | None = None  # perf_counter when this process began training; None once it ended
         select = recipe.training.select
         self.selection = PolicySelection(select, recipe.env, recipe.training.device) if select.enabled else None
         if ckpt:
@@ -641,6 +650,21 @@ class _Run:
         last = state.stage + 1 >= len(recipe.curriculum)
         return not (stage_done and not last and not recipe.training.carry_buffer)
 
+    # -- the training clock --------------------------------------------------------
+    def train_seconds(self) -> float:
+        """Seconds of training: the checkpoint's, plus this process's since it began."""
+        if self.clock is None:
+            return self.state.train_seconds
+        return self.state.train_seconds + time.perf_counter() - self.clock
+
+    def _stop_clock(self) -> None:
+        """Training is over: its seconds are final (the evaluation is not counted), and
+        the run's tag ``uavrl.train_seconds`` (a tag: the last timestep has its metrics
+        already, and each (metric, step) is logged once)."""
+        if self.clock is not None:
+            self.state.train_seconds, self.clock = self.train_seconds(), None
+        self.tracker.set_tags({TRAIN_SECONDS_TAG: f"{self.state.train_seconds:.1f}"})
+
     # -- checkpoints -----------------------------------------------------------
     def checkpoint(self, complete: bool = False, cadence: bool = True) -> None:
         """Write the checkpoint; ``cadence=False`` (a stop on request) leaves the
@@ -668,7 +692,7 @@ class _Run:
                 "run_id": self.tracker.run_id,
                 "output_dir": str(self.out_dir),
                 "algorithm": self.algo.state_dict(),
-                "state": state.as_dict(),
+                "state": {**state.as_dict(), "train_seconds": self.train_seconds()},
                 "rng": rng_state(),
                 "buffer": buffer_state(self.buffer) if (self.buffer is not None and t.checkpoint_buffer) else None,
                 "stage_state": stage_state,
@@ -700,9 +724,11 @@ class _Run:
         delivered = True
         try:
             if not self.complete:
+                self.clock = time.perf_counter()
                 for k in range(state.stage, len(recipe.curriculum)):
                     self.run_stage(k)
                 self._restore_selected()
+                self._stop_clock()
                 self.evaluation = _final_evaluation(recipe, self.algo, tracker, state)
                 _stop_point()
                 _save_outputs(recipe, self.algo, state, tracker, self.out_dir)
@@ -732,7 +758,7 @@ class _Run:
             for sig, handler in old_handlers.items():
                 signal.signal(sig, handler)
         return TrainResult(tracker.run_id, state.total_frames, state.window.rate("success"), self.out_dir,
-                           self.evaluation, tracker.url(), delivered)
+                           self.evaluation, tracker.url(), delivered, state.train_seconds)
 
     def _stopped(self, what: str) -> None:
         self._finish("KILLED")
@@ -943,6 +969,7 @@ class _Run:
             "train/episodes": w.episodes,
             "train/stage": stage,
             "perf/steps_per_second": fps,
+            "perf/train_seconds": self.train_seconds(),
         }
         if w.returns:
             metrics["train/episode_return"] = w.returns[-1]
