@@ -180,8 +180,8 @@ def test_the_memo_solves_each_map_once():
     assert isinstance(memo, GeodesicFields)
     td = env.reset()
     assert memo.solved == 1
-    sub = make_env("test_unfamiliar", batch_size=[5], seed=0, attraction="geodesic")
-    sub.transform[0].geodesic = memo
+    sub = make_env("test_unfamiliar", batch_size=[5], seed=0, attraction="geodesic", geodesic=memo)
+    assert sub.transform[0].geodesic is memo
     sub.reset()
     assert memo.solved == 1
     env.rollout(5, tensordict=td, auto_reset=False)
@@ -197,6 +197,16 @@ def test_the_memo_solves_each_map_once():
     td["_reset"] = torch.tensor([[True], [False], [False], [False]])
     per_episode.reset(td)
     assert memo.solved == 5
+
+
+def test_fields_of_another_map_or_margin_are_refused():
+    from uavrl.geodesic import GeodesicFields
+
+    with pytest.raises(ValueError, match=r"geodesic: fields of a \(300.0, 300.0\) map with margin 2.0, but this env's "
+                                         r"map is \(300.0, 300.0\) and its geodesic_margin 5.0"):
+        make_env("test_unfamiliar", attraction="geodesic", geodesic=GeodesicFields(SIZE, margin=2.0))
+    with pytest.raises(ValueError, match=r"fields of a \(200.0, 300.0\) map"):
+        make_env("test_unfamiliar", attraction="geodesic", geodesic=GeodesicFields((200.0, 300.0)))
 
 
 def test_attraction_is_checked():

@@ -16,6 +16,8 @@ from uavrl.scenarios import resolve_scenario
 from uavrl.selection import VALIDATION_MAPS, VALIDATION_SEED, PolicySelection, validate
 from uavrl.train import train
 
+ROOT = Path(__file__).resolve().parent.parent
+
 
 def _scripted(monkeypatch, results):
     """The validation run replaced by one scripted (success, M_a[, M_l]) per call."""
@@ -80,6 +82,38 @@ def test_the_validation_run_is_the_same_for_every_candidate_on_test_i_like_maps(
     assert validate(_Straight(), select, EnvSection(), "cpu", "deterministic", VALIDATION_SEED)[0] == success
 
 
+def test_validations_solve_their_maps_once_and_fly_as_fields_solved_afresh(monkeypatch):
+    """With the geodesic attraction (the shipped SAC's) the validation maps' fields are
+    solved at the first validation only, once each though its shrinking batch moves onto
+    smaller envs, and the numbers are those of fields solved afresh."""
+    from dataclasses import replace
+
+    import uavrl.evaluate as evaluate_module
+    import uavrl.geodesic as geodesic_module
+    from uavrl.evaluate import load_policy
+
+    actor, recipe = load_policy(ROOT / "policies" / "sac.pt")
+    assert recipe.env.attraction == "geodesic"
+    real, solved = geodesic_module.geodesic_field, []
+    monkeypatch.setattr(geodesic_module, "geodesic_field", lambda goal, *a, **k: solved.append(goal.shape[0])
+                        or real(goal, *a, **k))
+    made = []  # the envs each validation flies: the first and the compacted ones
+    real_make = evaluate_module.make_env
+    monkeypatch.setattr(evaluate_module, "make_env", lambda *a, **k: made.append(k["batch_size"]) or real_make(*a, **k))
+    select = replace(recipe.training.select, episodes=16, modes=["deterministic"])
+    sel = PolicySelection(select, recipe.env, "cpu")
+    first = sel.consider(actor, 10)
+    assert len(made) > 1, "no compaction: the test would not see the smaller envs"
+    assert sum(solved) == sel.geodesic.solved >= 16  # the 16 maps (and those a circle appeared on), each once
+    once = sum(solved)
+    second = sel.consider(actor, 20)
+    assert sum(solved) == once and first == {**second, "select/best_timestep": first["select/best_timestep"]}
+    fresh = validate(actor, select, recipe.env, "cpu", "deterministic", VALIDATION_SEED)
+    assert sum(solved) == 2 * once  # the fresh run's own fields
+    assert fresh[0] > 0.5 and fresh == (first["select/deterministic/success_rate"],
+                                        first["select/deterministic/smoothness"], first["select/deterministic/length"])
+
+
 @pytest.mark.parametrize(("key", "value", "expected"), [
     ("every", "-1", "an integer >= 0"),
     ("modes", "[]", "a non-empty list of distinct modes"),
@@ -136,7 +170,7 @@ def test_the_recipe_section_reads_from_yaml(tmp_path):
 def test_the_run_ends_with_an_earlier_actor_when_it_validated_best(tmp_path, monkeypatch):
     seen = []
 
-    def scripted(actor, select, env, device, mode, seed):
+    def scripted(actor, select, env, device, mode, seed, geodesic=None):
         seen.append({k: v.detach().clone() for k, v in actor.state_dict().items()})
         return (1.0, 20.0, 400.0) if len(seen) == 1 else (0.5, 10.0, 400.0)
 

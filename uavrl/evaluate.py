@@ -39,6 +39,7 @@ from tensordict.nn import InteractionType, ProbabilisticTensorDictSequential, se
 from torch import nn
 from torchrl.envs.utils import step_mdp
 
+from uavrl.geodesic import GeodesicFields
 from uavrl.physics import OUTCOME
 from uavrl.recipes import EnvSection, Recipe
 from uavrl.scenarios import Scenario, resolve_scenario
@@ -227,6 +228,7 @@ def run_episodes(
     seed: int = 0,
     record_routes: int = 0,
     compact_below: float = 0.5,
+    geodesic: GeodesicFields | None = None,
 ) -> Episodes:
     """Run ``episodes`` episodes at once; each row's first episode counts.
 
@@ -234,7 +236,8 @@ def run_episodes(
     ``record_routes`` keeps the positions of the first k episodes. ``policy`` acts
     through :func:`evaluation_policy` in ``mode``, its noise drawn from a generator
     seeded by ``seed`` (a policy already wrapped in :class:`EvaluationPolicy` is used
-    as it is, its mode must be ``mode``).
+    as it is, its mode must be ``mode``). ``geodesic``: solved fields to reuse (with the
+    geodesic attraction), for a caller that flies the same maps again.
     """
     if mode not in MODES:
         raise ValueError(f"mode: expected one of {MODES}, got {mode!r}")
@@ -243,7 +246,9 @@ def run_episodes(
     sc = with_start_jitter(resolve_scenario(scenario), jitter_radius, jitter_heading_deg)
     es = env_section or EnvSection()
     kw = _env_kwargs(es)
-    env = make_env(sc, batch_size=episodes, device=device, seed=seed, **kw)
+    if geodesic is None and es.attraction == "geodesic":  # one memo for the run: its compacted envs fly its maps
+        geodesic = GeodesicFields(sc.size, margin=es.geodesic_margin)
+    env = make_env(sc, batch_size=episodes, device=device, seed=seed, geodesic=geodesic, **kw)
     dev = env.device
     if not isinstance(policy, EvaluationPolicy):
         policy = evaluation_policy(policy, mode, generator=torch.Generator(device=dev).manual_seed(policy_seed(seed)))
@@ -283,7 +288,7 @@ def run_episodes(
             keep = live.nonzero().squeeze(-1)
             ids, td = ids[keep], td[keep]
             live = torch.ones(keep.numel(), dtype=torch.bool, device=dev)
-            env = make_env(sc, batch_size=int(keep.numel()), device=device, seed=seed, **kw)
+            env = make_env(sc, batch_size=int(keep.numel()), device=device, seed=seed, geodesic=geodesic, **kw)
     seconds = time.perf_counter() - t0
     names = {v: k for k, v in OUTCOME.items()}
     return Episodes(
@@ -337,8 +342,6 @@ def planning_time(
     sc = with_start_jitter(resolve_scenario(scenario), jitter_radius, jitter_heading_deg)
     es = env_section or EnvSection()
     env = make_env(sc, batch_size=1, device=device, seed=seed, **_env_kwargs(es))
-    from uavrl.geodesic import GeodesicFields
-
     geodesic = es.attraction == "geodesic"
     kernel = WorldKernel(env.base_env, es.apf, es.reward_baseline, observe_previous_action=es.observe_previous_action,
                          geodesic=GeodesicFields(env.base_env.size, margin=es.geodesic_margin) if geodesic else None)

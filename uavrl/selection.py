@@ -37,6 +37,7 @@ from typing import Any
 
 from torch import nn
 
+from uavrl.geodesic import GeodesicFields
 from uavrl.scenarios import RandomObstacles, Scenario, Start, Target
 
 __all__ = ["VALIDATION_SEED", "VALIDATION_MAPS", "Candidate", "PolicySelection", "choose", "validate",
@@ -63,12 +64,14 @@ def validation_maps(emergent: float = 0.0) -> Scenario:
                    random_obstacles=replace(VALIDATION_MAPS.random_obstacles, emergent=emergent))
 
 
-def validate(actor: nn.Module, select, env, device: str, mode: str, seed: int) -> tuple[float, float, float]:
-    """Success rate, ``M_a`` and ``M_l`` of ``actor`` on ``select.episodes`` validation maps in ``mode``."""
+def validate(actor: nn.Module, select, env, device: str, mode: str, seed: int,
+             geodesic: GeodesicFields | None = None) -> tuple[float, float, float]:
+    """Success rate, ``M_a`` and ``M_l`` of ``actor`` on ``select.episodes`` validation maps in ``mode``
+    (``geodesic``: the maps' solved fields, reused from an earlier validation)."""
     from uavrl.evaluate import episode_metrics, run_episodes
 
     ep = run_episodes(actor, validation_maps(select.emergent), select.episodes, mode, select.jitter_radius, select.jitter_heading_deg,
-                      env, device, seed)
+                      env, device, seed, geodesic=geodesic)
     m = episode_metrics(ep.outcome, ep.returns, ep.turn, ep.steps, env.world.step_length, env.world.turn_limit_deg)
     return m["success_rate"], m["smoothness"], m["length"]
 
@@ -113,6 +116,11 @@ class PolicySelection:
         self.candidates: list[Candidate] = []
         self.next_at: int | None = None  # the timestep of the next validation
         self.last_at = -1  # the timestep of the last one
+        # Every validation flies the same maps (one seed): with the geodesic attraction
+        # their fields (a circle appearing makes another) are solved at the first one
+        # and looked up after. Solving them was nine tenths of a validation's time.
+        self.geodesic = GeodesicFields(VALIDATION_MAPS.size, margin=env.geodesic_margin,
+                                       memo=4 * select.episodes) if env.attraction == "geodesic" else None
 
     @property
     def best(self) -> Candidate | None:
@@ -141,7 +149,7 @@ class PolicySelection:
         metrics: dict[str, float] = {}
         successes, first = [], (math.nan, math.nan)
         for i, mode in enumerate(s.modes):
-            success, turn, length = validate(actor, s, self.env, self.device, mode, VALIDATION_SEED)
+            success, turn, length = validate(actor, s, self.env, self.device, mode, VALIDATION_SEED, geodesic=self.geodesic)
             successes.append(success)
             metrics[f"select/{mode}/success_rate"] = success
             if not math.isnan(turn):

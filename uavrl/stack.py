@@ -68,6 +68,7 @@ def apf_transforms(
     previous_action: str = "none",
     attraction: str = "paper",
     geodesic_margin: float = 5.0,
+    geodesic: GeodesicFields | None = None,
 ) -> Compose:
     """The paper's transform stack for a world of ``map_size``.
 
@@ -83,12 +84,20 @@ def apf_transforms(
     ``"geodesic"`` (eq. 12 on the distance round the circles: the field, and so the
     observation's 26 numbers and the paper's reward, slope down the shortest route).
     ``geodesic_margin``: the clearance that distance keeps from each circle where it can.
+    ``geodesic``: the solved fields to use and add to (one made here if None), so that
+    envs flying the same maps again do not solve them again.
     """
     if shaping not in SHAPINGS:
         raise ValueError(f"shaping: expected one of {list(SHAPINGS)}, got {shaping!r}")
     if attraction not in ATTRACTIONS:
         raise ValueError(f"attraction: expected one of {list(ATTRACTIONS)}, got {attraction!r}")
-    geodesic = GeodesicFields(map_size, margin=geodesic_margin) if attraction == "geodesic" or shaping == "geodesic" else None
+    if attraction != "geodesic" and shaping != "geodesic":
+        geodesic = None
+    elif geodesic is None:
+        geodesic = GeodesicFields(map_size, margin=geodesic_margin)
+    elif geodesic.map_size != (float(map_size[0]), float(map_size[1])) or geodesic.margin != float(geodesic_margin):
+        raise ValueError(f"geodesic: fields of a {geodesic.map_size} map with margin {geodesic.margin}, but this env's "
+                         f"map is {tuple(map_size)} and its geodesic_margin {geodesic_margin}")
     diagonal = math.hypot(*map_size)
     parts = [name for name, *_ in OBSERVATION_LAYOUT]
     if previous_action not in ("none", "state", "observe"):
@@ -146,6 +155,7 @@ def make_env(
     observe_previous_action: bool = False,
     attraction: str = "paper",
     geodesic_margin: float = 5.0,
+    geodesic: GeodesicFields | None = None,
 ) -> TransformedEnv:
     """The batched world with the APF transforms: ``"observation"`` is the paper's 33 numbers.
 
@@ -176,6 +186,8 @@ def make_env(
             the shortest route; :class:`uavrl.geodesic.GeodesicFields`).
         geodesic_margin: the clearance the geodesic distance (of ``attraction`` or
             ``shaping``) keeps from each circle where it can.
+        geodesic: the solved geodesic fields to reuse and add to (a new, empty one if
+            None): an env over maps that an earlier env flew solves none of them again.
     """
     if isinstance(apf, Mapping):
         apf = ApfParams(**apf)
@@ -188,7 +200,7 @@ def make_env(
             base.size, apf, reward_baseline, compile_probes, keep_parts,
             probe_spacing=base.params.step_length, shaping=shaping, shaping_gamma=shaping_gamma,
             previous_action="observe" if observe_previous_action else ("state" if action_rate_penalty > 0 else "none"),
-            attraction=attraction, geodesic_margin=geodesic_margin,
+            attraction=attraction, geodesic_margin=geodesic_margin, geodesic=geodesic,
         ),
     )
     if turn_penalty > 0:
