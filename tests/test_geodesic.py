@@ -58,6 +58,24 @@ def test_it_agrees_with_the_exact_shortest_path_on_random_maps(seed):
     assert _at(field, list(s.start.position)) == pytest.approx(exact, rel=0.015)
 
 
+def test_a_maps_field_is_the_same_solved_alone_or_beside_others():
+    """What the memo relies on: fields solved in one batch, bit for bit those solved one
+    at a time (random maps, and an open one that sees the goal from everywhere)."""
+    maps = [generate_scenario(seed) for seed in range(3)]
+    k = max(len(s.obstacles) for s in maps)
+    goal = torch.tensor([list(s.target.position) for s in maps] + [[150.0, 150.0]])
+    centers = torch.zeros(4, k, 2)
+    radii = torch.ones(4, k)
+    active = torch.zeros(4, k, dtype=torch.bool)
+    for i, s in enumerate(maps):
+        for j, o in enumerate(s.obstacles):
+            centers[i, j], radii[i, j], active[i, j] = torch.tensor(o.center), o.radius, True
+    together = geodesic_field(goal, centers, radii, active, SIZE, margin=5.0)
+    for i in range(4):
+        alone = geodesic_field(goal[i:i + 1], centers[i:i + 1], radii[i:i + 1], active[i:i + 1], SIZE, margin=5.0)
+        assert torch.equal(together[i:i + 1], alone), i
+
+
 def test_a_margin_makes_the_route_keep_clear_and_longer():
     tight = _field([250.0, 150.0], [(150.0, 150.0, 40.0)])
     clear = _field([250.0, 150.0], [(150.0, 150.0, 40.0)], margin=5.0)
@@ -197,6 +215,23 @@ def test_the_memo_solves_each_map_once():
     td["_reset"] = torch.tensor([[True], [False], [False], [False]])
     per_episode.reset(td)
     assert memo.solved == 5
+
+
+def test_a_full_memo_forgets_the_least_recently_used_maps_never_those_in_use():
+    from uavrl.geodesic import GeodesicFields
+
+    goal = torch.tensor([[250.0, 250.0]] * 3)
+    centers = torch.tensor([[[100.0 + 30 * i, 120.0]] for i in range(3)])
+    radii = torch.full((3, 1), 20.0)
+    active = torch.ones(3, 1, dtype=torch.bool)
+    memo = GeodesicFields(SIZE, memo=3)
+    memo.maps(goal, centers, radii, active)  # full: three maps
+    active[2] = False  # row 2's circle is gone: a fourth map, with the first two still in use
+    fields, rows = memo.maps(goal, centers, radii, active)
+    fresh = GeodesicFields(SIZE).fields(goal, centers, radii, active)
+    assert torch.equal(fields[rows], fresh) and memo.solved == 4 and len(memo._memo) == 3
+    memo.maps(goal[:1], centers[:1], radii[:1], active[:1])  # row 0's map, in the memo: nothing solved
+    assert memo.solved == 4
 
 
 def test_fields_of_another_map_or_margin_are_refused():

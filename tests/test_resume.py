@@ -4,6 +4,7 @@ then bit-identical weights and the same metric history as a run left alone, each
 
 from __future__ import annotations
 
+import math
 import os
 import shutil
 import signal
@@ -233,48 +234,99 @@ def test_resume_without_a_checkpointed_buffer_waits_learning_starts_again(tmp_pa
     assert len(update_frames) == 8 * len(range(first, 1001, 8))  # 8 UAVs, one update per timestep
 
 
-def test_training_seconds_add_up_over_a_resume_and_leave_out_the_evaluation(tmp_path, monkeypatch):
-    """The run's ``uavrl.train_seconds`` is the first process's training up to its
-    checkpoint plus the second's, on a clock this test drives: 100 s per collected batch,
-    a million per evaluation (which must not count)."""
+def test_training_seconds_add_up_over_resumes_and_leave_out_the_evaluation(tmp_path, monkeypatch):
+    """The run's ``uavrl.train_seconds`` on a clock this test drives: 10 s per env made
+    (setup counts), 100 s per collected batch, a million per evaluation (which must not
+    count). Stopped in training, resumed, stopped again in the final evaluation, resumed:
+    each process's training up to its last checkpoint, summed."""
     import types
 
     import uavrl.evaluate as ev
     import uavrl.train as tr
     from uavrl.recipes import load_recipe
 
-    clock = types.SimpleNamespace(now=0.0)
+    clock = types.SimpleNamespace(now=0.0, stop_at=None, stop_in_evaluation=False)
     monkeypatch.setattr(tr, "time", types.SimpleNamespace(perf_counter=lambda: clock.now, strftime=time.strftime))
+    real_record, real_evaluate, real_env = tr._record_episodes, ev.evaluate_policy, tr.make_train_env
+
+    def record(batch, state):  # 8 UAVs: one batch is 8 timesteps
+        clock.now += 100.0
+        real_record(batch, state)
+        if state.total_frames == clock.stop_at:
+            tr._STOP["requested"] = True  # as a Ctrl-C would
+
+    def evaluate(*args, **kwargs):
+        clock.now += 1e6
+        if clock.stop_in_evaluation:
+            tr._STOP["requested"] = True
+        return real_evaluate(*args, **kwargs)
+
+    def make_env(*args, **kwargs):
+        clock.now += 10.0
+        return real_env(*args, **kwargs)
+
+    monkeypatch.setattr(ev, "evaluate_policy", evaluate)
+    monkeypatch.setattr(tr, "_record_episodes", record)
+    monkeypatch.setattr(tr, "make_train_env", make_env)
     recipe = load_recipe(ROOT / "recipes" / "quick.yaml", [
         "network.actor=[16, 16]", "network.critic=[16, 16]", "training.progress=false",
         f"tracking.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}", f"training.output_dir={tmp_path / 'out'}",
         "curriculum=[{scenario: train_open, timesteps: 1000}]", "evaluation.scenarios=[test_unfamiliar]",
         "evaluation.episodes=2", "training.checkpoint_every=100000", "training.log_every=200",
     ])
-    real_record, real_evaluate = tr._record_episodes, ev.evaluate_policy
-
-    def record(batch, state, stop_at=None):  # 8 UAVs: one batch is 8 timesteps
-        clock.now += 100.0
-        real_record(batch, state)
-        if state.total_frames == stop_at:
-            tr._STOP["requested"] = True  # as a Ctrl-C would
-
-    def evaluate(*args, **kwargs):
-        clock.now += 1e6
-        return real_evaluate(*args, **kwargs)
-
-    monkeypatch.setattr(ev, "evaluate_policy", evaluate)
-    monkeypatch.setattr(tr, "_record_episodes", lambda b, s: record(b, s, stop_at=400))
+    clock.stop_at = 400
     with pytest.raises(SystemExit):
         tr.train(recipe)
     (out,) = (tmp_path / "out").iterdir()
-    assert load_checkpoint(out / "checkpoint.pt")["state"]["train_seconds"] == 50 * 100.0
-    monkeypatch.setattr(tr, "_record_episodes", record)
+
+    def seconds() -> float:
+        return load_checkpoint(out / "checkpoint.pt")["state"]["train_seconds"]
+
+    # two envs made (the probe for the specs, the stage's), 50 batches
+    assert seconds() == 2 * 10 + 50 * 100.0
+    clock.stop_at, clock.stop_in_evaluation = None, True
+    with pytest.raises(SystemExit):
+        tr.train(None, resume=out)
+    first_two = 2 * 10 + 50 * 100.0 + 2 * 10 + 75 * 100.0
+    assert seconds() == first_two  # the end-of-stage checkpoint: the evaluation is not in it
+    clock.stop_in_evaluation = False
     result = tr.train(None, resume=out)
-    assert result.train_seconds == (50 + 75) * 100.0
+    assert result.train_seconds == first_two + 10  # the last process made its probe env, then trained no more
     client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
-    run = client.get_run(result.run_id)
-    assert run.data.tags["uavrl.train_seconds"] == "12500.0"
-    seconds = [m.value for m in sorted(client.get_metric_history(result.run_id, "perf/train_seconds"), key=lambda m: m.step)]
-    assert seconds == sorted(seconds) and seconds[-1] == 12500.0
-    assert load_checkpoint(out / "checkpoint.pt")["state"]["train_seconds"] == 12500.0  # the complete run's
+    assert client.get_run(result.run_id).data.tags["uavrl.train_seconds"] == f"{first_two + 10:.1f}"
+    points = sorted(client.get_metric_history(result.run_id, "perf/train_seconds"), key=lambda m: m.step)
+    assert [m.value for m in points] == sorted(m.value for m in points) and points[-1].value <= first_two
+    assert seconds() == first_two + 10  # the complete run's checkpoint
+
+
+def test_a_run_resumed_from_a_checkpoint_without_its_clock_has_no_training_time(tmp_path, monkeypatch):
+    import uavrl.train as tr
+    from uavrl.checkpoint import save_checkpoint
+    from uavrl.recipes import load_recipe
+
+    recipe = load_recipe(ROOT / "recipes" / "quick.yaml", [
+        "network.actor=[16, 16]", "network.critic=[16, 16]", "training.progress=false",
+        f"tracking.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}", f"training.output_dir={tmp_path / 'out'}",
+        "curriculum=[{scenario: train_open, timesteps: 600}]", "evaluation.scenarios=[]",
+        "training.checkpoint_every=100000", "training.log_every=200",
+    ])
+    real_record = tr._record_episodes
+
+    def stop_at_400(batch, state):
+        real_record(batch, state)
+        if state.total_frames == 400:
+            tr._STOP["requested"] = True
+
+    monkeypatch.setattr(tr, "_record_episodes", stop_at_400)
+    with pytest.raises(SystemExit):
+        tr.train(recipe)
+    monkeypatch.setattr(tr, "_record_episodes", real_record)
+    (out,) = (tmp_path / "out").iterdir()
+    ckpt = load_checkpoint(out / "checkpoint.pt")
+    del ckpt["state"]["train_seconds"]  # as an older uavrl wrote it
+    save_checkpoint(ckpt, out / "checkpoint.pt")
+    result = tr.train(None, resume=out)
+    assert math.isnan(result.train_seconds)
+    run = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}").get_run(result.run_id)
+    assert "uavrl.train_seconds" not in run.data.tags
+    assert load_checkpoint(out / "checkpoint.pt")["state"]["train_seconds"] is None

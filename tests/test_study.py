@@ -69,10 +69,11 @@ def test_small_study_end_to_end(tmp_path, monkeypatch):
                  line.split(" | ")[1:2] in (["0"], ["1"])}
     for k in kids:
         line = seed_rows[(f"| {k.data.tags['study_label']}", k.data.tags["seed"])]
-        if k.info.run_id == old.info.run_id:  # the sum of its time/* sections, marked
+        if k.info.run_id == old.info.run_id:  # the sum of its time/* sections, marked as a lower bound
             spent = sum(m.value for name in ("collect", "buffer", "update", "select", "log", "checkpoint")
                         for m in client.get_metric_history(k.info.run_id, f"time/{name}"))
-            assert line.endswith(f"| ≈ {spent / 60:.1f} |") and "≈ marks a run trained before that tag" in md
+            assert line.endswith(f"| ≥ {spent / 60:.1f} |") and "≥ marks a run trained before that tag" in md
+            assert spent / 60 <= float(old.data.tags["uavrl.train_seconds"]) / 60 + 0.05  # a lower bound indeed
         else:
             assert line.endswith(f"| {float(k.data.tags['uavrl.train_seconds']) / 60:.1f} |"), line
     gen = {r["algorithm"]: r for r in csv.DictReader((out / "generalisation.csv").open())}

@@ -63,7 +63,9 @@ def test_sac_learns_the_open_map(tmp_path):
 @pytest.mark.parametrize("algo", ["sac", "sac_v2", "td3", "ppo"])
 def test_each_algorithm_trains_and_is_tracked(tmp_path, algo):
     recipe = small(tmp_path, f"algorithm.name={algo}", "algorithm.ppo.frames_per_batch=256", "algorithm.ppo.epochs=2")
+    t0 = time.perf_counter()
     result = train(recipe)
+    wall = time.perf_counter() - t0
     assert result.total_frames == 904 if algo != "ppo" else result.total_frames >= 900
     client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
     run = client.get_run(result.run_id)
@@ -72,9 +74,13 @@ def test_each_algorithm_trains_and_is_tracked(tmp_path, algo):
     assert run.data.tags["algorithm"] == algo and run.data.tags["seed"] == "0"
     assert "git_commit" in run.data.tags and run.data.tags["stage"].startswith("1:")
     assert "train/success_rate_ma50" in run.data.metrics and "perf/steps_per_second" in run.data.metrics
-    # The training's wall clock: at every point, and the run's tag once training is over.
-    assert 0 < run.data.metrics["perf/train_seconds"] <= float(run.data.tags["uavrl.train_seconds"]) + 0.05
-    assert abs(float(run.data.tags["uavrl.train_seconds"]) - result.train_seconds) <= 0.05
+    # The training's wall clock: at every point, and the run's tag once training is over;
+    # it holds every timed section and is less than the call (which evaluated too).
+    tag = float(run.data.tags["uavrl.train_seconds"])
+    sections = sum(m.value for name in ("collect", "buffer", "update", "log", "checkpoint")
+                   for m in client.get_metric_history(result.run_id, f"time/{name}"))
+    assert sections <= tag + 0.05 and tag < wall and abs(tag - result.train_seconds) <= 0.05
+    assert 0 < run.data.metrics["perf/train_seconds"] <= tag + 0.05
     # Where the time goes: TorchRL's timeit sections, seconds per logged interval.
     assert {"time/collect", "time/update", "time/log"} <= set(run.data.metrics)
     assert ("time/buffer" in run.data.metrics) == (algo != "ppo")

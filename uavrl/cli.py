@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -118,7 +119,8 @@ def _train(args: argparse.Namespace) -> int:
         return 2
     except NonFiniteLoss:
         return 1
-    print(f"finished {result.total_frames} timesteps in {result.train_seconds / 60:.1f} minutes of training; "
+    took = "" if math.isnan(result.train_seconds) else f" in {result.train_seconds / 60:.1f} minutes of training"
+    print(f"finished {result.total_frames} timesteps{took}; "
           f"training success (last 50 episodes) {result.final_success_rate:.2f}")
     for name, r in result.evaluation.items():
         print(f"  eval {name}: success {r['success_rate']:.2%}, return {r['return']:.1f}, length {r['length']:.1f}")

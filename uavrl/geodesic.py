@@ -87,8 +87,10 @@ def geodesic_field(
     pad = 3
     big = torch.full((goal.shape[0], nx + 2 * pad, ny + 2 * pad), float("inf"), device=dev, dtype=dt)
     edges = [(di, dj, h * math.hypot(di, dj)) for di, dj in STENCIL]
-    if not bool(torch.isinf(dist).any()):  # every node sees the goal: the seed is the field
+    seen = ~torch.isinf(dist).flatten(1).any(-1)  # [B]: maps whose every node sees the goal
+    if bool(seen.all()):  # the seed is the field
         return dist
+    seed = dist
     costs = [0.5 * (cost + _shifted(cost, di, dj, pad, big, fill=1.0 + band_cost)) * length for di, dj, length in edges]
     for it in range(4 * (nx + ny)):  # a bound far above the relaxations any map needs
         prev = dist
@@ -97,7 +99,9 @@ def geodesic_field(
             dist = torch.minimum(dist, big[:, pad + di: pad + di + nx, pad + dj: pad + dj + ny] + step)
         if (it + 1) % check_every == 0 and torch.equal(dist, prev):
             break
-    return dist
+    # A map that sees the goal from everywhere keeps its seed, as when solved alone (the
+    # relaxation can move it by rounding): a map's field does not depend on its batch.
+    return torch.where(seen.view(-1, 1, 1), seed, dist)
 
 
 def geodesic_grid_shape(size: tuple[float, float], cells: int = GEODESIC_CELLS) -> tuple[int, int]:
@@ -170,7 +174,8 @@ class GeodesicFields:
     (:func:`geodesic_field`). So a batch of 10,000 UAVs on one test map solves and holds
     one field, a partial reset solves only the new maps, and evaluation's shrinking
     batches solve nothing. It is a cache, not state: it reads only what it is given, so
-    resumes and reordered batches are served right.
+    resumes and reordered batches are served right. Beyond ``memo`` maps the least
+    recently used are forgotten (never one of the batch being served).
     """
 
     def __init__(self, map_size: tuple[float, float], cells: int = GEODESIC_CELLS, margin: float = 5.0,
@@ -193,6 +198,9 @@ class GeodesicFields:
         host = unique.detach().to("cpu", torch.float64).numpy()
         tags = [row.tobytes() for row in host]  # one per distinct map: a few, not one per UAV
         missing = [i for i, t in enumerate(tags) if t not in self._memo]
+        for t in tags:  # least recently used first: the maps in use now move to the end
+            if t in self._memo:
+                self._memo[t] = self._memo.pop(t)
         if missing:
             idx = torch.tensor(missing, device=keys.device)
             m = unique[idx]
@@ -200,10 +208,15 @@ class GeodesicFields:
                                     m[:, 2 + 3 * k:] > 0.5, self.map_size, self.cells, self.margin, self.band_cost)
             self.solved += len(missing)
             for i, f in zip(missing, solved, strict=True):
-                if len(self._memo) >= self.memo:
-                    self._memo.pop(next(iter(self._memo)))
                 self._memo[tags[i]] = f
-        fields = torch.stack([self._memo[t] for t in tags])
+        # A memo shared across envs may live on another device than this batch.
+        fields = torch.stack([self._memo[t] for t in tags]).to(keys.device)
+        # Forget the least recently used maps beyond ``memo``, never one of this batch's.
+        current = set(tags)
+        excess = len(self._memo) - self.memo
+        if excess > 0:
+            for t in [t for t in self._memo if t not in current][:excess]:
+                del self._memo[t]
         self._last = (keys.clone(), fields, inverse)
         return fields, inverse
 

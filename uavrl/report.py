@@ -101,9 +101,10 @@ def collect_study(client, parent) -> dict[str, Any]:
 
 def _train_minutes(client, run) -> dict[str, Any]:
     """A child's minutes of training: its tag ``uavrl.train_seconds`` (the whole wall clock
-    of its training, resumes summed), or for a run trained before that tag existed the
-    sum of its ``time/*`` sections (collect, update, ... at every logged point), which
-    leaves out only the setup of each stage; ``train_minutes_from`` says which."""
+    of its training, resumes summed), or for a run trained before that tag existed a lower
+    bound, the sum of its ``time/*`` sections (collect, update, ... at every logged point;
+    setup, untimed work between sections and what follows the last point are not in them);
+    ``train_minutes_from`` says which."""
     from uavrl.train import TIMED, TRAIN_SECONDS_TAG
 
     if TRAIN_SECONDS_TAG in run.data.tags:
@@ -377,8 +378,8 @@ def _seeds_table(data: dict[str, Any]) -> str:
     order = " / ".join(scenarios)
     legend = f"Each cell: {order}. Training: minutes of wall clock to the trained policy (tag `uavrl.train_seconds`)"
     if any(c.get("train_minutes_from") == "sections" for c in data["children"]):
-        legend += ("; ≈ marks a run trained before that tag: the sum of its `time/*` sections, "
-                   "which leaves out each stage's setup")
+        legend += ("; ≥ marks a run trained before that tag: a lower bound, the sum of its `time/*` sections "
+                   "(setup and the work between sections are not in them)")
     md = ["### Every seed", "", legend + ".", "",
           "| algorithm | seed | " + " | ".join(f"M_s {r}" for r in rows)
           + " | M_a det. | M_l det. | unseen maps | training (min) |",
@@ -390,7 +391,7 @@ def _seeds_table(data: dict[str, Any]) -> str:
         gen = generalisation_summary(c["generalisation"])["success_rate"] if c.get("generalisation") else math.nan
         cells.append(_fmt(gen, "{:.1%}"))
         minutes = _fmt(c.get("train_minutes", math.nan), "{:.1f}")
-        cells.append(("≈ " if c.get("train_minutes_from") == "sections" and minutes != "–" else "") + minutes)
+        cells.append(("≥ " if c.get("train_minutes_from") == "sections" and minutes != "–" else "") + minutes)
         md.append(f"| {c['label']} | {c['seed']} | " + " | ".join(cells) + " |")
     return "\n".join([*md, ""])
 

@@ -139,9 +139,11 @@ class TrainState:
     # not checkpointed, so the first updates sample ``learning_starts`` fresh transitions
     # (less the few that n-step returns still hold back).
     warmup_until: int = 0
-    # Wall-clock seconds of training so far (every stage, setup and selection, not the
-    # final evaluation), summed over the processes of a resumed run.
+    # Wall-clock seconds of training so far (from the call of ``train``: setup, every
+    # stage and selection, not the final evaluation), summed over the processes of a
+    # resumed run; ``clocked`` is False for a run resumed from a checkpoint without it.
     train_seconds: float = 0.0
+    clocked: bool = True
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -154,7 +156,7 @@ class TrainState:
             "curve": self.curve,
             "stage_starts": self.stage_starts,
             "warmup_until": self.warmup_until,
-            "train_seconds": self.train_seconds,
+            "train_seconds": self.train_seconds if self.clocked else None,
         }
 
     @classmethod
@@ -163,9 +165,10 @@ class TrainState:
         w.returns.extend(d["window"]["returns"])
         w.outcomes.extend(d["window"]["outcomes"])
         w.episodes = d["window"]["episodes"]
+        seconds = d.get("train_seconds")
         return cls(d["stage"], d["stage_frames"], d["total_frames"], d["last_checkpoint"], d["last_log"], w,
                    [tuple(x) for x in d["curve"]], list(d.get("stage_starts", [])), int(d.get("warmup_until", 0)),
-                   float(d.get("train_seconds", 0.0)))
+                   float(seconds or 0.0), seconds is not None)
 
 
 @dataclass
@@ -177,7 +180,7 @@ class TrainResult:
     evaluation: dict[str, dict[str, float]]
     url: str | None = None  # the run's page on a tracking server
     delivered: bool = True  # False: tracking was unreachable at the end; see output_dir / SPOOL_NAME
-    train_seconds: float = 0.0  # wall clock of training, resumed processes summed (not the evaluation)
+    train_seconds: float = math.nan  # wall clock of training, resumed processes summed (not the evaluation); NaN: unknown
 
 
 # ---------------------------------------------------------------------------
@@ -516,6 +519,7 @@ def train(
             actor); :class:`StopTraining` from it ends the run KILLED, any other
             exception ends it FAILED; both propagate.
     """
+    started = time.perf_counter()  # the training clock: its setup counts
     ckpt, ckpt_path = None, None
     if resume is not None:
         recipe, ckpt, ckpt_path = _load_resume(resume, recipe)
@@ -525,7 +529,7 @@ def train(
     probe = make_train_env(recipe, recipe.curriculum[0], seed=0)
     algo = make_algorithm(recipe, probe.action_spec_unbatched, torch.device(recipe.training.device))
     del probe
-    return _Run(recipe, algo, tracker, out_dir, ckpt, progress).go()
+    return _Run(recipe, algo, tracker, out_dir, ckpt, progress, started).go()
 
 
 def _load_resume(resume: str | Path, recipe: Recipe | None) -> tuple[Recipe, dict[str, Any], Path]:
@@ -600,8 +604,10 @@ class _Run:
     """One training run: its stages, checkpoints, and its end."""
 
     def __init__(self, recipe: Recipe, algo: Algorithm, tracker, out_dir: Path, ckpt: dict[str, Any] | None,
-                 progress: Callable[[int, dict[str, float], Algorithm], None] | None = None) -> None:
+                 progress: Callable[[int, dict[str, float], Algorithm], None] | None = None,
+                 started: float | None = None) -> None:
         self.recipe, self.algo, self.tracker, self.out_dir = recipe, algo, tracker, out_dir
+        self.started = time.perf_counter() if started is None else started
         self.progress = progress
         self.ckpt_path = out_dir / "checkpoint.pt"
         self.state = TrainState()
@@ -660,10 +666,12 @@ class _Run:
     def _stop_clock(self) -> None:
         """Training is over: its seconds are final (the evaluation is not counted), and
         the run's tag ``uavrl.train_seconds`` (a tag: the last timestep has its metrics
-        already, and each (metric, step) is logged once)."""
+        already, and each (metric, step) is logged once). Not for a run resumed from a
+        checkpoint that did not keep them: its time before is unknown."""
         if self.clock is not None:
             self.state.train_seconds, self.clock = self.train_seconds(), None
-        self.tracker.set_tags({TRAIN_SECONDS_TAG: f"{self.state.train_seconds:.1f}"})
+        if self.state.clocked:
+            self.tracker.set_tags({TRAIN_SECONDS_TAG: f"{self.state.train_seconds:.1f}"})
 
     # -- checkpoints -----------------------------------------------------------
     def checkpoint(self, complete: bool = False, cadence: bool = True) -> None:
@@ -692,7 +700,7 @@ class _Run:
                 "run_id": self.tracker.run_id,
                 "output_dir": str(self.out_dir),
                 "algorithm": self.algo.state_dict(),
-                "state": {**state.as_dict(), "train_seconds": self.train_seconds()},
+                "state": {**state.as_dict(), **({"train_seconds": self.train_seconds()} if state.clocked else {})},
                 "rng": rng_state(),
                 "buffer": buffer_state(self.buffer) if (self.buffer is not None and t.checkpoint_buffer) else None,
                 "stage_state": stage_state,
@@ -724,10 +732,11 @@ class _Run:
         delivered = True
         try:
             if not self.complete:
-                self.clock = time.perf_counter()
+                self.clock = self.started
                 for k in range(state.stage, len(recipe.curriculum)):
                     self.run_stage(k)
                 self._restore_selected()
+                _stop_point()  # a stop asked for during the last validation: resume before it
                 self._stop_clock()
                 self.evaluation = _final_evaluation(recipe, self.algo, tracker, state)
                 _stop_point()
@@ -758,7 +767,8 @@ class _Run:
             for sig, handler in old_handlers.items():
                 signal.signal(sig, handler)
         return TrainResult(tracker.run_id, state.total_frames, state.window.rate("success"), self.out_dir,
-                           self.evaluation, tracker.url(), delivered, state.train_seconds)
+                           self.evaluation, tracker.url(), delivered,
+                           state.train_seconds if state.clocked else math.nan)
 
     def _stopped(self, what: str) -> None:
         self._finish("KILLED")
@@ -969,8 +979,9 @@ class _Run:
             "train/episodes": w.episodes,
             "train/stage": stage,
             "perf/steps_per_second": fps,
-            "perf/train_seconds": self.train_seconds(),
         }
+        if state.clocked:
+            metrics["perf/train_seconds"] = self.train_seconds()
         if w.returns:
             metrics["train/episode_return"] = w.returns[-1]
             metrics["train/success_rate"] = float(w.outcomes[-1] == OUTCOME["success"])
