@@ -102,9 +102,12 @@ def _kill_and_resume(tmp: Path, args: list[str], kill: tuple[str, int], total: i
     ``elsewhere``, as another machine would: the run's folder gone, from another working
     folder, with nothing but the tracking store (the checkpoint comes from its artifacts)."""
     tmp.mkdir(parents=True, exist_ok=True)
+    # The store made before the run starts: a client opening a new SQLite store creates
+    # its tables, and two processes doing so at once can collide (one of them fails).
+    client = MlflowClient(f"sqlite:///{tmp / 'mlflow.db'}")
+    client.search_experiments()
     proc = subprocess.Popen([sys.executable, "-m", "uavrl.cli", "train", *args], cwd=tmp, env=_env(),
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
-    client = MlflowClient(f"sqlite:///{tmp / 'mlflow.db'}")
     try:
         if kill[0] == "point":
             _wait_for_step(client, tmp / "mlflow.db", kill[1], proc)
