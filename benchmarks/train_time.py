@@ -45,7 +45,7 @@ def main() -> None:
                         f"{recipe.algorithm.updates_per_step:g} | {result.train_seconds / 60:.1f} | {call / 60:.1f} |")
             print(rows[-1], flush=True)
     text = "\n".join([
-        "## Training time of the shipped recipes",
+        "## Training time of " + ", ".join(f"`{p}`" for p in args.recipes),
         "",
         f"Each recipe's whole curriculum, one run at a time alone on the machine, torch threads "
         f"{torch.get_num_threads()}, CPU; the final evaluation and tracking off. Minutes: the run's "
@@ -56,9 +56,9 @@ def main() -> None:
         *rows,
     ])
     print(text)
-    if not args.no_write:
-        suffix = "" if not args.overrides else " " + " ".join(args.overrides)
-        write_section("train_time" + suffix.replace(" ", "_"), text)
+    if not args.no_write:  # a section per set of recipes (and overrides), so runs of other sets stay
+        name = "train_time:" + ",".join(Path(p).stem for p in args.recipes)
+        write_section(name + "".join(f" {o}" for o in args.overrides).replace(" ", "_"), text)
 
 
 if __name__ == "__main__":
