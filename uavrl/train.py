@@ -607,7 +607,6 @@ class _Run:
                  progress: Callable[[int, dict[str, float], Algorithm], None] | None = None,
                  started: float | None = None) -> None:
         self.recipe, self.algo, self.tracker, self.out_dir = recipe, algo, tracker, out_dir
-        self.started = time.perf_counter() if started is None else started
         self.progress = progress
         self.ckpt_path = out_dir / "checkpoint.pt"
         self.state = TrainState()
@@ -618,7 +617,6 @@ class _Run:
         self.evaluation: dict[str, dict[str, float]] = {}
         self.losses: dict[str, list[torch.Tensor]] = {}  # per update, since the last logged point
         self.checkpoint_id = ""
-        self.clock: float | None = None  # perf_counter when this process began training; None once it ended
         select = recipe.training.select
         self.selection = PolicySelection(select, recipe.env, recipe.training.device) if select.enabled else None
         if ckpt:
@@ -645,6 +643,8 @@ class _Run:
                     print(f"resume: the replay buffer was not checkpointed (training.checkpoint_buffer: false); "
                           f"no updates for the next {a.learning_starts} timesteps (algorithm.learning_starts) "
                           "while it refills", file=sys.stderr)
+        # perf_counter when the seconds in ``state.train_seconds`` end; None once training is over
+        self.clock: float | None = None if self.complete else (time.perf_counter() if started is None else started)
 
     def _buffer_would_hold_data(self) -> bool:
         """Whether the run left alone would have transitions in its buffer at this point
@@ -658,18 +658,25 @@ class _Run:
 
     # -- the training clock --------------------------------------------------------
     def train_seconds(self) -> float:
-        """Seconds of training: the checkpoint's, plus this process's since it began."""
+        """Seconds of training so far: the state's, plus those since the clock was read last."""
         if self.clock is None:
             return self.state.train_seconds
         return self.state.train_seconds + time.perf_counter() - self.clock
+
+    def _read_clock(self) -> None:
+        """Move the seconds since the clock was read last into the state (a checkpoint then holds them)."""
+        if self.clock is not None:
+            now = time.perf_counter()
+            self.state.train_seconds += now - self.clock
+            self.clock = now
 
     def _stop_clock(self) -> None:
         """Training is over: its seconds are final (the evaluation is not counted), and
         the run's tag ``uavrl.train_seconds`` (a tag: the last timestep has its metrics
         already, and each (metric, step) is logged once). Not for a run resumed from a
         checkpoint that did not keep them: its time before is unknown."""
-        if self.clock is not None:
-            self.state.train_seconds, self.clock = self.train_seconds(), None
+        self._read_clock()
+        self.clock = None
         if self.state.clocked:
             self.tracker.set_tags({TRAIN_SECONDS_TAG: f"{self.state.train_seconds:.1f}"})
 
@@ -679,6 +686,7 @@ class _Run:
         ``checkpoint_every`` schedule where it was, as in a run that never stopped."""
         t, state = self.recipe.training, self.state
         with timeit("checkpoint"):
+            self._read_clock()
             stage_state = None
             if self.live is not None:
                 k, env, collector, learner = self.live
@@ -700,7 +708,7 @@ class _Run:
                 "run_id": self.tracker.run_id,
                 "output_dir": str(self.out_dir),
                 "algorithm": self.algo.state_dict(),
-                "state": {**state.as_dict(), **({"train_seconds": self.train_seconds()} if state.clocked else {})},
+                "state": state.as_dict(),
                 "rng": rng_state(),
                 "buffer": buffer_state(self.buffer) if (self.buffer is not None and t.checkpoint_buffer) else None,
                 "stage_state": stage_state,
@@ -732,7 +740,6 @@ class _Run:
         delivered = True
         try:
             if not self.complete:
-                self.clock = self.started
                 for k in range(state.stage, len(recipe.curriculum)):
                     self.run_stage(k)
                 self._restore_selected()
