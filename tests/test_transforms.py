@@ -283,6 +283,21 @@ def test_action_rate_penalty_charges_the_change_of_turn_not_the_turn():
     assert penal.reset()["prev_action"].abs().sum() == 0
 
 
+def test_squared_action_rate_penalty_charges_chatter_more_than_a_ramp():
+    plain = make_env("test_unfamiliar", batch_size=[3], seed=0)
+    penal = make_env("test_unfamiliar", batch_size=[3], seed=0, action_rate_penalty=2.0, action_rate_power=2.0)
+    check_env_specs(penal)
+    # UAV 0 ramps (0.2, 0.4), UAV 1 chatters (0.7, -0.7), UAV 2 holds (1, clamped 2 -> 1).
+    actions = [torch.tensor([[0.2], [0.7], [1.0]]), torch.tensor([[0.4], [-0.7], [2.0]])]
+    (p1, p2), _ = _two_steps(plain, actions)
+    (q1, q2), _ = _two_steps(penal, actions)
+    # 2 * (a_t - a_{t-1})^2: from 0 after the reset, then 0.2^2, 1.4^2 and 0.
+    assert (p1 - q1).tolist() == pytest.approx([0.08, 0.98, 2.0], abs=1e-5)
+    assert (p2 - q2).tolist() == pytest.approx([0.08, 3.92, 0.0], abs=1e-5)
+    with pytest.raises(ValueError, match="power"):
+        make_env("test_unfamiliar", batch_size=[1], action_rate_penalty=1.0, action_rate_power=0.5)
+
+
 def test_potential_shaping_is_gamma_discounted_and_zero_at_termination():
     gamma = 0.9
     env = make_env("test_unfamiliar", batch_size=[2], seed=0, shaping="potential", shaping_gamma=gamma, keep_parts=True)

@@ -68,7 +68,10 @@ class EnvSection:
     world: WorldParams = field(default_factory=WorldParams)
     reward_baseline: float = 0.5
     turn_penalty: float = 0.0  # reward -= turn_penalty * |a| (smoothness; 0 = the paper)
-    action_rate_penalty: float = 0.0  # reward -= c * |a_t - a_{t-1}| (0 = the paper)
+    action_rate_penalty: float = 0.0  # reward -= c * |a_t - a_{t-1}|^p (0 = the paper)
+    # p: 1 charges a turn twice its peak however it ramps (turns spread wide and late);
+    # 2 charges the left-right chatter (large changes) and barely a smooth ramp
+    action_rate_power: float = 1.0
     # "paper": U_t - U_{t+1} - R_0; "potential": U_t - gamma U_{t+1} - R_0;
     # "geodesic": D_t - D_{t+1} - R_0, D the distance to the goal around the circles
     shaping: str = "paper"
@@ -87,6 +90,7 @@ class EnvSection:
         _check(self.num_envs >= 1, "num_envs", "an integer >= 1", self.num_envs)
         _check(self.turn_penalty >= 0, "turn_penalty", "a number >= 0", self.turn_penalty)
         _check(self.action_rate_penalty >= 0, "action_rate_penalty", "a number >= 0", self.action_rate_penalty)
+        _check(1.0 <= self.action_rate_power <= 4.0, "action_rate_power", "a number in [1, 4]", self.action_rate_power)
         _check(self.shaping in SHAPINGS, "shaping", f"one of {list(SHAPINGS)}", self.shaping)
         _check(self.attraction in ATTRACTIONS, "attraction", f"one of {list(ATTRACTIONS)}", self.attraction)
         _check(self.geodesic_margin >= 0, "geodesic_margin", "a number >= 0", self.geodesic_margin)

@@ -150,6 +150,7 @@ def make_env(
     keep_parts: bool = False,
     turn_penalty: float = 0.0,
     action_rate_penalty: float = 0.0,
+    action_rate_power: float = 1.0,
     shaping: str = "paper",
     shaping_gamma: float = 0.99,
     observe_previous_action: bool = False,
@@ -172,8 +173,10 @@ def make_env(
         compile_probes: run the probe-potential kernel through ``torch.compile``.
         keep_parts: keep the observation's parts (``goal_body``...) beside it.
         turn_penalty: ``reward -= turn_penalty * |a|`` each step (0: the paper's reward).
-        action_rate_penalty: ``reward -= c * |a_t - a_{t-1}|`` each step, with
+        action_rate_penalty: ``reward -= c * |a_t - a_{t-1}|^p`` each step, with
             ``a_{t-1}`` kept as ``"prev_action"`` (0: the paper's reward).
+        action_rate_power: ``p`` (1: the change's size; 2: its square, which charges
+            the left-right chatter and barely a turn ramped up over a few steps).
         observe_previous_action: append ``a_{t-1}`` to the observation (34 numbers;
             False: the paper's 33).
         shaping: ``"paper"`` (``U_t - U_{t+1} - R_0``), ``"potential"``
@@ -206,5 +209,5 @@ def make_env(
     if turn_penalty > 0:
         env.append_transform(TurnPenalty(turn_penalty))
     if action_rate_penalty > 0:
-        env.append_transform(ActionRatePenalty(action_rate_penalty))
+        env.append_transform(ActionRatePenalty(action_rate_penalty, power=action_rate_power))
     return env

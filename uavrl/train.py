@@ -202,6 +202,7 @@ def make_train_env(recipe: Recipe, stage: Stage, seed: int) -> TransformedEnv:
         compile_probes=e.compile_probes,
         turn_penalty=e.turn_penalty,
         action_rate_penalty=e.action_rate_penalty,
+        action_rate_power=e.action_rate_power,
         shaping=e.shaping,
         shaping_gamma=recipe.algorithm.gamma,
         observe_previous_action=e.observe_previous_action,

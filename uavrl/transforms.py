@@ -562,23 +562,29 @@ class PreviousAction(Transform):
 
 
 class ActionRatePenalty(_RewardTerm):
-    """``reward -= coef * |a_t - a_{t-1}|`` (not in the paper): charges changes of the turn.
+    """``reward -= coef * |a_t - a_{t-1}|^power`` (not in the paper): charges changes of the turn.
 
     Unlike :class:`TurnPenalty`, a steady turn costs nothing; what it charges is the
     left-right alternation. ``a_{t-1}`` is ``prev_key`` of the step's input, kept by
-    :class:`PreviousAction` (``make_env`` adds both).
+    :class:`PreviousAction` (``make_env`` adds both). At ``power`` 1 a turn up to a
+    peak and back costs twice the peak however slowly it ramps, so the cheapest turn
+    is long and shallow; at 2 a ramp of many small changes costs almost nothing and
+    the chatter (changes near 1 or more) the most.
     """
 
-    def __init__(self, coef: float, action_key: str = "action", prev_key: str = "prev_action", reward_key: str = "reward") -> None:
+    def __init__(self, coef: float, action_key: str = "action", prev_key: str = "prev_action", reward_key: str = "reward",
+                 power: float = 1.0) -> None:
         super().__init__(in_keys=[action_key, prev_key], out_keys=[reward_key])
         if coef < 0:
             raise ValueError(f"coef: expected a number >= 0, got {coef!r}")
-        self.coef = float(coef)
+        if not power >= 1:
+            raise ValueError(f"power: expected a number >= 1, got {power!r}")
+        self.coef, self.power = float(coef), float(power)
 
     def _term(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> Tensor:
         action = tensordict.get(self.in_keys[0]).clamp(-1.0, 1.0)
         prev = tensordict.get(self.in_keys[1]).to(action.dtype)
-        return -self.coef * (action - prev).abs().sum(-1, keepdim=True)
+        return -self.coef * (action - prev).abs().pow(self.power).sum(-1, keepdim=True)
 
 
 class CatBoundedTensors(CatTensors):
