@@ -30,6 +30,22 @@ def test_terms_are_the_mean_action_differences():
     torch.testing.assert_close(total, 1.0 * temporal + 0.5 * spatial)
 
 
+def test_power_two_squares_each_distance():
+    algo = _tiny("sac_v2", *ON, "algorithm.smoothness.power=2.0")
+    batch = _batch(64)
+    act = deterministic_action_fn(algo.actor)
+    torch.manual_seed(3)
+    total, terms = algo.smoothness_loss(batch)
+    torch.manual_seed(3)
+    noise = torch.randn_like(batch["observation"]) * 0.05
+    a = act(batch["observation"])
+    temporal = (a - act(batch["next", "observation"])).square().mean()
+    spatial = (a - act(batch["observation"] + noise)).square().mean()
+    torch.testing.assert_close(terms["loss_smooth_temporal"], temporal)
+    torch.testing.assert_close(terms["loss_smooth_spatial"], spatial)
+    torch.testing.assert_close(total, 1.0 * temporal + 0.5 * spatial)
+
+
 def test_the_magnitude_term_is_the_mean_absolute_action():
     algo = _tiny("sac_v2", "algorithm.smoothness.magnitude=0.2")
     batch = _batch(64)

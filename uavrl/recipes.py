@@ -215,18 +215,23 @@ class SmoothnessSection:
     deterministic action. ``magnitude * |pi(s)|`` (not CAPS: an L1 term on the action
     itself, which sets the deterministic turn to exactly 0 where the critic barely
     prefers a side; the slow weave of smooth policies). 0, 0 and 0: the paper's losses.
+    ``power``: each CAPS distance is raised to it (1: CAPS's distance, whose pull on
+    a small change is as strong as on a large one; 2: its square, which pulls on the
+    chatter and barely on the small changes a turn ramps up by).
     """
 
     temporal: float = 0.0
     spatial: float = 0.0
     spatial_sigma: float = 0.05
     magnitude: float = 0.0
+    power: float = 1.0
 
     def __post_init__(self) -> None:
         _check(self.temporal >= 0, "temporal", "a number >= 0", self.temporal)
         _check(self.spatial >= 0, "spatial", "a number >= 0", self.spatial)
         _check(self.spatial_sigma > 0, "spatial_sigma", "a number > 0", self.spatial_sigma)
         _check(self.magnitude >= 0, "magnitude", "a number >= 0", self.magnitude)
+        _check(1.0 <= self.power <= 4.0, "power", "a number in [1, 4]", self.power)
 
     @property
     def enabled(self) -> bool:

@@ -100,7 +100,7 @@ class Algorithm:
             return 0.0, {}
         if self._smooth_terms is None:
             self._smooth_terms = _caps_terms(self.actor, s.temporal > 0, s.spatial > 0, s.spatial_sigma,
-                                             s.magnitude > 0)
+                                             s.magnitude > 0, s.power)
             if self.recipe.training.compile:
                 self._smooth_terms = torch.compile(self._smooth_terms)
         with self._autocast():
@@ -198,9 +198,10 @@ class Algorithm:
         pass
 
 
-def _caps_terms(actor: nn.Module, temporal: bool, spatial: bool, sigma: float, magnitude: bool = False):
+def _caps_terms(actor: nn.Module, temporal: bool, spatial: bool, sigma: float, magnitude: bool = False,
+                power: float = 1.0):
     """``(obs, next_obs) -> (temporal, spatial, magnitude term, each or None)``: CAPS's
-    mean distances between deterministic actions and the mean ``|pi(s)|``, from one forward of the actor on
+    mean distances (to the ``power``) between deterministic actions and the mean ``|pi(s)|``, from one forward of the actor on
     the states stacked (each term its own forward would cost a call of the
     network's Python overhead, which dominates at 64 x 64)."""
     from uavrl.nets import deterministic_action_fn
@@ -214,8 +215,8 @@ def _caps_terms(actor: nn.Module, temporal: bool, spatial: bool, sigma: float, m
         if spatial:
             parts.append(obs + sigma * torch.randn_like(obs))
         actions = act(torch.cat(parts)).split(obs.shape[0])
-        t = torch.linalg.vector_norm(actions[0] - actions[1], dim=-1).mean() if temporal else None
-        sp = torch.linalg.vector_norm(actions[0] - actions[-1], dim=-1).mean() if spatial else None
+        t = torch.linalg.vector_norm(actions[0] - actions[1], dim=-1).pow(power).mean() if temporal else None
+        sp = torch.linalg.vector_norm(actions[0] - actions[-1], dim=-1).pow(power).mean() if spatial else None
         m = actions[0].abs().sum(-1).mean() if magnitude else None
         return t, sp, m
 
