@@ -115,6 +115,7 @@ def run_sb3(seed: int, n_envs: int, args) -> tuple[float, int, bool]:
     recipe = load_recipe(RECIPE, args.overrides)
     e, a = recipe.env, recipe.algorithm
     kwargs = {"action_rate_penalty": e.action_rate_penalty, "action_rate_power": e.action_rate_power,
+              "probe_spacing": e.probe_spacing,
               "observe_previous_action": e.observe_previous_action,
               "apf": e.apf, "world": e.world, "reward_baseline": e.reward_baseline,
               "attraction": e.attraction, "geodesic_margin": e.geodesic_margin, "shaping": e.shaping}

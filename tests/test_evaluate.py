@@ -306,6 +306,36 @@ def test_apf_planner_on_the_geodesic_field_flies_nearer_the_shortest_route():
     assert ep.steps[0].item() <= 1.04 * shortest_path_length(head_on)
 
 
+def test_probe_spacing_in_env_kernel_and_planner():
+    """``env.probe_spacing``: the probes spread along their rays in the env, the
+    planning kernel and the exported planner alike; null keeps the step length."""
+    from uavrl.export import PlannerGraph, PolicyGraph
+    from uavrl.recipes import load_recipe
+    from uavrl.transforms import PotentialProbes
+
+    env = make_env("test_sudden_threat", batch_size=[5], seed=0, probe_spacing=3.0)
+    probes = next(t for t in env.transform if isinstance(t, PotentialProbes))
+    assert probes.offsets[1:6, 1].tolist() == pytest.approx([-3.0, -6.0, -9.0, -12.0, -15.0])  # the rightward ray
+    kernel = WorldKernel(env.base_env, probe_spacing=3.0)
+    td = env.reset()
+    state = kernel.state_from(td)
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(20):
+        torch.testing.assert_close(kernel.observation(state), td["observation"], rtol=0, atol=0)
+        td["action"] = a = torch.rand(5, 1, generator=gen) * 2 - 1
+        td = step_mdp(env.step(td))
+        state, _, _ = kernel.step(state, a)
+    plain = make_env("test_sudden_threat", batch_size=[5], seed=0)
+    assert not torch.equal(plain.reset()["observation"], env.reset()["observation"])
+    r = load_recipe("recipes/quick.yaml", ["env.probe_spacing=3.0", "network.actor=[16]", "network.critic=[16]"])
+    assert r.env.probe_step == 3.0 and load_recipe("recipes/quick.yaml").env.probe_step == 1.0
+    from uavrl.algos import make_algorithm
+
+    actor = make_algorithm(r, make_env("train_open").action_spec_unbatched, "cpu").actor
+    planner = PlannerGraph(PolicyGraph(actor), r, (300.0, 300.0))
+    torch.testing.assert_close(planner.offsets, probes.offsets.float())
+
+
 def test_previous_action_in_the_observation_end_to_end():
     """``env.observe_previous_action``: a 34th number in env, kernel, networks, evaluation and planning."""
     from uavrl.algos import make_algorithm

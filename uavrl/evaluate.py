@@ -211,7 +211,7 @@ def _env_kwargs(es: EnvSection) -> dict[str, Any]:
     return {
         "apf": es.apf, "world": es.world, "reward_baseline": es.reward_baseline,
         "observe_previous_action": es.observe_previous_action, "attraction": es.attraction,
-        "geodesic_margin": es.geodesic_margin,
+        "geodesic_margin": es.geodesic_margin, "probe_spacing": es.probe_spacing,
     }
 
 
@@ -344,6 +344,7 @@ def planning_time(
     env = make_env(sc, batch_size=1, device=device, seed=seed, **_env_kwargs(es))
     geodesic = es.attraction == "geodesic"
     kernel = WorldKernel(env.base_env, es.apf, es.reward_baseline, observe_previous_action=es.observe_previous_action,
+                         probe_spacing=es.probe_step,
                          geodesic=GeodesicFields(env.base_env.size, margin=es.geodesic_margin) if geodesic else None)
     act = deterministic_action_fn(actor)
 

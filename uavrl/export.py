@@ -125,7 +125,7 @@ class PlannerGraph(nn.Module):
         self.turn_limit = math.radians(w.turn_limit_deg)
         self.step_length = float(w.step_length)
         self.observe_previous_action = bool(recipe.env.observe_previous_action)
-        offsets = probe_offsets(spacing=w.step_length)  # [P, 2], probe 0 the UAV itself
+        offsets = probe_offsets(spacing=recipe.env.probe_step)  # [P, 2], probe 0 the UAV itself
         self.register_buffer("offsets", offsets.float())
         self.register_buffer("size_t", torch.tensor(self.size, dtype=torch.float32))
         self.lean = lean and self.apf.repulsive == "improved" and self.apf.walls and bool((offsets[0] == 0).all())
@@ -297,6 +297,7 @@ def _metadata(recipe: Recipe, graph: str, observation_size: int, map_size: tuple
         "action_high": 1.0,
         "turn_limit_deg": w.turn_limit_deg,
         "step_length": w.step_length,
+        "probe_spacing": recipe.env.probe_step,
         "max_steps": w.max_steps,
         "observe_previous_action": recipe.env.observe_previous_action,
     }

@@ -77,6 +77,7 @@ class WorldKernel:
         compile: bool = False,
         observe_previous_action: bool = False,
         geodesic: GeodesicFields | None = None,
+        probe_spacing: float | None = None,
     ) -> None:
         # With ``geodesic`` (``env.attraction: geodesic``) the probes' attraction is the
         # distance round the circles. Its memo is Python, so the probe kernel is not
@@ -94,8 +95,9 @@ class WorldKernel:
         self.turn_penalty = float(turn_penalty)
         self.observe_previous_action = bool(observe_previous_action)
         self.dtype = world.dtype
-        # The env's probes: spaced by the step length (make_env's PotentialProbes).
-        self.offsets = probe_offsets(spacing=self.params.step_length).to(device=world.device, dtype=world.dtype)
+        # The env's probes: spaced by the step length unless ``probe_spacing`` (make_env's PotentialProbes).
+        spacing = self.params.step_length if probe_spacing is None else float(probe_spacing)
+        self.offsets = probe_offsets(spacing=spacing).to(device=world.device, dtype=world.dtype)
         self.diagonal = math.hypot(*self.size)
         self.size_t = torch.tensor(self.size, device=world.device, dtype=world.dtype)
 

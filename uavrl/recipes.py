@@ -80,6 +80,7 @@ class EnvSection:
     attraction: str = "paper"
     geodesic_margin: float = 5.0  # the clearance the geodesic distance keeps from each circle where it can
     observe_previous_action: bool = False  # the observation's 34th number: a_{t-1} (False = the paper's 33)
+    probe_spacing: float | None = None  # distance between the field's probes along a ray (None: the step length, the paper's)
     compile_probes: bool = False
 
     @property
@@ -94,6 +95,13 @@ class EnvSection:
         _check(self.shaping in SHAPINGS, "shaping", f"one of {list(SHAPINGS)}", self.shaping)
         _check(self.attraction in ATTRACTIONS, "attraction", f"one of {list(ATTRACTIONS)}", self.attraction)
         _check(self.geodesic_margin >= 0, "geodesic_margin", "a number >= 0", self.geodesic_margin)
+        _check(self.probe_spacing is None or (isinstance(self.probe_spacing, (int, float)) and self.probe_spacing > 0),
+               "probe_spacing", "a number > 0 or null (the step length)", self.probe_spacing)
+
+    @property
+    def probe_step(self) -> float:
+        """The probes' spacing: ``probe_spacing``, or the world's step length where it is null."""
+        return float(self.world.step_length if self.probe_spacing is None else self.probe_spacing)
 
 
 @dataclass(frozen=True)

@@ -157,6 +157,7 @@ def make_env(
     attraction: str = "paper",
     geodesic_margin: float = 5.0,
     geodesic: GeodesicFields | None = None,
+    probe_spacing: float | None = None,
 ) -> TransformedEnv:
     """The batched world with the APF transforms: ``"observation"`` is the paper's 33 numbers.
 
@@ -191,6 +192,8 @@ def make_env(
             ``shaping``) keeps from each circle where it can.
         geodesic: the solved geodesic fields to reuse and add to (a new, empty one if
             None): an env over maps that an earlier env flew solves none of them again.
+        probe_spacing: distance between the field's probes along each of their five
+            rays (None: the world's step length, the paper's).
     """
     if isinstance(apf, Mapping):
         apf = ApfParams(**apf)
@@ -201,7 +204,7 @@ def make_env(
         base,
         apf_transforms(
             base.size, apf, reward_baseline, compile_probes, keep_parts,
-            probe_spacing=base.params.step_length, shaping=shaping, shaping_gamma=shaping_gamma,
+            probe_spacing=base.params.step_length if probe_spacing is None else float(probe_spacing), shaping=shaping, shaping_gamma=shaping_gamma,
             previous_action="observe" if observe_previous_action else ("state" if action_rate_penalty > 0 else "none"),
             attraction=attraction, geodesic_margin=geodesic_margin, geodesic=geodesic,
         ),
