@@ -58,6 +58,8 @@ def main() -> None:
     print(text)
     if not args.no_write:  # a section per set of recipes (and overrides), so runs of other sets stay
         name = "train_time:" + ",".join(Path(p).stem for p in args.recipes)
+        if args.seeds != [0]:  # seed 0's section stays beside other seeds'
+            name += ":seeds=" + ",".join(map(str, args.seeds))
         write_section(name + "".join(f" {o}" for o in args.overrides).replace(" ", "_"), text)
 
 
