@@ -95,7 +95,8 @@ class EnvSection:
         _check(self.shaping in SHAPINGS, "shaping", f"one of {list(SHAPINGS)}", self.shaping)
         _check(self.attraction in ATTRACTIONS, "attraction", f"one of {list(ATTRACTIONS)}", self.attraction)
         _check(self.geodesic_margin >= 0, "geodesic_margin", "a number >= 0", self.geodesic_margin)
-        _check(self.probe_spacing is None or (isinstance(self.probe_spacing, (int, float)) and self.probe_spacing > 0),
+        _check(self.probe_spacing is None or (isinstance(self.probe_spacing, (int, float))
+                                              and not isinstance(self.probe_spacing, bool) and self.probe_spacing > 0),
                "probe_spacing", "a number > 0 or null (the step length)", self.probe_spacing)
 
     @property

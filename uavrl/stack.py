@@ -200,11 +200,12 @@ def make_env(
     if isinstance(world, Mapping):
         world = WorldParams(**world)
     base = UAVWorldEnv(scenario, batch_size=batch_size, device=device, params=world, seed=seed)
+    spacing = base.params.step_length if probe_spacing is None else float(probe_spacing)
     env = TransformedEnv(
         base,
         apf_transforms(
             base.size, apf, reward_baseline, compile_probes, keep_parts,
-            probe_spacing=base.params.step_length if probe_spacing is None else float(probe_spacing), shaping=shaping, shaping_gamma=shaping_gamma,
+            probe_spacing=spacing, shaping=shaping, shaping_gamma=shaping_gamma,
             previous_action="observe" if observe_previous_action else ("state" if action_rate_penalty > 0 else "none"),
             attraction=attraction, geodesic_margin=geodesic_margin, geodesic=geodesic,
         ),
