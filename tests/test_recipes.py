@@ -90,7 +90,7 @@ BAD = [
     (["env.action_rate_penalty=-1"], "env.action_rate_penalty: expected a number >= 0"),
     (["env.action_rate_power=0.5"], "env.action_rate_power: expected a number in [1, 4]"),
     (["env.probe_spacing=0"], "env.probe_spacing: expected a number > 0 or null (the step length)"),
-    (["env.probe_spacing=true"], "env.probe_spacing: expected a number > 0 or null (the step length)"),
+    (["env.probe_spacing=true"], "env.probe_spacing: expected a number or null, got True"),
     (["algorithm.smoothness.power=5"], "algorithm.smoothness.power: expected a number in [1, 4]"),
     (["training.device=toaster"], "training.device: expected a torch device"),
     (["curriculum.5.timesteps=1"], "curriculum.5: expected an index below 2"),
