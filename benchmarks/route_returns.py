@@ -63,10 +63,11 @@ def main() -> None:
         flights = []
         for path in args.policies:
             actor, r = load_policy(path)
-            if (r.env.attraction, r.env.geodesic_margin) != (e.attraction, e.geodesic_margin):
+            if (r.env.attraction, r.env.geodesic_margin, r.env.probe_step) != (e.attraction, e.geodesic_margin, e.probe_step):
                 raise SystemExit(f"{path}: trained on attraction {r.env.attraction!r} (geodesic margin "
-                                 f"{r.env.geodesic_margin:g}), the reward's recipe has {e.attraction!r} "
-                                 f"({e.geodesic_margin:g}): its observation would not be the one it learned on")
+                                 f"{r.env.geodesic_margin:g}, probes {r.env.probe_step:g} apart), the reward's recipe has "
+                                 f"{e.attraction!r} ({e.geodesic_margin:g}, {e.probe_step:g}): its observation would not "
+                                 "be the one it learned on")
             env = make_env(sc, batch_size=1, seed=0, observe_previous_action=r.env.observe_previous_action, **kw)
             flights.append((path, fly(evaluation_policy(actor, "deterministic"), env)))
         for m in (float(x) for x in args.margins.split(",")):

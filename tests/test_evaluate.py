@@ -334,6 +334,29 @@ def test_probe_spacing_in_env_kernel_and_planner():
     actor = make_algorithm(r, make_env("train_open").action_spec_unbatched, "cpu").actor
     planner = PlannerGraph(PolicyGraph(actor), r, (300.0, 300.0))
     torch.testing.assert_close(planner.offsets, probes.offsets.float())
+    # The recipe's spacing reaches training's env, evaluation's (and so selection's and
+    # the generalisation set's) and planning_time's kernel.
+    from uavrl.evaluate import _env_kwargs
+    from uavrl.train import make_train_env
+
+    def spacing(e) -> float:
+        return float(next(t for t in e.transform if isinstance(t, PotentialProbes)).offsets[5].norm())
+
+    assert spacing(make_train_env(r, r.curriculum[0], seed=0)) == pytest.approx(15.0)
+    assert spacing(make_env("test_unfamiliar", **_env_kwargs(r.env))) == pytest.approx(15.0)
+    seen = []
+    real = WorldKernel.__init__
+
+    def spy(self, *args, **kwargs):
+        real(self, *args, **kwargs)
+        seen.append(float(self.offsets[5].norm()))
+
+    try:
+        WorldKernel.__init__ = spy
+        planning_time(actor, "test_unfamiliar", r.env, trajectories=1)
+    finally:
+        WorldKernel.__init__ = real
+    assert seen == [pytest.approx(15.0)]
 
 
 def test_previous_action_in_the_observation_end_to_end():

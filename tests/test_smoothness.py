@@ -14,8 +14,11 @@ from uavrl.recipes import RecipeError, load_recipe
 ON = ["algorithm.smoothness.temporal=1.0", "algorithm.smoothness.spatial=0.5"]
 
 
-def test_terms_are_the_mean_action_differences():
-    algo = _tiny("sac_v2", *ON)
+@pytest.mark.parametrize("power", [1.0, 2.0])
+def test_terms_are_the_mean_action_differences(power):
+    """CAPS's mean distances between actions (one action number: |.| is the norm), each
+    raised to ``algorithm.smoothness.power``."""
+    algo = _tiny("sac_v2", *ON, f"algorithm.smoothness.power={power}")
     batch = _batch(64)
     act = deterministic_action_fn(algo.actor)
     torch.manual_seed(3)
@@ -23,24 +26,8 @@ def test_terms_are_the_mean_action_differences():
     torch.manual_seed(3)
     noise = torch.randn_like(batch["observation"]) * 0.05
     a = act(batch["observation"])
-    temporal = (a - act(batch["next", "observation"])).abs().mean()  # one action number: |.| is the norm
-    spatial = (a - act(batch["observation"] + noise)).abs().mean()
-    torch.testing.assert_close(terms["loss_smooth_temporal"], temporal)
-    torch.testing.assert_close(terms["loss_smooth_spatial"], spatial)
-    torch.testing.assert_close(total, 1.0 * temporal + 0.5 * spatial)
-
-
-def test_power_two_squares_each_distance():
-    algo = _tiny("sac_v2", *ON, "algorithm.smoothness.power=2.0")
-    batch = _batch(64)
-    act = deterministic_action_fn(algo.actor)
-    torch.manual_seed(3)
-    total, terms = algo.smoothness_loss(batch)
-    torch.manual_seed(3)
-    noise = torch.randn_like(batch["observation"]) * 0.05
-    a = act(batch["observation"])
-    temporal = (a - act(batch["next", "observation"])).square().mean()
-    spatial = (a - act(batch["observation"] + noise)).square().mean()
+    temporal = (a - act(batch["next", "observation"])).abs().pow(power).mean()
+    spatial = (a - act(batch["observation"] + noise)).abs().pow(power).mean()
     torch.testing.assert_close(terms["loss_smooth_temporal"], temporal)
     torch.testing.assert_close(terms["loss_smooth_spatial"], spatial)
     torch.testing.assert_close(total, 1.0 * temporal + 0.5 * spatial)

@@ -95,9 +95,11 @@ class EnvSection:
         _check(self.shaping in SHAPINGS, "shaping", f"one of {list(SHAPINGS)}", self.shaping)
         _check(self.attraction in ATTRACTIONS, "attraction", f"one of {list(ATTRACTIONS)}", self.attraction)
         _check(self.geodesic_margin >= 0, "geodesic_margin", "a number >= 0", self.geodesic_margin)
+        # At most 20: the farthest probe then lies 100 ahead, a third of the paper's maps
+        # (much farther, the walls' repulsion at a probe overflows float32).
         _check(self.probe_spacing is None or (isinstance(self.probe_spacing, (int, float))
-                                              and not isinstance(self.probe_spacing, bool) and self.probe_spacing > 0),
-               "probe_spacing", "a number > 0 or null (the step length)", self.probe_spacing)
+                                              and not isinstance(self.probe_spacing, bool) and 0 < self.probe_spacing <= 20),
+               "probe_spacing", "a number in (0, 20] or null (the step length)", self.probe_spacing)
 
     @property
     def probe_step(self) -> float:

@@ -73,7 +73,8 @@ def apf_transforms(
     """The paper's transform stack for a world of ``map_size``.
 
     ``probe_spacing`` is the distance between probes along each direction: the
-    paper's step length ``l`` (``make_env`` passes ``WorldParams.step_length``).
+    paper's step length ``l`` (``make_env`` passes ``WorldParams.step_length``, or its
+    own ``probe_spacing``).
     ``shaping`` is ``"paper"`` (eqs. 23-24, :class:`PotentialReward`),
     ``"potential"`` (:class:`PotentialShaping` with ``shaping_gamma``) or
     ``"geodesic"`` (:class:`GeodesicProgress`: the decrease of the distance to the
@@ -169,7 +170,7 @@ def make_env(
         seed: seed of the env's own generator.
         apf: potential-field parameters (an ``ApfParams`` or its fields as a mapping).
         world: vehicle and episode constants (a ``WorldParams`` or a mapping); its
-            ``step_length`` is also the probes' spacing.
+            ``step_length`` is also the probes' spacing unless ``probe_spacing``.
         reward_baseline: ``R_0``, subtracted every step.
         compile_probes: run the probe-potential kernel through ``torch.compile``.
         keep_parts: keep the observation's parts (``goal_body``...) beside it.

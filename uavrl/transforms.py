@@ -250,7 +250,7 @@ class PotentialProbes(_ObservationTransform):
         in_keys: position, heading, goal, obstacle centres, radii, active mask.
         directions_deg, points_per_direction: the probe rays (Figure 5: 5 x 5).
         spacing: distance between probes along a ray, the paper's step length ``l``
-            (``make_env`` passes ``WorldParams.step_length``).
+            (``make_env`` passes ``WorldParams.step_length``, or its ``probe_spacing``).
         compile: run the probe kernel through ``torch.compile``.
         geodesic: the attraction pays for the geodesic distance to the goal (round
             the circles, :class:`uavrl.geodesic.GeodesicFields`) instead of the
