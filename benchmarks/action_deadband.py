@@ -30,12 +30,16 @@ MAPS = ("test_unfamiliar", "test_sudden_threat")
 LAG_KEY = "command_lag"
 
 
-class Deadband(nn.Module):
-    """``actor``'s action, 0 where its magnitude is below ``width``."""
+class _Filter(nn.Module):
+    """``actor``'s actions, filtered at ``width`` by ``forward``."""
 
     def __init__(self, actor: nn.Module, width: float) -> None:
         super().__init__()
         self.actor, self.width = actor, width
+
+
+class Deadband(_Filter):
+    """``actor``'s action, 0 where its magnitude is below ``width``."""
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         td = self.actor(td)
@@ -44,12 +48,8 @@ class Deadband(nn.Module):
         return td
 
 
-class Backlash(nn.Module):
+class Backlash(_Filter):
     """``actor``'s turns through a play operator of ``width`` on the heading."""
-
-    def __init__(self, actor: nn.Module, width: float) -> None:
-        super().__init__()
-        self.actor, self.width = actor, width
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         td = self.actor(td)

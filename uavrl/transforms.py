@@ -584,7 +584,8 @@ class ActionRatePenalty(_RewardTerm):
     def _term(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> Tensor:
         action = tensordict.get(self.in_keys[0]).clamp(-1.0, 1.0)
         prev = tensordict.get(self.in_keys[1]).to(action.dtype)
-        return -self.coef * (action - prev).abs().pow(self.power).sum(-1, keepdim=True)
+        change = (action - prev).abs()
+        return -self.coef * (change if self.power == 1 else change.pow(self.power)).sum(-1, keepdim=True)
 
 
 class CatBoundedTensors(CatTensors):

@@ -215,8 +215,13 @@ def _caps_terms(actor: nn.Module, temporal: bool, spatial: bool, sigma: float, m
         if spatial:
             parts.append(obs + sigma * torch.randn_like(obs))
         actions = act(torch.cat(parts)).split(obs.shape[0])
-        t = torch.linalg.vector_norm(actions[0] - actions[1], dim=-1).pow(power).mean() if temporal else None
-        sp = torch.linalg.vector_norm(actions[0] - actions[-1], dim=-1).pow(power).mean() if spatial else None
+
+        def distance(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+            d = torch.linalg.vector_norm(a - b, dim=-1)
+            return (d if power == 1 else d.pow(power)).mean()
+
+        t = distance(actions[0], actions[1]) if temporal else None
+        sp = distance(actions[0], actions[-1]) if spatial else None
         m = actions[0].abs().sum(-1).mean() if magnitude else None
         return t, sp, m
 
