@@ -1,10 +1,13 @@
-"""How random maps keep their rules: broken placement rules and head-on placement rate.
+"""How random maps keep their rules: broken placement rules, head-on placement rate,
+and how often the first two circles form a narrow passage (``random_obstacles.pair``).
 
 The map of docs/environment.md ("Random obstacles"): 300 x 300, the paper's circles
 (80, 80) and (220, 220) r 30, start (10, 10), ``random_obstacles: {count: 3, radius:
 [20, 35], clearance: 10, head_on: 1.0}``, a fixed target (280, 280) or a random one;
 ``--rows`` rows x ``--resets`` resets per seed. The rule checker is the one of
-``tests/test_scenarios.py``.
+``tests/test_scenarios.py``. Then the training maps ``recipes/maps/random-four.yaml``
+and ``random-four-pairs.yaml`` (``pair: 0.5``): broken rules, and the rows whose first
+two circles lie 10-16 apart (boundary to boundary).
 
     python benchmarks/random_maps.py [--rows 512] [--resets 4] [--seeds 0 1]
 """
@@ -15,11 +18,15 @@ import argparse
 import sys
 from pathlib import Path
 
+import torch
+
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
 from test_scenarios import broken_rules, head_on_rows, paper_like, resets  # noqa: E402
 
-from uavrl.scenarios import Target  # noqa: E402
+from uavrl.scenarios import Target, load_scenario  # noqa: E402
+
+MAPS = Path(__file__).resolve().parent.parent / "recipes" / "maps"
 
 
 def main() -> None:
@@ -47,6 +54,29 @@ def main() -> None:
         "| target | seed | rows x resets | broken rules | head-on circle placed on the line |",
         "|---|---:|---:|---:|---:|",
         *rows,
+    ])
+    pairs = []
+    for name in ("random-four.yaml", "random-four-pairs.yaml"):
+        sc = load_scenario(MAPS / name)
+        for seed in args.seeds:
+            tds = resets(sc, n=args.rows, times=args.resets, seed=seed)
+            broken = sum(sum(broken_rules(td, sc).values()) for td in tds)
+            narrow = 0
+            for td in tds:
+                c, r = td["obstacle_center"].double(), td["obstacle_radius"].double()
+                gap = torch.linalg.vector_norm(c[:, 0] - c[:, 1], dim=-1) - r[:, 0] - r[:, 1]
+                narrow += int(((gap >= 10.0 - 1e-3) & (gap <= 16.0 + 1e-3)).sum())
+            total = args.rows * args.resets
+            pairs.append(f"| `maps/{name}` | {seed} | {total:,} | {broken} | {narrow:,} ({narrow / total:.0%}) |")
+    text += "\n".join([
+        "",
+        "",
+        "The training maps: every rule checked as above, and the rows whose first two circles are 10-16 apart "
+        "(boundary to boundary), the narrow passage `random_obstacles.pair` asks for.",
+        "",
+        "| map | seed | rows x resets | broken rules | first two circles 10-16 apart |",
+        "|---|---:|---:|---:|---:|",
+        *pairs,
     ])
     from _report import publish
 

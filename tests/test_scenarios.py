@@ -232,10 +232,11 @@ def test_head_on_keeps_every_rule_on_the_paper_like_map(target):
     clearance=st.floats(0, 15),
     head_on=st.sampled_from([0.0, 0.5, 1.0]),
     emergent=st.sampled_from([0.0, 0.5, 1.0]),
+    pair=st.sampled_from([0.0, 0.5, 1.0]),
     random_target=st.booleans(),
     jitter=st.floats(0, 6),
 )
-def test_random_maps_keep_every_rule(seed, size, n_fixed, count, low, spread, clearance, head_on, emergent,
+def test_random_maps_keep_every_rule(seed, size, n_fixed, count, low, spread, clearance, head_on, emergent, pair,
                                      random_target, jitter):
     """Unseen maps (sizes, fixed circles, counts, radii, clearances), head-on included:
     every placed circle keeps every rule against every other thing, pairwise."""
@@ -258,7 +259,7 @@ def test_random_maps_keep_every_rule(seed, size, n_fixed, count, low, spread, cl
         target=Target(position=goal, clearance=u(0, 12), min_start_distance=u(0, 60)),
         obstacles=tuple(fixed),
         random_obstacles=RandomObstacles(count=count, radius=(low, low + spread), clearance=clearance, head_on=head_on,
-                                         emergent=emergent),
+                                         emergent=emergent, pair=pair, pair_gap=(clearance, clearance + 6.0)),
     )
     try:
         sc.validate()
@@ -403,11 +404,38 @@ def test_an_emergent_random_circle_is_absent_until_its_step_then_collides():
     assert clear.sum() >= 4 and torch.equal(ended[clear], at[clear] + 1)
 
 
+def test_a_pair_puts_the_second_circle_beside_the_first_at_the_gap_asked():
+    lay = RandomObstacles(count=4, radius=(20.0, 35.0), clearance=10.0, head_on=0.5, pair=1.0, pair_gap=(10.0, 12.0))
+    sc = Scenario(start=Start(position=(17.5, 17.5), heading_deg=45.0, jitter_radius=12.0, jitter_heading_deg=20.0),
+                  target=Target(radius=5.0, clearance=10.0, min_start_distance=150.0), random_obstacles=lay).validate()
+    td = resets(sc, n=512, times=1)[0]
+    assert broken_rules(td, sc) == {}
+    c, r = td["obstacle_center"].double(), td["obstacle_radius"].double()
+    gap = _norm(c[:, 0] - c[:, 1]) - r[:, 0] - r[:, 1]
+    beside = (gap >= 10.0 - 1e-3) & (gap <= 12.0 + 1e-3)
+    assert beside.float().mean() > 0.8  # where the map leaves room for it
+    # Off the start-target direction by 30-150 degrees, on both sides.
+    line = td["goal"].double() - torch.tensor(sc.start.position, dtype=torch.float64)
+    v = c[:, 1] - c[:, 0]
+    cos = (line * v).sum(-1) / (_norm(line) * _norm(v))
+    cross = line[:, 0] * v[:, 1] - line[:, 1] * v[:, 0]
+    assert (cos[beside].abs() <= math.cos(math.pi / 6) + 1e-4).all()
+    assert (cross[beside] > 0).any() and (cross[beside] < 0).any()
+    off = dataclasses.replace(sc, random_obstacles=dataclasses.replace(lay, pair=0.0))
+    td = resets(off, n=512, times=1)[0]
+    c, r = td["obstacle_center"].double(), td["obstacle_radius"].double()
+    gap = _norm(c[:, 0] - c[:, 1]) - r[:, 0] - r[:, 1]
+    assert ((gap >= 10.0 - 1e-3) & (gap <= 12.0 + 1e-3)).float().mean() < 0.1  # uniform draws rarely do
+
+
 @pytest.mark.parametrize(("key", "value", "expected"), [
+    ("pair", -0.1, "a probability in \\[0, 1\\]"),
+    ("pair_gap", [5, 20], "\\[low, high\\] with clearance \\(10\\) <= low <= high"),
+    ("pair_gap", [14, 12], "\\[low, high\\] with clearance \\(10\\) <= low <= high"),
     ("emergent", 1.5, "a probability in \\[0, 1\\]"),
     ("emergent_lead", [5, 1], "\\[low, high\\] with 0 <= low <= high"),
 ])
-def test_bad_emergent_keys_are_named(tmp_path, key, value, expected):
+def test_bad_random_obstacle_keys_are_named(tmp_path, key, value, expected):
     path = tmp_path / "m.yaml"
     path.write_text(yaml.safe_dump({"name": "m", "target": {"position": [280, 280]},
                                     "random_obstacles": {"count": 2, key: value}}))

@@ -113,6 +113,12 @@ class RandomObstacles:
     UAV flying that line straight from the start's far edge (its jitter) would be
     ``emergent_lead`` (uniform in the range) from its boundary. No UAV can be inside it
     when it appears: in that many steps none gets nearer than ``emergent_lead``.
+
+    With probability ``pair`` (and ``count`` >= 2), the second circle is first tried
+    beside the first, their boundaries ``pair_gap`` apart (uniform in the range), on
+    either side of the start-target line's direction at 30-150 degrees from it: the
+    narrow passage test II's threat leaves beside a circle the route hugs, which
+    uniform draws rarely make (docs/results.md, "Where the rest of the turning is").
     """
 
     count: int
@@ -121,6 +127,8 @@ class RandomObstacles:
     head_on: float = 0.0
     emergent: float = 0.0
     emergent_lead: tuple[float, float] = (0.0, 20.0)
+    pair: float = 0.0
+    pair_gap: tuple[float, float] = (10.0, 16.0)
 
     @property
     def slots(self) -> int:
@@ -321,7 +329,7 @@ def scenario_from_mapping(data: Mapping[str, Any], source: str = "<scenario>") -
     if data.get("random_obstacles") is not None:
         r = _check_keys(
             data["random_obstacles"],
-            {"count", "radius", "clearance", "head_on", "emergent", "emergent_lead"},
+            {"count", "radius", "clearance", "head_on", "emergent", "emergent_lead", "pair", "pair_gap"},
             source,
             "random_obstacles",
         )
@@ -334,6 +342,8 @@ def scenario_from_mapping(data: Mapping[str, Any], source: str = "<scenario>") -
             head_on=_number(r.get("head_on", 0.0), source, "random_obstacles.head_on"),
             emergent=_number(r.get("emergent", 0.0), source, "random_obstacles.emergent"),
             emergent_lead=_pair(r.get("emergent_lead", [0, 20]), source, "random_obstacles.emergent_lead"),
+            pair=_number(r.get("pair", 0.0), source, "random_obstacles.pair"),
+            pair_gap=_pair(r.get("pair_gap", [10, 16]), source, "random_obstacles.pair_gap"),
         )
 
     scenario = Scenario(
@@ -428,6 +438,11 @@ def _validate(s: Scenario, source: str) -> None:
         if not 0 <= r.emergent_lead[0] <= r.emergent_lead[1]:
             raise _fail(source, "random_obstacles.emergent_lead", "[low, high] with 0 <= low <= high",
                         list(r.emergent_lead))
+        if not 0.0 <= r.pair <= 1.0:
+            raise _fail(source, "random_obstacles.pair", "a probability in [0, 1]", r.pair)
+        if not r.clearance <= r.pair_gap[0] <= r.pair_gap[1]:
+            raise _fail(source, "random_obstacles.pair_gap",
+                        f"[low, high] with clearance ({r.clearance:g}) <= low <= high", list(r.pair_gap))
         if 2 * (r.radius[0] + r.clearance) >= min(s.size):
             raise ScenarioError(
                 f"{source}: random_obstacles.radius: {list(r.radius)} with clearance {r.clearance} "
@@ -654,7 +669,10 @@ def sample_obstacles(
     like the others. With ``layout.emergent > 0`` and a ``goal``, the last slot is,
     with that probability, an emergent circle across the line (fractions
     :data:`EMERGENT_FRACTION`; drawn before the others), appearing ``(|c - start| - start_keepout - r - lead) /
-    step_length`` steps in (at least 1); otherwise it stays empty. The loop runs over the ``C``
+    step_length`` steps in (at least 1); otherwise it stays empty. With a ``goal`` and
+    ``layout.pair > 0``, slot 1 is, with that probability, first tried beside slot 0
+    (``head_on_candidates`` centres ``r0 + r1 + gap`` from its centre, ``gap`` in
+    ``layout.pair_gap``, at 30-150 degrees either side of the start-to-goal direction). The loop runs over the ``C``
     slots (a handful), each drawing its candidates for every row at once; a slot
     with no valid candidate stays empty (``placed`` false).
     """
@@ -690,7 +708,20 @@ def sample_obstacles(
         frac = _uniform((n, head_on_candidates), *fraction, generator, like)
         return start.unsqueeze(-2) + frac.unsqueeze(-1) * (goal_n - start).unsqueeze(-2)
 
+    def next_to_first() -> tuple[Tensor, Tensor]:
+        """``head_on_candidates`` circles per row beside slot 0, ``layout.pair_gap`` from it:
+        centres ``[n, M, 2]``, radii ``[n, M]``."""
+        m = head_on_candidates
+        r = _uniform((n, m), lo, hi, generator, like)
+        dist = radii[:, :1] + r + _uniform((n, m), *layout.pair_gap, generator, like)
+        line = goal_n - start
+        side = torch.where(torch.rand(n, m, generator=generator, device=dev, dtype=like.dtype) < 0.5, -1.0, 1.0)
+        angle = torch.atan2(line[:, 1:], line[:, :1]) + side * _uniform((n, m), math.pi / 6, 5 * math.pi / 6,
+                                                                          generator, like)
+        return centers[:, :1] + dist.unsqueeze(-1) * torch.stack((angle.cos(), angle.sin()), -1), r
+
     head_on = goal_n is not None and layout.head_on > 0 and head_on_candidates > 0
+    pair = goal_n is not None and layout.pair > 0 and layout.count >= 2 and head_on_candidates > 0
     appear = torch.zeros(n, C, dtype=torch.int64, device=dev)
     # The emergent slot (the last) is drawn first, so that the line has room for it.
     for k in ([layout.count] if layout.emergent > 0 else []) + list(range(layout.count)):
@@ -715,6 +746,12 @@ def sample_obstacles(
             pick = torch.rand(n, generator=generator, device=dev, dtype=like.dtype) < layout.head_on
             cand = torch.cat((on_line(HEAD_ON_FRACTION), cand), -2)
             r = torch.cat((_uniform((n, head_on_candidates), lo, hi, generator, like), r), -1)
+            ok = valid(cand, r, k)
+            ok[:, :head_on_candidates] &= pick.unsqueeze(-1)
+        elif k == 1 and pair:
+            pick = (torch.rand(n, generator=generator, device=dev, dtype=like.dtype) < layout.pair) & placed[:, 0]
+            beside, r_beside = next_to_first()
+            cand, r = torch.cat((beside, cand), -2), torch.cat((r_beside, r), -1)
             ok = valid(cand, r, k)
             ok[:, :head_on_candidates] &= pick.unsqueeze(-1)
         else:
