@@ -3,6 +3,7 @@
 import dataclasses
 import math
 import warnings
+from pathlib import Path
 
 import pytest
 import torch
@@ -402,6 +403,14 @@ def test_an_emergent_random_circle_is_absent_until_its_step_then_collides():
     # appears, where the row's other circle is off the line.
     clear = (td["obstacle_center"][:, 0, 1] - 150.0).abs() > td["obstacle_radius"][:, 0] + 1.0
     assert clear.sum() >= 4 and torch.equal(ended[clear], at[clear] + 1)
+
+
+@pytest.mark.parametrize("path", sorted((Path(__file__).parent.parent / "recipes" / "maps").glob("*.yaml")),
+                         ids=lambda p: p.name)
+def test_every_shipped_map_loads_and_keeps_every_rule(path):
+    sc = load_scenario(path)
+    for td in resets(sc, n=128, times=2):
+        assert broken_rules(td, sc) == {}
 
 
 def test_a_pair_puts_the_second_circle_beside_the_first_at_the_gap_asked():
