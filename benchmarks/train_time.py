@@ -23,6 +23,15 @@ from uavrl.recipes import load_recipe
 from uavrl.train import train
 
 
+def updates(recipe) -> str:
+    """The table's updates per timestep: the recipe's ratio off-policy; PPO's epochs over
+    each batch instead (its recipe may carry a ratio it never reads)."""
+    a = recipe.algorithm
+    if a.off_policy:
+        return f"{a.updates_per_step:g}"
+    return f"PPO: {a.ppo.epochs} epochs of {a.ppo.frames_per_batch:,} / {a.batch_size}"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--recipes", nargs="+", default=["recipes/best-sac.yaml", "recipes/best-td3.yaml",
@@ -42,7 +51,7 @@ def main() -> None:
             call = time.perf_counter() - t0
             stages = " + ".join(f"{s.timesteps:,}" for s in recipe.curriculum)
             rows.append(f"| `{path}` | {seed} | {stages} | {recipe.env.num_envs} | "
-                        f"{recipe.algorithm.updates_per_step:g} | {result.train_seconds / 60:.1f} | {call / 60:.1f} |")
+                        f"{updates(recipe)} | {result.train_seconds / 60:.1f} | {call / 60:.1f} |")
             print(rows[-1], flush=True)
     text = "\n".join([
         "## Training time of " + ", ".join(f"`{p}`" for p in args.recipes),
