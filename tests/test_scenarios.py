@@ -428,7 +428,8 @@ def test_a_pair_puts_the_second_circle_beside_the_first_at_the_gap_asked():
     v = c[:, 1] - c[:, 0]
     cos = (line * v).sum(-1) / (_norm(line) * _norm(v))
     cross = line[:, 0] * v[:, 1] - line[:, 1] * v[:, 0]
-    assert (cos[beside].abs() <= math.cos(math.pi / 6) + 1e-4).all()
+    # (A row whose pair found no room falls back to a uniform draw, which can land 10-12 apart.)
+    assert (cos[beside].abs() <= math.cos(math.pi / 6) + 1e-4).float().mean() > 0.99
     assert (cross[beside] > 0).any() and (cross[beside] < 0).any()
     off = dataclasses.replace(sc, random_obstacles=dataclasses.replace(lay, pair=0.0))
     td = resets(off, n=512, times=1)[0]
@@ -437,10 +438,20 @@ def test_a_pair_puts_the_second_circle_beside_the_first_at_the_gap_asked():
     assert ((gap >= 10.0 - 1e-3) & (gap <= 12.0 + 1e-3)).float().mean() < 0.1  # uniform draws rarely do
 
 
+def test_a_pair_gap_below_the_clearance_is_refused_only_where_a_pair_is_drawn(tmp_path):
+    path = tmp_path / "m.yaml"
+    base = {"name": "m", "target": {"position": [280, 280]}}
+    path.write_text(yaml.safe_dump({**base, "random_obstacles": {"count": 2, "clearance": 12}}))
+    assert load_scenario(path).random_obstacles.clearance == 12  # the default gap [10, 16] is unused
+    path.write_text(yaml.safe_dump({**base, "random_obstacles": {"count": 2, "pair": 0.5, "pair_gap": [5, 20]}}))
+    with pytest.raises(ScenarioError, match=r"m.yaml: random_obstacles\.pair_gap: expected \[low, high\] with "
+                                            r"clearance \(10\) <= low <= high \(pair: 0.5\)"):
+        load_scenario(path)
+
+
 @pytest.mark.parametrize(("key", "value", "expected"), [
     ("pair", -0.1, "a probability in \\[0, 1\\]"),
-    ("pair_gap", [5, 20], "\\[low, high\\] with clearance \\(10\\) <= low <= high"),
-    ("pair_gap", [14, 12], "\\[low, high\\] with clearance \\(10\\) <= low <= high"),
+    ("pair_gap", [14, 12], "\\[low, high\\] with 0 <= low <= high"),
     ("emergent", 1.5, "a probability in \\[0, 1\\]"),
     ("emergent_lead", [5, 1], "\\[low, high\\] with 0 <= low <= high"),
 ])

@@ -440,9 +440,12 @@ def _validate(s: Scenario, source: str) -> None:
                         list(r.emergent_lead))
         if not 0.0 <= r.pair <= 1.0:
             raise _fail(source, "random_obstacles.pair", "a probability in [0, 1]", r.pair)
-        if not r.clearance <= r.pair_gap[0] <= r.pair_gap[1]:
+        if not 0 <= r.pair_gap[0] <= r.pair_gap[1]:
+            raise _fail(source, "random_obstacles.pair_gap", "[low, high] with 0 <= low <= high", list(r.pair_gap))
+        if r.pair > 0 and r.pair_gap[0] < r.clearance:  # circles keep the clearance from each other
             raise _fail(source, "random_obstacles.pair_gap",
-                        f"[low, high] with clearance ({r.clearance:g}) <= low <= high", list(r.pair_gap))
+                        f"[low, high] with clearance ({r.clearance:g}) <= low <= high (pair: {r.pair:g})",
+                        list(r.pair_gap))
         if 2 * (r.radius[0] + r.clearance) >= min(s.size):
             raise ScenarioError(
                 f"{source}: random_obstacles.radius: {list(r.radius)} with clearance {r.clearance} "
