@@ -18,11 +18,9 @@ import argparse
 import sys
 from pathlib import Path
 
-import torch
-
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
-from test_scenarios import broken_rules, head_on_rows, paper_like, resets  # noqa: E402
+from test_scenarios import broken_rules, head_on_rows, pair_rows, paper_like, resets  # noqa: E402
 
 from uavrl.scenarios import Target, load_scenario  # noqa: E402
 
@@ -61,11 +59,7 @@ def main() -> None:
         for seed in args.seeds:
             tds = resets(sc, n=args.rows, times=args.resets, seed=seed)
             broken = sum(sum(broken_rules(td, sc).values()) for td in tds)
-            narrow = 0
-            for td in tds:
-                c, r = td["obstacle_center"].double(), td["obstacle_radius"].double()
-                gap = torch.linalg.vector_norm(c[:, 0] - c[:, 1], dim=-1) - r[:, 0] - r[:, 1]
-                narrow += int(((gap >= 10.0 - 1e-3) & (gap <= 16.0 + 1e-3)).sum())
+            narrow = sum(int(pair_rows(td, sc).sum()) for td in tds)  # both maps' pair_gap: [10, 16]
             total = args.rows * args.resets
             pairs.append(f"| `maps/{name}` | {seed} | {total:,} | {broken} | {narrow:,} ({narrow / total:.0%}) |")
     text += "\n".join([

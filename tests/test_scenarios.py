@@ -190,6 +190,14 @@ def head_on_rows(td, sc, tol=1e-3):
     return placed & ((d[:, 0] * v[:, 1] - d[:, 1] * v[:, 0]).abs() / _norm(d) < tol)
 
 
+def pair_rows(td, sc, eps=1e-3):
+    """``[N]`` bool: the row's first two random circles are ``pair_gap`` apart, boundary to boundary."""
+    k0, (lo, hi) = len(sc.obstacles), sc.random_obstacles.pair_gap
+    c, r = td["obstacle_center"][:, k0:k0 + 2].double(), td["obstacle_radius"][:, k0:k0 + 2].double()
+    gap = _norm(c[:, 0] - c[:, 1]) - r[:, 0] - r[:, 1]
+    return (gap >= lo - eps) & (gap <= hi + eps)
+
+
 def resets(sc, n=64, times=2, seed=0):
     env = UAVWorldEnv(sc, batch_size=n, seed=seed)
     with warnings.catch_warnings():
@@ -419,10 +427,9 @@ def test_a_pair_puts_the_second_circle_beside_the_first_at_the_gap_asked():
                   target=Target(radius=5.0, clearance=10.0, min_start_distance=150.0), random_obstacles=lay).validate()
     td = resets(sc, n=512, times=1)[0]
     assert broken_rules(td, sc) == {}
-    c, r = td["obstacle_center"].double(), td["obstacle_radius"].double()
-    gap = _norm(c[:, 0] - c[:, 1]) - r[:, 0] - r[:, 1]
-    beside = (gap >= 10.0 - 1e-3) & (gap <= 12.0 + 1e-3)
+    beside = pair_rows(td, sc)
     assert beside.float().mean() > 0.8  # where the map leaves room for it
+    c = td["obstacle_center"].double()
     # Off the start-target direction by 30-150 degrees, on both sides.
     line = td["goal"].double() - torch.tensor(sc.start.position, dtype=torch.float64)
     v = c[:, 1] - c[:, 0]
@@ -432,10 +439,7 @@ def test_a_pair_puts_the_second_circle_beside_the_first_at_the_gap_asked():
     assert (cos[beside].abs() <= math.cos(math.pi / 6) + 1e-4).float().mean() > 0.99
     assert (cross[beside] > 0).any() and (cross[beside] < 0).any()
     off = dataclasses.replace(sc, random_obstacles=dataclasses.replace(lay, pair=0.0))
-    td = resets(off, n=512, times=1)[0]
-    c, r = td["obstacle_center"].double(), td["obstacle_radius"].double()
-    gap = _norm(c[:, 0] - c[:, 1]) - r[:, 0] - r[:, 1]
-    assert ((gap >= 10.0 - 1e-3) & (gap <= 12.0 + 1e-3)).float().mean() < 0.1  # uniform draws rarely do
+    assert pair_rows(resets(off, n=512, times=1)[0], off).float().mean() < 0.1  # uniform draws rarely do
 
 
 def test_a_pair_gap_below_the_clearance_is_refused_only_where_a_pair_is_drawn(tmp_path):
