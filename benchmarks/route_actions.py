@@ -13,10 +13,14 @@ sight, ``veer_left``) labels those states with, as in training: the policy's and
 labels' net turn and Σ|a|, Σ|a - label| and how far the UAV is from the pilot's route
 before each label (it plans again past ``replan_distance``); ``--guidance KEY=VALUE``
 changes one setting of that pilot, to see the labels another setting would train with.
-Both print the routes instead of the large turns of ``--min-action``.
+Both print the routes instead of the large turns of ``--min-action``. With ``--handover
+T0,...`` the pilot flies the first T0 steps and the policy the rest, for each T0: Σ|a|
+from T0 on, beside what the policy turns from T0 on its own route and what the pilot
+turns from there; where the first is above the pilot's, the policy leaves the pilot's
+route for its own (docs/results.md, "The policy's own route").
 
     python benchmarks/route_actions.py MODEL [--scenario test_unfamiliar] [--min-action 0.3] [--beside-pilot 10]
-        [--labels 20 [--guidance replan_distance=1]]
+        [--labels 20 [--guidance replan_distance=1]] [--handover 150,200,210]
 """
 
 from __future__ import annotations
@@ -36,11 +40,13 @@ from uavrl.stack import make_env
 
 def fly(policy, scenario: str, recipe, min_action: float | None = None,
         labeller: ShortestRoutePilot | None = None,
-        seen: list[tuple[float, float]] | None = None) -> tuple[list[float], list[tuple[float, float]]]:
+        seen: list[tuple[float, float]] | None = None,
+        first: tuple[ShortestRoutePilot, int] | None = None) -> tuple[list[float], list[tuple[float, float]]]:
     """One route from the fixed start: each step's action and position, printing the
     steps whose turn is at least ``min_action`` (none: nothing printed). With
     ``labeller`` (a pilot: it keeps its route between steps, as in training), each
-    state is labelled first; ``(label, distance to its route)`` go to ``seen``."""
+    state is labelled first; ``(label, distance to its route)`` go to ``seen``. With
+    ``first = (pilot, t0)`` the pilot flies the first ``t0`` steps and ``policy`` the rest."""
     env = make_env(scenario, batch_size=1, seed=0, **_env_kwargs(recipe.env))
     td, actions, positions = env.reset(), [], []
     with torch.no_grad():
@@ -51,7 +57,7 @@ def fly(policy, scenario: str, recipe, min_action: float | None = None,
                 off = 0.0 if labeller._routes is None else float(labeller._near(td["position"])[0].amin())
                 label = float(labeller(td.clone())["action"][0, 0])
                 seen.append((label, off))
-            td = policy(td)
+            td = (first[0] if first is not None and t < first[1] else policy)(td)
             a = float(td["action"][0, 0])
             gap = (td["position"][0] - td["obstacle_center"][0]).norm(dim=-1) - td["obstacle_radius"][0]
             gap = float(gap[td["obstacle_active"][0]].min())
@@ -64,6 +70,12 @@ def fly(policy, scenario: str, recipe, min_action: float | None = None,
                 break
             td = step_mdp(td)
     return actions, positions
+
+
+def _pilot(recipe) -> ShortestRoutePilot:
+    """The shortest-route pilot the policy is flown beside: 4 clear, aim 12, replanning 3 off its route."""
+    return ShortestRoutePilot(margin=4.0, lookahead=12.0, replan_distance=3.0, line_of_sight=True,
+                              turn_limit_deg=recipe.env.world.turn_limit_deg)
 
 
 def main() -> None:
@@ -80,7 +92,17 @@ def main() -> None:
     ap.add_argument("--guidance", action="append", default=[], metavar="KEY=VALUE",
                     help="with --labels: change one setting of the recipe's guidance pilot (e.g. replan_distance=1), "
                          "to see the labels another setting would train with; repeatable")
+    ap.add_argument("--handover", default="", metavar="T0,T0,...",
+                    help="fly the shortest-route pilot (as --beside-pilot's) for T0 steps and the policy from there on, for each "
+                         "T0, and print sum |a| from step T0 on: of that route, of the policy's own route and of the pilot's: "
+                         "what the policy turns from the pilot's state, and whether it stays on the pilot's route")
     args = ap.parse_args()
+    try:
+        handover = [int(x) for x in args.handover.split(",") if x.strip()]
+    except ValueError:
+        ap.error(f"--handover {args.handover}: expected whole step numbers separated by commas, e.g. 150,200,210")
+    if any(t0 < 0 for t0 in handover):
+        ap.error(f"--handover {args.handover}: expected steps >= 0")
     if args.guidance and not args.labels:
         ap.error("--guidance changes the labels of --labels: give --labels K too")
     torch.set_num_threads(1)
@@ -111,10 +133,18 @@ def main() -> None:
             print(f"| {t}-{t + len(a) - 1} | {sum(a):+.2f}, {sum(map(abs, a)):.2f} | {sum(lab):+.2f}, {sum(map(abs, lab)):.2f} | "
                   f"{sum(abs(x - y) for x, y in zip(a, lab, strict=True)):.2f} | {max(d for _, d in window):.2f} |")
         print(f"labels: sum |label| {sum(abs(x) for x, _ in seen):.1f}, routes planned {labeller.planned}")
+    if args.beside_pilot or handover:
+        p_actions, p_positions = fly(_pilot(recipe), args.scenario, recipe)
+    if handover:
+        policy = evaluation_policy(actor, "deterministic")
+        print("| pilot to step T0, then the policy | sum abs from T0: that route | the policy's own route | the pilot's | steps |")
+        print("|---|---:|---:|---:|---:|")
+        for t0 in handover:
+            # A fresh pilot each time: it keeps its planned route between steps.
+            h_actions, _ = fly(policy, args.scenario, recipe, first=(_pilot(recipe), t0))
+            print(f"| {t0} | {sum(map(abs, h_actions[t0:])):.1f} | {sum(map(abs, actions[t0:])):.1f} | "
+                  f"{sum(map(abs, p_actions[t0:])):.1f} | {len(h_actions)} |")
     if args.beside_pilot:
-        pilot = ShortestRoutePilot(margin=4.0, lookahead=12.0, replan_distance=3.0, line_of_sight=True,
-                                   turn_limit_deg=recipe.env.world.turn_limit_deg)
-        p_actions, p_positions = fly(pilot, args.scenario, recipe)
         k = args.beside_pilot
         print("| steps | policy: net turn, sum abs, position | pilot: net turn, sum abs, position |")
         print("|---|---|---|")

@@ -212,6 +212,7 @@ def _env_kwargs(es: EnvSection) -> dict[str, Any]:
         "apf": es.apf, "world": es.world, "reward_baseline": es.reward_baseline,
         "observe_previous_action": es.observe_previous_action, "attraction": es.attraction,
         "geodesic_margin": es.geodesic_margin, "probe_spacing": es.probe_spacing,
+        "geodesic_solver": es.geodesic_solver,
     }
 
 
@@ -247,7 +248,7 @@ def run_episodes(
     es = env_section or EnvSection()
     kw = _env_kwargs(es)
     if geodesic is None and es.attraction == "geodesic":  # one memo for the run: its compacted envs fly its maps
-        geodesic = GeodesicFields(sc.size, margin=es.geodesic_margin)
+        geodesic = GeodesicFields(sc.size, margin=es.geodesic_margin, solver=es.geodesic_solver)
     env = make_env(sc, batch_size=episodes, device=device, seed=seed, geodesic=geodesic, **kw)
     dev = env.device
     if not isinstance(policy, EvaluationPolicy):
@@ -345,7 +346,7 @@ def planning_time(
     geodesic = es.attraction == "geodesic"
     kernel = WorldKernel(env.base_env, es.apf, es.reward_baseline, observe_previous_action=es.observe_previous_action,
                          probe_spacing=es.probe_step,
-                         geodesic=GeodesicFields(env.base_env.size, margin=es.geodesic_margin) if geodesic else None)
+                         geodesic=GeodesicFields(env.base_env.size, margin=es.geodesic_margin, solver=es.geodesic_solver) if geodesic else None)
     act = deterministic_action_fn(actor)
 
     def plan_step(position, heading, goal, centers, radii, appear_at, steps, potential, prev_action, field):
@@ -373,7 +374,7 @@ def planning_time(
     times, per_step, ok = [], [], []
     for _ in range(trajectories):
         if geodesic:  # a fresh memo: each trajectory pays for solving its map's fields
-            kernel.geodesic = GeodesicFields(env.base_env.size, margin=es.geodesic_margin)
+            kernel.geodesic = GeodesicFields(env.base_env.size, margin=es.geodesic_margin, solver=es.geodesic_solver)
         td0 = env.reset()
         t_solve = time.perf_counter()
         s = kernel.state_from(td0)  # the first observation's probes: the map's field is solved here

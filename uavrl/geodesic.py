@@ -25,8 +25,9 @@ import math
 import torch
 from torch import Tensor
 
-__all__ = ["GEODESIC_BAND_COST", "GEODESIC_CELLS", "geodesic_field", "geodesic_grid_shape", "field_lookup",
-           "field_cells", "GeodesicFields", "STENCIL"]
+__all__ = ["GEODESIC_BAND_COST", "GEODESIC_CELLS", "GEODESIC_SOLVERS", "geodesic_field", "geodesic_grid_shape",
+           "field_lookup", "field_cells", "GeodesicFields", "STENCIL", "TANGENT_SAMPLES", "solve_fields",
+           "tangent_distance", "tangent_field"]
 
 #: Grid cells along the map's longer side, and the cost inside a circle above open
 #: space's 1: the defaults every field of the env is solved with.
@@ -104,6 +105,201 @@ def geodesic_field(
     return torch.where(seen.view(-1, 1, 1), seed, dist)
 
 
+#: The field's solvers (``env.geodesic_solver``): the grid relaxation of
+#: :func:`geodesic_field` and the exact routes round the circles of :func:`tangent_field`.
+GEODESIC_SOLVERS = ("stencil", "tangent")
+
+#: Points on each circle's margin where :func:`tangent_field` solves the distance (every 3.75°).
+TANGENT_SAMPLES = 96
+
+
+def _clear(p: Tensor, q: Tensor, centers: Tensor, radius: Tensor, active: Tensor,
+           skip: Tensor | None = None) -> Tensor:
+    """[B, X]: the segment ``p`` -> ``q`` ([B, X, 2]) misses every active circle of
+    ``radius`` [B, K] (circle ``k`` not checked where ``skip`` [B, X, K] or [K] is true)."""
+    d = (q - p).unsqueeze(2)
+    c = centers.unsqueeze(1)  # [B, 1, K, 2]
+    start = p.unsqueeze(2)
+    t = (((c - start) * d).sum(-1) / d.square().sum(-1).clamp_min(1e-12)).clamp(0.0, 1.0)
+    gap = (start + t.unsqueeze(-1) * d - c).norm(dim=-1)  # [B, X, K]
+    hit = (gap < radius.unsqueeze(1)) & active.unsqueeze(1)
+    if skip is not None:
+        hit = hit & ~skip
+    return ~hit.any(-1)
+
+
+def _clearances(centers: Tensor, radii: Tensor, active: Tensor, margin: float) -> Tensor:
+    """[B, K]: each circle's margin, ``margin`` but at most half the gap to its nearest
+    active neighbour less 0.5, so that no gap between two circles closes."""
+    k = radii.shape[1]
+    gaps = (centers.unsqueeze(2) - centers.unsqueeze(1)).norm(dim=-1) - radii.unsqueeze(2) - radii.unsqueeze(1)
+    pair = active.unsqueeze(2) & active.unsqueeze(1) & ~torch.eye(k, dtype=torch.bool, device=radii.device)
+    nearest = torch.where(pair, gaps, torch.full_like(gaps, float("inf"))).amin(-1)
+    return (0.5 * nearest - 0.5).clamp(0.0, margin)
+
+
+def _boundary_distances(goal: Tensor, centers: Tensor, rho: Tensor, active: Tensor, size: tuple[float, float],
+                        samples: int) -> Tensor:
+    """[B, K, S]: the shortest route to the goal from ``samples`` points on each circle of
+    radius ``rho`` (inf where a point is off the map, inside another circle or cut off):
+    a graph of those points and the goal, with the chords that clear every circle and the
+    arcs along each circle, solved by Bellman-Ford (a route touches each circle at most
+    once, so it converges in a few rounds)."""
+    b, k = rho.shape
+    dev, dt = goal.device, goal.dtype
+    step = 2 * math.pi / samples
+    th = torch.arange(samples, device=dev, dtype=dt) * step
+    ring = torch.stack((th.cos(), th.sin()), -1)  # [S, 2]
+    points = (centers.unsqueeze(2) + rho[..., None, None] * ring).reshape(b, k * samples, 2)
+    own = torch.arange(k, device=dev).repeat_interleave(samples)
+    on_map = ((points >= 0) & (points <= torch.tensor(size, device=dev, dtype=dt))).all(-1)
+    inside = (points.unsqueeze(2) - centers.unsqueeze(1)).norm(dim=-1) < rho.unsqueeze(1) - 1e-6  # [B, N, K]
+    inside = inside & active.unsqueeze(1) & (own.view(1, -1, 1) != torch.arange(k, device=dev).view(1, 1, -1))
+    usable = on_map & ~inside.any(-1) & active.repeat_interleave(samples, dim=1)
+    n = k * samples
+    nodes = torch.cat((points, goal.unsqueeze(1)), 1)  # [B, N + 1, 2]: the goal last
+    usable = torch.cat((usable, torch.ones(b, 1, dtype=torch.bool, device=dev)), 1)
+    # A chord from a sample leaves its circle within one sample's angle of the tangent:
+    # it may cut the circle by rho (1 - cos(step)), so chords are checked that much inside.
+    shrunk = rho * (1.0 - math.cos(step)) + 1e-3
+    start = nodes.unsqueeze(2).expand(b, n + 1, n + 1, 2).reshape(b, -1, 2)
+    end = nodes.unsqueeze(1).expand(b, n + 1, n + 1, 2).reshape(b, -1, 2)
+    clear = _clear(start, end, centers, rho - shrunk, active).view(b, n + 1, n + 1)
+    inf = torch.tensor(float("inf"), device=dev, dtype=dt)
+    w = torch.where(clear & usable.unsqueeze(1) & usable.unsqueeze(2),
+                    (start - end).norm(dim=-1).view(b, n + 1, n + 1), inf)
+    # Arcs, one hop each: from sample i counterclockwise to j through usable samples only.
+    idx = torch.arange(samples, device=dev)
+    ahead = (idx.view(1, -1) - idx.view(-1, 1)) % samples  # [S, S]: steps from i to j
+    bad = (~usable[:, :n]).view(b, k, samples).to(dt)
+    count = torch.cat((torch.zeros(b, k, 1, device=dev, dtype=dt), torch.cat((bad, bad), -1).cumsum(-1)), -1)
+    first = idx.view(-1, 1).expand(samples, samples)
+    blocked = count[..., first + ahead + 1] - count[..., first]  # [B, K, S, S]: unusable samples on the way
+    arc = torch.where(blocked == 0, rho[..., None, None] * ahead * step, inf)
+    arc = torch.minimum(arc, arc.transpose(-1, -2))
+    for c in range(k):  # K blocks of the graph, once per solve
+        block = slice(c * samples, (c + 1) * samples)
+        w[:, block, block] = torch.minimum(w[:, block, block], arc[:, c])
+    dist = w[:, :, n].clone()
+    dist[:, n] = 0.0
+    for _ in range(n + 1):
+        new = torch.minimum(dist, (w + dist.unsqueeze(1)).amin(-1))
+        if torch.equal(new, dist):
+            break
+        dist = new
+    return dist[:, :n].view(b, k, samples)
+
+
+def _on_ring(table: Tensor, theta: Tensor) -> Tensor:
+    """``table`` [B, K, S] (values at S equally spaced angles) at angles ``theta`` [B, X, K],
+    linear between samples; inf where either neighbour is."""
+    samples = table.shape[-1]
+    u = torch.remainder(theta, 2 * math.pi) * (samples / (2 * math.pi))
+    lo = u.floor()
+    frac = u - lo
+    i0 = lo.long() % samples
+    i1 = (i0 + 1) % samples
+    t = table.unsqueeze(1).expand(*theta.shape, samples)
+    d0 = t.gather(-1, i0.unsqueeze(-1)).squeeze(-1)
+    d1 = t.gather(-1, i1.unsqueeze(-1)).squeeze(-1)
+    return torch.where(frac > 0, d0 + frac * (d1 - d0), d0)
+
+
+def tangent_distance(points: Tensor, goal: Tensor, centers: Tensor, radii: Tensor, active: Tensor,
+                     size: tuple[float, float], margin: float = 5.0, band_cost: float = GEODESIC_BAND_COST,
+                     samples: int = TANGENT_SAMPLES) -> Tensor:
+    """The length of the shortest route to ``goal`` [B, 2] from ``points`` [B, X, 2]
+    round the circles grown by their margin (:func:`_clearances`), on the map: [B, X].
+
+    A shortest route round circles is straight lines and arcs, and it leaves a point
+    along a tangent to the first circle it touches. So the distance at a point is the
+    straight line to the goal where that is clear, else the least over the two tangents
+    to each circle of the tangent's length plus the distance from where it touches
+    (:func:`_boundary_distances`, linear between its samples). Inside a circle's margin
+    it is the distance at the margin straight out plus the field's cost of getting there
+    (1 rising by ``band_cost`` over the margin, ``1 + band_cost`` inside the circle), so a
+    UAV that strays in is guided out. Where no route exists: the map's largest distance.
+    """
+    dev, dt = points.device, points.dtype
+    clearance = _clearances(centers, radii, active, margin)
+    rho = radii + clearance
+    table = _boundary_distances(goal, centers, rho, active, size, samples)  # [B, K, S]
+    inf = torch.tensor(float("inf"), device=dev, dtype=dt)
+    touch = rho - 1e-3
+    k = radii.shape[1]
+    to_goal = torch.where(_clear(points, goal.unsqueeze(1).expand_as(points), centers, touch, active),
+                          (points - goal.unsqueeze(1)).norm(dim=-1), inf)
+    rel = points.unsqueeze(2) - centers.unsqueeze(1)  # [B, X, K, 2]
+    r = rel.norm(dim=-1).clamp_min(1e-9)
+    phi = torch.atan2(rel[..., 1], rel[..., 0])
+    big = rho.unsqueeze(1)  # [B, 1, K]
+    outside = (r >= big) & active.unsqueeze(1)
+    half = torch.acos((big / r).clamp(max=1.0))
+    length = (r.square() - big.square()).clamp_min(0.0).sqrt()
+    top = torch.tensor(size, device=dev, dtype=dt)
+    best = to_goal
+    others = ~torch.eye(k, dtype=torch.bool, device=dev)  # [K, K]: circle j is checked for the tangent to k
+    for side in (1.0, -1.0):
+        theta = phi + side * half  # [B, X, K]
+        touch_at = centers.unsqueeze(1) + big.unsqueeze(-1) * torch.stack((theta.cos(), theta.sin()), -1)
+        x = points.shape[1]
+        seg_start = points.unsqueeze(2).expand(-1, -1, k, -1).reshape(points.shape[0], x * k, 2)
+        skip = (~others).unsqueeze(0).expand(x, k, k).reshape(1, x * k, k)
+        ok = _clear(seg_start, touch_at.reshape(points.shape[0], x * k, 2), centers, touch, active,
+                    skip=skip).view(-1, x, k)
+        ok = ok & outside & ((touch_at >= 0) & (touch_at <= top)).all(-1)
+        via = torch.where(ok, length + _on_ring(table, theta), inf).amin(-1)
+        best = torch.minimum(best, via)
+    # Inside a margin: out along the radius, at the band's cost.
+    gap = r - radii.unsqueeze(1)
+    c = clearance.unsqueeze(1)
+    g0 = gap.clamp(min=0.0)
+    band = (c - g0).clamp(min=0.0)
+    climb = band + band_cost * band.square() / (2 * c.clamp_min(1e-6)) + (1.0 + band_cost) * (-gap).clamp(min=0.0)
+    within = (r < big) & active.unsqueeze(1)
+    out = torch.where(within, _on_ring(table, phi) + climb, inf).amin(-1)
+    best = torch.where(within.any(-1), out, best)
+    finite = torch.isfinite(best)
+    worst = torch.where(finite, best, torch.zeros_like(best)).amax(-1, keepdim=True)
+    return torch.where(finite, best, worst)
+
+
+@torch.no_grad()
+def tangent_field(goal: Tensor, centers: Tensor, radii: Tensor, active: Tensor, size: tuple[float, float],
+                  cells: int = GEODESIC_CELLS, margin: float = 5.0, band_cost: float = GEODESIC_BAND_COST,
+                  chunk: int = 4) -> Tensor:
+    """:func:`tangent_distance` at the nodes of :func:`geodesic_field`'s grid: [B, nx, ny].
+
+    The grid relaxation's 32 directions bend its distance's slope by up to 9 degrees
+    from the shortest route's (docs/results.md, "The field's solver"); this one is exact
+    up to the samples on each circle. Maps are solved ``chunk`` at a time (the graph of
+    one map holds (96 K + 1)^2 chords)."""
+    h = max(float(size[0]), float(size[1])) / cells
+    nx, ny = geodesic_grid_shape(size, cells)
+    dev, dt = goal.device, goal.dtype
+    xs = torch.arange(nx, device=dev, dtype=dt) * h
+    ys = torch.arange(ny, device=dev, dtype=dt) * h
+    nodes = torch.stack(torch.meshgrid(xs, ys, indexing="ij"), -1).reshape(1, nx * ny, 2)
+    out = []
+    for i in range(0, goal.shape[0], chunk):
+        g = goal[i:i + chunk]
+        d = tangent_distance(nodes.expand(g.shape[0], -1, -1), g, centers[i:i + chunk], radii[i:i + chunk],
+                             active[i:i + chunk], size, margin, band_cost)
+        out.append(d.view(-1, nx, ny))
+    return torch.cat(out)
+
+
+def solve_fields(solver: str, goal: Tensor, centers: Tensor, radii: Tensor, active: Tensor,
+                 size: tuple[float, float], cells: int = GEODESIC_CELLS, margin: float = 5.0,
+                 band_cost: float = GEODESIC_BAND_COST) -> Tensor:
+    """The fields [B, nx, ny] of a batch of maps by ``solver`` (one of :data:`GEODESIC_SOLVERS`)."""
+    if solver == "stencil":
+        return geodesic_field(goal, centers, radii, active, size, cells, margin, band_cost)
+    if solver == "tangent":
+        return tangent_field(goal, centers, radii, active, size, cells, margin, band_cost)
+    raise ValueError(f"geodesic_solver: expected one of {', '.join(GEODESIC_SOLVERS)}, got {solver!r}")
+
+
 def geodesic_grid_shape(size: tuple[float, float], cells: int = GEODESIC_CELLS) -> tuple[int, int]:
     """``(nx, ny)``: the nodes of the field's grid over a map of ``size``."""
     w, hgt = float(size[0]), float(size[1])
@@ -179,9 +375,12 @@ class GeodesicFields:
     """
 
     def __init__(self, map_size: tuple[float, float], cells: int = GEODESIC_CELLS, margin: float = 5.0,
-                 band_cost: float = GEODESIC_BAND_COST, memo: int = 512) -> None:
+                 band_cost: float = GEODESIC_BAND_COST, memo: int = 512, solver: str = "stencil") -> None:
+        if solver not in GEODESIC_SOLVERS:
+            raise ValueError(f"geodesic_solver: expected one of {', '.join(GEODESIC_SOLVERS)}, got {solver!r}")
         self.map_size = (float(map_size[0]), float(map_size[1]))
         self.cells, self.margin, self.band_cost, self.memo = int(cells), float(margin), float(band_cost), int(memo)
+        self.solver = solver
         self._last: tuple[Tensor, Tensor, Tensor] | None = None  # (keys [B, F], fields [U, nx, ny], rows [B])
         self._memo: dict[bytes, Tensor] = {}
         self.solved = 0  # maps solved so far (a counter for tests and benchmarks)
@@ -204,8 +403,8 @@ class GeodesicFields:
         if missing:
             idx = torch.tensor(missing, device=keys.device)
             m = unique[idx]
-            solved = geodesic_field(m[:, :2], m[:, 2:2 + 2 * k].reshape(-1, k, 2), m[:, 2 + 2 * k:2 + 3 * k],
-                                    m[:, 2 + 3 * k:] > 0.5, self.map_size, self.cells, self.margin, self.band_cost)
+            solved = solve_fields(self.solver, m[:, :2], m[:, 2:2 + 2 * k].reshape(-1, k, 2), m[:, 2 + 2 * k:2 + 3 * k],
+                                  m[:, 2 + 3 * k:] > 0.5, self.map_size, self.cells, self.margin, self.band_cost)
             self.solved += len(missing)
             for i, f in zip(missing, solved, strict=True):
                 self._memo[tags[i]] = f

@@ -31,6 +31,7 @@ def potential_grid(
     include_emergent: bool = True,
     attraction: str = "paper",
     geodesic_margin: float = 5.0,
+    geodesic_solver: str = "stencil",
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The total potential (eq. 15) on a grid: ``xs [W], ys [H], U [H, W]``; with
     ``attraction="geodesic"`` its attraction is the distance round the circles."""
@@ -48,7 +49,7 @@ def potential_grid(
     if attraction == "geodesic":
         from uavrl.geodesic import GeodesicFields
 
-        along = GeodesicFields(scenario.size, margin=geodesic_margin).distance(points, goal_t, centers, radii, active)
+        along = GeodesicFields(scenario.size, margin=geodesic_margin, solver=geodesic_solver).distance(points, goal_t, centers, radii, active)
     elif attraction != "paper":
         raise ValueError(f"attraction: expected 'paper' or 'geodesic', got {attraction!r}")
     u = total_potential(points, goal_t, centers, radii, active, scenario.size, params, along)

@@ -23,6 +23,7 @@ import yaml
 
 from uavrl.apf import ApfParams
 from uavrl.env import WorldParams
+from uavrl.geodesic import GEODESIC_SOLVERS
 from uavrl.scenarios import Scenario, ScenarioError, resolve_scenario
 from uavrl.stack import ATTRACTIONS, SHAPINGS, observation_size
 
@@ -79,6 +80,9 @@ class EnvSection:
     # "geodesic": by the distance round the circles (observation and reward)
     attraction: str = "paper"
     geodesic_margin: float = 5.0  # the clearance the geodesic distance keeps from each circle where it can
+    # how that distance is solved: "stencil" (a grid relaxation, 32 directions) or "tangent"
+    # (exact routes of tangents and arcs round the circles, uavrl.geodesic.tangent_field)
+    geodesic_solver: str = "stencil"
     observe_previous_action: bool = False  # the observation's 34th number: a_{t-1} (False = the paper's 33)
     probe_spacing: float | None = None  # distance between the field's probes along a ray (None: the step length, the paper's)
     compile_probes: bool = False
@@ -95,6 +99,8 @@ class EnvSection:
         _check(self.shaping in SHAPINGS, "shaping", f"one of {list(SHAPINGS)}", self.shaping)
         _check(self.attraction in ATTRACTIONS, "attraction", f"one of {list(ATTRACTIONS)}", self.attraction)
         _check(self.geodesic_margin >= 0, "geodesic_margin", "a number >= 0", self.geodesic_margin)
+        _check(self.geodesic_solver in GEODESIC_SOLVERS, "geodesic_solver", f"one of {list(GEODESIC_SOLVERS)}",
+               self.geodesic_solver)
         # At most 20: the farthest probe then lies 100 ahead, a third of the paper's maps
         # (much farther, the walls' repulsion at a probe overflows float32).
         _check(self.probe_spacing is None or (isinstance(self.probe_spacing, (int, float))

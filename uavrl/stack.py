@@ -69,6 +69,7 @@ def apf_transforms(
     attraction: str = "paper",
     geodesic_margin: float = 5.0,
     geodesic: GeodesicFields | None = None,
+    geodesic_solver: str = "stencil",
 ) -> Compose:
     """The paper's transform stack for a world of ``map_size``.
 
@@ -85,6 +86,7 @@ def apf_transforms(
     ``"geodesic"`` (eq. 12 on the distance round the circles: the field, and so the
     observation's 26 numbers and the paper's reward, slope down the shortest route).
     ``geodesic_margin``: the clearance that distance keeps from each circle where it can.
+    ``geodesic_solver``: how it is solved (:data:`uavrl.geodesic.GEODESIC_SOLVERS`).
     ``geodesic``: the solved fields to use and add to (one made here if None), so that
     envs flying the same maps again do not solve them again.
     """
@@ -95,10 +97,12 @@ def apf_transforms(
     if attraction != "geodesic" and shaping != "geodesic":
         geodesic = None
     elif geodesic is None:
-        geodesic = GeodesicFields(map_size, margin=geodesic_margin)
-    elif geodesic.map_size != (float(map_size[0]), float(map_size[1])) or geodesic.margin != float(geodesic_margin):
-        raise ValueError(f"geodesic: fields of a {geodesic.map_size} map with margin {geodesic.margin}, but this env's "
-                         f"map is {tuple(map_size)} and its geodesic_margin {geodesic_margin}")
+        geodesic = GeodesicFields(map_size, margin=geodesic_margin, solver=geodesic_solver)
+    elif (geodesic.map_size != (float(map_size[0]), float(map_size[1])) or geodesic.margin != float(geodesic_margin)
+          or geodesic.solver != geodesic_solver):
+        raise ValueError(f"geodesic: fields of a {geodesic.map_size} map with margin {geodesic.margin} by the "
+                         f"{geodesic.solver!r} solver, but this env's map is {tuple(map_size)}, its geodesic_margin "
+                         f"{geodesic_margin} and its geodesic_solver {geodesic_solver!r}")
     diagonal = math.hypot(*map_size)
     parts = [name for name, *_ in OBSERVATION_LAYOUT]
     if previous_action not in ("none", "state", "observe"):
@@ -159,6 +163,7 @@ def make_env(
     geodesic_margin: float = 5.0,
     geodesic: GeodesicFields | None = None,
     probe_spacing: float | None = None,
+    geodesic_solver: str = "stencil",
 ) -> TransformedEnv:
     """The batched world with the APF transforms: ``"observation"`` is the paper's 33 numbers.
 
@@ -195,6 +200,8 @@ def make_env(
             None): an env over maps that an earlier env flew solves none of them again.
         probe_spacing: distance between the field's probes along each of their five
             rays (None: the world's step length, the paper's).
+        geodesic_solver: how the geodesic distance is solved: ``"stencil"`` (a grid
+            relaxation) or ``"tangent"`` (exact routes round the circles).
     """
     if isinstance(apf, Mapping):
         apf = ApfParams(**apf)
@@ -209,6 +216,7 @@ def make_env(
             probe_spacing=spacing, shaping=shaping, shaping_gamma=shaping_gamma,
             previous_action="observe" if observe_previous_action else ("state" if action_rate_penalty > 0 else "none"),
             attraction=attraction, geodesic_margin=geodesic_margin, geodesic=geodesic,
+            geodesic_solver=geodesic_solver,
         ),
     )
     if turn_penalty > 0:

@@ -208,6 +208,7 @@ def make_train_env(recipe: Recipe, stage: Stage, seed: int) -> TransformedEnv:
         observe_previous_action=e.observe_previous_action,
         attraction=e.attraction,
         geodesic_margin=e.geodesic_margin,
+        geodesic_solver=e.geodesic_solver,
         probe_spacing=e.probe_spacing,
     )
     env.append_transform(RewardSum())
