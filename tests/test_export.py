@@ -246,7 +246,7 @@ def test_exported_planner_flies_uavrl_s_route(tmp_path, observe, attraction):
     assert meta["apf"]["rho0"] == 15.0 and ("prev_action" in meta["inputs"]) == observe
     assert meta["attraction"] == attraction and ("field" in meta["inputs"]) == (attraction == "geodesic")
     if attraction == "geodesic":
-        assert meta["field"] == {"shape": [101, 101], "cells": 100, "margin": 5.0, "band_cost": 4.0}
+        assert meta["field"] == {"shape": [101, 101], "cells": 100, "margin": 5.0, "band_cost": 4.0, "solver": "stencil"}
     scenarios = ["test_sudden_threat", {"target": {"position": [250, 260]},
                                         "obstacles": [{"center": [120, 130], "radius": 30}, {"center": [200, 150], "radius": 25}]}]
     for sc in scenarios:

@@ -237,9 +237,11 @@ def test_a_full_memo_forgets_the_least_recently_used_maps_never_those_in_use():
 def test_fields_of_another_map_or_margin_are_refused():
     from uavrl.geodesic import GeodesicFields
 
-    with pytest.raises(ValueError, match=r"geodesic: fields of a \(300.0, 300.0\) map with margin 2.0, but this env's "
-                                         r"map is \(300.0, 300.0\) and its geodesic_margin 5.0"):
+    with pytest.raises(ValueError, match=r"geodesic: fields of a \(300.0, 300.0\) map with margin 2.0 by the 'stencil' "
+                                         r"solver, but this env's map is \(300.0, 300.0\), its geodesic_margin 5.0"):
         make_env("test_unfamiliar", attraction="geodesic", geodesic=GeodesicFields(SIZE, margin=2.0))
+    with pytest.raises(ValueError, match=r"by the 'stencil' solver, .* and its geodesic_solver 'tangent'"):
+        make_env("test_unfamiliar", attraction="geodesic", geodesic=GeodesicFields(SIZE), geodesic_solver="tangent")
     with pytest.raises(ValueError, match=r"fields of a \(200.0, 300.0\) map"):
         make_env("test_unfamiliar", attraction="geodesic", geodesic=GeodesicFields((200.0, 300.0)))
 

@@ -308,7 +308,8 @@ def _metadata(recipe: Recipe, graph: str, observation_size: int, map_size: tuple
         meta["attraction"] = recipe.env.attraction
         if recipe.env.attraction == "geodesic":
             meta["field"] = {"shape": list(geodesic_grid_shape(map_size)), "cells": GEODESIC_CELLS,
-                             "margin": recipe.env.geodesic_margin, "band_cost": GEODESIC_BAND_COST}
+                             "margin": recipe.env.geodesic_margin, "band_cost": GEODESIC_BAND_COST,
+                             "solver": recipe.env.geodesic_solver}
     return meta
 
 
