@@ -162,12 +162,18 @@ def _boundary_distances(goal: Tensor, centers: Tensor, rho: Tensor, active: Tens
     # A chord from a sample leaves its circle within one sample's angle of the tangent:
     # it may cut the circle by rho (1 - cos(step)), so chords are checked that much inside.
     shrunk = rho * (1.0 - math.cos(step)) + 1e-3
-    start = nodes.unsqueeze(2).expand(b, n + 1, n + 1, 2).reshape(b, -1, 2)
-    end = nodes.unsqueeze(1).expand(b, n + 1, n + 1, 2).reshape(b, -1, 2)
-    clear = _clear(start, end, centers, rho - shrunk, active).view(b, n + 1, n + 1)
+    # Each chord once (i < j; the graph is undirected), between samples of two circles
+    # or to the goal: a chord between two samples of one circle crosses it.
+    i, j = torch.triu_indices(n + 1, n + 1, 1, device=dev)
+    circle = torch.cat((own, torch.tensor([k], device=dev)))
+    i, j = i[circle[i] != circle[j]], j[circle[i] != circle[j]]
+    start, end = nodes[:, i], nodes[:, j]
+    clear = _clear(start, end, centers, rho - shrunk, active) & usable[:, i] & usable[:, j]
     inf = torch.tensor(float("inf"), device=dev, dtype=dt)
-    w = torch.where(clear & usable.unsqueeze(1) & usable.unsqueeze(2),
-                    (start - end).norm(dim=-1).view(b, n + 1, n + 1), inf)
+    w = torch.full((b, n + 1, n + 1), float("inf"), device=dev, dtype=dt)
+    length = torch.where(clear, (start - end).norm(dim=-1), inf)
+    w[:, i, j] = length
+    w[:, j, i] = length
     # Arcs, one hop each: from sample i counterclockwise to j through usable samples only.
     idx = torch.arange(samples, device=dev)
     ahead = (idx.view(1, -1) - idx.view(-1, 1)) % samples  # [S, S]: steps from i to j
