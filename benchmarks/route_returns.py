@@ -53,7 +53,8 @@ def main() -> None:
     kw = {"apf": e.apf, "world": e.world, "reward_baseline": e.reward_baseline, "turn_penalty": e.turn_penalty,
           "action_rate_penalty": e.action_rate_penalty, "action_rate_power": e.action_rate_power, "shaping": e.shaping,
           "probe_spacing": e.probe_spacing,
-          "shaping_gamma": recipe.algorithm.gamma, "attraction": e.attraction, "geodesic_margin": e.geodesic_margin}
+          "shaping_gamma": recipe.algorithm.gamma, "attraction": e.attraction, "geodesic_margin": e.geodesic_margin,
+          "geodesic_solver": e.geodesic_solver}
     print(f"Reward of {args.recipe_of or args.policies[0]}'s recipe ({recipe.name}: action_rate_penalty "
           f"{e.action_rate_penalty:g}, turn_penalty {e.turn_penalty:g}, shaping {e.shaping}, attraction "
           f"{e.attraction}); fixed start, one route each.\n")
@@ -63,11 +64,12 @@ def main() -> None:
         flights = []
         for path in args.policies:
             actor, r = load_policy(path)
-            if (r.env.attraction, r.env.geodesic_margin, r.env.probe_step) != (e.attraction, e.geodesic_margin, e.probe_step):
+            if ((r.env.attraction, r.env.geodesic_margin, r.env.geodesic_solver, r.env.probe_step)
+                    != (e.attraction, e.geodesic_margin, e.geodesic_solver, e.probe_step)):
                 raise SystemExit(f"{path}: trained on attraction {r.env.attraction!r} (geodesic margin "
-                                 f"{r.env.geodesic_margin:g}, probes {r.env.probe_step:g} apart), the reward's recipe has "
-                                 f"{e.attraction!r} ({e.geodesic_margin:g}, {e.probe_step:g}): its observation would not "
-                                 "be the one it learned on")
+                                 f"{r.env.geodesic_margin:g}, solver {r.env.geodesic_solver}, probes {r.env.probe_step:g} "
+                                 f"apart), the reward's recipe has {e.attraction!r} ({e.geodesic_margin:g}, "
+                                 f"{e.geodesic_solver}, {e.probe_step:g}): its observation would not be the one it learned on")
             env = make_env(sc, batch_size=1, seed=0, observe_previous_action=r.env.observe_previous_action, **kw)
             flights.append((path, fly(evaluation_policy(actor, "deterministic"), env)))
         for m in (float(x) for x in args.margins.split(",")):

@@ -133,18 +133,60 @@ def test_inside_a_margin_it_is_finite_and_falls_outwards():
     assert bool((d.diff() < 0).all()), d
 
 
-def test_a_batch_is_solved_as_its_maps_alone():
+def test_a_batch_is_solved_as_its_maps_alone_and_inactive_circles_are_not_there():
     maps = [generate_scenario(seed) for seed in range(3)]
-    k = max(len(s.obstacles) for s in maps)
+    k = max(len(s.obstacles) for s in maps) + 1
     goal = torch.tensor([list(s.target.position) for s in maps])
-    centers, radii, active = torch.zeros(3, k, 2), torch.ones(3, k), torch.zeros(3, k, dtype=torch.bool)
-    for i, s in enumerate(maps):
+    # a padding slot in every row: a large inactive circle across the middle of the map
+    centers, radii = torch.full((3, k, 2), 150.0), torch.full((3, k), 60.0)
+    active = torch.zeros(3, k, dtype=torch.bool)
+    for i, s in enumerate(maps[:2]):  # the third map is left with none of its circles
         for j, o in enumerate(s.obstacles):
             centers[i, j], radii[i, j], active[i, j] = torch.tensor(o.center), o.radius, True
     together = tangent_field(goal, centers, radii, active, SIZE, margin=5.0, chunk=2)
     for i in range(3):
         alone = tangent_field(goal[i:i + 1], centers[i:i + 1], radii[i:i + 1], active[i:i + 1], SIZE, margin=5.0)
         assert torch.allclose(together[i:i + 1], alone, atol=1e-4), i
+    h = SIZE[0] / (together.shape[1] - 1)
+    xs = torch.arange(together.shape[1]) * h
+    gx, gy = torch.meshgrid(xs, xs, indexing="ij")
+    assert torch.allclose(together[2], torch.hypot(gx - goal[2, 0], gy - goal[2, 1]), atol=1e-3)
+
+
+@pytest.mark.parametrize("circle, goal", [((150.0, 20.0, 30.0), (150.0, 150.0)), ((290.0, 290.0, 30.0), (150.0, 150.0))])
+def test_a_circle_across_the_maps_edge_leaves_every_other_route_exact(circle, goal):
+    """The circle's margin runs off the map: its samples there are unusable, and every
+    node it does not cut off keeps its distance (within the stencil's 1.5 % of it), not
+    the map's largest."""
+    c, r, a = _map([circle])
+    g = torch.tensor([goal])
+    field = tangent_field(g, c, r, a, SIZE, margin=5.0)[0]
+    stencil = geodesic_field(g, c, r, a, SIZE, margin=5.0)[0]
+    h = SIZE[0] / (field.shape[0] - 1)
+    xs = torch.arange(field.shape[0]) * h
+    gx, gy = torch.meshgrid(xs, xs, indexing="ij")
+    # nodes clear of the margin, and not in the strip between the circle and the map's
+    # edge (there the two fields differ by how they treat the margin against the wall)
+    gap = torch.hypot(gx - circle[0], gy - circle[1]) - circle[2]
+    edge = torch.minimum(torch.minimum(gx, SIZE[0] - gx), torch.minimum(gy, SIZE[1] - gy))
+    keep = (gap > 8.0) & ((gap > 2 * circle[2]) | (edge > 15.0))
+    assert not bool(torch.isnan(field).any())
+    rel = ((field - stencil).abs() / stencil.clamp_min(1.0))[keep]
+    assert float(rel.max()) < 0.03
+
+
+def test_a_goal_near_a_circle_keeps_its_field():
+    # The goal 3 from a circle's boundary, inside the margin of 5: the margin shrinks to
+    # 2.5 there, so the field still falls to 0 at the goal and is the straight line in view.
+    circles = [(100.0, 100.0, 30.0)]
+    goal = [133.0, 100.0]
+    d = _distance([[133.0, 150.0], [20.0, 100.0]], goal, circles, margin=5.0)
+    assert float(d[0]) == pytest.approx(50.0, rel=1e-4)
+    exact, _ = shortest_path((20.0, 100.0), tuple(goal), [(100.0, 100.0, 32.5)])
+    assert float(d[1]) == pytest.approx(exact, rel=2e-3)
+    # a goal inside a circle has no route: inf everywhere, as the stencil's field
+    inside = _distance([[20.0, 100.0]], [110.0, 100.0], circles, margin=5.0)
+    assert math.isinf(float(inside[0]))
 
 
 def test_the_env_and_the_recipe_take_the_solver():
@@ -152,8 +194,11 @@ def test_the_env_and_the_recipe_take_the_solver():
     check_env_specs(env)
     fields = [t.geodesic for t in env.transform if getattr(t, "geodesic", None) is not None]
     assert [f.solver for f in fields] == ["tangent"]
-    env.rollout(3)
-    assert fields[0].solved >= 1
+    td = env.reset()
+    field, rows = fields[0].maps(td["goal"], td["obstacle_center"], td["obstacle_radius"], td["obstacle_active"])
+    expected = tangent_field(td["goal"][:1], td["obstacle_center"][:1], td["obstacle_radius"][:1],
+                             td["obstacle_active"][:1], SIZE, margin=5.0)
+    assert torch.equal(field[rows[0]], expected[0])
     r = load_recipe("recipes/best-sac.yaml", ["env.geodesic_solver=tangent"])
     assert r.env.geodesic_solver == "tangent"
     with pytest.raises(RecipeError, match=r"env.geodesic_solver: expected one of \['stencil', 'tangent'\]"):

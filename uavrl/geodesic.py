@@ -128,14 +128,16 @@ def _clear(p: Tensor, q: Tensor, centers: Tensor, radius: Tensor, active: Tensor
     return ~hit.any(-1)
 
 
-def _clearances(centers: Tensor, radii: Tensor, active: Tensor, margin: float) -> Tensor:
+def _clearances(goal: Tensor, centers: Tensor, radii: Tensor, active: Tensor, margin: float) -> Tensor:
     """[B, K]: each circle's margin, ``margin`` but at most half the gap to its nearest
-    active neighbour less 0.5, so that no gap between two circles closes."""
+    active neighbour less 0.5, so that no gap between two circles closes, and at most
+    the goal's gap to it less 0.5, so that a goal near a circle stays outside its margin."""
     k = radii.shape[1]
     gaps = (centers.unsqueeze(2) - centers.unsqueeze(1)).norm(dim=-1) - radii.unsqueeze(2) - radii.unsqueeze(1)
     pair = active.unsqueeze(2) & active.unsqueeze(1) & ~torch.eye(k, dtype=torch.bool, device=radii.device)
     nearest = torch.where(pair, gaps, torch.full_like(gaps, float("inf"))).amin(-1)
-    return (0.5 * nearest - 0.5).clamp(0.0, margin)
+    to_goal = (centers - goal.unsqueeze(1)).norm(dim=-1) - radii
+    return torch.minimum(0.5 * nearest - 0.5, to_goal - 0.5).clamp(0.0, margin)
 
 
 def _boundary_distances(goal: Tensor, centers: Tensor, rho: Tensor, active: Tensor, size: tuple[float, float],
@@ -208,7 +210,10 @@ def _on_ring(table: Tensor, theta: Tensor) -> Tensor:
     t = table.unsqueeze(1).expand(*theta.shape, samples)
     d0 = t.gather(-1, i0.unsqueeze(-1)).squeeze(-1)
     d1 = t.gather(-1, i1.unsqueeze(-1)).squeeze(-1)
-    return torch.where(frac > 0, d0 + frac * (d1 - d0), d0)
+    # inf - inf would be NaN, which torch.minimum carries: a half-usable interval is inf
+    both = torch.isfinite(d0) & torch.isfinite(d1)
+    between = torch.where(both, d0 + frac * (d1 - d0), torch.full_like(d0, float("inf")))
+    return torch.where(frac > 0, between, d0)
 
 
 def tangent_distance(points: Tensor, goal: Tensor, centers: Tensor, radii: Tensor, active: Tensor,
@@ -224,10 +229,11 @@ def tangent_distance(points: Tensor, goal: Tensor, centers: Tensor, radii: Tenso
     (:func:`_boundary_distances`, linear between its samples). Inside a circle's margin
     it is the distance at the margin straight out plus the field's cost of getting there
     (1 rising by ``band_cost`` over the margin, ``1 + band_cost`` inside the circle), so a
-    UAV that strays in is guided out. Where no route exists: the map's largest distance.
+    UAV that strays in is guided out. Where no route exists: the map's largest distance
+    (inf everywhere if none does, as for a goal inside a circle: as the stencil's field).
     """
     dev, dt = points.device, points.dtype
-    clearance = _clearances(centers, radii, active, margin)
+    clearance = _clearances(goal, centers, radii, active, margin)
     rho = radii + clearance
     table = _boundary_distances(goal, centers, rho, active, size, samples)  # [B, K, S]
     inf = torch.tensor(float("inf"), device=dev, dtype=dt)
@@ -267,6 +273,7 @@ def tangent_distance(points: Tensor, goal: Tensor, centers: Tensor, radii: Tenso
     best = torch.where(within.any(-1), out, best)
     finite = torch.isfinite(best)
     worst = torch.where(finite, best, torch.zeros_like(best)).amax(-1, keepdim=True)
+    worst = torch.where(finite.any(-1, keepdim=True), worst, torch.full_like(worst, float("inf")))
     return torch.where(finite, best, worst)
 
 
@@ -276,9 +283,10 @@ def tangent_field(goal: Tensor, centers: Tensor, radii: Tensor, active: Tensor, 
                   chunk: int = 4) -> Tensor:
     """:func:`tangent_distance` at the nodes of :func:`geodesic_field`'s grid: [B, nx, ny].
 
-    The grid relaxation's 32 directions bend its distance's slope by up to 9 degrees
-    from the shortest route's (docs/results.md, "The field's solver"); this one is exact
-    up to the samples on each circle. Maps are solved ``chunk`` at a time (the graph of
+    The grid relaxation's 32 directions make its distance up to 1.5 % long and bend its
+    slope by up to 9 degrees from the shortest route's behind the circles (docs/results.md,
+    "The policy's own route, an exact field and a longer horizon"); this one is exact up
+    to the samples on each circle. Its graph holds about (96 K)^2 / 2 chords per map. Maps are solved ``chunk`` at a time (the graph of
     one map holds (96 K + 1)^2 chords)."""
     h = max(float(size[0]), float(size[1])) / cells
     nx, ny = geodesic_grid_shape(size, cells)

@@ -67,9 +67,12 @@ def plot_scenario(
     title: str | None = None,
     resolution: float = 1.0,
     attraction: str = "paper",
+    geodesic_margin: float = 5.0,
+    geodesic_solver: str = "stencil",
 ) -> Figure:
     """Draw the map: obstacles (emergent ones dashed, with their step), start, target,
-    the potential-field heat map (``attraction`` as ``env.attraction``), and optional
+    the potential-field heat map (``attraction``, ``geodesic_margin`` and
+    ``geodesic_solver`` as the env section's), and optional
     routes (``[T, 2]`` arrays, by name)."""
     s = resolve_scenario(scenario)
     if ax is None:
@@ -78,7 +81,8 @@ def plot_scenario(
         fig = ax.figure
     shown_goal = goal or s.target.position or (s.size[0] * 0.9, s.size[1] * 0.9)
     if field:
-        xs, ys, u = potential_grid(s, shown_goal, params, resolution, attraction=attraction)
+        xs, ys, u = potential_grid(s, shown_goal, params, resolution, attraction=attraction,
+                                  geodesic_margin=geodesic_margin, geodesic_solver=geodesic_solver)
         inside = np.zeros_like(u, dtype=bool)
         gx, gy = np.meshgrid(xs, ys)
         for o in s.obstacles:
