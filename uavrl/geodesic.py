@@ -286,8 +286,8 @@ def tangent_field(goal: Tensor, centers: Tensor, radii: Tensor, active: Tensor, 
     The grid relaxation's 32 directions make its distance up to 1.5 % long and its slope
     swing by several degrees between neighbouring points behind the circles
     (docs/results.md, "The policy's own route, an exact field and a longer horizon");
-    this one is exact up to the samples on each circle. Its graph holds about (96 K)^2 / 2 chords per map. Maps are solved ``chunk`` at a time (the graph of
-    one map holds (96 K + 1)^2 chords)."""
+    this one is exact up to the samples on each circle. Maps are solved ``chunk`` at a
+    time (the graph of one map holds about (96 K)^2 / 2 chords)."""
     h = max(float(size[0]), float(size[1])) / cells
     nx, ny = geodesic_grid_shape(size, cells)
     dev, dt = goal.device, goal.dtype
