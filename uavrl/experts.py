@@ -22,6 +22,7 @@ import torch
 from tensordict import TensorDictBase
 from torch import nn
 
+from uavrl.geodesic import passage_margins
 from uavrl.planners import shortest_path
 
 __all__ = ["ShortestRoutePilot"]
@@ -136,19 +137,11 @@ class ShortestRoutePilot(nn.Module):
             # One graph search per UAV per plan (once an episode, and again when a threat
             # appears): a visibility graph is not a batched tensor computation; the
             # per-step pursuit below is.
-            # Each circle grown by the margin, but never over the UAV: a path has to start
-            # outside every one. The pursuit's line of sight keeps these radii.
-            # Nor into another circle's share of the gap between them: a margin wider than
-            # half a gap would close it, so a circle whose nearest neighbour is that close
-            # keeps half the gap (less 0.5) all round. A gap under 3 (overlapping circles
-            # included) is no passage: such a pair keeps the full margin, as before.
-            radii, centers = td["obstacle_radius"], td["obstacle_center"]
-            gap = (pos.unsqueeze(1) - centers).norm(dim=-1) - radii
-            between = (centers.unsqueeze(2) - centers.unsqueeze(1)).norm(dim=-1) - radii.unsqueeze(2) - radii.unsqueeze(1)
-            others = (active.unsqueeze(1) & active.unsqueeze(2) & (between >= 3.0)
-                      & ~torch.eye(active.shape[-1], dtype=torch.bool, device=pos.device))
-            room = (between.masked_fill(~others, math.inf).amin(-1) / 2 - 0.5).clamp(max=self.margin)  # >= 1: gaps >= 3 only
-            clear = torch.minimum((gap - 0.5).clamp(min=0.0), room)
+            # Each circle grown by the margin, but never over the UAV (a path has to start
+            # outside every one) nor so far that it closes a gap (passage_margins). The
+            # pursuit's line of sight keeps these radii.
+            radii = td["obstacle_radius"]
+            clear = passage_margins(pos, td["obstacle_center"], radii, active, self.margin)
             self._grown = torch.where(replan.unsqueeze(-1), radii + clear, self._grown)
             plans = {i: self._plan(i, pos[i], td["goal"][i], td["obstacle_center"][i], self._grown[i], active[i]) for i in rows}
             width = max(self._routes.shape[1], max(len(v) for v in plans.values()))

@@ -26,7 +26,7 @@ import torch
 from torch import Tensor
 
 __all__ = ["GEODESIC_BAND_COST", "GEODESIC_CELLS", "GEODESIC_SOLVERS", "geodesic_field", "geodesic_grid_shape",
-           "field_lookup", "field_cells", "GeodesicFields", "STENCIL", "TANGENT_SAMPLES", "solve_fields",
+           "field_lookup", "field_cells", "GeodesicFields", "STENCIL", "TANGENT_SAMPLES", "passage_margins", "solve_fields",
            "tangent_distance", "tangent_field"]
 
 #: Grid cells along the map's longer side, and the cost inside a circle above open
@@ -128,16 +128,20 @@ def _clear(p: Tensor, q: Tensor, centers: Tensor, radius: Tensor, active: Tensor
     return ~hit.any(-1)
 
 
-def _clearances(goal: Tensor, centers: Tensor, radii: Tensor, active: Tensor, margin: float) -> Tensor:
-    """[B, K]: each circle's margin, ``margin`` but at most half the gap to its nearest
-    active neighbour less 0.5, so that no gap between two circles closes, and at most
-    the goal's gap to it less 0.5, so that a goal near a circle stays outside its margin."""
-    k = radii.shape[1]
-    gaps = (centers.unsqueeze(2) - centers.unsqueeze(1)).norm(dim=-1) - radii.unsqueeze(2) - radii.unsqueeze(1)
-    pair = active.unsqueeze(2) & active.unsqueeze(1) & ~torch.eye(k, dtype=torch.bool, device=radii.device)
-    nearest = torch.where(pair, gaps, torch.full_like(gaps, float("inf"))).amin(-1)
-    to_goal = (centers - goal.unsqueeze(1)).norm(dim=-1) - radii
-    return torch.minimum(0.5 * nearest - 0.5, to_goal - 0.5).clamp(0.0, margin)
+def passage_margins(point: Tensor, centers: Tensor, radii: Tensor, active: Tensor, margin: float) -> Tensor:
+    """[B, K]: how far each circle is grown for a route from or to ``point`` [B, 2]:
+    ``margin``, but never over the point (its gap to the circle less 0.5, at least 0),
+    nor into another circle's share of the gap between them: a circle whose nearest
+    active neighbour is nearer than twice the margin keeps half the gap less 0.5 all
+    round, so no passage closes. A gap under 3 (overlapping circles included) is no
+    passage: such a pair keeps the full margin. The shortest-route pilot's rule
+    (:class:`uavrl.experts.ShortestRoutePilot`) and the ``tangent`` field's."""
+    gap = (point.unsqueeze(1) - centers).norm(dim=-1) - radii
+    between = (centers.unsqueeze(2) - centers.unsqueeze(1)).norm(dim=-1) - radii.unsqueeze(2) - radii.unsqueeze(1)
+    others = (active.unsqueeze(1) & active.unsqueeze(2) & (between >= 3.0)
+              & ~torch.eye(active.shape[-1], dtype=torch.bool, device=point.device))
+    room = (between.masked_fill(~others, math.inf).amin(-1) / 2 - 0.5).clamp(max=margin)  # >= 1: gaps >= 3 only
+    return torch.minimum((gap - 0.5).clamp(min=0.0), room)
 
 
 def _boundary_distances(goal: Tensor, centers: Tensor, rho: Tensor, active: Tensor, size: tuple[float, float],
@@ -220,7 +224,8 @@ def tangent_distance(points: Tensor, goal: Tensor, centers: Tensor, radii: Tenso
                      size: tuple[float, float], margin: float = 5.0, band_cost: float = GEODESIC_BAND_COST,
                      samples: int = TANGENT_SAMPLES) -> Tensor:
     """The length of the shortest route to ``goal`` [B, 2] from ``points`` [B, X, 2]
-    round the circles grown by their margin (:func:`_clearances`), on the map: [B, X].
+    round the circles grown by their margin (:func:`passage_margins` from the goal), on
+    the map: [B, X].
 
     A shortest route round circles is straight lines and arcs, and it leaves a point
     along a tangent to the first circle it touches. So the distance at a point is the
@@ -233,7 +238,7 @@ def tangent_distance(points: Tensor, goal: Tensor, centers: Tensor, radii: Tenso
     (inf everywhere if none does, as for a goal inside a circle: as the stencil's field).
     """
     dev, dt = points.device, points.dtype
-    clearance = _clearances(goal, centers, radii, active, margin)
+    clearance = passage_margins(goal, centers, radii, active, margin)
     rho = radii + clearance
     table = _boundary_distances(goal, centers, rho, active, size, samples)  # [B, K, S]
     inf = torch.tensor(float("inf"), device=dev, dtype=dt)
@@ -250,15 +255,14 @@ def tangent_distance(points: Tensor, goal: Tensor, centers: Tensor, radii: Tenso
     length = (r.square() - big.square()).clamp_min(0.0).sqrt()
     top = torch.tensor(size, device=dev, dtype=dt)
     best = to_goal
-    others = ~torch.eye(k, dtype=torch.bool, device=dev)  # [K, K]: circle j is checked for the tangent to k
+    b, x = points.shape[:2]
+    # The tangent to circle k from each point, checked against every other circle.
+    seg_start = points.unsqueeze(2).expand(-1, -1, k, -1).reshape(b, x * k, 2)
+    skip = torch.eye(k, dtype=torch.bool, device=dev).unsqueeze(0).expand(x, k, k).reshape(1, x * k, k)
     for side in (1.0, -1.0):
         theta = phi + side * half  # [B, X, K]
         touch_at = centers.unsqueeze(1) + big.unsqueeze(-1) * torch.stack((theta.cos(), theta.sin()), -1)
-        x = points.shape[1]
-        seg_start = points.unsqueeze(2).expand(-1, -1, k, -1).reshape(points.shape[0], x * k, 2)
-        skip = (~others).unsqueeze(0).expand(x, k, k).reshape(1, x * k, k)
-        ok = _clear(seg_start, touch_at.reshape(points.shape[0], x * k, 2), centers, touch, active,
-                    skip=skip).view(-1, x, k)
+        ok = _clear(seg_start, touch_at.reshape(b, x * k, 2), centers, touch, active, skip=skip).view(b, x, k)
         ok = ok & outside & ((touch_at >= 0) & (touch_at <= top)).all(-1)
         via = torch.where(ok, length + _on_ring(table, theta), inf).amin(-1)
         best = torch.minimum(best, via)
