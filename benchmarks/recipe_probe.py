@@ -8,6 +8,9 @@ probes is every probe that was run. One seed is a probe, not a result: studies
 (``uavrl study``) give results.
 
     python benchmarks/recipe_probe.py TAG RECIPE [overrides ...] [--episodes 1000] [--out probes.jsonl]
+
+``--model RUN`` evaluates a run trained before (its folder or model.pt) instead of
+training one: a probe whose evaluation failed need not train again.
 """
 
 from __future__ import annotations
@@ -35,16 +38,20 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=1000)
     ap.add_argument("--out", default="outputs/probes/probes.jsonl")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--model", help="evaluate this trained run (its folder or model.pt) instead of training one")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     out_dir = Path(args.out).parent / args.tag
     recipe = load_recipe(args.recipe, [*args.overrides, "tracking.enabled=false", "training.progress=false",
                                        f"training.output_dir={out_dir}", "evaluation.episodes=10"])
     t0 = time.perf_counter()
-    result = train(recipe)
-    row = {"tag": args.tag, "recipe": args.recipe, "overrides": args.overrides,
-           "min": round((time.perf_counter() - t0) / 60, 1)}
-    actor, trained = load_policy(result.output_dir)
+    row = {"tag": args.tag, "recipe": args.recipe, "overrides": args.overrides}
+    if args.model:
+        actor, trained = load_policy(args.model)
+    else:
+        result = train(recipe)
+        row["min"] = round((time.perf_counter() - t0) / 60, 1)
+        actor, trained = load_policy(result.output_dir)
     for sc in ("test_unfamiliar", "test_sudden_threat"):
         for mode in ("deterministic", "stochastic"):
             m = evaluate_policy(actor, sc, args.episodes, mode, 5, 10, trained.env, seed=1)

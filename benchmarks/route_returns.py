@@ -54,7 +54,7 @@ def main() -> None:
           "action_rate_penalty": e.action_rate_penalty, "action_rate_power": e.action_rate_power, "shaping": e.shaping,
           "probe_spacing": e.probe_spacing,
           "shaping_gamma": recipe.algorithm.gamma, "attraction": e.attraction, "geodesic_margin": e.geodesic_margin,
-          "geodesic_solver": e.geodesic_solver}
+          "geodesic_solver": e.geodesic_solver, "route_preview": e.route_preview}
     print(f"Reward of {args.recipe_of or args.policies[0]}'s recipe ({recipe.name}: action_rate_penalty "
           f"{e.action_rate_penalty:g}, turn_penalty {e.turn_penalty:g}, shaping {e.shaping}, attraction "
           f"{e.attraction}); fixed start, one route each.\n")

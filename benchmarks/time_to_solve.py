@@ -119,7 +119,7 @@ def run_sb3(seed: int, n_envs: int, args) -> tuple[float, int, bool]:
               "observe_previous_action": e.observe_previous_action,
               "apf": e.apf, "world": e.world, "reward_baseline": e.reward_baseline,
               "attraction": e.attraction, "geodesic_margin": e.geodesic_margin, "shaping": e.shaping,
-              "geodesic_solver": e.geodesic_solver}
+              "geodesic_solver": e.geodesic_solver, "route_preview": e.route_preview}
 
     def envs(scenario):
         if n_envs == 1:

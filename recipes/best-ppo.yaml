@@ -25,5 +25,6 @@ curriculum:
   - {name: random, scenario: maps/random-four.yaml, timesteps: 170000}
 env:
   action_rate_penalty: 0.0
+  route_preview: 0.0   # the study's PPO cells ran without best-sac.yaml's route preview (not yet probed with PPO)
 training:
   select: {every: 20480, episodes: 200, modes: [deterministic]}

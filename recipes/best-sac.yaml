@@ -20,7 +20,7 @@
 # - guidance by the shortest-route pilot (algorithm.guidance, uavrl/guidance.py): each
 #   collected state is labelled with what the pilot (the whole map's shortest route,
 #   planned again from where the UAV is once it is 3 off its route, aimed 12 ahead)
-#   would do, and 3 x |pi(s) - a_pilot|^2 joins the actor's loss; on the geodesic field
+#   would do, and 10 x |pi(s) - a_pilot|^2 (3 before the route preview, below) joins the actor's loss; on the geodesic field
 #   the observation carries the pilot's action (a DAgger clone flies 397-405 long).
 #   Probes of seed 0: weight 1: M_l 407.2 / 410.1, M_a 15.0 / 19.0; weight 3: 402.2 /
 #   404.2, 17.3 / 21.6; weight 10 with the aim 12 ahead: 396.8 / 398.7, 21.1 / 26.1
@@ -46,12 +46,21 @@
 # - gamma 0.99, the paper's: at 0.995 (probes on seeds 0, 1 and 4 turned 40-60% less)
 #   the study's seed 0 crashed into test I's first circle from the fixed start, seed
 #   2 flew 554 long and seed 3 solved 74% of the unseen maps (docs/results.md).
+# - the route preview (env.route_preview: 24): two more numbers, the angle from the
+#   heading to the point 24 down the geodesic field; the 26 probes see 5 ahead, where
+#   the route's next turn does not show yet. With it the pilot's labels are a simple
+#   function of what the policy sees, so guidance weighs 10 instead of 3 (at 10 without
+#   the preview the policy wobbled round the pilot's route, at 6-10 steps a period).
+#   Probes of seed 0 (1,000 jittered episodes per map; docs/results.md): M_a 13.4 / 16.1
+#   with the preview at weight 3, 12.7 / 15.3 at weight 10 (M_l 395.6 / 396.6), against
+#   the study's cell without it, 13.8 / 17.7 (405.2 / 407.7).
 name: best-sac
 env:
   num_envs: 8
   attraction: geodesic
   action_rate_penalty: 1.0
   observe_previous_action: true   # the observation's 34th number: what the penalty charges against
+  route_preview: 24.0             # its 35th and 36th: where the field's shortest route goes 24 on
 algorithm:
   name: sac_v2
   lr: 1.0e-3
@@ -61,7 +70,7 @@ algorithm:
   updates_per_step: 0.5
   n_steps: 3
   smoothness: {temporal: 1.0, spatial: 0.5}
-  guidance: {weight: 3.0, lookahead: 12.0, gain: 0.5}   # the shortest-route pilot's action on every state flown (DAgger), turning half its heading error a step
+  guidance: {weight: 10.0, lookahead: 12.0, gain: 0.5}   # the shortest-route pilot's action on every state flown (DAgger), turning half its heading error a step
 network:
   actor: [64, 64]
   critic: [64, 64]

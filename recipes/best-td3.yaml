@@ -28,3 +28,5 @@ algorithm:
   td3: {preactivation_l2: 0.1}
   n_steps: 1   # 3-step targets lost with TD3: seed 1 failed test II (study --redo TD3, docs/results.md)
   guidance: {weight: 3.0, lookahead: 12.0, gain: 0.5}   # as best-sac.yaml's (header)
+env:
+  route_preview: 0.0   # the study's TD3 cells ran without best-sac.yaml's route preview (not yet probed with TD3)

@@ -12,10 +12,12 @@ algorithms:
   fixed-map: ablations/fixed-map.yaml
 seeds: [0, 1, 2]
 # These cells ran before best-sac.yaml had policy selection (training.select), the
-# geodesic attraction (env.attraction), 3-step critic targets (algorithm.n_steps) and
-# guidance by the pilot (algorithm.guidance): each variant here is best-sac.yaml
-# without them, as it was at the cells' commits (cfb2ec0 and before).
-overrides: [training.select.every=0, env.attraction=paper, algorithm.n_steps=1, algorithm.guidance.weight=0]
+# geodesic attraction (env.attraction), 3-step critic targets (algorithm.n_steps),
+# guidance by the pilot (algorithm.guidance) and the route preview (env.route_preview):
+# each variant here is best-sac.yaml without them, as it was at the cells' commits
+# (cfb2ec0 and before).
+overrides: [training.select.every=0, env.attraction=paper, env.route_preview=0, algorithm.n_steps=1,
+            algorithm.guidance.weight=0]
 evaluation:
   scenarios: [test_unfamiliar, test_sudden_threat]
   episodes: 1000

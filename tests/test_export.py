@@ -158,14 +158,15 @@ def test_exported_policy_equals_the_deterministic_action(tmp_path, algo_name):
         assert np.abs(np.load(tmp_path / "a.npy") - ref[:500].numpy()).max() <= 1e-5
 
 
-def _uavrl_route(actor, scenario, observe_previous_action: bool, attraction: str = "paper"):
+def _uavrl_route(actor, scenario, observe_previous_action: bool, attraction: str = "paper", preview: float = 0.0):
     """uavrl's own deterministic route at batch 1 (positions per step, outcome) and the env's tensors."""
     from uavrl.geodesic import GeodesicFields
 
     env = make_env(scenario, batch_size=1, seed=0, observe_previous_action=observe_previous_action,
-                   attraction=attraction)
+                   attraction=attraction, route_preview=preview)
     geodesic = GeodesicFields(env.base_env.size) if attraction == "geodesic" else None
-    kernel = WorldKernel(env.base_env, observe_previous_action=observe_previous_action, geodesic=geodesic)
+    kernel = WorldKernel(env.base_env, observe_previous_action=observe_previous_action, geodesic=geodesic,
+                         route_preview=preview)
     td = env.reset()
     state = kernel.state_from(td)
     act = deterministic_action_fn(actor)
@@ -209,19 +210,21 @@ def _onnx_route(path: Path, td, world, k: int, observe_previous_action: bool):
     appear[:, :k0] = td["obstacle_appear_at"].numpy()
     pos, heading, goal = td["position"].numpy(), td["heading"].numpy(), td["goal"].numpy()
     prev = np.zeros((1, 1), np.float32)
-    route, max_steps = [pos[0].copy()], world.params.max_steps
+    route, max_steps, solved = [pos[0].copy()], world.params.max_steps, {}
     for step in range(max_steps):
         feed = {"position": pos, "heading": heading, "goal": goal, "obstacle_center": center,
                 "obstacle_radius": radius, "obstacle_active": appear <= step,
                 "range_used": np.array([[step / max_steps]], np.float32)}
         if observe_previous_action:
             feed["prev_action"] = prev
-        if field_of is not None:
+        if field_of is not None:  # solved again only when a circle appears, as on board
             live = appear[0] <= step
-            circles = [(*center[0, i], radius[0, i]) for i in range(k) if live[i]]
-            f = meta["field"]
-            feed["field"] = field_of(goal[0], circles, tuple(meta["map_size"]), f["cells"], f["margin"],
-                                     f["band_cost"])[None]
+            if live.tobytes() not in solved:
+                circles = [(*center[0, i], radius[0, i]) for i in range(k) if live[i]]
+                f = meta["field"]
+                solved[live.tobytes()] = field_of(goal[0], circles, tuple(meta["map_size"]), f["cells"], f["margin"],
+                                                  f["band_cost"])[None]
+            feed["field"] = solved[live.tobytes()]
         prev, pos, heading = sess.run(["action", "next_position", "next_heading"], feed)
         route.append(pos[0].copy())
         p = torch.from_numpy(pos)
@@ -234,23 +237,25 @@ def _onnx_route(path: Path, td, world, k: int, observe_previous_action: bool):
     return np.stack(route), int(outcome)
 
 
-@pytest.mark.parametrize(("observe", "attraction"), [(False, "paper"), (True, "paper"), (True, "geodesic")])
-def test_exported_planner_flies_uavrl_s_route(tmp_path, observe, attraction):
+@pytest.mark.parametrize(("observe", "attraction", "preview"),
+                         [(False, "paper", 0.0), (True, "paper", 0.0), (True, "geodesic", 0.0), (True, "geodesic", 10.0)])
+def test_exported_planner_flies_uavrl_s_route(tmp_path, observe, attraction, preview):
     algo_name, suffix = ("sac_v2", ".onnx") if observe else ("td3", ".onnx")
     src, actor = _policy_file(tmp_path, algo_name, f"env.observe_previous_action={str(observe).lower()}",
-                              f"env.attraction={attraction}")
+                              f"env.attraction={attraction}", f"env.route_preview={preview}")
     out = tmp_path / f"planner{suffix}"
     assert main(["export", str(src), "--out", str(out), "--graph", "planner", "--max-obstacles", "6"]) == 0
     meta = read_metadata(out)
     assert meta["max_obstacles"] == 6 and meta["map_size"] == [300.0, 300.0] and meta["turn_limit_deg"] == 15.0
     assert meta["apf"]["rho0"] == 15.0 and ("prev_action" in meta["inputs"]) == observe
     assert meta["attraction"] == attraction and ("field" in meta["inputs"]) == (attraction == "geodesic")
+    assert meta["route_preview"] == preview and meta["observation_size"] == 33 + int(observe) + (2 if preview else 0)
     if attraction == "geodesic":
         assert meta["field"] == {"shape": [101, 101], "cells": 100, "margin": 5.0, "band_cost": 4.0, "solver": "stencil"}
     scenarios = ["test_sudden_threat", {"target": {"position": [250, 260]},
                                         "obstacles": [{"center": [120, 130], "radius": 30}, {"center": [200, 150], "radius": 25}]}]
-    for sc in scenarios:
-        ref, ref_outcome, td, world = _uavrl_route(actor, sc, observe, attraction)
+    for sc in scenarios[:1] if preview else scenarios:  # the preview: test II only (its threat), to keep CI short
+        ref, ref_outcome, td, world = _uavrl_route(actor, sc, observe, attraction, preview)
         got, outcome = _onnx_route(out, td, world, 6, observe)
         assert got.shape == ref.shape and np.abs(got - ref).max() <= 1e-3
         assert outcome == ref_outcome

@@ -230,4 +230,5 @@ def test_smoothness_study_removes_one_part_at_a_time():
     assert {r.algorithm.gamma for r in recipes.values()} == {0.99}  # the recipe the study began on
     # what best-sac.yaml gained after the study's cells ran is undone for every variant
     assert all(r.algorithm.guidance.weight == 0 and r.algorithm.n_steps == 1 for r in recipes.values())
-    assert all(r.env.attraction == "paper" and r.training.select.every == 0 for r in recipes.values())
+    assert all(r.env.attraction == "paper" and r.training.select.every == 0 and r.env.route_preview == 0
+               for r in recipes.values())

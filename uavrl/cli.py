@@ -145,7 +145,8 @@ def _evaluate(args: argparse.Namespace) -> int:
     from uavrl.scenarios import ScenarioError, resolve_scenario
 
     if (args.source is None) == (args.planner is None):
-        print("uavrl evaluate: give a SOURCE (model, checkpoint, run folder or MLflow run id) or --planner apf|apf-geodesic|shortest-route", file=sys.stderr)
+        print("uavrl evaluate: give a SOURCE (model, checkpoint, run folder or MLflow run id) or --planner "
+              "apf|apf-geodesic|field-pursuit|shortest-route", file=sys.stderr)
         return 2
     if args.episodes < 1:
         print(f"uavrl evaluate: --episodes: expected an integer >= 1, got {args.episodes}", file=sys.stderr)
@@ -160,7 +161,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     if args.planner:
         from uavrl.experts import ShortestRoutePilot
         from uavrl.geodesic import GeodesicFields
-        from uavrl.planners import APFPlanner
+        from uavrl.planners import APFPlanner, FieldPursuit
 
         es = EnvSection()
         rows = []
@@ -170,6 +171,8 @@ def _evaluate(args: argparse.Namespace) -> int:
                 planner, label = APFPlanner(s.size, es.apf), "APF planner"
             elif args.planner == "apf-geodesic":  # the field with env.attraction: geodesic
                 planner, label = APFPlanner(s.size, es.apf, geodesic=GeodesicFields(s.size)), "APF planner, geodesic field"
+            elif args.planner == "field-pursuit":  # what env.route_preview shows a policy, pursued at half its angle
+                planner, label = FieldPursuit(GeodesicFields(s.size)), "field pursuit (24 down the geodesic field, gain 0.5)"
             else:
                 planner, label = ShortestRoutePilot(), "shortest-route pilot"
             rows += evaluate_scenarios(planner, [s], args.episodes, "deterministic", args.jitter_radius,
@@ -352,10 +355,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     ev = sub.add_parser("evaluate", help="the paper's metrics over batched test episodes")
     ev.add_argument("source", nargs="?", help="model.pt, checkpoint.pt, a run folder, or an MLflow run id")
-    ev.add_argument("--planner", choices=["apf", "apf-geodesic", "shortest-route"],
+    ev.add_argument("--planner", choices=["apf", "apf-geodesic", "field-pursuit", "shortest-route"],
                     help="evaluate a yardstick instead: the APF planner (greedy descent of the paper's field, or of "
-                         "the field of env.attraction: geodesic), or the shortest route round the circles (4 clear) "
-                         "pursued under the turn limit (it reads the whole map: a privileged expert)")
+                         "the field of env.attraction: geodesic), pure pursuit of the point 24 down the geodesic field "
+                         "(field-pursuit: what env.route_preview shows a policy), or the shortest route round the "
+                         "circles (4 clear) pursued under the turn limit (it reads the whole map: a privileged expert)")
     ev.add_argument("--scenario", action="append", help="test scenario (repeatable; default: both test maps)")
     ev.add_argument("--episodes", type=int, default=10_000, help="episodes per scenario and mode (the paper: 10,000)")
     ev.add_argument("--mode", action="append", help="deterministic (default) and/or stochastic; repeatable")

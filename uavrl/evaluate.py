@@ -212,7 +212,7 @@ def _env_kwargs(es: EnvSection) -> dict[str, Any]:
         "apf": es.apf, "world": es.world, "reward_baseline": es.reward_baseline,
         "observe_previous_action": es.observe_previous_action, "attraction": es.attraction,
         "geodesic_margin": es.geodesic_margin, "probe_spacing": es.probe_spacing,
-        "geodesic_solver": es.geodesic_solver,
+        "geodesic_solver": es.geodesic_solver, "route_preview": es.route_preview,
     }
 
 
@@ -345,14 +345,14 @@ def planning_time(
     env = make_env(sc, batch_size=1, device=device, seed=seed, **_env_kwargs(es))
     geodesic = es.attraction == "geodesic"
     kernel = WorldKernel(env.base_env, es.apf, es.reward_baseline, observe_previous_action=es.observe_previous_action,
-                         probe_spacing=es.probe_step,
+                         probe_spacing=es.probe_step, route_preview=es.route_preview,
                          geodesic=GeodesicFields(env.base_env.size, margin=es.geodesic_margin, solver=es.geodesic_solver) if geodesic else None)
     act = deterministic_action_fn(actor)
 
-    def plan_step(position, heading, goal, centers, radii, appear_at, steps, potential, prev_action, field):
-        state = WorldState(position, heading, goal, centers, radii, appear_at, steps, potential, prev_action)
+    def plan_step(position, heading, goal, centers, radii, appear_at, steps, potential, prev_action, preview, field):
+        state = WorldState(position, heading, goal, centers, radii, appear_at, steps, potential, prev_action, preview)
         nxt, _, outcome = kernel.step(state, act(kernel.observation(state)), field)
-        return nxt.position, nxt.heading, nxt.steps, nxt.potential, nxt.prev_action, outcome
+        return nxt.position, nxt.heading, nxt.steps, nxt.potential, nxt.prev_action, nxt.preview, outcome
 
     compile_seconds = 0.0
     step_fn = plan_step
@@ -364,7 +364,7 @@ def planning_time(
         try:
             fused = torch.compile(plan_step, dynamic=False)
             fused(s.position, s.heading, s.goal, s.centers, s.radii, s.appear_at, s.steps, s.potential, s.prev_action,
-                  f0)
+                  s.preview, f0)
             step_fn, compiled = fused, True
         except Exception as exc:  # noqa: BLE001 - no C++ compiler, unsupported op: plan eagerly
             import warnings
@@ -379,7 +379,7 @@ def planning_time(
         t_solve = time.perf_counter()
         s = kernel.state_from(td0)  # the first observation's probes: the map's field is solved here
         t_solve = time.perf_counter() - t_solve if geodesic else 0.0
-        pos, heading, steps, potential, prev = s.position, s.heading, s.steps, s.potential, s.prev_action
+        pos, heading, steps, potential, prev, preview = s.position, s.heading, s.steps, s.potential, s.prev_action, s.preview
         # The geodesic field changes only when a circle appears: the steps at which one
         # does, known from the map, are when a new field is taken from the memo (solved
         # then, inside the timed trajectory, as on board); every other step reuses it.
@@ -393,8 +393,8 @@ def planning_time(
             if appear and n + 1 == appear[0]:  # the step that lands on an appearance
                 appear.pop(0)
                 field = kernel.field_for(s, steps + 1)
-            pos, heading, steps, potential, prev, outcome = step_fn(
-                pos, heading, s.goal, s.centers, s.radii, s.appear_at, steps, potential, prev, field
+            pos, heading, steps, potential, prev, preview, outcome = step_fn(
+                pos, heading, s.goal, s.centers, s.radii, s.appear_at, steps, potential, prev, preview, field
             )
             n += 1
             if int(outcome) != OUTCOME["flying"]:

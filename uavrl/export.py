@@ -3,7 +3,8 @@
 Two graphs, both plain torch over plain tensors (no TensorDict, no torchrl), batch
 dimension dynamic:
 
-- ``policy``: ``observation [B, 33]`` (34 with ``env.observe_previous_action``) ->
+- ``policy``: ``observation [B, 33]`` (34 with ``env.observe_previous_action``, 2 more
+  with ``env.route_preview``) ->
   ``action [B, 1]`` in [-1, 1], the deterministic action (tanh of the Gaussian's
   mean for SAC and PPO, TD3's action);
 - ``planner``: the paper's observation computed inside the graph from the world as
@@ -18,7 +19,8 @@ dimension dynamic:
   (``env.attraction: geodesic``) the field is an input, ``field [B, nx, ny]``, the
   geodesic distance to the goal on the grid of :func:`uavrl.geodesic.geodesic_field`
   (solved once per map and again when a circle appears; docs/deploy.md solves it
-  with numpy alone), before ``prev_action``.
+  with numpy alone), before ``prev_action``; a policy with ``env.route_preview`` reads
+  its preview from that field inside the graph (:func:`uavrl.geodesic.route_preview`).
 
 Formats, from the file's suffix: ``.onnx`` (``torch.onnx.export``, dynamo exporter;
 the metadata in the model's ``metadata_props``) and ``.pt2`` (a ``torch.export``
@@ -41,7 +43,7 @@ import torch
 from torch import Tensor, nn
 
 from uavrl.apf import ApfParams
-from uavrl.geodesic import GEODESIC_BAND_COST, GEODESIC_CELLS, geodesic_grid_shape
+from uavrl.geodesic import GEODESIC_BAND_COST, GEODESIC_CELLS, geodesic_grid_shape, route_preview
 from uavrl.kernel import assemble_observation
 from uavrl.physics import fly
 from uavrl.recipes import Recipe
@@ -260,14 +262,16 @@ class GeodesicPlannerGraph(PlannerGraph):
     def __init__(self, policy: PolicyGraph, recipe: Recipe, map_size: tuple[float, float]) -> None:
         super().__init__(policy, recipe, map_size, lean=False)
         self.field_shape = tuple(geodesic_grid_shape(self.size))
+        self.route_preview = float(recipe.env.route_preview)  # > 0: the observation's route preview, from ``field``
 
     def forward(self, position: Tensor, heading: Tensor, goal: Tensor, obstacle_center: Tensor, obstacle_radius: Tensor,
                 obstacle_active: Tensor, range_used: Tensor, field: Tensor, prev_action: Tensor | None = None
                 ) -> tuple[Tensor, Tensor, Tensor]:
         potential = probe_potentials(position, heading, goal, obstacle_center, obstacle_radius, obstacle_active,
                                      self.offsets, self.size, self.apf, field=field)
+        preview = route_preview(field, position, heading, self.size, self.route_preview) if self.route_preview else None
         obs = assemble_observation(position, heading, goal, obstacle_center, obstacle_radius, obstacle_active,
-                                   range_used, potential, self.size, self.size_t, self.diagonal, prev_action)
+                                   range_used, potential, self.size, self.size_t, self.diagonal, prev_action, preview)
         action = self.policy(obs)
         next_position, next_heading = fly(position, heading, action, self.turn_limit, self.step_length)
         return action, next_position, next_heading
@@ -300,6 +304,7 @@ def _metadata(recipe: Recipe, graph: str, observation_size: int, map_size: tuple
         "probe_spacing": recipe.env.probe_step,
         "max_steps": w.max_steps,
         "observe_previous_action": recipe.env.observe_previous_action,
+        "route_preview": recipe.env.route_preview,
     }
     if graph == "planner":
         meta["map_size"] = list(map_size)

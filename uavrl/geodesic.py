@@ -27,7 +27,7 @@ from torch import Tensor
 
 __all__ = ["GEODESIC_BAND_COST", "GEODESIC_CELLS", "GEODESIC_SOLVERS", "geodesic_field", "geodesic_grid_shape",
            "field_lookup", "field_cells", "GeodesicFields", "STENCIL", "TANGENT_SAMPLES", "passage_margins", "solve_fields",
-           "tangent_distance", "tangent_field"]
+           "tangent_distance", "tangent_field", "ROUTE_PREVIEW_STEP", "field_descent", "route_preview"]
 
 #: Grid cells along the map's longer side, and the cost inside a circle above open
 #: space's 1: the defaults every field of the env is solved with.
@@ -369,6 +369,52 @@ def field_lookup(field: Tensor, position: Tensor, size: tuple[float, float], cel
     lo = torch.lerp(f[..., 0], f[..., 1], fv)
     hi = torch.lerp(f[..., 2], f[..., 3], fv)
     return torch.lerp(lo, hi, fu)
+
+
+#: The step of :func:`field_descent`: the route preview follows the field's slope in
+#: steps this long (two thirds of a default grid cell on a 300 map).
+ROUTE_PREVIEW_STEP = 2.0
+
+
+def field_descent(field: Tensor, position: Tensor, size: tuple[float, float], distance: float,
+                  step: float = ROUTE_PREVIEW_STEP, rows: Tensor | None = None) -> Tensor:
+    """The point [B, 2] reached from ``position`` [B, 2] by following the field's steepest
+    descent for ``distance``, in steps of ``step``: down the shortest route to the goal.
+
+    Each step's direction is the field's central difference half a grid cell either
+    side (of the bilinear reading, :func:`field_lookup`); a point where the field is
+    below one step (at the goal) stays where it is. ``field`` and ``rows`` as in
+    :func:`field_lookup`. Pure tensor operations in a loop of fixed length, so it
+    compiles and exports."""
+    cells = field_cells(field, size)
+    d = 0.5 * max(float(size[0]), float(size[1])) / cells
+    # Five readings a step: +x, -x, +y, -y and the point itself.
+    probe = torch.tensor([[d, 0.0], [-d, 0.0], [0.0, d], [0.0, -d], [0.0, 0.0]], device=position.device,
+                         dtype=position.dtype)
+    p = position
+    for _ in range(max(1, int(round(float(distance) / step)))):
+        v = field_lookup(field, p.unsqueeze(1) + probe, size, cells, rows)  # [B, 5]
+        g = torch.stack((v[:, 0] - v[:, 1], v[:, 2] - v[:, 3]), -1)
+        move = g * (-step / torch.linalg.vector_norm(g, dim=-1, keepdim=True).clamp_min(1e-9))
+        p = torch.where(v[:, 4:5] < step, p, p + move)
+    return p
+
+
+def route_preview(field: Tensor, position: Tensor, heading: Tensor, size: tuple[float, float], distance: float,
+                  rows: Tensor | None = None) -> Tensor:
+    """[B, 2]: (sin, cos) of the angle from the UAV's ``heading`` [B, 1] (radians,
+    counter-clockwise) to the point ``distance`` down the field (:func:`field_descent`),
+    positive to the left; (0, 1), straight on, where that point is the UAV's own (at the
+    goal). A planner that turns by half this angle a step flies the field's shortest
+    route (``env.route_preview``: the observation's preview of the route)."""
+    v = field_descent(field, position, size, distance, rows=rows) - position
+    c, s = torch.cos(heading), torch.sin(heading)
+    ahead = c * v[:, :1] + s * v[:, 1:2]
+    left = c * v[:, 1:2] - s * v[:, :1]
+    norm = torch.sqrt(ahead * ahead + left * left)
+    there = norm > 1e-6
+    norm = norm.clamp_min(1e-6)
+    return torch.cat((torch.where(there, left / norm, 0.0), torch.where(there, ahead / norm, 1.0)), -1)
 
 
 def field_cells(field: Tensor, size: tuple[float, float]) -> int:

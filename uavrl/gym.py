@@ -33,7 +33,7 @@ from torchrl.envs.utils import step_mdp
 
 from uavrl.physics import OUTCOME
 from uavrl.scenarios import Scenario
-from uavrl.stack import OBSERVATION_LAYOUT, OBSERVATION_SIZE, PREVIOUS_ACTION, make_env
+from uavrl.stack import make_env
 
 __all__ = ["RoutePlanningEnv", "render_frame"]
 
@@ -59,12 +59,10 @@ class RoutePlanningEnv(gymnasium.Env):
         self.scenario = self._env.base_env.scenario
         self.render_mode = render_mode
         self.render_size = int(render_size)
-        size = self._env.observation_spec["observation"].shape[-1]
-        low = np.zeros(size, dtype=np.float32)
-        high = np.ones(size, dtype=np.float32)
-        layout = OBSERVATION_LAYOUT + ((PREVIOUS_ACTION,) if size > OBSERVATION_SIZE else ())
-        for _, sl, lo, hi in layout:
-            low[sl], high[sl] = lo, hi
+        # The bounds of the env's own spec: the paper's 33 numbers and any it appends.
+        space = self._env.observation_spec["observation"].space
+        low = space.low.reshape(-1, space.low.shape[-1])[0].cpu().numpy().astype(np.float32)
+        high = space.high.reshape(-1, space.high.shape[-1])[0].cpu().numpy().astype(np.float32)
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
         self._td = None

@@ -18,7 +18,7 @@ from torch import Tensor
 
 from uavrl.apf import ApfParams
 from uavrl.env import UAVWorldEnv, WorldParams
-from uavrl.geodesic import GeodesicFields
+from uavrl.geodesic import GeodesicFields, route_preview
 from uavrl.physics import OUTCOME, crashed, fly, outcome_of, reached
 from uavrl.transforms import (
     body_frame,
@@ -35,10 +35,12 @@ def assemble_observation(
     position: Tensor, heading: Tensor, goal: Tensor, centers: Tensor, radii: Tensor, active: Tensor,
     range_used: Tensor, potential: Tensor, size: tuple[float, float], size_t: Tensor, diagonal: float,
     prev_action: Tensor | None = None,
+    preview: Tensor | None = None,
 ) -> Tensor:
     """The paper's observation from the world's tensors and the raw probe potentials, in
-    ``OBSERVATION_LAYOUT`` order (``prev_action`` appended when given): the one assembly
-    that the kernel and the exported planner share."""
+    ``OBSERVATION_LAYOUT`` order (``prev_action``, then the route ``preview``
+    [:func:`uavrl.geodesic.route_preview`], appended when given): the one assembly that
+    the kernel and the exported planner share."""
     nearest = nearest_obstacle_point(position, centers, radii, active, size)
     parts = [
         body_frame(goal, position, heading, diagonal),
@@ -49,6 +51,8 @@ def assemble_observation(
     ]
     if prev_action is not None:
         parts.append(prev_action.clamp(-1.0, 1.0))
+    if preview is not None:
+        parts.append(preview)
     return torch.cat(parts, -1)
 
 
@@ -63,6 +67,7 @@ class WorldState:
     steps: Tensor  # [N, 1]
     potential: Tensor  # [N, 26]: raw probe potentials of the current state
     prev_action: Tensor | None = None  # [N, 1]: the last action (observe_previous_action)
+    preview: Tensor | None = None  # [N, 2]: the route preview of the current state (route_preview)
 
 
 class WorldKernel:
@@ -78,6 +83,7 @@ class WorldKernel:
         observe_previous_action: bool = False,
         geodesic: GeodesicFields | None = None,
         probe_spacing: float | None = None,
+        route_preview: float = 0.0,
     ) -> None:
         # With ``geodesic`` (``env.attraction: geodesic``) the probes' attraction is the
         # distance round the circles. Its memo is Python, so the probe kernel is not
@@ -94,6 +100,9 @@ class WorldKernel:
         self.baseline = float(reward_baseline)
         self.turn_penalty = float(turn_penalty)
         self.observe_previous_action = bool(observe_previous_action)
+        self.route_preview = float(route_preview)
+        if self.route_preview and geodesic is None:
+            raise ValueError("route_preview: the preview descends the geodesic field; the kernel needs geodesic=")
         self.dtype = world.dtype
         # The env's probes: spaced by the step length unless ``probe_spacing`` (make_env's PotentialProbes).
         spacing = self.params.step_length if probe_spacing is None else float(probe_spacing)
@@ -108,6 +117,7 @@ class WorldKernel:
             td["obstacle_appear_at"], td["steps"], torch.empty(0),
         )
         s.potential = self._potentials(s, s.appear_at <= s.steps)
+        s.preview = self._preview(s, s.appear_at <= s.steps)
         prev = td.get("prev_action", None)
         s.prev_action = prev if prev is not None else s.position.new_zeros((*s.position.shape[:-1], 1))
         return s
@@ -128,12 +138,20 @@ class WorldKernel:
                                self.apf, self.geodesic)
         return self._probe(s.position, s.heading, s.goal, s.centers, s.radii, active, self.offsets, self.size, self.apf)
 
+    def _preview(self, s: WorldState, active: Tensor, field: Tensor | None = None) -> Tensor | None:
+        if not self.route_preview:
+            return None
+        if field is not None:
+            return route_preview(field, s.position, s.heading, self.size, self.route_preview)
+        fields, rows = self.geodesic.maps(s.goal, s.centers, s.radii, active)
+        return route_preview(fields, s.position, s.heading, self.size, self.route_preview, rows)
+
     def observation(self, s: WorldState) -> Tensor:
-        """The 33 numbers of ``make_env``'s ``"observation"`` (34 with the previous action)."""
+        """The 33 numbers of ``make_env``'s ``"observation"`` (34 with the previous action; the route preview appends 2)."""
         return assemble_observation(
             s.position, s.heading, s.goal, s.centers, s.radii, s.appear_at <= s.steps,
             s.steps.to(self.dtype) / self.params.max_steps, s.potential, self.size, self.size_t, self.diagonal,
-            s.prev_action if self.observe_previous_action else None,
+            s.prev_action if self.observe_previous_action else None, s.preview,
         )
 
     def step(self, s: WorldState, action: Tensor, field: Tensor | None = None) -> tuple[WorldState, Tensor, Tensor]:
@@ -153,6 +171,7 @@ class WorldKernel:
         ).to(self.dtype)
         nxt = WorldState(position, heading, s.goal, s.centers, s.radii, s.appear_at, steps, torch.empty(0))
         nxt.potential = self._potentials(nxt, active, field)
+        nxt.preview = self._preview(nxt, active, field)
         nxt.prev_action = action.clamp(-1.0, 1.0).to(self.dtype)
         reward = world_reward + ((s.potential[..., :1] - nxt.potential[..., :1]) - self.baseline).to(self.dtype)
         if self.turn_penalty > 0:

@@ -6,6 +6,9 @@
   (reads the env's tensordict, writes ``"action"``), so it is evaluated with the
   same metrics on the same batched episodes; it shows the local minima the paper
   motivates RL with.
+- :class:`FieldPursuit`: turn toward the point some way down the geodesic field
+  (:func:`uavrl.geodesic.route_preview`, what ``env.route_preview`` shows a policy),
+  by a fixed share of the angle each step: pure pursuit of the field's shortest route.
 - :func:`shortest_path_length`: the length of the shortest collision-free path
   from the start to the target (a tangent visibility graph over the circles,
   Dijkstra), the lower bound of ``M_l`` (no turn limit).
@@ -22,10 +25,10 @@ from tensordict import TensorDictBase
 from torch import nn
 
 from uavrl.apf import ApfParams, total_potential
-from uavrl.geodesic import GeodesicFields
+from uavrl.geodesic import GeodesicFields, route_preview
 from uavrl.scenarios import Obstacle, Scenario, resolve_scenario
 
-__all__ = ["APFPlanner", "shortest_path_length", "shortest_path"]
+__all__ = ["APFPlanner", "FieldPursuit", "shortest_path_length", "shortest_path"]
 
 
 class APFPlanner(nn.Module):
@@ -88,6 +91,36 @@ class APFPlanner(nn.Module):
             td["obstacle_appear_at"], td["steps"],
         )
         td.set("action", action)
+        return td
+
+
+class FieldPursuit(nn.Module):
+    """Pure pursuit down the geodesic field: each step, turn by ``gain`` times the angle
+    to the point ``distance`` down the field (:func:`uavrl.geodesic.route_preview`),
+    within the turn limit. No learning and no map search beyond the field itself: the
+    yardstick of what ``env.route_preview`` alone gives a policy.
+
+    Args:
+        geodesic: the fields to descend (their map size, margin and solver).
+        distance: how far down the field the point pursued lies.
+        gain: the share of the angle turned each step (1: all of it, up to the limit).
+        turn_limit_deg: the vehicle's (as in the env).
+    """
+
+    def __init__(self, geodesic: GeodesicFields, distance: float = 24.0, gain: float = 0.5,
+                 turn_limit_deg: float = 15.0) -> None:
+        super().__init__()
+        if not distance > 0 or not gain > 0:
+            raise ValueError(f"FieldPursuit: expected distance > 0 and gain > 0, got {distance!r} and {gain!r}")
+        self.geodesic, self.distance, self.gain = geodesic, float(distance), float(gain)
+        self.turn_limit = math.radians(turn_limit_deg)
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        active = td["obstacle_appear_at"] <= td["steps"]
+        fields, rows = self.geodesic.maps(td["goal"], td["obstacle_center"], td["obstacle_radius"], active)
+        sin_cos = route_preview(fields, td["position"], td["heading"], self.geodesic.map_size, self.distance, rows)
+        angle = torch.atan2(sin_cos[:, :1], sin_cos[:, 1:])
+        td.set("action", (self.gain * angle / self.turn_limit).clamp(-1.0, 1.0))
         return td
 
 

@@ -85,11 +85,14 @@ class EnvSection:
     geodesic_solver: str = "stencil"
     observe_previous_action: bool = False  # the observation's 34th number: a_{t-1} (False = the paper's 33)
     probe_spacing: float | None = None  # distance between the field's probes along a ray (None: the step length, the paper's)
+    # > 0: the observation's last two numbers, (sin, cos) of the angle from the heading to
+    # the point this far down the geodesic field (0: none, the paper's observation)
+    route_preview: float = 0.0
     compile_probes: bool = False
 
     @property
     def observation_size(self) -> int:
-        return observation_size(self.observe_previous_action)
+        return observation_size(self.observe_previous_action, self.route_preview)
 
     def __post_init__(self) -> None:
         _check(self.num_envs >= 1, "num_envs", "an integer >= 1", self.num_envs)
@@ -106,6 +109,11 @@ class EnvSection:
         _check(self.probe_spacing is None or (isinstance(self.probe_spacing, (int, float))
                                               and not isinstance(self.probe_spacing, bool) and 0 < self.probe_spacing <= 20),
                "probe_spacing", "a number in (0, 20] or null (the step length)", self.probe_spacing)
+        _check(isinstance(self.route_preview, (int, float)) and not isinstance(self.route_preview, bool)
+               and 0 <= self.route_preview <= 100, "route_preview", "a distance in [0, 100] (0: no preview)",
+               self.route_preview)
+        _check(not self.route_preview or self.attraction == "geodesic", "route_preview",
+               "0 unless attraction is 'geodesic' (the preview descends the geodesic field)", self.route_preview)
 
     @property
     def probe_step(self) -> float:

@@ -25,6 +25,7 @@ from uavrl.transforms import (
     PotentialReward,
     PotentialShaping,
     PreviousAction,
+    RoutePreview,
     TurnPenalty,
 )
 
@@ -41,11 +42,15 @@ OBSERVATION_LAYOUT: tuple[tuple[str, slice, float, float], ...] = (
 OBSERVATION_SIZE = 33
 #: With ``observe_previous_action``, the 34th number: the last action, in [-1, 1].
 PREVIOUS_ACTION = ("prev_action", slice(33, 34), -1.0, 1.0)
+#: With ``route_preview``, the last two numbers: (sin, cos) of the angle to the point that
+#: far down the geodesic field (after the previous action when it is observed).
+ROUTE_PREVIEW = ("route_preview", 2, -1.0, 1.0)
 
 
-def observation_size(observe_previous_action: bool = False) -> int:
-    """The length of ``"observation"``: 33, or 34 with the previous action."""
-    return OBSERVATION_SIZE + int(bool(observe_previous_action))
+def observation_size(observe_previous_action: bool = False, route_preview: float = 0.0) -> int:
+    """The length of ``"observation"``: 33, plus 1 with the previous action, plus 2 with
+    the route preview."""
+    return OBSERVATION_SIZE + int(bool(observe_previous_action)) + (ROUTE_PREVIEW[1] if route_preview else 0)
 
 
 #: The per-step potential rewards ``make_env`` offers (``shaping=``).
@@ -70,6 +75,7 @@ def apf_transforms(
     geodesic_margin: float = 5.0,
     geodesic: GeodesicFields | None = None,
     geodesic_solver: str = "stencil",
+    route_preview: float = 0.0,
 ) -> Compose:
     """The paper's transform stack for a world of ``map_size``.
 
@@ -89,6 +95,9 @@ def apf_transforms(
     ``geodesic_solver``: how it is solved (:data:`uavrl.geodesic.GEODESIC_SOLVERS`).
     ``geodesic``: the solved fields to use and add to (one made here if None), so that
     envs flying the same maps again do not solve them again.
+    ``route_preview``: a distance > 0 appends (sin, cos) of the angle to the point that
+    far down the geodesic field (:class:`uavrl.transforms.RoutePreview`); 0: none, the
+    paper's observation. Needs ``attraction='geodesic'``.
     """
     if shaping not in SHAPINGS:
         raise ValueError(f"shaping: expected one of {list(SHAPINGS)}, got {shaping!r}")
@@ -103,6 +112,10 @@ def apf_transforms(
         raise ValueError(f"geodesic: fields of a {geodesic.map_size} map with margin {geodesic.margin} by the "
                          f"{geodesic.solver!r} solver, but this env's map is {tuple(map_size)}, its geodesic_margin "
                          f"{geodesic_margin} and its geodesic_solver {geodesic_solver!r}")
+    if not (isinstance(route_preview, (int, float)) and route_preview >= 0):
+        raise ValueError(f"route_preview: expected a distance >= 0, got {route_preview!r}")
+    if route_preview and attraction != "geodesic":
+        raise ValueError("route_preview: the preview descends the geodesic field; it needs attraction='geodesic'")
     diagonal = math.hypot(*map_size)
     parts = [name for name, *_ in OBSERVATION_LAYOUT]
     if previous_action not in ("none", "state", "observe"):
@@ -110,6 +123,9 @@ def apf_transforms(
     carry = [PreviousAction()] if previous_action != "none" else []
     if previous_action == "observe":
         parts.append(PREVIOUS_ACTION[0])
+    preview = [RoutePreview(geodesic, route_preview)] if route_preview else []
+    if preview:
+        parts.append(ROUTE_PREVIEW[0])
     return Compose(
         *carry,
         PotentialProbes(map_size, apf, spacing=probe_spacing, compile=compile_probes,
@@ -120,6 +136,7 @@ def apf_transforms(
         BodyFrame(diagonal, point_key="goal", out_key="goal_body"),
         BodyFrame(diagonal, point_key="nearest_obstacle", out_key="obstacle_body"),
         MapPosition(map_size),
+        *preview,
         *_concatenate(parts, keep_parts, keep=(PREVIOUS_ACTION[0],) if previous_action == "observe" else ()),
     )
 
@@ -164,6 +181,7 @@ def make_env(
     geodesic: GeodesicFields | None = None,
     probe_spacing: float | None = None,
     geodesic_solver: str = "stencil",
+    route_preview: float = 0.0,
 ) -> TransformedEnv:
     """The batched world with the APF transforms: ``"observation"`` is the paper's 33 numbers.
 
@@ -202,6 +220,8 @@ def make_env(
             rays (None: the world's step length, the paper's).
         geodesic_solver: how the geodesic distance is solved: ``"stencil"`` (a grid
             relaxation) or ``"tangent"`` (exact routes round the circles).
+        route_preview: append (sin, cos) of the angle from the heading to the point this
+            far down the geodesic field (two numbers, last; 0: none, the paper's form).
     """
     if isinstance(apf, Mapping):
         apf = ApfParams(**apf)
@@ -216,7 +236,7 @@ def make_env(
             probe_spacing=spacing, shaping=shaping, shaping_gamma=shaping_gamma,
             previous_action="observe" if observe_previous_action else ("state" if action_rate_penalty > 0 else "none"),
             attraction=attraction, geodesic_margin=geodesic_margin, geodesic=geodesic,
-            geodesic_solver=geodesic_solver,
+            geodesic_solver=geodesic_solver, route_preview=route_preview,
         ),
     )
     if turn_penalty > 0:

@@ -210,6 +210,7 @@ def make_train_env(recipe: Recipe, stage: Stage, seed: int) -> TransformedEnv:
         geodesic_margin=e.geodesic_margin,
         geodesic_solver=e.geodesic_solver,
         probe_spacing=e.probe_spacing,
+        route_preview=e.route_preview,
     )
     env.append_transform(RewardSum())
     return env

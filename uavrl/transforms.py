@@ -49,6 +49,7 @@ from uavrl.geodesic import (
     GeodesicFields,
     field_cells,
     field_lookup,
+    route_preview,
 )
 
 __all__ = [
@@ -63,6 +64,7 @@ __all__ = [
     "NearestObstacle",
     "BodyFrame",
     "MapPosition",
+    "RoutePreview",
     "PotentialReward",
     "PotentialShaping",
     "TurnPenalty",
@@ -335,6 +337,37 @@ class NearestObstacle(_ObservationTransform):
 
     def _out_spec(self, batch_shape: torch.Size, like: TensorSpec) -> TensorSpec:
         return Unbounded((*batch_shape, 2), dtype=like.dtype, device=like.device)
+
+
+class RoutePreview(_ObservationTransform):
+    """The route ahead: (sin, cos) of the angle from the heading to the point ``distance``
+    down the geodesic field (:func:`uavrl.geodesic.route_preview`) -> ``out_key`` [N, 2].
+
+    Not the paper's: its 26 probes see the field 5 ahead, where the shortest route's
+    next turn may not show yet; this is the field itself ``distance`` along its slope
+    (``env.route_preview``). ``geodesic``: the fields the env's probes read (the same
+    memo, so no map is solved twice)."""
+
+    def __init__(
+        self,
+        geodesic: GeodesicFields,
+        distance: float,
+        in_keys: Sequence[str] = ("position", "heading", "goal", "obstacle_center", "obstacle_radius",
+                                  "obstacle_active"),
+        out_key: str = "route_preview",
+    ) -> None:
+        super().__init__(in_keys=list(in_keys), out_keys=[out_key])
+        if not distance > 0:
+            raise ValueError(f"route_preview: expected a distance > 0, got {distance!r}")
+        self.geodesic, self.distance = geodesic, float(distance)
+
+    def _compute(self, pos: Tensor, heading: Tensor, goal: Tensor, centers: Tensor, radii: Tensor,
+                 active: Tensor) -> Tensor:
+        fields, rows = self.geodesic.maps(goal, centers, radii, active)
+        return route_preview(fields, pos, heading, self.geodesic.map_size, self.distance, rows)
+
+    def _out_spec(self, batch_shape: torch.Size, like: TensorSpec) -> TensorSpec:
+        return Bounded(-1.0, 1.0, (*batch_shape, 2), dtype=like.dtype, device=like.device)
 
 
 class BodyFrame(_ObservationTransform):

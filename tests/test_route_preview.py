@@ -1,0 +1,156 @@
+"""``env.route_preview``: the angle to the point some way down the geodesic field.
+
+Hand-computed angles on open maps and round a circle, the goal, batch independence,
+the env against the kernel, the recipe's errors and the field-pursuit yardstick."""
+
+import math
+
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from torchrl.envs.utils import check_env_specs, step_mdp
+
+from uavrl.algos import make_algorithm
+from uavrl.evaluate import evaluate_policy, planning_time
+from uavrl.geodesic import GeodesicFields, field_descent, route_preview, tangent_field
+from uavrl.kernel import WorldKernel
+from uavrl.planners import FieldPursuit
+from uavrl.recipes import RecipeError, load_recipe
+from uavrl.stack import apf_transforms, make_env
+
+SIZE = (300.0, 300.0)
+
+
+def _field(goal, circles=(), margin=5.0):
+    c = torch.tensor([[list(x[:2]) for x in circles]] if circles else [[[0.0, 0.0]]])
+    r = torch.tensor([[x[2] for x in circles]] if circles else [[1.0]])
+    a = torch.ones_like(r, dtype=torch.bool) if circles else torch.zeros(1, 1, dtype=torch.bool)
+    return tangent_field(torch.tensor([goal]), c, r, a, SIZE, margin=margin)
+
+
+def _angle_deg(sin_cos):
+    return math.degrees(math.atan2(float(sin_cos[0, 0]), float(sin_cos[0, 1])))
+
+
+@settings(max_examples=40, deadline=None)
+@given(x=st.floats(20, 280), y=st.floats(20, 280), heading=st.floats(-math.pi, math.pi),
+       gx=st.floats(20, 280), gy=st.floats(20, 280))
+def test_open_map_points_at_the_goal(x, y, heading, gx, gy):
+    """With no circle the field is the straight-line distance: the preview is the
+    bearing of the goal from the heading (left positive), to a degree."""
+    if math.hypot(gx - x, gy - y) < 30:
+        return
+    field = _field((gx, gy))
+    pv = route_preview(field, torch.tensor([[x, y]]), torch.tensor([[heading]]), SIZE, 24.0)
+    bearing = math.degrees(math.atan2(gy - y, gx - x) - heading)
+    bearing = (bearing + 180) % 360 - 180
+    assert abs(((_angle_deg(pv) - bearing) + 180) % 360 - 180) < 1.0
+    assert abs(float(pv.square().sum()) - 1.0) < 1e-5
+
+
+def test_round_a_circle_it_points_along_the_tangent():
+    """2 below the line through a circle of radius 20 (grown by its margin of 5 to 25)
+    whose centre is 100 ahead, the shortest route runs along the lower tangent: the
+    preview, 24 on, lies on it, at atan(2/100) - asin(25/100) = -13.33 deg from east."""
+    field = _field((250.0, 150.0), [(150.0, 150.0, 20.0)])
+    pv = route_preview(field, torch.tensor([[50.0, 148.0]]), torch.tensor([[0.0]]), SIZE, 24.0)
+    expected = math.degrees(math.atan2(2.0, 100.0) - math.asin(25.0 / 100.0))
+    assert abs(_angle_deg(pv) - expected) < 1.0
+    # The point itself is 24 on along that tangent, clear of the grown circle.
+    p = field_descent(field, torch.tensor([[50.0, 148.0]]), SIZE, 24.0)
+    assert abs(float((p - torch.tensor([50.0, 148.0])).norm()) - 24.0) < 0.5
+    assert float((p - torch.tensor([150.0, 150.0])).norm()) > 25.0
+
+
+def test_at_the_goal_it_says_straight_on():
+    field = _field((150.0, 150.0))
+    pv = route_preview(field, torch.tensor([[150.5, 150.0]]), torch.tensor([[1.0]]), SIZE, 24.0)
+    assert pv.tolist() == [[0.0, 1.0]]
+
+
+def test_rows_index_the_distinct_maps():
+    """Fields of the distinct maps with each row's index give what each row's own field gives."""
+    fields = torch.cat((_field((250.0, 250.0)), _field((40.0, 260.0), [(120.0, 200.0, 30.0)])))
+    rows = torch.tensor([1, 0, 1, 1])
+    pos = torch.tensor([[30.0, 30.0], [100.0, 50.0], [200.0, 100.0], [60.0, 150.0]])
+    heading = torch.tensor([[0.3], [-2.0], [2.5], [1.2]])
+    batched = route_preview(fields, pos, heading, SIZE, 24.0, rows)
+    for i in range(4):
+        alone = route_preview(fields[rows[i]].unsqueeze(0), pos[i:i + 1], heading[i:i + 1], SIZE, 24.0)
+        assert torch.allclose(batched[i:i + 1], alone, atol=1e-6)
+
+
+def test_env_observes_it_last_and_the_kernel_agrees():
+    """Two more numbers after the previous action, in the spec's bounds; the planning
+    kernel's observation equals the env's along jittered flights past test II's threat,
+    and M_t runs with it."""
+    env = make_env("test_sudden_threat", batch_size=[6], seed=0, attraction="geodesic", observe_previous_action=True,
+                   route_preview=24.0)
+    check_env_specs(env)
+    spec = env.observation_spec["observation"]
+    assert spec.shape[-1] == 36 and spec.space.low[0, -2:].tolist() == [-1.0, -1.0]
+    kernel = WorldKernel(env.base_env, observe_previous_action=True, geodesic=GeodesicFields(env.base_env.size),
+                         route_preview=24.0)
+    td = env.reset()
+    s = kernel.state_from(td)
+    gen = torch.Generator().manual_seed(0)
+    for t in range(250):  # past step 210, when test II's threat appears
+        obs = kernel.observation(s)
+        assert torch.allclose(obs, td["observation"], atol=1e-5), t
+        # half the preview's angle, jittered: flights that get round the circles
+        a = FieldPursuitActor()(obs) + torch.rand(6, 1, generator=gen) * 0.1 - 0.05
+        td["action"] = a
+        td = env.step(td)
+        s, _, _ = kernel.step(s, a)
+        if td["next", "done"].any():
+            break
+        td = step_mdp(td)
+    assert t > 200
+    r = load_recipe("recipes/quick.yaml", ["env.attraction=geodesic", "env.observe_previous_action=true",
+                                           "env.route_preview=24", "network.actor=[16]", "network.critic=[16]"])
+    actor = make_algorithm(r, env.action_spec_unbatched, "cpu").actor  # 36 inputs
+    m = planning_time(actor, "test_sudden_threat", r.env, trajectories=1)
+    assert m["planning_trajectories"] == 1 and math.isfinite(m["planning_seconds_per_step"])
+
+
+class FieldPursuitActor(torch.nn.Module):
+    """Half the preview's angle, from the observation, as FieldPursuit turns."""
+
+    def forward(self, obs):
+        return (0.5 * torch.atan2(obs[..., -2:-1], obs[..., -1:]) / math.radians(15)).clamp(-1, 1)
+
+
+def test_field_pursuit_flies_both_test_maps():
+    """The yardstick: turning by half the angle to the point 24 down the field flies
+    both test maps, round test II's threat, and smoothly."""
+    for sc in ("test_unfamiliar", "test_sudden_threat"):
+        m = evaluate_policy(FieldPursuit(GeodesicFields(SIZE)), sc, 20, "deterministic", 5, 10)
+        assert m["success_rate"] == 1.0 and m["smoothness"] < 16 and m["length"] < 402
+
+
+def test_needs_the_geodesic_field_and_a_distance():
+    with pytest.raises(ValueError, match="route_preview.*attraction='geodesic'"):
+        apf_transforms(SIZE, route_preview=24.0)
+    with pytest.raises(ValueError, match="route_preview: expected a distance >= 0"):
+        apf_transforms(SIZE, route_preview=-1.0, attraction="geodesic")
+    with pytest.raises(RecipeError, match="env.route_preview: expected 0 unless attraction is 'geodesic'"):
+        load_recipe("recipes/quick.yaml", ["env.route_preview=24"])
+    with pytest.raises(RecipeError, match=r"env.route_preview: expected a distance in \[0, 100\]"):
+        load_recipe("recipes/quick.yaml", ["env.attraction=geodesic", "env.route_preview=200"])
+    r = load_recipe("recipes/quick.yaml", ["env.attraction=geodesic", "env.route_preview=24"])
+    assert r.env.observation_size == 35
+
+
+def test_gymnasium_view_takes_the_bounds_of_the_env():
+    import gymnasium
+
+    import uavrl  # noqa: F401 - registers the env
+
+    env = gymnasium.make("uavrl/RoutePlanning-v0", scenario="test_unfamiliar", attraction="geodesic",
+                         observe_previous_action=True, route_preview=24.0)
+    space = env.observation_space
+    assert space.shape == (36,) and space.low[33:].tolist() == [-1.0, -1.0, -1.0]
+    assert space.low[4:].min() == -1.0 and space.low[4:33].tolist() == [0.0] * 29
+    obs, _ = env.reset(seed=0)
+    assert space.contains(obs)
