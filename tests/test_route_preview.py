@@ -154,3 +154,17 @@ def test_gymnasium_view_takes_the_bounds_of_the_env():
     assert space.low[4:].min() == -1.0 and space.low[4:33].tolist() == [0.0] * 29
     obs, _ = env.reset(seed=0)
     assert space.contains(obs)
+
+
+def test_cli_evaluates_field_pursuit(tmp_path, capsys):
+    import json
+
+    from uavrl.cli import main
+
+    out = tmp_path / "rows.json"
+    assert main(["evaluate", "--planner", "field-pursuit", "--pursuit-distance", "30", "--episodes", "5",
+                 "--scenario", "test_unfamiliar", "--out", str(out)]) == 0
+    (row,) = json.loads(out.read_text())
+    assert row["policy"].startswith("field pursuit (30 down") and row["success_rate"] == 1.0
+    assert main(["evaluate", "--planner", "field-pursuit", "--pursuit-distance", "0"]) == 2
+    assert "--pursuit-distance: expected a distance > 0, got 0" in capsys.readouterr().err

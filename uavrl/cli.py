@@ -158,6 +158,9 @@ def _evaluate(args: argparse.Namespace) -> int:
     except ScenarioError as exc:
         print(f"uavrl evaluate: {exc}", file=sys.stderr)
         return 2
+    if not args.pursuit_distance > 0:
+        print(f"uavrl evaluate: --pursuit-distance: expected a distance > 0, got {args.pursuit_distance:g}", file=sys.stderr)
+        return 2
     if args.planner:
         from uavrl.experts import ShortestRoutePilot
         from uavrl.geodesic import GeodesicFields
@@ -172,7 +175,8 @@ def _evaluate(args: argparse.Namespace) -> int:
             elif args.planner == "apf-geodesic":  # the field with env.attraction: geodesic
                 planner, label = APFPlanner(s.size, es.apf, geodesic=GeodesicFields(s.size)), "APF planner, geodesic field"
             elif args.planner == "field-pursuit":  # what env.route_preview shows a policy, pursued at half its angle
-                planner, label = FieldPursuit(GeodesicFields(s.size)), "field pursuit (24 down the geodesic field, gain 0.5)"
+                d = args.pursuit_distance
+                planner, label = FieldPursuit(GeodesicFields(s.size), d), f"field pursuit ({d:g} down the geodesic field, gain 0.5)"
             else:
                 planner, label = ShortestRoutePilot(), "shortest-route pilot"
             rows += evaluate_scenarios(planner, [s], args.episodes, "deterministic", args.jitter_radius,
@@ -360,6 +364,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "the field of env.attraction: geodesic), pure pursuit of the point 24 down the geodesic field "
                          "(field-pursuit: what env.route_preview shows a policy), or the shortest route round the "
                          "circles (4 clear) pursued under the turn limit (it reads the whole map: a privileged expert)")
+    ev.add_argument("--pursuit-distance", type=float, default=24.0,
+                    help="--planner field-pursuit: how far down the field the point pursued lies (default 24)")
     ev.add_argument("--scenario", action="append", help="test scenario (repeatable; default: both test maps)")
     ev.add_argument("--episodes", type=int, default=10_000, help="episodes per scenario and mode (the paper: 10,000)")
     ev.add_argument("--mode", action="append", help="deterministic (default) and/or stochastic; repeatable")
