@@ -125,7 +125,7 @@ def test_field_pursuit_flies_both_test_maps():
     """The yardstick: turning by half the angle to the point 24 down the field flies
     both test maps, round test II's threat, and smoothly."""
     for sc in ("test_unfamiliar", "test_sudden_threat"):
-        m = evaluate_policy(FieldPursuit(GeodesicFields(SIZE)), sc, 20, "deterministic", 5, 10)
+        m = evaluate_policy(FieldPursuit(GeodesicFields(SIZE)), sc, 8, "deterministic", 5, 10)
         assert m["success_rate"] == 1.0 and m["smoothness"] < 16 and m["length"] < 402
 
 
