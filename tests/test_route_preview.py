@@ -168,3 +168,71 @@ def test_cli_evaluates_field_pursuit(tmp_path, capsys):
     assert row["policy"].startswith("field pursuit (30 down") and row["success_rate"] == 1.0
     assert main(["evaluate", "--planner", "field-pursuit", "--pursuit-distance", "0"]) == 2
     assert "--pursuit-distance: expected a distance > 0, got 0" in capsys.readouterr().err
+
+
+def test_preview_teacher_labels_each_state_with_field_pursuit_s_action():
+    """``algorithm.guidance.teacher: preview``: the label of every state, read off its
+    observation alone, is the action field pursuit takes there (distance and gain the
+    same), along flights past test II's threat; a batch of any shape is labelled."""
+    from uavrl.algos.base import EXPERT_ACTION_KEY
+    from uavrl.guidance import PreviewLabels
+    from uavrl.recipes import GuidanceSection
+
+    env = make_env("test_sudden_threat", batch_size=[2], seed=1, attraction="geodesic", observe_previous_action=True,
+                   route_preview=24.0)
+    flights = env.rollout(240, FieldPursuit(GeodesicFields(SIZE), distance=24.0, gain=0.5), break_when_any_done=False)
+    labels = PreviewLabels(GuidanceSection(weight=1.0, teacher="preview", gain=0.5), 15.0)(flights.clone())
+    assert labels[EXPERT_ACTION_KEY].shape == (2, 240, 1)
+    assert torch.allclose(labels[EXPERT_ACTION_KEY], flights["action"], atol=1e-5)
+    assert float(flights["action"].abs().max()) > 0.3  # it turned: the labels are not all 0
+    at_gain_1 = PreviewLabels(GuidanceSection(weight=1.0, teacher="preview", gain=1.0), 15.0)
+    assert torch.allclose(at_gain_1.actions(flights["observation"]), (2 * flights["action"]).clamp(-1, 1), atol=1e-5)
+
+
+def test_preview_teacher_needs_the_preview_and_no_demonstrations():
+    base = ["env.attraction=geodesic", "algorithm.guidance={weight: 1.0, teacher: preview}"]
+    with pytest.raises(RecipeError, match="algorithm.guidance.teacher: expected 'pilot' unless env.route_preview > 0"):
+        load_recipe("recipes/quick.yaml", base)
+    with pytest.raises(RecipeError, match="algorithm.guidance.teacher: expected 'pilot' where a stage has demonst"):
+        load_recipe("recipes/quick.yaml", [*base, "env.route_preview=24",
+                                           "curriculum=[{scenario: train_open, timesteps: 1000, demonstrations: 500}]"])
+    with pytest.raises(RecipeError, match="algorithm.guidance.teacher: expected one of 'pilot', 'preview'"):
+        load_recipe("recipes/quick.yaml", ["algorithm.guidance.teacher=oracle"])
+    from uavrl.guidance import PilotLabels, PreviewLabels
+    from uavrl.train import pilot_labels
+
+    r = load_recipe("recipes/quick.yaml", [*base, "env.route_preview=24"])
+    assert isinstance(pilot_labels(r), PreviewLabels)  # what training labels its batches with
+    assert isinstance(pilot_labels(load_recipe("recipes/best-sac.yaml", ["algorithm.guidance.teacher=pilot"])),
+                      PilotLabels)
+
+
+def test_training_with_the_preview_teacher_turns_as_field_pursuit_would(tmp_path):
+    """A real (short) SAC run: on flights over maps it never trained on, its actor is far
+    nearer field pursuit's action with the preview teacher than the same run without."""
+    from uavrl.evaluate import load_policy
+    from uavrl.guidance import PreviewLabels
+    from uavrl.nets import deterministic_action_fn
+    from uavrl.recipes import GuidanceSection
+    from uavrl.train import train
+
+    env = make_env("recipes/maps/random-four.yaml", batch_size=16, seed=99, attraction="geodesic",
+                   route_preview=24.0)
+    torch.manual_seed(5)
+    obs = env.rollout(80, break_when_any_done=False)["observation"].reshape(-1, 35)
+    teacher = PreviewLabels(GuidanceSection(teacher="preview", gain=0.5), 15.0).actions(obs)
+
+    def error(weight: float) -> float:
+        r = load_recipe("recipes/quick.yaml", [
+            "curriculum=[{scenario: recipes/maps/random-four.yaml, timesteps: 1536}]", "env.num_envs=8",
+            "env.attraction=geodesic", "env.route_preview=24", "network.actor=[32, 32]", "network.critic=[32, 32]",
+            "training.progress=false", "tracking.enabled=false", "evaluation.episodes=2",
+            "evaluation.scenarios=[test_unfamiliar]", f"training.output_dir={tmp_path / str(weight)}",
+            f"algorithm.guidance={{weight: {weight}, teacher: preview, gain: 0.5}}", "training.seed=0",
+            "algorithm.learning_starts=256", "algorithm.updates_per_step=0.5", "algorithm.batch_size=128"])
+        actor, _ = load_policy(train(r).output_dir / "model.pt")
+        with torch.no_grad():
+            return float((deterministic_action_fn(actor)(obs) - teacher).pow(2).mean())
+
+    guided, unguided = error(10.0), error(0.0)
+    assert math.isfinite(guided) and guided < 0.5 * unguided

@@ -13,9 +13,17 @@ there, not with a way back to the route planned at the episode's start.
 The pilot reads the whole map; the policy still sees only its observation, so the
 policy a run ships plans from the paper's numbers alone: the pilot is a teacher in
 training, never at flight time.
+
+``teacher: preview`` labels with :class:`PreviewLabels` instead: field pursuit
+(:class:`uavrl.planners.FieldPursuit`) read off the observation's route preview
+(``env.route_preview``), so every label is an exact function of what the policy sees.
+The pilot's label is not: it depends on the route planned at the episode's start and
+on the whole map, which the policy can only guess at.
 """
 
 from __future__ import annotations
+
+import math
 
 import torch
 from tensordict import TensorDictBase
@@ -24,7 +32,7 @@ from uavrl.algos.base import EXPERT_ACTION_KEY
 from uavrl.experts import ShortestRoutePilot
 from uavrl.recipes import GuidanceSection
 
-__all__ = ["EXPERT_ACTION_KEY", "PilotLabels"]
+__all__ = ["EXPERT_ACTION_KEY", "PilotLabels", "PreviewLabels"]
 
 #: What the pilot reads of the env's tensordict.
 PILOT_KEYS = ("position", "heading", "goal", "obstacle_center", "obstacle_radius", "obstacle_active", "steps")
@@ -53,4 +61,35 @@ class PilotLabels:
         # UAVs, and each step's labels depend on the routes the step before left.
         labels = [self.pilot(states[:, t].clone())["action"] for t in range(batch.shape[-1])]
         batch.set(EXPERT_ACTION_KEY, torch.stack(labels, dim=1))
+        return batch
+
+
+class PreviewLabels:
+    """Labels a batch of any shape with field pursuit of the observation's route preview.
+
+    The observation's last two numbers are (sin, cos) of the angle ``theta`` from the
+    heading to the point ``env.route_preview`` down the geodesic field
+    (:class:`uavrl.transforms.RoutePreview`, appended last); the label is
+    ``clamp(gain * theta / turn_limit, -1, 1)``, the action of
+    :class:`uavrl.planners.FieldPursuit` at that distance and gain. No state is kept
+    between batches and nothing but the observation is read.
+    """
+
+    #: What the labeller reads of the env's tensordict.
+    keys = ("observation",)
+
+    def __init__(self, section: GuidanceSection, turn_limit_deg: float) -> None:
+        if not turn_limit_deg > 0:
+            raise ValueError(f"PreviewLabels: expected turn_limit_deg > 0, got {turn_limit_deg!r}")
+        self.gain, self.turn_limit = float(section.gain), math.radians(turn_limit_deg)
+
+    def actions(self, observation: torch.Tensor) -> torch.Tensor:
+        """The teacher's action ``[..., 1]`` for observations ``[..., D]`` ending in the preview."""
+        angle = torch.atan2(observation[..., -2:-1], observation[..., -1:])
+        return (self.gain * angle / self.turn_limit).clamp(-1.0, 1.0)
+
+    @torch.no_grad()
+    def __call__(self, batch: TensorDictBase) -> TensorDictBase:
+        """``batch`` with :data:`EXPERT_ACTION_KEY` ``[..., 1]`` set (in place)."""
+        batch.set(EXPERT_ACTION_KEY, self.actions(batch["observation"]))
         return batch

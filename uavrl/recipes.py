@@ -281,9 +281,15 @@ class GuidanceSection:
     that share of the heading error to the pursued point each step (a UAV beside the
     route is labelled with a gentle turn back, not the turn limit). The pilot reads the
     whole map in training only.
+    ``teacher``: ``"pilot"`` (the above) or ``"preview"``: field pursuit of the
+    observation's route preview at ``gain`` (:class:`uavrl.guidance.PreviewLabels`;
+    needs ``env.route_preview`` > 0; ``margin``, ``lookahead``, ``replan_distance``,
+    ``line_of_sight`` and ``veer_left`` are the pilot's and unused), a label that is an
+    exact function of the observation.
     """
 
     weight: float = 0.0
+    teacher: Literal["pilot", "preview"] = "pilot"
     margin: float = 4.0
     lookahead: float = 6.0
     replan_distance: float = 3.0
@@ -293,6 +299,7 @@ class GuidanceSection:
 
     def __post_init__(self) -> None:
         _check(self.weight >= 0, "weight", "a number >= 0", self.weight)
+        _check(self.teacher in ("pilot", "preview"), "teacher", "'pilot' or 'preview'", self.teacher)
         _check(math.isfinite(self.gain) and 0 < self.gain <= 1, "gain", "a number in (0, 1]", self.gain)
         _check(math.isfinite(self.veer_left) and self.veer_left >= 0, "veer_left", "a finite number >= 0", self.veer_left)
         _check(self.margin >= 0, "margin", "a number >= 0", self.margin)
@@ -471,6 +478,12 @@ class Recipe:
         if self.curriculum and any(s.demonstrations for s in self.curriculum):
             _check(self.algorithm.off_policy, "curriculum", "no demonstrations with PPO (they go into a replay buffer)",
                    [s.demonstrations for s in self.curriculum])
+        g = self.algorithm.guidance
+        if g.weight > 0 and g.teacher == "preview":
+            _check(self.env.route_preview > 0, "algorithm.guidance.teacher",
+                   "'pilot' unless env.route_preview > 0 (the 'preview' teacher reads the preview)", g.teacher)
+            _check(not self.uses_demonstrations, "algorithm.guidance.teacher",
+                   "'pilot' where a stage has demonstrations (their labels are the pilot's own actions)", g.teacher)
         if self.algorithm.imitation > 0:
             _check(any(s.demonstrations for s in self.curriculum), "algorithm.imitation",
                    "a stage with demonstrations > 0 where algorithm.imitation > 0 (it imitates them)", self.algorithm.imitation)

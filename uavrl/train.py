@@ -331,9 +331,9 @@ def pilot_labels(recipe: Recipe):
     g = recipe.algorithm.guidance
     if g.weight <= 0:
         return None
-    from uavrl.guidance import PilotLabels
+    from uavrl.guidance import PilotLabels, PreviewLabels
 
-    return PilotLabels(g, recipe.env.world.turn_limit_deg)
+    return (PreviewLabels if g.teacher == "preview" else PilotLabels)(g, recipe.env.world.turn_limit_deg)
 
 
 class ReplayLearner:
