@@ -10,6 +10,13 @@
 # Guidance by the shortest-route pilot as best-sac.yaml's (algorithm.guidance, gain 0.5:
 # the pilot turns half its heading error a step): the study's PPO cells without it are
 # kept as deleted runs and in docs/results/best-ppo-no-guidance/.
+# With the pilot's labels (weight 3, aim 12, gain 0.5) the probe of seed 0 flew 396.5 /
+# 397.4 and turned 15.3 / 19.5 (the study's seed 0 without guidance: 409.6 / 412.5,
+# 16.6 / 20.5). The route preview and field pursuit's labels as best-sac.yaml's
+# (env.route_preview 24, weight 10, teacher preview): a probe of seed 0 turned 10.7 /
+# 13.2 on routes 396.9 / 398.1, sampled 100% on both maps; with the preview and the
+# pilot's labels 11.8 / 15.1, sampled 94.7 / 88.0% (docs/results.md, "A teacher that
+# reads the preview").
 extends: best-sac.yaml
 name: best-ppo
 algorithm:
@@ -19,12 +26,11 @@ algorithm:
   ppo: {frames_per_batch: 2048, epochs: 10}
   smoothness: {temporal: 0.0, spatial: 0.0}
   n_steps: 1   # PPO's advantage is GAE's; best-sac.yaml's n-step targets are off-policy
-  guidance: {weight: 3.0, lookahead: 12.0, gain: 0.5}   # best-sac.yaml's, stated: the probe of seed 0 flew 396.5 / 397.4 and turned 15.3 / 19.5 (the study's seed 0 without guidance: 409.6 / 412.5, 16.6 / 20.5); at gain 1 it flew 396 / 397.5 but turned 19.4 / 27.8
+  guidance: {weight: 10.0, teacher: preview, gain: 0.5}   # best-sac.yaml's (header)
 curriculum:
   - {name: open, scenario: train_open, timesteps: 30000}
   - {name: random, scenario: maps/random-four.yaml, timesteps: 170000}
 env:
   action_rate_penalty: 0.0
-  route_preview: 0.0   # the study's PPO cells ran without best-sac.yaml's route preview (not yet probed with PPO)
 training:
   select: {every: 20480, episodes: 200, modes: [deterministic]}

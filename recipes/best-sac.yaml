@@ -54,6 +54,11 @@
 #   Probes of seed 0 (1,000 jittered episodes per map; docs/results.md): M_a 13.4 / 16.1
 #   with the preview at weight 3, 12.7 / 15.3 at weight 10 (M_l 395.6 / 396.6), against
 #   the study's cell without it, 13.8 / 17.7 (405.2 / 407.7).
+# - the guidance teacher is field pursuit of that preview (algorithm.guidance.teacher:
+#   preview): each state's label is half the preview's angle a step, an exact function
+#   of the observation, where the pilot's depends on the route it planned and on the
+#   whole map. A probe of seed 0: M_a 11.3 / 13.8, M_l 397.1 / 398.3, against 12.7 /
+#   15.3 with the pilot's labels (docs/results.md, "A teacher that reads the preview").
 name: best-sac
 env:
   num_envs: 8
@@ -70,7 +75,7 @@ algorithm:
   updates_per_step: 0.5
   n_steps: 3
   smoothness: {temporal: 1.0, spatial: 0.5}
-  guidance: {weight: 10.0, lookahead: 12.0, gain: 0.5}   # the shortest-route pilot's action on every state flown (DAgger), turning half its heading error a step
+  guidance: {weight: 10.0, teacher: preview, gain: 0.5}   # field pursuit's action on every state flown (DAgger): half the preview's angle a step
 network:
   actor: [64, 64]
   critic: [64, 64]

@@ -12,12 +12,17 @@
 # Policy selection as best-sac.yaml's (training.select, inherited): on that recipe
 # without it seed 1 flew into test I's first circle from the fixed start; a probe of
 # seed 1 with it succeeded on both maps (docs/results.md).
-# Guidance by the shortest-route pilot as best-sac.yaml's (algorithm.guidance): the
+# Guidance by the shortest-route pilot, as best-sac.yaml had it before its teacher read the preview (algorithm.guidance): the
 # study's TD3 cells before it (kept as deleted runs, docs/results/best-td3-no-guidance)
 # turned 31.0 / 38.9 on average, one seed chattering (71.0 / 90.7); with it 16.8 / 21.1
 # at gain 1 (those cells kept as deleted runs, docs/results/best-td3-gain1). At gain 0.5,
 # as best-sac.yaml's, probes of seeds 0, 3 and 4 turned 17.5 / 21.8, 15.8 / 21.2 and
 # 15.9 / 19.9 (their gain-1 cells 17.6 / 23.8, 16.7 / 21.9, 18.4 / 23.2).
+# The route preview as best-sac.yaml's (env.route_preview 24) with guidance weight 10,
+# but the pilot's labels (teacher: pilot), not field pursuit's: probes of seed 0 turned
+# 12.2 / 14.9 on routes 396.7 / 397.7 with the pilot's, 12.5 / 15.0 on 401.7 / 403.4
+# with field pursuit's, against 17.5 / 21.7 on 403.1 / 405.1 without the preview
+# (docs/results.md, "A teacher that reads the preview").
 extends: best-sac.yaml
 name: best-td3
 algorithm:
@@ -27,6 +32,4 @@ algorithm:
   updates_per_step: 1.0
   td3: {preactivation_l2: 0.1}
   n_steps: 1   # 3-step targets lost with TD3: seed 1 failed test II (study --redo TD3, docs/results.md)
-  guidance: {weight: 3.0, lookahead: 12.0, gain: 0.5}   # as best-sac.yaml's (header)
-env:
-  route_preview: 0.0   # the study's TD3 cells ran without best-sac.yaml's route preview (not yet probed with TD3)
+  guidance: {weight: 10.0, teacher: pilot, lookahead: 12.0, gain: 0.5}   # the pilot's labels (header)
