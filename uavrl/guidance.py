@@ -75,9 +75,6 @@ class PreviewLabels:
     between batches and nothing but the observation is read.
     """
 
-    #: What the labeller reads of the env's tensordict.
-    keys = ("observation",)
-
     def __init__(self, section: GuidanceSection, turn_limit_deg: float) -> None:
         if not turn_limit_deg > 0:
             raise ValueError(f"PreviewLabels: expected turn_limit_deg > 0, got {turn_limit_deg!r}")
