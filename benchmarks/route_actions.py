@@ -117,6 +117,9 @@ def main() -> None:
             section = dataclasses.replace(section, **{key: yaml.safe_load(value)})
         except (ValueError, TypeError) as err:
             ap.error(f"--guidance {item}: {err}")
+    if args.labels and section.teacher != "pilot":
+        ap.error(f"--labels compares with the pilot's labels; {args.model} trained with teacher "
+                 f"{section.teacher!r}: give --guidance teacher=pilot (and the pilot's keys) to compare anyway")
     # The pilot training labels with, built as training builds it.
     labeller = PilotLabels(section, recipe.env.world.turn_limit_deg).pilot if args.labels else None
     seen: list[tuple[float, float]] = []

@@ -7,8 +7,8 @@
 # actor chattered (M_a 116.5 / 151.6; docs/results/best-ppo-no-rate-penalty/), so the
 # run keeps, of the actors with the best validation success, the smoothest (training.select,
 # every 20,480 timesteps of stage II: ten PPO batches).
-# Guidance by the shortest-route pilot as best-sac.yaml's (algorithm.guidance, gain 0.5:
-# the pilot turns half its heading error a step): the study's PPO cells without it are
+# Guidance as best-sac.yaml's (algorithm.guidance, gain 0.5; first by the shortest-route
+# pilot, now by field pursuit of the preview): the study's PPO cells without it are
 # kept as deleted runs and in docs/results/best-ppo-no-guidance/.
 # With the pilot's labels (weight 3, aim 12, gain 0.5) the probe of seed 0 flew 396.5 /
 # 397.4 and turned 15.3 / 19.5 (the study's seed 0 without guidance: 409.6 / 412.5,

@@ -17,11 +17,13 @@
 #   smoothing on it is what stops the policy flying into a circle on the line;
 # - SAC v2 (twin target Qs, learned temperature), 64 x 64 networks, 8 UAVs per env
 #   step at 0.5 updates per timestep: minutes on a laptop CPU instead of hours.
-# - guidance by the shortest-route pilot (algorithm.guidance, uavrl/guidance.py): each
-#   collected state is labelled with what the pilot (the whole map's shortest route,
-#   planned again from where the UAV is once it is 3 off its route, aimed 12 ahead)
-#   would do, and 10 x |pi(s) - a_pilot|^2 (3 before the route preview, below) joins the actor's loss; on the geodesic field
-#   the observation carries the pilot's action (a DAgger clone flies 397-405 long).
+# - guidance (algorithm.guidance, uavrl/guidance.py): each collected state is labelled
+#   with a teacher's action and weight x |pi(s) - a_teacher|^2 joins the actor's loss.
+#   The teacher was first the shortest-route pilot (the whole map's shortest route,
+#   planned again from where the UAV is once it is 3 off its route, aimed 12 ahead), at
+#   weight 3, then 10 with the route preview; now it is field pursuit of the preview
+#   (below). On the geodesic field the observation carries the pilot's action (a DAgger
+#   clone flies 397-405 long).
 #   Probes of seed 0: weight 1: M_l 407.2 / 410.1, M_a 15.0 / 19.0; weight 3: 402.2 /
 #   404.2, 17.3 / 21.6; weight 10 with the aim 12 ahead: 396.8 / 398.7, 21.1 / 26.1
 #   (without guidance 409.7 / 412.7, 17.3 / 22.1). The pilot is a teacher in training

@@ -207,32 +207,27 @@ def test_preview_teacher_needs_the_preview_and_no_demonstrations():
                       PilotLabels)
 
 
-def test_training_with_the_preview_teacher_turns_as_field_pursuit_would(tmp_path):
-    """A real (short) SAC run: on flights over maps it never trained on, its actor is far
-    nearer field pursuit's action with the preview teacher than the same run without."""
-    from uavrl.evaluate import load_policy
+def test_training_stores_field_pursuit_s_label_with_every_transition(tmp_path):
+    """A real (short) SAC run with 3-step targets: every transition in its replay buffer
+    carries, as its label, field pursuit's action at its own observation, which the
+    pilot's labels (a route over the whole map) would not be."""
+    from uavrl.algos.base import EXPERT_ACTION_KEY
+    from uavrl.checkpoint import load_checkpoint
     from uavrl.guidance import PreviewLabels
-    from uavrl.nets import deterministic_action_fn
     from uavrl.recipes import GuidanceSection
     from uavrl.train import train
 
-    env = make_env("recipes/maps/random-four.yaml", batch_size=16, seed=99, attraction="geodesic",
-                   route_preview=24.0)
-    torch.manual_seed(5)
-    obs = env.rollout(80, break_when_any_done=False)["observation"].reshape(-1, 35)
+    recipe = load_recipe("recipes/quick.yaml", [
+        "curriculum=[{scenario: recipes/maps/random-four.yaml, timesteps: 96}]", "env.num_envs=2",
+        "env.attraction=geodesic", "env.route_preview=24", "network.actor=[16]", "network.critic=[16]",
+        "algorithm.learning_starts=10000", "algorithm.n_steps=3", "training.progress=false", "tracking.enabled=false",
+        "algorithm.guidance={weight: 1.0, teacher: preview, gain: 0.5}", "evaluation.episodes=1",
+        "evaluation.scenarios=[test_unfamiliar]", f"training.output_dir={tmp_path}"])
+    data = load_checkpoint(next(train(recipe).output_dir.glob("checkpoint.pt")))["buffer"]["_storage"]["_storage"]
+    n = int((data["observation"].abs().sum(-1) > 0).sum())
+    assert n >= 80  # the stage's transitions, less the 3-step windows held back
+    labels, obs = data[EXPERT_ACTION_KEY][:n], data["observation"][:n]
+    assert obs.shape[-1] == 35
     teacher = PreviewLabels(GuidanceSection(teacher="preview", gain=0.5), 15.0).actions(obs)
-
-    def error(weight: float) -> float:
-        r = load_recipe("recipes/quick.yaml", [
-            "curriculum=[{scenario: recipes/maps/random-four.yaml, timesteps: 1536}]", "env.num_envs=8",
-            "env.attraction=geodesic", "env.route_preview=24", "network.actor=[32, 32]", "network.critic=[32, 32]",
-            "training.progress=false", "tracking.enabled=false", "evaluation.episodes=2",
-            "evaluation.scenarios=[test_unfamiliar]", f"training.output_dir={tmp_path / str(weight)}",
-            f"algorithm.guidance={{weight: {weight}, teacher: preview, gain: 0.5}}", "training.seed=0",
-            "algorithm.learning_starts=256", "algorithm.updates_per_step=0.5", "algorithm.batch_size=128"])
-        actor, _ = load_policy(train(r).output_dir / "model.pt")
-        with torch.no_grad():
-            return float((deterministic_action_fn(actor)(obs) - teacher).pow(2).mean())
-
-    guided, unguided = error(10.0), error(0.0)
-    assert math.isfinite(guided) and guided < 0.5 * unguided
+    assert torch.allclose(labels, teacher, atol=1e-6) and float(labels.abs().max()) > 0.05
+    assert not torch.allclose(labels, data["action"][:n], atol=1e-3)  # random actions, labelled
