@@ -199,11 +199,11 @@ def test_preview_teacher_needs_the_preview_and_no_demonstrations():
     with pytest.raises(RecipeError, match="algorithm.guidance.teacher: expected one of 'pilot', 'preview'"):
         load_recipe("recipes/quick.yaml", ["algorithm.guidance.teacher=oracle"])
     from uavrl.guidance import PilotLabels, PreviewLabels
-    from uavrl.train import pilot_labels
+    from uavrl.train import guidance_labels
 
     r = load_recipe("recipes/quick.yaml", [*base, "env.route_preview=24"])
-    assert isinstance(pilot_labels(r), PreviewLabels)  # what training labels its batches with
-    assert isinstance(pilot_labels(load_recipe("recipes/best-sac.yaml", ["algorithm.guidance.teacher=pilot"])),
+    assert isinstance(guidance_labels(r), PreviewLabels)  # what training labels its batches with
+    assert isinstance(guidance_labels(load_recipe("recipes/best-sac.yaml", ["algorithm.guidance.teacher=pilot"])),
                       PilotLabels)
 
 

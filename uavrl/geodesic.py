@@ -417,6 +417,13 @@ def route_preview(field: Tensor, position: Tensor, heading: Tensor, size: tuple[
     return torch.cat((torch.where(there, left / norm, 0.0), torch.where(there, ahead / norm, 1.0)), -1)
 
 
+def pursuit_action(sin_cos: Tensor, gain: float, turn_limit: float) -> Tensor:
+    """Field pursuit's action ``[..., 1]``: ``gain`` times the angle a route preview
+    ``[..., 2]`` (sin, cos) gives, over the turn limit (radians), within [-1, 1]: what
+    :class:`uavrl.planners.FieldPursuit` flies and ``guidance.teacher: preview`` labels."""
+    return (gain * torch.atan2(sin_cos[..., :1], sin_cos[..., 1:2]) / turn_limit).clamp(-1.0, 1.0)
+
+
 def field_cells(field: Tensor, size: tuple[float, float]) -> int:
     """The ``cells`` a field [.., nx, ny] of a map of ``size`` was solved with."""
     w, h = float(size[0]), float(size[1])

@@ -30,6 +30,7 @@ from tensordict import TensorDictBase
 
 from uavrl.algos.base import EXPERT_ACTION_KEY
 from uavrl.experts import ShortestRoutePilot
+from uavrl.geodesic import pursuit_action
 from uavrl.recipes import GuidanceSection
 
 __all__ = ["EXPERT_ACTION_KEY", "PilotLabels", "PreviewLabels"]
@@ -82,8 +83,7 @@ class PreviewLabels:
 
     def actions(self, observation: torch.Tensor) -> torch.Tensor:
         """The teacher's action ``[..., 1]`` for observations ``[..., D]`` ending in the preview."""
-        angle = torch.atan2(observation[..., -2:-1], observation[..., -1:])
-        return (self.gain * angle / self.turn_limit).clamp(-1.0, 1.0)
+        return pursuit_action(observation[..., -2:], self.gain, self.turn_limit)
 
     @torch.no_grad()
     def __call__(self, batch: TensorDictBase) -> TensorDictBase:

@@ -25,7 +25,7 @@ from tensordict import TensorDictBase
 from torch import nn
 
 from uavrl.apf import ApfParams, total_potential
-from uavrl.geodesic import GeodesicFields, route_preview
+from uavrl.geodesic import GeodesicFields, pursuit_action, route_preview
 from uavrl.scenarios import Obstacle, Scenario, resolve_scenario
 
 __all__ = ["APFPlanner", "FieldPursuit", "shortest_path_length", "shortest_path"]
@@ -119,8 +119,7 @@ class FieldPursuit(nn.Module):
         active = td["obstacle_appear_at"] <= td["steps"]
         fields, rows = self.geodesic.maps(td["goal"], td["obstacle_center"], td["obstacle_radius"], active)
         sin_cos = route_preview(fields, td["position"], td["heading"], self.geodesic.map_size, self.distance, rows)
-        angle = torch.atan2(sin_cos[:, :1], sin_cos[:, 1:])
-        td.set("action", (self.gain * angle / self.turn_limit).clamp(-1.0, 1.0))
+        td.set("action", pursuit_action(sin_cos, self.gain, self.turn_limit))
         return td
 
 

@@ -326,7 +326,7 @@ class NStepReturns:
 # Learners: what happens to each collected batch
 
 
-def pilot_labels(recipe: Recipe):
+def guidance_labels(recipe: Recipe):
     """The pilot that labels each collected batch (``algorithm.guidance``), or ``None``."""
     g = recipe.algorithm.guidance
     if g.weight <= 0:
@@ -346,7 +346,7 @@ class ReplayLearner:
         self.a, self.algo, self.buffer, self.state = recipe.algorithm, algo, buffer, state
         self.credit = 0.0
         self.mark_own = recipe.uses_demonstrations  # the buffer then tells the expert's transitions apart
-        self.labels = pilot_labels(recipe)
+        self.labels = guidance_labels(recipe)
         self.keys = (*TRANSITION_KEYS, EXPERT_ACTION_KEY) if self.labels else TRANSITION_KEYS
         self.n_step = (NStepReturns(self.a.n_steps, self.a.gamma, device=recipe.training.device,
                                     extra_keys=self.keys[len(TRANSITION_KEYS):])
@@ -390,7 +390,7 @@ class RolloutLearner:
     def __init__(self, recipe: Recipe, k: int, algo: Algorithm) -> None:
         self.algo = algo
         self.generator = torch.Generator().manual_seed(recipe.training.seed * 7919 + k)
-        self.labels = pilot_labels(recipe)
+        self.labels = guidance_labels(recipe)
 
     def learn(self, batch: TensorDictBase) -> Iterator[dict[str, torch.Tensor]]:
         if self.labels is not None:
@@ -850,7 +850,7 @@ class _Run:
 
         stage, t = self.recipe.curriculum[k], self.recipe.training
         env = make_train_env(self.recipe, stage, seed=t.seed * 1000 + 500 + k)
-        labels = pilot_labels(self.recipe)
+        labels = guidance_labels(self.recipe)
         # With guidance on, the demonstrator is the labelling pilot itself (its margin,
         # aim, replanning, line of sight, veer_left): its action is stored as the label
         # of its own transitions, so it must be the action the labeller would give.
