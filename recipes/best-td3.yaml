@@ -18,13 +18,17 @@
 # at gain 1 (those cells kept as deleted runs, docs/results/best-td3-gain1). At gain 0.5,
 # as best-sac.yaml's, probes of seeds 0, 3 and 4 turned 17.5 / 21.8, 15.8 / 21.2 and
 # 15.9 / 19.9 (their gain-1 cells 17.6 / 23.8, 16.7 / 21.9, 18.4 / 23.2).
-# The route preview as best-sac.yaml's (env.route_preview 24) with guidance weight 10,
+# The route preview (env.route_preview, as best-sac.yaml's at 24) with guidance weight 10,
 # but the pilot's labels (teacher: pilot), not field pursuit's: probes of seed 0 turned
 # 12.2 / 14.9 on routes 396.7 / 397.7 with the pilot's, 12.5 / 15.0 on 401.7 / 403.4
 # with field pursuit's, against 17.5 / 21.7 on 403.1 / 405.1 without the preview
-# (docs/results.md, "A teacher that reads the preview").
+# (docs/results.md, "A teacher that reads the preview"). The preview at 30 (env.route_preview
+# below), not best-sac.yaml's 24: a probe of seed 0 turned 11.5 / 13.9 on routes 397.6 / 398.6
+# with it, 0.7 / 1.0 less than at 24, every row 100% (docs/results.md, the same subsection).
 extends: best-sac.yaml
 name: best-td3
+env:
+  route_preview: 30.0   # best-sac.yaml's 24 turned 0.7 / 1.0 more in a probe (header)
 algorithm:
   name: td3
   lr: 3.0e-4
