@@ -66,7 +66,7 @@ def main() -> None:
         pilot, pilot_name = APFPlanner((300.0, 300.0)), "the APF planner"
     policy = CostlyActor(actor, pilot)
     t0 = time.perf_counter()
-    ep = run_episodes(policy, SCENARIO, episodes=args.episodes, seed=0)
+    ep = run_episodes(policy, SCENARIO, episodes=args.episodes, seed=0, fly_copies_once=False)  # a benchmark of batched flight
     batched = time.perf_counter() - t0
     m = episode_metrics(ep.outcome, ep.returns, ep.turn, ep.steps)
     steps_mean = float(ep.steps.double().mean())
@@ -94,7 +94,7 @@ def main() -> None:
         learned, lrec = pilot, pilot_recipe
         t = planning_time(learned, SCENARIO, lrec.env, trajectories=5, compile=True)
         t0 = time.perf_counter()
-        ep2 = run_episodes(learned, SCENARIO, episodes=args.episodes, env_section=lrec.env, seed=0)
+        ep2 = run_episodes(learned, SCENARIO, episodes=args.episodes, env_section=lrec.env, seed=0, fly_copies_once=False)
         b2 = time.perf_counter() - t0
         m2 = episode_metrics(ep2.outcome, ep2.returns, ep2.turn, ep2.steps)
         lines.append(

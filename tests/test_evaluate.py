@@ -2,13 +2,20 @@
 
 import math
 from dataclasses import replace
+from pathlib import Path
 
 import pytest
 import torch
 from torchrl.envs.utils import step_mdp
 
 from uavrl import Obstacle, Scenario, Start, Target, make_env
-from uavrl.evaluate import episode_metrics, evaluate_policy, planning_time, run_episodes
+from uavrl.evaluate import (
+    episode_metrics,
+    evaluate_policy,
+    load_policy,
+    planning_time,
+    run_episodes,
+)
 from uavrl.kernel import WorldKernel
 from uavrl.physics import OUTCOME
 from uavrl.planners import APFPlanner, shortest_path, shortest_path_length
@@ -384,3 +391,23 @@ def test_previous_action_in_the_observation_end_to_end():
     m = evaluate_policy(algo.actor, "test_unfamiliar", 4, env_section=r.env)
     assert m["episodes"] == 4
     assert planning_time(algo.actor, "test_unfamiliar", r.env, trajectories=1)["planning_trajectories"] == 1
+
+
+def test_a_fixed_start_flown_deterministically_is_one_episode_counted_n_times():
+    """Rows that all start in the same state, flown without noise, are copies of one
+    episode: ``run_episodes`` flies one and counts it N times, with the same results as
+    flying all N (here a trained policy through test II's sudden threat)."""
+    actor, recipe = load_policy(Path(__file__).resolve().parent.parent / "policies" / "sac.pt")
+    kw = dict(env_section=recipe.env, seed=5, record_routes=2)
+    once = run_episodes(actor, "test_sudden_threat", 4, "deterministic", **kw)
+    every = run_episodes(actor, "test_sudden_threat", 4, "deterministic", fly_copies_once=False, **kw)
+    assert once.flown == 1 and every.flown == 4
+    assert torch.equal(once.outcome, every.outcome) and torch.equal(once.steps, every.steps)
+    # A batch of 1 and one of 4 round the network's sums differently, at float32's last digits.
+    torch.testing.assert_close(once.returns, every.returns, rtol=1e-5, atol=1e-3)
+    torch.testing.assert_close(once.turn, every.turn, rtol=1e-5, atol=1e-4)
+    assert (once.outcome == OUTCOME["success"]).all() and once.steps[0] > 300  # the whole route, past the threat
+    assert all(len(r) == once.steps[0] + 1 and abs(r - every.routes[0]).max() < 1e-3 for r in once.routes)
+    # Jittered starts, or a sampled policy: the rows differ, every one is flown.
+    assert run_episodes(actor, "test_sudden_threat", 3, "deterministic", 5.0, 10.0, recipe.env, seed=5).flown == 3
+    assert run_episodes(actor, "test_sudden_threat", 3, "stochastic", env_section=recipe.env, seed=5).flown == 3

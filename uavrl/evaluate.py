@@ -205,6 +205,12 @@ class Episodes:
     seconds: float
     routes: list[np.ndarray] = field(default_factory=list)
     route_outcomes: list[str] = field(default_factory=list)
+    flown: int = 0  # episodes simulated: 1 where the rows were copies of one (run_episodes), else all
+
+
+def _copies_of_one(td: TensorDictBase) -> bool:
+    """Every row of ``td`` holds the same state as its first."""
+    return all(torch.equal(v, v[:1].expand_as(v)) for v in td.values(include_nested=True, leaves_only=True))
 
 
 def _env_kwargs(es: EnvSection) -> dict[str, Any]:
@@ -230,6 +236,7 @@ def run_episodes(
     record_routes: int = 0,
     compact_below: float = 0.5,
     geodesic: GeodesicFields | None = None,
+    fly_copies_once: bool = True,
 ) -> Episodes:
     """Run ``episodes`` episodes at once; each row's first episode counts.
 
@@ -239,6 +246,12 @@ def run_episodes(
     seeded by ``seed`` (a policy already wrapped in :class:`EvaluationPolicy` is used
     as it is, its mode must be ``mode``). ``geodesic``: solved fields to reuse (with the
     geodesic attraction), for a caller that flies the same maps again.
+
+    ``fly_copies_once``: where every row starts in the same state (a fixed start on a
+    fixed map) and ``mode`` is deterministic, the episodes are copies of one (the
+    policy draws no noise and the env draws nothing after a reset), so that one is
+    flown and counted ``episodes`` times; ``Episodes.flown`` says how many were flown.
+    False flies them all (a benchmark of batched flight).
     """
     if mode not in MODES:
         raise ValueError(f"mode: expected one of {MODES}, got {mode!r}")
@@ -261,7 +274,11 @@ def run_episodes(
     t0 = time.perf_counter()
     td = env.reset()
     routes = [[p] for p in td["position"][:record_routes].cpu().numpy()] if record_routes else []
-    live = torch.ones(episodes, dtype=torch.bool, device=dev)  # rows still in their first episode
+    copies = fly_copies_once and mode == "deterministic" and episodes > 1 and _copies_of_one(td)
+    if copies:  # fly the first row alone: the same compaction as below, at the start
+        ids, td = ids[:1], td[:1]
+        env = make_env(sc, batch_size=1, device=device, seed=seed, geodesic=geodesic, **kw)
+    live = torch.ones(ids.numel(), dtype=torch.bool, device=dev)  # rows still in their first episode
     for _ in range(es.world.max_steps + 1):
         td = policy(td)
         td = env.step(td)
@@ -291,10 +308,15 @@ def run_episodes(
             live = torch.ones(keep.numel(), dtype=torch.bool, device=dev)
             env = make_env(sc, batch_size=int(keep.numel()), device=device, seed=seed, geodesic=geodesic, **kw)
     seconds = time.perf_counter() - t0
+    if copies:  # every episode is the first one's
+        for t in (outcome, returns, turn, steps):
+            t[1:] = t[0]
+        routes = [routes[0] for _ in routes]
     names = {v: k for k, v in OUTCOME.items()}
     return Episodes(
         outcome.cpu(), returns.cpu(), turn.cpu(), steps.cpu(), seconds,
         [np.asarray(r) for r in routes], [names[int(o)] for o in outcome[:record_routes].cpu()],
+        1 if copies else episodes,
     )
 
 
@@ -313,7 +335,7 @@ def evaluate_policy(
     es = env_section or EnvSection()
     ep = run_episodes(policy, scenario, episodes, mode, jitter_radius, jitter_heading_deg, es, device, seed)
     m = episode_metrics(ep.outcome, ep.returns, ep.turn, ep.steps, es.world.step_length, es.world.turn_limit_deg)
-    m["seconds_per_trajectory_batched"] = ep.seconds / episodes
+    m["seconds_per_trajectory_batched"] = ep.seconds / ep.flown
     return m
 
 
@@ -472,7 +494,7 @@ def evaluate_scenarios(
         row: dict[str, Any] = {"policy": label, "scenario": sc.name, "mode": mode, "jitter_radius": jitter_radius,
                                "jitter_heading_deg": jitter_heading_deg}
         row.update(episode_metrics(ep.outcome, ep.returns, ep.turn, ep.steps, es.world.step_length, es.world.turn_limit_deg))
-        row["seconds_per_trajectory_batched"] = ep.seconds / episodes
+        row["seconds_per_trajectory_batched"] = ep.seconds / ep.flown
         if planning_trajectories:  # learned actors only (see planning_time)
             row.update(planning_time(policy, sc, es, planning_trajectories, jitter_radius, jitter_heading_deg, device, seed,
                                      compile=compile_planner))
