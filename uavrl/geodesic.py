@@ -365,7 +365,9 @@ def field_lookup(field: Tensor, position: Tensor, size: tuple[float, float], cel
         rows = torch.arange(field.shape[0], device=field.device)
     base = rows.unsqueeze(-1) * (nx * ny) + iu.long() * ny + jv.long()  # [B, P]
     corners = torch.tensor((0, 1, ny, ny + 1), device=field.device)
-    f = field.reshape(-1)[base.unsqueeze(-1) + corners]  # [B, P, 4]: (i, j), (i, j+1), (i+1, j), (i+1, j+1)
+    idx = base.unsqueeze(-1) + corners  # [B, P, 4]: (i, j), (i, j+1), (i+1, j), (i+1, j+1)
+    # index_select of the flat field: the same gather as field.reshape(-1)[idx], faster on the CPU
+    f = field.reshape(-1).index_select(0, idx.reshape(-1)).view(idx.shape)
     lo = torch.lerp(f[..., 0], f[..., 1], fv)
     hi = torch.lerp(f[..., 2], f[..., 3], fv)
     return torch.lerp(lo, hi, fu)
