@@ -97,10 +97,18 @@ def main() -> None:
         ep2 = run_episodes(learned, SCENARIO, episodes=args.episodes, env_section=lrec.env, seed=0, fly_copies_once=False)
         b2 = time.perf_counter() - t0
         m2 = episode_metrics(ep2.outcome, ep2.returns, ep2.turn, ep2.steps)
-        lines.append(
+        # The default: a fixed start flown deterministically is one episode counted N times.
+        t0 = time.perf_counter()
+        ep3 = run_episodes(learned, SCENARIO, episodes=args.episodes, env_section=lrec.env, seed=0)
+        b3 = time.perf_counter() - t0
+        m3 = episode_metrics(ep3.outcome, ep3.returns, ep3.turn, ep3.steps)
+        lines += [
             f"| the trained policy alone ({lrec.network.actor}): {args.episodes:,} episodes batched "
-            f"(success {m2['success_rate']:.0%}) / one trajectory at batch 1 | {b2:.1f} s / {t['planning_seconds']:.3f} s | |"
-        )
+            f"(success {m2['success_rate']:.0%}) / one trajectory at batch 1 | {b2:.1f} s / {t['planning_seconds']:.3f} s | |",
+            f"| the same {args.episodes:,} from the fixed start as `uavrl evaluate` flies them by default: one episode "
+            f"counted {args.episodes:,} times (flown: {ep3.flown}; M_a {m3['smoothness']:.4f} against {m2['smoothness']:.4f} "
+            f"flying all) | {b3:.2f} s ({b2 / b3:.0f}x less) | |",
+        ]
     text = "\n".join(lines)
     print(text)
     if not args.no_write:
