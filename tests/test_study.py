@@ -352,3 +352,20 @@ def test_retime_planning_rewrites_only_the_planning_numbers_of_finished_cells(tm
     assert run.data.metrics["eval/test_unfamiliar/deterministic/planning_seconds_per_step"] == next(
         r["planning_seconds_per_step"] for r in after if (r["scenario"], r["row"]) == ("test_unfamiliar", "deterministic"))
     assert run.data.tags["uavrl.planning_retimed"] == git_commit()
+
+
+def test_the_commit_is_read_once_so_a_worker_keeps_the_one_it_started_with(monkeypatch):
+    """A study worker runs the code it started with for hours; its cells are tagged with
+    that commit, not with wherever the checkout has moved since (``run_study`` reads
+    it at its start)."""
+    import uavrl.tracking as tracking
+
+    heads = iter(["a" * 40, "b" * 40])
+    monkeypatch.setattr(tracking.subprocess, "run",
+                        lambda *a, **k: subprocess.CompletedProcess(a, 0, next(heads) + "\n", ""))
+    tracking.git_commit.cache_clear()
+    try:
+        assert tracking.git_commit() == "a" * 40
+        assert tracking.git_commit() == "a" * 40  # HEAD moved on to b...: this process's code did not
+    finally:
+        tracking.git_commit.cache_clear()

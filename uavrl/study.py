@@ -162,7 +162,13 @@ def run_study(path: str | Path, overrides: list[str] | None = None, storage: str
     from mlflow.tracking import MlflowClient
 
     from uavrl.evaluate import evaluate_scenarios
-    from uavrl.tracking import Tracker, check_tracking_server, default_tracking_uri, read_spool
+    from uavrl.tracking import (
+        Tracker,
+        check_tracking_server,
+        default_tracking_uri,
+        git_commit,
+        read_spool,
+    )
     from uavrl.train import train
     from uavrl.workers import (
         DEFAULT_HEARTBEAT,
@@ -172,6 +178,7 @@ def run_study(path: str | Path, overrides: list[str] | None = None, storage: str
         work_through,
     )
 
+    git_commit()  # this worker's code, read now: its cells are tagged with it, however long it runs
     study, recipes = load_study(path, overrides)
     uri = default_tracking_uri(study.tracking.tracking_uri)
     check_tracking_server(uri)  # before anything is created

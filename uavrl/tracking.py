@@ -16,6 +16,7 @@ to ``spool_path`` and delivered by ``uavrl train --resume RUN``.
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import math
@@ -109,7 +110,11 @@ def run_url(uri: str, experiment_id: str, run_id: str) -> str | None:
     return f"{uri.rstrip('/')}/#/experiments/{experiment_id}/runs/{run_id}"
 
 
+@functools.cache
 def git_commit() -> str:
+    """The commit of the checkout this process's code came from, read once, on the first
+    call: a long-lived study worker keeps the code it started with, whatever the checkout
+    moves on to, so its cells are tagged with that (``run_study`` reads it at the start)."""
     try:
         out = subprocess.run(
             ["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=False, cwd=Path(__file__).parent
