@@ -27,7 +27,7 @@ from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 from tensordict import TensorDictBase
@@ -70,6 +70,9 @@ from uavrl.tracking import (
     make_tracker,
     read_spool,
 )
+
+if TYPE_CHECKING:  # the annotation's; guidance_labels imports them where it uses them
+    from uavrl.guidance import PilotLabels, PreviewLabels
 
 __all__ = [
     "NonFiniteLoss",
@@ -326,8 +329,9 @@ class NStepReturns:
 # Learners: what happens to each collected batch
 
 
-def guidance_labels(recipe: Recipe):
-    """The pilot that labels each collected batch (``algorithm.guidance``), or ``None``."""
+def guidance_labels(recipe: Recipe) -> PilotLabels | PreviewLabels | None:
+    """The teacher that labels each collected batch (``algorithm.guidance.teacher``): the
+    shortest-route pilot or field pursuit of the route preview; ``None`` without guidance."""
     g = recipe.algorithm.guidance
     if g.weight <= 0:
         return None
