@@ -12,17 +12,26 @@ import sys
 import time
 
 from selenium import webdriver
+from selenium.common.exceptions import StaleElementReferenceException
 from selenium.webdriver.chrome.service import Service
 from selenium.webdriver.common.actions.action_builder import ActionBuilder
 from selenium.webdriver.common.by import By
 from selenium.webdriver.common.keys import Keys
 
 
-def _click_text(driver, text: str) -> bool:
-    for el in driver.find_elements(By.CSS_SELECTOR, "button, [role=button], div"):
-        if (el.text or el.get_attribute("aria-label") or "").strip() == text and el.is_displayed():
-            el.click()
-            return True
+def _click_text(driver, text: str, tries: int = 5, by: str = By.CSS_SELECTOR,
+                selector: str = "button, [role=button], div") -> bool:
+    # The page still renders while it is searched (slow on a loaded machine): an element
+    # found may be gone when it is read, so the search starts again.
+    for _ in range(tries):
+        try:
+            for el in driver.find_elements(by, selector):
+                if (el.text or el.get_attribute("aria-label") or "").strip() == text and el.is_displayed():
+                    el.click()
+                    return True
+            return False
+        except StaleElementReferenceException:
+            time.sleep(2)
     return False
 
 
@@ -67,10 +76,8 @@ def main() -> None:
         name = next(e for e in driver.find_elements(By.XPATH, "//*[normalize-space(text())='Run Name']") if e.is_displayed())
         _click_at(driver, name.location["x"] - 65, name.location["y"] + name.size["height"] // 2)
         time.sleep(2)
-        shown = [e for e in driver.find_elements(By.XPATH, "//*[normalize-space(text())='Show all runs']") if e.is_displayed()]
-        if not shown:
+        if not _click_text(driver, "Show all runs", by=By.XPATH, selector="//*[normalize-space(text())='Show all runs']"):
             raise SystemExit("mlflow_shots: the run list's header has no 'Show all runs' (has the UI changed?)")
-        shown[0].click()
         time.sleep(2)
         a = ActionBuilder(driver)  # the pointer off the run list: a hovered run fades the others' bars
         a.pointer_action.move_to_location(60, 700)
