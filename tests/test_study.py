@@ -2,6 +2,7 @@
 report rebuilt from MLflow alone in a fresh process."""
 
 import csv
+import math
 import os
 import subprocess
 import sys
@@ -65,6 +66,8 @@ def test_small_study_end_to_end(tmp_path, monkeypatch):
     assert "### Generalisation: 3 unseen random maps" in md
     assert "| test_unfamiliar | the paper's SAC | 1 | 100.0% |" in md  # the paper's numbers beside ours
     assert "| SAC | 1 |" in md and "M_s stochastic-jitter" in md  # every seed on its own line, every row
+    from uavrl.report import download_json
+
     seed_rows = {tuple(line.split(" | ")[:2]): line for line in md.splitlines() if line.startswith("| ") and
                  line.split(" | ")[1:2] in (["0"], ["1"])}
     for k in kids:
@@ -72,10 +75,18 @@ def test_small_study_end_to_end(tmp_path, monkeypatch):
         if k.info.run_id == old.info.run_id:  # the sum of its time/* sections, marked as a lower bound
             spent = sum(m.value for name in ("collect", "buffer", "update", "select", "log", "checkpoint")
                         for m in client.get_metric_history(k.info.run_id, f"time/{name}"))
-            assert line.endswith(f"| ≥ {spent / 60:.1f} |") and "≥ marks a run trained before that tag" in md
+            assert f"| ≥ {spent / 60:.1f} |" in line and "≥ marks a run trained before that tag" in md
             assert spent / 60 <= float(old.data.tags["uavrl.train_seconds"]) / 60 + 0.05  # a lower bound indeed
         else:
-            assert line.endswith(f"| {float(k.data.tags['uavrl.train_seconds']) / 60:.1f} |"), line
+            assert f"| {float(k.data.tags['uavrl.train_seconds']) / 60:.1f} |" in line, line
+        assert line.endswith(f"| `{k.data.tags['git_commit'][:7]}` |"), line  # the code its worker ran
+        # M_a from the fixed start, then from jittered starts, each map in the report's order.
+        ev = download_json(client, k.info.run_id, "evaluation.json")
+        m_a = {(r["scenario"], r["row"]): r["smoothness"] for r in ev}
+        maps = list(dict.fromkeys(r["scenario"] for r in ev))
+        shown = " | ".join(" / ".join("–" if math.isnan(m_a[sc, row]) else f"{m_a[sc, row]:.1f}" for sc in maps)
+                           for row in ("deterministic", "jitter"))
+        assert shown in line, (shown, line)
     gen = {r["algorithm"]: r for r in csv.DictReader((out / "generalisation.csv").open())}
     assert set(gen) == {"SAC", "PPO", "TD3", "APF planner (yardstick)"} and gen["SAC"]["seeds"] == "2"
     assert (out / "generalisation_failures.png").stat().st_size > 10_000  # tiny policies fail somewhere

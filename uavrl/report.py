@@ -87,6 +87,7 @@ def collect_study(client, parent) -> dict[str, Any]:
             "run_id": c.info.run_id,
             "label": c.data.tags.get("study_label", c.data.tags.get("algorithm", "?")),
             "seed": int(c.data.tags.get("seed", 0)),
+            "commit": c.data.tags.get("git_commit", ""),
             "rows": download_json(client, c.info.run_id, "evaluation.json"),
             "generalisation": _optional_json(client, c.info.run_id, "generalisation.json"),
             "history": hist,
@@ -368,30 +369,36 @@ def _paper_table(data: dict[str, Any]) -> str:
 
 
 def _seeds_table(data: dict[str, Any]) -> str:
-    """Every seed on its own line: success in each row and the deterministic route's M_a and
-    M_l on each test map, success on the unseen maps (targets are asked of every seed) and
-    the minutes its training took."""
+    """Every seed on its own line: success in each row, the deterministic route's M_a and M_l
+    on each test map (from the fixed start, and from jittered starts where the study has that
+    row), success on the unseen maps (targets are asked of every seed), the minutes its
+    training took and the commit its worker ran."""
     from uavrl.generalisation import generalisation_summary
 
     rows = list(dict.fromkeys(r["row"] for c in data["children"] for r in c["rows"]))
     scenarios = list(dict.fromkeys(r["scenario"] for c in data["children"] for r in c["rows"]))
+    routes = [("deterministic", "det.")] + ([("jitter", "jitter")] if "jitter" in rows else [])
     order = " / ".join(scenarios)
     legend = f"Each cell: {order}. Training: minutes of wall clock to the trained policy (tag `uavrl.train_seconds`)"
     if any(c.get("train_minutes_from") == "sections" for c in data["children"]):
         legend += ("; ≥ marks a run trained before that tag: a lower bound, the sum of its `time/*` sections "
                    "(setup and the work between sections are not in them)")
+    legend += ". Commit: the run's tag `git_commit`, the code its worker ran"
+    metrics = [(key, row, f"{name} {label}") for key, name in (("smoothness", "M_a"), ("length", "M_l"))
+               for row, label in routes]
     md = ["### Every seed", "", legend + ".", "",
-          "| algorithm | seed | " + " | ".join(f"M_s {r}" for r in rows)
-          + " | M_a det. | M_l det. | unseen maps | training (min) |",
-          "|---|---:|" + "---:|" * (len(rows) + 4)]
+          "| algorithm | seed | " + " | ".join(f"M_s {r}" for r in rows) + " | "
+          + " | ".join(head for _, _, head in metrics) + " | unseen maps | training (min) | commit |",
+          "|---|---:|" + "---:|" * (len(rows) + len(metrics) + 2) + "---|"]
     for c in data["children"]:
         cells = [" / ".join(_fmt(_row_metric(c, sc, r, "success_rate"), "{:.1%}") for sc in scenarios) for r in rows]
-        for key in ("smoothness", "length"):
-            cells.append(" / ".join(_fmt(_row_metric(c, sc, "deterministic", key), "{:.1f}") for sc in scenarios))
+        for key, row, _ in metrics:
+            cells.append(" / ".join(_fmt(_row_metric(c, sc, row, key), "{:.1f}") for sc in scenarios))
         gen = generalisation_summary(c["generalisation"])["success_rate"] if c.get("generalisation") else math.nan
         cells.append(_fmt(gen, "{:.1%}"))
         minutes = _fmt(c.get("train_minutes", math.nan), "{:.1f}")
         cells.append(("≥ " if c.get("train_minutes_from") == "sections" and minutes != "–" else "") + minutes)
+        cells.append(f"`{c['commit'][:7]}`" if c.get("commit") else "–")
         md.append(f"| {c['label']} | {c['seed']} | " + " | ".join(cells) + " |")
     return "\n".join([*md, ""])
 
