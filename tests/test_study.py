@@ -79,7 +79,7 @@ def test_small_study_end_to_end(tmp_path, monkeypatch):
             assert spent / 60 <= float(old.data.tags["uavrl.train_seconds"]) / 60 + 0.05  # a lower bound indeed
         else:
             assert f"| {float(k.data.tags['uavrl.train_seconds']) / 60:.1f} |" in line, line
-        assert line.endswith(f"| `{k.data.tags['git_commit'][:7]}` |"), line  # the code its worker ran
+        assert line.endswith(f"| `{k.data.tags['git_commit'][:7]}` |"), line  # the code of the worker that started it
         # M_a from the fixed start, then from jittered starts, each map in the report's order.
         ev = download_json(client, k.info.run_id, "evaluation.json")
         m_a = {(r["scenario"], r["row"]): r["smoothness"] for r in ev}

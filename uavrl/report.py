@@ -372,7 +372,7 @@ def _seeds_table(data: dict[str, Any]) -> str:
     """Every seed on its own line: success in each row, the deterministic route's M_a and M_l
     on each test map (from the fixed start, and from jittered starts where the study has that
     row), success on the unseen maps (targets are asked of every seed), the minutes its
-    training took and the commit its worker ran."""
+    training took and the commit of the worker that started it."""
     from uavrl.generalisation import generalisation_summary
 
     rows = list(dict.fromkeys(r["row"] for c in data["children"] for r in c["rows"]))
@@ -383,7 +383,8 @@ def _seeds_table(data: dict[str, Any]) -> str:
     if any(c.get("train_minutes_from") == "sections" for c in data["children"]):
         legend += ("; ≥ marks a run trained before that tag: a lower bound, the sum of its `time/*` sections "
                    "(setup and the work between sections are not in them)")
-    legend += ". Commit: the run's tag `git_commit`, the code its worker ran"
+    legend += (". Commit: the run's tag `git_commit`, the code of the worker that started it "
+               "(a run resumed by a later worker keeps it)")
     metrics = [(key, row, f"{name} {label}") for key, name in (("smoothness", "M_a"), ("length", "M_l"))
                for row, label in routes]
     md = ["### Every seed", "", legend + ".", "",
