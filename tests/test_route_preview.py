@@ -231,3 +231,55 @@ def test_training_stores_field_pursuit_s_label_with_every_transition(tmp_path):
     teacher = PreviewLabels(GuidanceSection(teacher="preview", gain=0.5), 15.0).actions(obs)
     assert torch.allclose(labels, teacher, atol=1e-6) and float(labels.abs().max()) > 0.05
     assert not torch.allclose(labels, data["action"][:n], atol=1e-3)  # random actions, labelled
+
+
+def test_compiled_probes_and_preview_observe_what_the_eager_ones_do():
+    """``env.compile_probes`` compiles the geodesic probes and the preview (the memo stays
+    eager): on random maps, a map per row with partial resets, the compiled env's
+    observations and rewards equal the eager env's."""
+    from torch._dynamo.utils import counters
+
+    kw = dict(batch_size=[6], seed=3, attraction="geodesic", observe_previous_action=True, route_preview=24.0,
+              world={"max_steps": 50})  # ranges end early: partial resets
+    eager = make_env("recipes/maps/random-four.yaml", **kw)
+    fused = make_env("recipes/maps/random-four.yaml", compile_probes=True, **kw)
+    before = counters["stats"]["unique_graphs"]
+    te, tf = eager.reset(), fused.reset()
+    gen = torch.Generator().manual_seed(0)
+    resets = 0
+    for t in range(120):
+        torch.testing.assert_close(tf["observation"], te["observation"], rtol=0, atol=1e-4, msg=f"step {t}")
+        a = FieldPursuitActor()(te["observation"]) + torch.rand(6, 1, generator=gen) * 0.6 - 0.3
+        te["action"], tf["action"] = a, a.clone()
+        (oe, te), (of, tf) = eager.step_and_maybe_reset(te), fused.step_and_maybe_reset(tf)
+        torch.testing.assert_close(of["next", "reward"], oe["next", "reward"], rtol=0, atol=1e-4)
+        assert torch.equal(of["next", "done"], oe["next", "done"])
+        resets += int(oe["next", "done"].sum())
+    assert resets > 0  # partial resets: new maps for some rows, solved by the eager memo
+    assert counters["stats"]["unique_graphs"] > before  # it really compiled
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10_000), batch=st.sampled_from([1, 3, 8, 64]))
+def test_descent_is_the_per_point_lookup_bit_for_bit(seed, batch):
+    """field_descent's loop (the lookup's arithmetic with its constants hoisted) gives,
+    bit for bit, what stepping by field_lookup's five readings gives: rows index a few
+    maps, points anywhere on and off the map."""
+    from uavrl.geodesic import ROUTE_PREVIEW_STEP, field_lookup
+
+    gen = torch.Generator().manual_seed(seed)
+    xy, r = (torch.rand(3, 2, generator=gen) * 200 + 50).tolist(), (torch.rand(3, generator=gen) * 20 + 10).tolist()
+    circles = [(x, y, ri) for (x, y), ri in zip(xy, r, strict=True)]
+    fields = torch.cat([_field((250.0, 260.0), circles[:1]), _field((40.0, 200.0), circles), _field((150.0, 150.0))])
+    pos = torch.rand(batch, 2, generator=gen) * 340 - 20
+    rows = torch.randint(0, 3, (batch,), generator=gen)
+    d = 0.5 * 300.0 / 100
+    probe = torch.tensor([[d, 0.0], [-d, 0.0], [0.0, d], [0.0, -d], [0.0, 0.0]])
+    p = pos
+    for _ in range(12):
+        v = field_lookup(fields, p.unsqueeze(1) + probe, SIZE, 100, rows)
+        g = torch.stack((v[:, 0] - v[:, 1], v[:, 2] - v[:, 3]), -1)
+        move = g * (-ROUTE_PREVIEW_STEP / torch.linalg.vector_norm(g, dim=-1, keepdim=True).clamp_min(1e-9))
+        p = torch.where(v[:, 4:5] < ROUTE_PREVIEW_STEP, p, p + move)
+    assert torch.equal(field_descent(fields, pos, SIZE, 24.0, rows=rows), p)
+    assert torch.equal(field_descent(fields[rows], pos, SIZE, 24.0), p)

@@ -219,6 +219,7 @@ def _env_kwargs(es: EnvSection) -> dict[str, Any]:
         "observe_previous_action": es.observe_previous_action, "attraction": es.attraction,
         "geodesic_margin": es.geodesic_margin, "probe_spacing": es.probe_spacing,
         "geodesic_solver": es.geodesic_solver, "route_preview": es.route_preview,
+        "compile_probes": es.compile_probes,
     }
 
 

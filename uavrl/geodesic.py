@@ -389,14 +389,34 @@ def field_descent(field: Tensor, position: Tensor, size: tuple[float, float], di
     :func:`field_lookup`. Pure tensor operations in a loop of fixed length, so it
     compiles and exports."""
     cells = field_cells(field, size)
-    d = 0.5 * max(float(size[0]), float(size[1])) / cells
+    h = max(float(size[0]), float(size[1])) / cells
+    d = 0.5 * h
+    nx, ny = field.shape[-2:]
+    dev, dt = position.device, position.dtype
+    # At batch 1 to 200 every tensor call costs about the same, so the loop is
+    # :func:`field_lookup`'s arithmetic with its constants taken out of it and both
+    # coordinates in one tensor: half the calls, the same numbers bit for bit
+    # (tests/test_route_preview.py holds it to the per-point lookup).
     # Five readings a step: +x, -x, +y, -y and the point itself.
-    probe = torch.tensor([[d, 0.0], [-d, 0.0], [0.0, d], [0.0, -d], [0.0, 0.0]], device=position.device,
-                         dtype=position.dtype)
+    probe = torch.tensor([[d, 0.0], [-d, 0.0], [0.0, d], [0.0, -d], [0.0, 0.0]], device=dev, dtype=dt)
+    top = torch.tensor([nx - 1 - 1e-4, ny - 1 - 1e-4], device=dev, dtype=dt)  # field_lookup's clamp
+    stride = torch.tensor([ny, 1], device=dev)
+    if rows is None:
+        rows = torch.arange(field.shape[0], device=dev)
+    # each row's field in the flat grid, plus its cell's four corners: (i, j), (i, j+1), (i+1, j), (i+1, j+1)
+    base = (rows * (nx * ny)).view(-1, 1, 1) + torch.tensor((0, 1, ny, ny + 1), device=dev).view(1, 1, 4)
+    flat = field.reshape(-1)
+    b = position.shape[0]
     p = position
     for _ in range(max(1, int(round(float(distance) / step)))):
-        v = field_lookup(field, p.unsqueeze(1) + probe, size, cells, rows)  # [B, 5]
-        g = torch.stack((v[:, 0] - v[:, 1], v[:, 2] - v[:, 3]), -1)
+        uv = torch.minimum(((p.unsqueeze(1) + probe) / h).clamp_min(0.0), top)  # [B, 5, 2]: grid units
+        iuv = uv.floor()
+        fuv = uv - iuv
+        idx = (iuv.long() * stride).sum(-1, keepdim=True) + base  # [B, 5, 4]
+        f = flat.index_select(0, idx.view(-1)).view(b, 5, 2, 2)
+        lohi = torch.lerp(f[..., 0], f[..., 1], fuv[..., 1:2])  # along y at i and at i+1
+        v = torch.lerp(lohi[..., 0], lohi[..., 1], fuv[..., 0])  # [B, 5]
+        g = v[:, 0:4:2] - v[:, 1:4:2]
         move = g * (-step / torch.linalg.vector_norm(g, dim=-1, keepdim=True).clamp_min(1e-9))
         p = torch.where(v[:, 4:5] < step, p, p + move)
     return p

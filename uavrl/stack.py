@@ -123,7 +123,7 @@ def apf_transforms(
     carry = [PreviousAction()] if previous_action != "none" else []
     if previous_action == "observe":
         parts.append(PREVIOUS_ACTION[0])
-    preview = [RoutePreview(geodesic, route_preview)] if route_preview else []
+    preview = [RoutePreview(geodesic, route_preview, compile=compile_probes)] if route_preview else []
     if preview:
         parts.append(ROUTE_PREVIEW[0])
     return Compose(
@@ -195,7 +195,8 @@ def make_env(
         world: vehicle and episode constants (a ``WorldParams`` or a mapping); its
             ``step_length`` is also the probes' spacing unless ``probe_spacing``.
         reward_baseline: ``R_0``, subtracted every step.
-        compile_probes: run the probe-potential kernel through ``torch.compile``.
+        compile_probes: run the probe-potential and route-preview kernels through
+            ``torch.compile`` (the geodesic memo stays eager).
         keep_parts: keep the observation's parts (``goal_body``...) beside it.
         turn_penalty: ``reward -= turn_penalty * |a|`` each step (0: the paper's reward).
         action_rate_penalty: ``reward -= c * |a_t - a_{t-1}|^p`` each step, with

@@ -118,18 +118,22 @@ def probe_potentials(
     params: ApfParams,
     geodesic: GeodesicFields | None = None,
     field: Tensor | None = None,
+    rows: Tensor | None = None,
 ) -> Tensor:
     """Raw potential ``U`` (eq. 15) at every probe point: ``[..., P]``.
 
     With ``geodesic``, the attraction pays for the distance to the goal round the
     circles instead of the straight line (``env.attraction: geodesic``); ``field``
-    [N, nx, ny] is that distance already solved for each row's map (pure tensor
-    operations, so the batch-1 planning step compiles with it).
+    [N, nx, ny] is that distance already solved for each row's map, or with ``rows``
+    [N] (each row's index into it, :meth:`GeodesicFields.maps`) [U, nx, ny] for the
+    distinct maps only. Given ``field`` it is pure tensor operations, so it compiles
+    (the batch-1 planning step, ``env.compile_probes``).
     """
     points = probe_points(position, heading, offsets)
     goal_distance = None
     if field is not None:
-        goal_distance = field_lookup(field, points.reshape(field.shape[0], -1, 2), size, field_cells(field, size)
+        n = field.shape[0] if rows is None else rows.shape[0]
+        goal_distance = field_lookup(field, points.reshape(n, -1, 2), size, field_cells(field, size), rows
                                      ).reshape(points.shape[:-1])
     elif geodesic is not None:
         n = len(points.shape[:-2])  # leading dims, flattened into one batch for the memo
@@ -253,11 +257,12 @@ class PotentialProbes(_ObservationTransform):
         directions_deg, points_per_direction: the probe rays (Figure 5: 5 x 5).
         spacing: distance between probes along a ray, the paper's step length ``l``
             (``make_env`` passes ``WorldParams.step_length``, or its ``probe_spacing``).
-        compile: run the probe kernel through ``torch.compile``.
+        compile: run the probe kernel through ``torch.compile`` (shapes dynamic).
         geodesic: the attraction pays for the geodesic distance to the goal (round
             the circles, :class:`uavrl.geodesic.GeodesicFields`) instead of the
-            straight line; ``None``: the paper's field. Not compiled (its memo is
-            Python).
+            straight line; ``None``: the paper's field. Its memo (Python) runs
+            eagerly and hands the kernel the solved fields, so the kernel compiles
+            with it too.
     """
 
     def __init__(
@@ -286,9 +291,7 @@ class PotentialProbes(_ObservationTransform):
         self.register_buffer(
             "offsets", probe_offsets(directions_deg, points_per_direction, spacing).float()
         )
-        self._kernel: Callable[..., Tensor] = probe_potentials
-        if compile and geodesic is None:
-            self._kernel = torch.compile(probe_potentials, dynamic=True)
+        self._kernel: Callable[..., Tensor] = torch.compile(probe_potentials, dynamic=True) if compile else probe_potentials
 
     @property
     def n_probes(self) -> int:
@@ -297,8 +300,13 @@ class PotentialProbes(_ObservationTransform):
     def _compute(self, pos: Tensor, heading: Tensor, goal: Tensor, centers: Tensor, radii: Tensor, active: Tensor) -> Tensor:
         offsets = self.offsets.to(dtype=pos.dtype)
         if self.geodesic is not None:
-            return probe_potentials(pos, heading, goal, centers, radii, active, offsets, self.map_size, self.params,
-                                    self.geodesic)
+            lead = pos.shape[:-1]  # flattened into one batch for the memo, as GeodesicFields.distance does
+            pos, heading, goal, centers, radii, active = (
+                t.reshape(-1, *t.shape[len(lead):]) for t in (pos, heading, goal, centers, radii, active))
+            fields, rows = self.geodesic.maps(goal, centers, radii, active)
+            out = self._kernel(pos, heading, goal, centers, radii, active, offsets, self.map_size, self.params,
+                               field=fields, rows=rows)
+            return out.reshape(*lead, -1)
         return self._kernel(pos, heading, goal, centers, radii, active, offsets, self.map_size, self.params)
 
     def _out_spec(self, batch_shape: torch.Size, like: TensorSpec) -> TensorSpec:
@@ -346,7 +354,9 @@ class RoutePreview(_ObservationTransform):
     Not the paper's: its 26 probes see the field 5 ahead, where the shortest route's
     next turn may not show yet; this is the field itself ``distance`` along its slope
     (``env.route_preview``). ``geodesic``: the fields the env's probes read (the same
-    memo, so no map is solved twice)."""
+    memo, so no map is solved twice). ``compile``: run the descent through
+    ``torch.compile`` (shapes dynamic; the memo stays eager): its loop of small
+    operations is most of an eager env step's time."""
 
     def __init__(
         self,
@@ -355,16 +365,18 @@ class RoutePreview(_ObservationTransform):
         in_keys: Sequence[str] = ("position", "heading", "goal", "obstacle_center", "obstacle_radius",
                                   "obstacle_active"),
         out_key: str = "route_preview",
+        compile: bool = False,
     ) -> None:
         super().__init__(in_keys=list(in_keys), out_keys=[out_key])
         if not distance > 0:
             raise ValueError(f"route_preview: expected a distance > 0, got {distance!r}")
         self.geodesic, self.distance = geodesic, float(distance)
+        self._kernel: Callable[..., Tensor] = torch.compile(route_preview, dynamic=True) if compile else route_preview
 
     def _compute(self, pos: Tensor, heading: Tensor, goal: Tensor, centers: Tensor, radii: Tensor,
                  active: Tensor) -> Tensor:
         fields, rows = self.geodesic.maps(goal, centers, radii, active)
-        return route_preview(fields, pos, heading, self.geodesic.map_size, self.distance, rows)
+        return self._kernel(fields, pos, heading, self.geodesic.map_size, self.distance, rows)
 
     def _out_spec(self, batch_shape: torch.Size, like: TensorSpec) -> TensorSpec:
         return Bounded(-1.0, 1.0, (*batch_shape, 2), dtype=like.dtype, device=like.device)
