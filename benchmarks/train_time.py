@@ -7,12 +7,21 @@ user running ``uavrl train recipes/best-td3.yaml`` would. The number is the run'
 ``uavrl.train_seconds``: setup, every stage and policy selection, not the final
 evaluation (turned off here, as is tracking).
 
-    python benchmarks/train_time.py [--recipes recipes/best-td3.yaml ...] [--seeds 0] [key=value ...]
+With ``training.compile`` or ``env.compile_probes`` a run compiles: each run starts
+with an empty compile cache (a fresh ``TORCHINDUCTOR_CACHE_DIR``, dynamo reset), so its
+minutes include what a first run on a fresh install pays; ``--warm-cache`` keeps the
+cache between runs. ``--evaluate`` keeps the recipe's final evaluation (not in the
+minutes) and adds its success, ``M_a`` and ``M_l`` per map to the table: a check that
+the run learned what the study's cells did.
+
+    python benchmarks/train_time.py [--recipes recipes/best-td3.yaml ...] [--seeds 0] [--evaluate] [key=value ...]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import tempfile
 import time
 from pathlib import Path
 
@@ -38,30 +47,63 @@ def main() -> None:
                                                      "recipes/best-ppo.yaml"])
     ap.add_argument("--seeds", nargs="+", type=int, default=[0])
     ap.add_argument("--no-write", action="store_true")
+    ap.add_argument("--evaluate", action="store_true", help="keep the recipe's final evaluation (not timed)")
+    ap.add_argument("--warm-cache", action="store_true", help="keep the compile cache between runs")
     ap.add_argument("overrides", nargs="*")
     args = ap.parse_args()
     rows = []
+    maps: list[str] = []
     for path in args.recipes:
         for seed in args.seeds:
-            recipe = load_recipe(path, [*args.overrides, f"training.seed={seed}", "evaluation.scenarios=[]",
+            recipe = load_recipe(path, [*args.overrides, f"training.seed={seed}",
+                                        *([] if args.evaluate else ["evaluation.scenarios=[]"]),
                                         "tracking.enabled=false", "training.progress=false",
                                         f"training.output_dir=outputs/bench-train-time/{Path(path).stem}-{seed}"])
-            t0 = time.perf_counter()
-            result = train(recipe)
-            call = time.perf_counter() - t0
+            compiles = recipe.training.compile or recipe.env.compile_probes
+            before = os.environ.get("TORCHINDUCTOR_CACHE_DIR")
+            with tempfile.TemporaryDirectory(prefix="uavrl-inductor-") as cache:
+                if compiles and not args.warm_cache:  # what a first run on a fresh install compiles
+                    os.environ["TORCHINDUCTOR_CACHE_DIR"] = cache
+                    torch._dynamo.reset()
+                try:
+                    t0 = time.perf_counter()
+                    result = train(recipe)
+                    call = time.perf_counter() - t0
+                finally:
+                    if before is None:
+                        os.environ.pop("TORCHINDUCTOR_CACHE_DIR", None)
+                    else:
+                        os.environ["TORCHINDUCTOR_CACHE_DIR"] = before
             stages = " + ".join(f"{s.timesteps:,}" for s in recipe.curriculum)
-            rows.append(f"| `{path}` | {seed} | {stages} | {recipe.env.num_envs} | "
-                        f"{updates(recipe)} | {result.train_seconds / 60:.1f} | {call / 60:.1f} |")
+            row = (f"| `{path}` | {seed} | {stages} | {recipe.env.num_envs} | {updates(recipe)} | "
+                   f"{'yes' if recipe.training.compile else 'no'} / {'yes' if recipe.env.compile_probes else 'no'} | "
+                   f"{result.train_seconds / 60:.1f} | {call / 60:.1f} |")
+            if args.evaluate:
+                maps = maps or list(result.evaluation)
+                row += "".join(f" {m['success_rate']:.1%} | {m['smoothness']:.2f} | {m['length']:.1f} |"
+                               for m in result.evaluation.values())
+            rows.append(row)
             print(rows[-1], flush=True)
+    head = ("| recipe | seed | timesteps | UAVs per step | updates per timestep | compiled: loss / env | "
+            "training (min) | call (min) |")
+    rule = "|---|---:|---|---:|---:|---|---:|---:|"
+    for m in maps:
+        head += f" {m}: success | M_a | M_l |"
+        rule += "---:|---:|---:|"
+    evaluated = (f" The final evaluation (not in the minutes) is the recipe's own: "
+                 f"{recipe.evaluation.episodes:,} episodes per map, {recipe.evaluation.mode}, start jitter "
+                 f"{recipe.evaluation.jitter_radius:g} / ±{recipe.evaluation.jitter_heading_deg:g}°."
+                 if args.evaluate else " The final evaluation is off.")
+    cold = "" if args.warm_cache else " A run that compiles starts with an empty compile cache."
     text = "\n".join([
         "## Training time of " + ", ".join(f"`{p}`" for p in args.recipes),
         "",
         f"Each recipe's whole curriculum, one run at a time alone on the machine, torch threads "
-        f"{torch.get_num_threads()}, CPU; the final evaluation and tracking off. Minutes: the run's "
-        "`uavrl.train_seconds` (setup, every stage, policy selection), and the whole call.",
+        f"{torch.get_num_threads()}, CPU; tracking off. Minutes: the run's "
+        f"`uavrl.train_seconds` (setup, every stage, policy selection), and the whole call.{evaluated}{cold}",
         "",
-        "| recipe | seed | timesteps | UAVs per step | updates per timestep | training (min) | call (min) |",
-        "|---|---:|---|---:|---:|---:|---:|",
+        head,
+        rule,
         *rows,
     ])
     print(text)
