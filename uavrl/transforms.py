@@ -356,7 +356,7 @@ class RoutePreview(_ObservationTransform):
     (``env.route_preview``). ``geodesic``: the fields the env's probes read (the same
     memo, so no map is solved twice). ``compile``: run the descent through
     ``torch.compile`` (shapes dynamic; the memo stays eager): its loop of small
-    operations is most of an eager env step's time."""
+    operations is about half of an eager env step's time."""
 
     def __init__(
         self,
