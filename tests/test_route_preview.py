@@ -261,11 +261,23 @@ def test_compiled_probes_and_preview_observe_what_the_eager_ones_do():
 
 @settings(max_examples=25, deadline=None)
 @given(seed=st.integers(0, 10_000), batch=st.sampled_from([1, 3, 8, 64]))
-def test_descent_is_the_per_point_lookup_bit_for_bit(seed, batch):
-    """field_descent's loop (the lookup's arithmetic with its constants hoisted) gives,
-    bit for bit, what stepping by field_lookup's five readings gives: rows index a few
-    maps, points anywhere on and off the map."""
+def test_descent_and_lookup_are_the_per_coordinate_lookup_bit_for_bit(seed, batch):
+    """field_descent and field_lookup (one bilinear reader, its constants made once, both
+    coordinates in one tensor) give, bit for bit, what the per-coordinate lookup the
+    study's policies were trained on gives (written out here): rows index a few maps,
+    points anywhere on and off the map."""
     from uavrl.geodesic import ROUTE_PREVIEW_STEP, field_lookup
+
+    def lookup(field, pos, rows):  # the lookup as it was: u and v apart, the corners made per call
+        h, (nx, ny) = 300.0 / 100, field.shape[-2:]
+        u = (pos[..., 0] / h).clamp(0.0, nx - 1 - 1e-4)
+        v = (pos[..., 1] / h).clamp(0.0, ny - 1 - 1e-4)
+        iu, jv = u.floor(), v.floor()
+        fu, fv = u - iu, v - jv
+        base = rows.unsqueeze(-1) * (nx * ny) + iu.long() * ny + jv.long()
+        idx = base.unsqueeze(-1) + torch.tensor((0, 1, ny, ny + 1))
+        f = field.reshape(-1)[idx]
+        return torch.lerp(torch.lerp(f[..., 0], f[..., 1], fv), torch.lerp(f[..., 2], f[..., 3], fv), fu)
 
     gen = torch.Generator().manual_seed(seed)
     xy, r = (torch.rand(3, 2, generator=gen) * 200 + 50).tolist(), (torch.rand(3, generator=gen) * 20 + 10).tolist()
@@ -277,9 +289,12 @@ def test_descent_is_the_per_point_lookup_bit_for_bit(seed, batch):
     probe = torch.tensor([[d, 0.0], [-d, 0.0], [0.0, d], [0.0, -d], [0.0, 0.0]])
     p = pos
     for _ in range(12):
-        v = field_lookup(fields, p.unsqueeze(1) + probe, SIZE, 100, rows)
+        v = lookup(fields, p.unsqueeze(1) + probe, rows)
         g = torch.stack((v[:, 0] - v[:, 1], v[:, 2] - v[:, 3]), -1)
         move = g * (-ROUTE_PREVIEW_STEP / torch.linalg.vector_norm(g, dim=-1, keepdim=True).clamp_min(1e-9))
         p = torch.where(v[:, 4:5] < ROUTE_PREVIEW_STEP, p, p + move)
     assert torch.equal(field_descent(fields, pos, SIZE, 24.0, rows=rows), p)
     assert torch.equal(field_descent(fields[rows], pos, SIZE, 24.0), p)
+    points = torch.rand(batch, 7, 2, generator=gen) * 340 - 20
+    assert torch.equal(field_lookup(fields, points, SIZE, 100, rows), lookup(fields, points, rows))
+    assert torch.equal(field_lookup(fields, pos, SIZE, 100, rows), lookup(fields, pos.unsqueeze(1), rows))

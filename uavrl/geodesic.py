@@ -21,6 +21,7 @@ everywhere (a UAV that strays into a circle's margin is still guided out).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import torch
 from torch import Tensor
@@ -345,6 +346,37 @@ def _shifted(t: Tensor, di: int, dj: int, pad: int, scratch: Tensor, fill: float
     return buf[:, pad + di: pad + di + nx, pad + dj: pad + dj + ny]
 
 
+def _bilinear_reader(field: Tensor, size: tuple[float, float], cells: int, rows: Tensor | None,
+                     dtype: torch.dtype) -> Callable[[Tensor], Tensor]:
+    """``points [B, P, 2] -> [B, P]``: the bilinear reading of :func:`field_lookup`, its
+    constants (clamp bounds, each row's offset into the flat grid, a cell's four corners)
+    made once, so a loop of readings (:func:`field_descent`) pays only for the arithmetic.
+    At batch 1 to 200 every tensor call costs about the same: both coordinates go in one
+    tensor."""
+    h = max(float(size[0]), float(size[1])) / cells
+    nx, ny = field.shape[-2:]
+    dev = field.device
+    top = torch.tensor([nx - 1 - 1e-4, ny - 1 - 1e-4], device=dev, dtype=dtype)  # clamped to the grid
+    stride = torch.tensor([ny, 1], device=dev)
+    if rows is None:
+        rows = torch.arange(field.shape[0], device=dev)
+    # each row's field in the flat grid, plus its cell's corners: (i, j), (i, j+1), (i+1, j), (i+1, j+1)
+    base = (rows * (nx * ny)).view(-1, 1, 1) + torch.tensor((0, 1, ny, ny + 1), device=dev).view(1, 1, 4)
+    flat = field.reshape(-1)
+
+    def read(points: Tensor) -> Tensor:
+        uv = torch.minimum((points / h).clamp_min(0.0), top)  # [B, P, 2]: grid units
+        iuv = uv.floor()
+        fuv = uv - iuv
+        idx = (iuv.long() * stride).sum(-1, keepdim=True) + base  # [B, P, 4]
+        # index_select of the flat field: the same gather as flat[idx], faster on the CPU
+        f = flat.index_select(0, idx.view(-1)).view(*idx.shape[:-1], 2, 2)
+        lohi = torch.lerp(f[..., 0], f[..., 1], fuv[..., 1:2])  # along y at i and at i+1
+        return torch.lerp(lohi[..., 0], lohi[..., 1], fuv[..., 0])
+
+    return read
+
+
 def field_lookup(field: Tensor, position: Tensor, size: tuple[float, float], cells: int = GEODESIC_CELLS,
                  rows: Tensor | None = None) -> Tensor:
     """The field at ``position`` [B, 2] (or [B, P, 2]: P points per row), bilinear between
@@ -353,24 +385,8 @@ def field_lookup(field: Tensor, position: Tensor, size: tuple[float, float], cel
     ``field`` is [B, nx, ny], one per row, or with ``rows`` [B] (each row's index into it)
     [U, nx, ny]: the distinct maps only, so a batch of many UAVs on few maps never
     copies a field per UAV."""
-    points = position.dim() == 3
-    pos = position if points else position.unsqueeze(1)  # [B, P, 2]
-    h = max(float(size[0]), float(size[1])) / cells
-    nx, ny = field.shape[-2:]
-    u = (pos[..., 0] / h).clamp(0.0, nx - 1 - 1e-4)
-    v = (pos[..., 1] / h).clamp(0.0, ny - 1 - 1e-4)
-    iu, jv = u.floor(), v.floor()
-    fu, fv = u - iu, v - jv
-    if rows is None:
-        rows = torch.arange(field.shape[0], device=field.device)
-    base = rows.unsqueeze(-1) * (nx * ny) + iu.long() * ny + jv.long()  # [B, P]
-    corners = torch.tensor((0, 1, ny, ny + 1), device=field.device)
-    idx = base.unsqueeze(-1) + corners  # [B, P, 4]: (i, j), (i, j+1), (i+1, j), (i+1, j+1)
-    # index_select of the flat field: the same gather as field.reshape(-1)[idx], faster on the CPU
-    f = field.reshape(-1).index_select(0, idx.reshape(-1)).view(idx.shape)
-    lo = torch.lerp(f[..., 0], f[..., 1], fv)
-    hi = torch.lerp(f[..., 2], f[..., 3], fv)
-    return torch.lerp(lo, hi, fu)
+    pos = position if position.dim() == 3 else position.unsqueeze(1)  # [B, P, 2]
+    return _bilinear_reader(field, size, cells, rows, pos.dtype)(pos)
 
 
 #: The step of :func:`field_descent`: the route preview follows the field's slope in
@@ -389,33 +405,14 @@ def field_descent(field: Tensor, position: Tensor, size: tuple[float, float], di
     :func:`field_lookup`. Pure tensor operations in a loop of fixed length, so it
     compiles and exports."""
     cells = field_cells(field, size)
-    h = max(float(size[0]), float(size[1])) / cells
-    d = 0.5 * h
-    nx, ny = field.shape[-2:]
-    dev, dt = position.device, position.dtype
-    # At batch 1 to 200 every tensor call costs about the same, so the loop is
-    # :func:`field_lookup`'s arithmetic with its constants taken out of it and both
-    # coordinates in one tensor: half the calls, the same numbers bit for bit
-    # (tests/test_route_preview.py holds it to the per-point lookup).
+    d = 0.5 * max(float(size[0]), float(size[1])) / cells
     # Five readings a step: +x, -x, +y, -y and the point itself.
-    probe = torch.tensor([[d, 0.0], [-d, 0.0], [0.0, d], [0.0, -d], [0.0, 0.0]], device=dev, dtype=dt)
-    top = torch.tensor([nx - 1 - 1e-4, ny - 1 - 1e-4], device=dev, dtype=dt)  # field_lookup's clamp
-    stride = torch.tensor([ny, 1], device=dev)
-    if rows is None:
-        rows = torch.arange(field.shape[0], device=dev)
-    # each row's field in the flat grid, plus its cell's four corners: (i, j), (i, j+1), (i+1, j), (i+1, j+1)
-    base = (rows * (nx * ny)).view(-1, 1, 1) + torch.tensor((0, 1, ny, ny + 1), device=dev).view(1, 1, 4)
-    flat = field.reshape(-1)
-    b = position.shape[0]
+    probe = torch.tensor([[d, 0.0], [-d, 0.0], [0.0, d], [0.0, -d], [0.0, 0.0]], device=position.device,
+                         dtype=position.dtype)
+    read = _bilinear_reader(field, size, cells, rows, position.dtype)  # its constants made once, not per step
     p = position
     for _ in range(max(1, int(round(float(distance) / step)))):
-        uv = torch.minimum(((p.unsqueeze(1) + probe) / h).clamp_min(0.0), top)  # [B, 5, 2]: grid units
-        iuv = uv.floor()
-        fuv = uv - iuv
-        idx = (iuv.long() * stride).sum(-1, keepdim=True) + base  # [B, 5, 4]
-        f = flat.index_select(0, idx.view(-1)).view(b, 5, 2, 2)
-        lohi = torch.lerp(f[..., 0], f[..., 1], fuv[..., 1:2])  # along y at i and at i+1
-        v = torch.lerp(lohi[..., 0], lohi[..., 1], fuv[..., 0])  # [B, 5]
+        v = read(p.unsqueeze(1) + probe)  # [B, 5]
         g = v[:, 0:4:2] - v[:, 1:4:2]
         move = g * (-step / torch.linalg.vector_norm(g, dim=-1, keepdim=True).clamp_min(1e-9))
         p = torch.where(v[:, 4:5] < step, p, p + move)
