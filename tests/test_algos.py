@@ -243,6 +243,59 @@ def test_td3_moves_its_actor_and_targets_every_second_update_only():
                 assert not _changed(t_before, t_params), (k, target)
 
 
+def _td3_update_through_the_forward(algo, batch):
+    """TD3's update as it was before it called the loss's terms itself: TD3Loss's
+    forward (actor and critic losses) on every update, the actor's used every
+    policy_delay-th. The reference the update must equal bit for bit."""
+    out = algo.compute_loss(batch)
+    update_actor = algo.updates % algo.delay == 0
+    for o in algo.optimisers.values():
+        o.zero_grad(set_to_none=True)
+    smooth = 0.0
+    if update_actor:
+        smooth = algo.smoothness_loss(batch)[0] + algo.imitation_loss(batch)[0]
+        z = algo.actor[0].module(batch["observation"])
+        smooth = smooth + algo.preactivation_l2 * (z * z).mean()
+    total = out["loss_qvalue"] + (out["loss_actor"] + smooth if update_actor else 0.0)
+    total.backward()
+    algo.optimisers["critic"].step()
+    if update_actor:
+        algo.optimisers["actor"].step()
+        algo.target_updater.step()
+    algo.updates += 1
+
+
+def test_td3_update_is_the_loss_forward_s_update_bit_for_bit():
+    """The update computes the actor loss on the delayed updates only (TD3Loss.actor_loss
+    and value_loss called apart); every parameter, target and optimiser state after 7
+    updates of best-td3.yaml's algorithm (CAPS, guidance, pre-activation penalty) is
+    what the loss's forward on every update gives, exactly."""
+    from uavrl.algos.base import EXPERT_ACTION_KEY
+
+    new, old = _algo("best-td3"), _algo("best-td3")
+    obs = new.recipe.env.observation_size
+
+    def batch(k):
+        g = torch.Generator().manual_seed(100 + k)
+        b = _batch(64, seed=k)
+        b["observation"], b["next", "observation"] = torch.rand(2, 64, obs, generator=g).unbind(0)
+        b[EXPERT_ACTION_KEY] = torch.rand(64, 1, generator=g) * 2 - 1
+        return b
+
+    assert new.delay == 2 and new.preactivation_l2 > 0 and new.recipe.algorithm.guidance.weight > 0
+    logged = []
+    for algo, step in ((new, lambda a, b: logged.append(set(a.update(b)))), (old, _td3_update_through_the_forward)):
+        torch.manual_seed(7)
+        for k in range(7):
+            step(algo, batch(k))
+    assert {"loss_qvalue", "loss_actor", "loss_guidance"} <= logged[0] and "loss_actor" not in logged[1]
+    for (name, a), (_, b) in zip(new.loss.state_dict().items(), old.loss.state_dict().items(), strict=True):
+        assert torch.equal(a, b), name
+    for key in ("actor", "critic"):
+        for sa, sb in zip(new.optimisers[key].state.values(), old.optimisers[key].state.values(), strict=True):
+            assert all(torch.equal(sa[n], sb[n]) for n in ("exp_avg", "exp_avg_sq")), key
+
+
 def test_td3_preactivation_penalty_brings_a_saturated_actor_back():
     """With algorithm.td3.preactivation_l2, an actor driven into tanh's flat end (|z| ~ 8,
     action ~ 1, where the Q gradient vanishes) is pulled back; without it, it stays."""

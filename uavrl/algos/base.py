@@ -69,6 +69,7 @@ class Algorithm:
             (lambda: torch.autocast(self.device.type, dtype=torch.bfloat16)) if bf16 else contextlib.nullcontext
         )
         self._compiled_loss: nn.Module | None = None
+        self._compiled_terms: dict[str, Any] = {}  # loss-module method name -> it, compiled or not
         self._smooth_terms = None  # (obs, next obs) -> CAPS terms, made on first use
         self._imitate = None  # obs -> deterministic action, for algorithm.imitation
 
@@ -84,6 +85,23 @@ class Algorithm:
             self._compiled_loss = torch.compile(self.loss) if self.recipe.training.compile else self.loss
         with self._autocast():
             return self._compiled_loss(batch)
+
+    def compute_loss_term(self, name: str, batch: TensorDictBase) -> tuple[torch.Tensor, dict]:
+        """One of the loss module's own terms, ``self.loss.<name>(batch)`` (e.g. TD3Loss's
+        ``value_loss`` or ``actor_loss``: ``(loss, metadata)``), under the recipe's
+        precision and, with ``training.compile: true``, compiled on its first call.
+
+        For an update that needs only part of the loss: TorchRL's forward computes
+        every term on every call.
+        """
+        term = self._compiled_terms.get(name)
+        if term is None:
+            term = getattr(self.loss, name)
+            if self.recipe.training.compile:
+                term = torch.compile(term)
+            self._compiled_terms[name] = term
+        with self._autocast():
+            return term(batch)
 
     def smoothness_loss(self, batch: TensorDictBase) -> tuple[torch.Tensor | float, dict[str, torch.Tensor]]:
         """CAPS's temporal and spatial terms, and the magnitude term, on ``batch``

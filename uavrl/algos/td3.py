@@ -1,8 +1,11 @@
 """TD3 through TorchRL's ``TD3Loss``: twin critics, target policy smoothing, delayed actor.
 
-``TD3Loss`` computes the actor and critic losses on every call; the delay of the
-actor (and of the target updates) is this loop's: the actor loss is used every
-``policy_delay``-th update only.
+``TD3Loss``'s forward computes the actor and critic losses on every call; the delay of
+the actor (and of the target updates) is this loop's. So the update calls the loss's
+own ``value_loss`` on every update and its ``actor_loss`` only on every
+``policy_delay``-th, as TorchRL's sota-implementations/td3 does: the same numbers as
+the forward's, bit for bit (the actor loss draws no random numbers), without an
+actor and twin-critic forward that half the updates threw away.
 """
 
 from __future__ import annotations
@@ -56,8 +59,9 @@ class TD3(Algorithm):
         self.preactivation_l2 = a.td3.preactivation_l2
 
     def update(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:
-        out = self.compute_loss(batch)
         update_actor = self.updates % self.delay == 0
+        loss_qvalue, _ = self.compute_loss_term("value_loss", batch)
+        loss_actor = self.compute_loss_term("actor_loss", batch)[0] if update_actor else None
         for o in self.optimisers.values():
             o.zero_grad(set_to_none=True)
         smooth, smooth_terms = self.smoothness_loss(batch) if update_actor else (0.0, {})
@@ -71,13 +75,15 @@ class TD3(Algorithm):
                 z = self.actor[0].module(batch["observation"])
                 smooth_terms["loss_preactivation"] = (z * z).mean()
             smooth = smooth + self.preactivation_l2 * smooth_terms["loss_preactivation"]
-        total = out["loss_qvalue"] + (out["loss_actor"] + smooth if update_actor else 0.0)
+        total = loss_qvalue + (loss_actor + smooth if update_actor else 0.0)
         total.backward()
         self.optimisers["critic"].step()
         if update_actor:
             self.optimisers["actor"].step()
             self.target_updater.step()
         self.updates += 1
-        metrics = {"loss_qvalue": out["loss_qvalue"].detach(), "loss_actor": out["loss_actor"].detach()}
+        metrics = {"loss_qvalue": loss_qvalue.detach()}
+        if update_actor:
+            metrics["loss_actor"] = loss_actor.detach()
         metrics.update({k: v.detach() for k, v in smooth_terms.items()})
         return metrics
