@@ -1,7 +1,8 @@
 # recipes/best-sac.yaml with TD3: the same maps, smoothing and networks, and what TD3
-# needs beside them (docs/results.md, "Probes toward the best recipes"): one update
-# per timestep at lr 3e-4 with batch 256. At best-sac's 0.5 updates and lr 1e-3 (batch
-# 100, as the paper's Table 1), seeds 2 and 3 of study `best` failed both test maps
+# needs beside them (docs/results.md, "Probes toward the best recipes"): lr 3e-4 with
+# batch 256. At best-sac's 0.5 updates and lr 1e-3 (batch
+# 100, as the paper's Table 1), before the guidance and the pre-activation penalty
+# below, seeds 2 and 3 of study `best` failed both test maps
 # (0% deterministic): their policies flew into the first circle, or round it and back
 # into it. Without the CAPS terms seed 3 succeeds but turns 112-116 a route. With
 # those alone seed 2 failed (its actor saturated, |a| = 1, circling at the start):
@@ -25,6 +26,12 @@
 # (docs/results.md, "A teacher that reads the preview"). The preview at 30 (env.route_preview
 # below), not best-sac.yaml's 24: a probe of seed 0 turned 11.5 / 13.9 on routes 397.6 / 398.6
 # with it, 0.7 / 1.0 less than at 24, every row 100% (docs/results.md, the same subsection).
+# Guidance weight 30 and 0.5 updates per timestep, as best-sac.yaml's: the five cells at
+# weight 10 and one update a timestep turned 12.73 / 15.22 from the fixed start, above the
+# paper's 14.9 on test II (a probe of seed 2 at 30: 12.0 / 14.3 against its cell's 12.51 /
+# 15.18), and trained 18.7 minutes a seed alone, above the 15 of issue 9
+# (docs/benchmarks.md, "Training time of recipes/best-td3.yaml"); the cells at weight 10 are kept as deleted
+# runs (docs/results/best-td3-w10).
 extends: best-sac.yaml
 name: best-td3
 env:
@@ -33,7 +40,7 @@ algorithm:
   name: td3
   lr: 3.0e-4
   batch_size: 256
-  updates_per_step: 1.0
+  updates_per_step: 0.5   # best-sac.yaml's; 1.0 trained 18.7 min a seed (header)
   td3: {preactivation_l2: 0.1}
   n_steps: 1   # 3-step targets lost with TD3: seed 1 failed test II (study --redo TD3, docs/results.md)
-  guidance: {weight: 10.0, teacher: pilot, lookahead: 12.0, gain: 0.5}   # the pilot's labels (header)
+  guidance: {weight: 30.0, teacher: pilot, lookahead: 12.0, gain: 0.5}   # the pilot's labels, at 30 (header)
