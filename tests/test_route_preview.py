@@ -7,7 +7,7 @@ import math
 
 import pytest
 import torch
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from torchrl.envs.utils import check_env_specs, step_mdp
 
@@ -261,6 +261,7 @@ def test_compiled_probes_and_preview_observe_what_the_eager_ones_do():
 
 @settings(max_examples=25, deadline=None)
 @given(seed=st.integers(0, 10_000), batch=st.sampled_from([1, 3, 8, 64]))
+@example(seed=7362, batch=1)  # the second map's goal inside a circle: a field of inf
 def test_descent_and_lookup_are_the_per_coordinate_lookup_bit_for_bit(seed, batch):
     """field_descent and field_lookup (one bilinear reader, its constants made once, both
     coordinates in one tensor) give, bit for bit, what the per-coordinate lookup the
@@ -293,8 +294,13 @@ def test_descent_and_lookup_are_the_per_coordinate_lookup_bit_for_bit(seed, batc
         g = torch.stack((v[:, 0] - v[:, 1], v[:, 2] - v[:, 3]), -1)
         move = g * (-ROUTE_PREVIEW_STEP / torch.linalg.vector_norm(g, dim=-1, keepdim=True).clamp_min(1e-9))
         p = torch.where(v[:, 4:5] < ROUTE_PREVIEW_STEP, p, p + move)
-    assert torch.equal(field_descent(fields, pos, SIZE, 24.0, rows=rows), p)
-    assert torch.equal(field_descent(fields[rows], pos, SIZE, 24.0), p)
+    # Bit for bit (tolerance 0); NaN where both give it: a goal drawn inside a circle has
+    # no route, every cell of its field is inf, and both descents read inf - inf there.
+    def same(a, b):
+        torch.testing.assert_close(a, b, rtol=0, atol=0, equal_nan=True)
+
+    same(field_descent(fields, pos, SIZE, 24.0, rows=rows), p)
+    same(field_descent(fields[rows], pos, SIZE, 24.0), p)
     points = torch.rand(batch, 7, 2, generator=gen) * 340 - 20
-    assert torch.equal(field_lookup(fields, points, SIZE, 100, rows), lookup(fields, points, rows))
-    assert torch.equal(field_lookup(fields, pos, SIZE, 100, rows), lookup(fields, pos.unsqueeze(1), rows))
+    same(field_lookup(fields, points, SIZE, 100, rows), lookup(fields, points, rows))
+    same(field_lookup(fields, pos, SIZE, 100, rows), lookup(fields, pos.unsqueeze(1), rows))
