@@ -283,12 +283,16 @@ def test_td3_update_is_the_loss_forward_s_update_bit_for_bit():
         return b
 
     assert new.delay == 2 and new.preactivation_l2 > 0 and new.recipe.algorithm.guidance.weight > 0
+    calls = []
+    actor_loss = new.loss.actor_loss
+    new.loss.actor_loss = lambda td: calls.append(1) or actor_loss(td)  # read by compute_loss_term
     logged = []
     for algo, step in ((new, lambda a, b: logged.append(set(a.update(b)))), (old, _td3_update_through_the_forward)):
         torch.manual_seed(7)
         for k in range(7):
             step(algo, batch(k))
     assert {"loss_qvalue", "loss_actor", "loss_guidance"} <= logged[0] and "loss_actor" not in logged[1]
+    assert len(calls) == 4  # updates 0, 2, 4, 6: the actor loss is not computed on the others
     for (name, a), (_, b) in zip(new.loss.state_dict().items(), old.loss.state_dict().items(), strict=True):
         assert torch.equal(a, b), name
     for key in ("actor", "critic"):
