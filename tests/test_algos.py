@@ -65,6 +65,7 @@ def test_every_optimiser_of_an_algorithm_is_fused_on_cpu(name):
     assert all(o.defaults["fused"] for o in algo.optimisers.values())
 
 
+@pytest.mark.long
 def test_compiled_loss_computes_what_the_eager_loss_does():
     # Inductor draws its own random numbers unless told to use eager's: with
     # fallback_random the compiled and eager SAC losses see the same samples.

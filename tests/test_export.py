@@ -237,6 +237,7 @@ def _onnx_route(path: Path, td, world, k: int, observe_previous_action: bool):
     return np.stack(route), int(outcome)
 
 
+@pytest.mark.long
 @pytest.mark.parametrize(("observe", "attraction", "preview"),
                          [(False, "paper", 0.0), (True, "paper", 0.0), (True, "geodesic", 0.0), (True, "geodesic", 10.0)])
 def test_exported_planner_flies_uavrl_s_route(tmp_path, observe, attraction, preview):

@@ -236,6 +236,7 @@ def _train(tmp_path, name: str, weight: float):
     return train(load_recipe(ROOT / "recipes" / base, over))
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("name", ["sac_v2", "ppo"])
 def test_training_with_guidance_turns_as_the_pilot_would(tmp_path, name):
     """A real (short) run: on states of random flights over maps it never trained on

@@ -175,6 +175,7 @@ CASES = {
 }
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_sigkill_then_resume_is_the_same_run(tmp_path, case):
     recipe, extra, kill, total = CASES[case]

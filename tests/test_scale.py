@@ -29,9 +29,9 @@ pytestmark = pytest.mark.skipif(binaries() is None, reason="PostgreSQL's initdb/
                                 "(apt-get install postgresql; .ci/run installs it)")
 
 
-@pytest.fixture(scope="module")
-def servers(tmp_path_factory):
-    """(PostgreSQL, the MLflow server on it)."""
+@pytest.fixture(scope="session")  # not module: xdist hands this file's tests to a worker apart,
+def servers(tmp_path_factory):     # with other files' between them, and each would start both again
+    """(PostgreSQL, the MLflow server on it), once per test process."""
     pg = PostgresServer().start()
     mlflow = None
     try:
@@ -88,6 +88,7 @@ def _report_rows(folder: Path, server: MlflowServer, name: str) -> list[dict[str
     return [{k: v for k, v in row.items() if not any(t in k for t in timing)} for row in rows]
 
 
+@pytest.mark.long
 def test_two_machines_share_a_study_and_its_report_equals_one_workers(servers, tmp_path):
     pg, server = servers
     storage = pg.create_database("optuna_two")
@@ -119,6 +120,7 @@ def test_two_machines_share_a_study_and_its_report_equals_one_workers(servers, t
     assert _report_rows(a, server, "two") == _report_rows(c, server, "one")
 
 
+@pytest.mark.long
 def test_a_killed_machines_cell_is_finished_by_the_other_from_its_checkpoint_artifact(servers, tmp_path):
     pg, server = servers
     storage = pg.create_database("optuna_kill")
@@ -158,6 +160,7 @@ def test_a_killed_machines_cell_is_finished_by_the_other_from_its_checkpoint_art
     assert max(steps) == 1080 and len(steps) == len(set(steps))  # to the end, each point once
 
 
+@pytest.mark.long
 def test_a_tune_with_two_workers_prunes_and_writes_a_recipe_that_trains(servers, tmp_path):
     pg, server = servers
     near = tmp_path / "near.yaml"  # a target three steps ahead: any policy reaches it, in time

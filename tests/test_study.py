@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from mlflow.tracking import MlflowClient
 
 from uavrl.study import run_study
@@ -20,6 +21,7 @@ TINY = [
 ]
 
 
+@pytest.mark.long
 def test_small_study_end_to_end(tmp_path, monkeypatch):
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
@@ -174,6 +176,7 @@ def test_child_stopped_before_its_first_checkpoint_trains_again_in_the_same_run(
         assert len(steps) == len(set(steps)), key
 
 
+@pytest.mark.long
 def test_sigterm_marks_the_study_killed_and_a_rerun_resumes_it(tmp_path):
     import signal
     import time

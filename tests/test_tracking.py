@@ -144,6 +144,7 @@ def _complete(client: MlflowClient, run_id: str, timesteps: int) -> None:
     assert {a.path for a in client.list_artifacts(run_id)} >= {"recipe.yaml", "model"}
 
 
+@pytest.mark.long
 def test_server_killed_and_restarted_mid_run_costs_no_point(tmp_path):
     timesteps = 1600
     server, proc, client, run_id = _start_run_then_kill_server(tmp_path, timesteps)
@@ -163,6 +164,7 @@ def test_server_killed_and_restarted_mid_run_costs_no_point(tmp_path):
         server.stop()
 
 
+@pytest.mark.long
 def test_server_still_away_at_the_end_keeps_everything_for_resume(tmp_path):
     timesteps = 800
     server, proc, client, run_id = _start_run_then_kill_server(tmp_path, timesteps, "tracking.drain_timeout=3")
@@ -209,6 +211,7 @@ def test_a_new_sqlite_store_gets_its_tables_before_workers_start(tmp_path):
     prepare_tracking_store(f"http://127.0.0.1:{free_port()}")  # a server makes its own: nothing asked
 
 
+@pytest.mark.long
 def test_run_killed_during_an_outage_loses_no_point(tmp_path):
     """The checkpoints written while the server is away carry the undelivered points;
     a resume once it is back sends them, and the run ends with every point once."""

@@ -38,6 +38,7 @@ def small(tmp_path, *overrides, steps=(600, 300)):
     )
 
 
+@pytest.mark.long
 def test_sac_learns_the_open_map(tmp_path):
     recipe = load_recipe(
         QUICK,
@@ -182,6 +183,7 @@ def _checkpoint_of_first_run(tmp_path, proc) -> tuple[str, Path]:
     raise TimeoutError
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_ctrl_c_or_sigterm_writes_checkpoint_and_marks_run_killed(tmp_path, sig):
     proc = _spawn([str(QUICK), *_overrides(tmp_path, (4000, 800))], tmp_path)
