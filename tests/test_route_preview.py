@@ -233,6 +233,7 @@ def test_training_stores_field_pursuit_s_label_with_every_transition(tmp_path):
     assert not torch.allclose(labels, data["action"][:n], atol=1e-3)  # random actions, labelled
 
 
+@pytest.mark.long
 def test_compiled_probes_and_preview_observe_what_the_eager_ones_do():
     """``env.compile_probes`` compiles the geodesic probes and the preview (the memo stays
     eager): on random maps, a map per row with partial resets, the compiled env's
