@@ -41,6 +41,20 @@ def updates(recipe) -> str:
     return f"PPO: {a.ppo.epochs} epochs of {a.ppo.frames_per_batch:,} / {a.batch_size}"
 
 
+def sections(result) -> str:
+    """The run's updates, the mean milliseconds of one, and where its training minutes went
+    (TorchRL ``timeit`` sections summed over the run: the update, collection (with the env's
+    steps and resets), policy selection's validations, the rest (buffer, guidance labels,
+    setup, logging)): what tells a slower host (every update slower) from a seed that
+    does more work."""
+    s = result.section_seconds
+    update, collect, select = (s.get(k, 0.0) for k in ("update", "collect", "select"))
+    rest = result.train_seconds - update - collect - select
+    per = f"{1000 * update / result.updates:.1f}" if result.updates else "-"
+    return (f"{result.updates:,} | {per} | {update / 60:.1f} / {collect / 60:.1f} / {select / 60:.1f} / "
+            f"{rest / 60:.1f} |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--recipes", nargs="+", default=["recipes/best-sac.yaml", "recipes/best-td3.yaml",
@@ -77,7 +91,7 @@ def main() -> None:
             stages = " + ".join(f"{s.timesteps:,}" for s in recipe.curriculum)
             row = (f"| `{path}` | {seed} | {stages} | {recipe.env.num_envs} | {updates(recipe)} | "
                    f"{'yes' if recipe.training.compile else 'no'} / {'yes' if recipe.env.compile_probes else 'no'} | "
-                   f"{result.train_seconds / 60:.1f} | {call / 60:.1f} |")
+                   f"{result.train_seconds / 60:.1f} | {call / 60:.1f} | {sections(result)}")
             if args.evaluate:
                 maps = maps or list(result.evaluation)
                 row += "".join(f" {m['success_rate']:.1%} | {m['smoothness']:.2f} | {m['length']:.1f} |"
@@ -85,8 +99,9 @@ def main() -> None:
             rows.append(row)
             print(rows[-1], flush=True)
     head = ("| recipe | seed | timesteps | UAVs per step | updates per timestep | compiled: loss / env | "
-            "training (min) | call (min) |")
-    rule = "|---|---:|---|---:|---:|---|---:|---:|"
+            "training (min) | call (min) | updates | ms per update | of the training: update / collect / "
+            "select / rest (min) |")
+    rule = "|---|---:|---|---:|---:|---|---:|---:|---:|---:|---|"
     for m in maps:
         head += f" {m}: success | M_a | M_l |"
         rule += "---:|---:|---:|"
@@ -100,7 +115,8 @@ def main() -> None:
         "",
         f"Each recipe's whole curriculum, one run at a time alone on the machine, torch threads "
         f"{torch.get_num_threads()}, CPU; tracking off. Minutes: the run's "
-        f"`uavrl.train_seconds` (setup, every stage, policy selection), and the whole call.{evaluated}{cold}",
+        f"`uavrl.train_seconds` (setup, every stage, policy selection), and the whole call; "
+        f"then where the training's minutes went (TorchRL `timeit` sections summed over the run).{evaluated}{cold}",
         "",
         head,
         rule,

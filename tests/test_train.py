@@ -82,6 +82,15 @@ def test_each_algorithm_trains_and_is_tracked(tmp_path, algo):
                    for m in client.get_metric_history(result.run_id, f"time/{name}"))
     assert sections <= tag + 0.05 and tag < wall and abs(tag - result.train_seconds) <= 0.05
     assert 0 < run.data.metrics["perf/train_seconds"] <= tag + 0.05
+    # The result's own split of those seconds: every logged interval's sections, summed,
+    # and the updates made: off-policy, 0.5 a timestep from the batch of env steps
+    # that fills the buffer to a batch (past learning_starts, 200).
+    spent = result.section_seconds
+    assert spent["update"] > 0 and spent["collect"] > 0
+    assert sections <= sum(spent.values()) <= result.train_seconds + 0.05
+    first = recipe.algorithm.batch_size - recipe.env.num_envs  # timesteps in the buffer before that batch
+    assert result.updates == (int((904 - first) * recipe.algorithm.updates_per_step) if algo != "ppo"
+                              else result.total_frames // 256 * 2 * (256 // recipe.algorithm.batch_size))  # PPO: 2 epochs of each rollout
     # Where the time goes: TorchRL's timeit sections, seconds per logged interval.
     assert {"time/collect", "time/update", "time/log"} <= set(run.data.metrics)
     assert ("time/buffer" in run.data.metrics) == (algo != "ppo")

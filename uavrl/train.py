@@ -147,6 +147,14 @@ class TrainState:
     # resumed run; ``clocked`` is False for a run resumed from a checkpoint without it.
     train_seconds: float = 0.0
     clocked: bool = True
+    # Where those seconds went: each ``timeit`` section's total (collect, update,
+    # select, ...), summed over the run and its resumed processes.
+    section_seconds: dict[str, float] = field(default_factory=dict)
+
+    def add_sections(self, spent: dict[str, float]) -> None:
+        """Add TorchRL ``timeit`` totals (``timeit.todict(percall=False)``) to ``section_seconds``."""
+        for name, seconds in spent.items():
+            self.section_seconds[name] = self.section_seconds.get(name, 0.0) + float(seconds)
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -160,6 +168,7 @@ class TrainState:
             "stage_starts": self.stage_starts,
             "warmup_until": self.warmup_until,
             "train_seconds": self.train_seconds if self.clocked else None,
+            "section_seconds": dict(self.section_seconds),
         }
 
     @classmethod
@@ -171,7 +180,8 @@ class TrainState:
         seconds = d.get("train_seconds")
         return cls(d["stage"], d["stage_frames"], d["total_frames"], d["last_checkpoint"], d["last_log"], w,
                    [tuple(x) for x in d["curve"]], list(d.get("stage_starts", [])), int(d.get("warmup_until", 0)),
-                   float(seconds or 0.0), seconds is not None)
+                   float(seconds or 0.0), seconds is not None,
+                   {k: float(v) for k, v in (d.get("section_seconds") or {}).items()})
 
 
 @dataclass
@@ -184,6 +194,8 @@ class TrainResult:
     url: str | None = None  # the run's page on a tracking server
     delivered: bool = True  # False: tracking was unreachable at the end; see output_dir / SPOOL_NAME
     train_seconds: float = math.nan  # wall clock of training, resumed processes summed (not the evaluation); NaN: unknown
+    section_seconds: dict[str, float] = field(default_factory=dict)  # of those, each timed section's (collect, update, ...)
+    updates: int = 0  # gradient updates made (PPO: minibatch steps)
 
 
 # ---------------------------------------------------------------------------
@@ -685,6 +697,8 @@ class _Run:
         checkpoint that did not keep them: its time before is unknown."""
         self._read_clock()
         self.clock = None
+        self.state.add_sections(timeit.todict(percall=False))  # what ran since the last logged point
+        timeit.erase()
         if self.state.clocked:
             self.tracker.set_tags({TRAIN_SECONDS_TAG: f"{self.state.train_seconds:.1f}"})
 
@@ -783,7 +797,8 @@ class _Run:
                 signal.signal(sig, handler)
         return TrainResult(tracker.run_id, state.total_frames, state.window.rate("success"), self.out_dir,
                            self.evaluation, tracker.url(), delivered,
-                           state.train_seconds if state.clocked else math.nan)
+                           state.train_seconds if state.clocked else math.nan, dict(state.section_seconds),
+                           self.algo.updates)
 
     def _stopped(self, what: str) -> None:
         self._finish("KILLED")
@@ -1010,6 +1025,7 @@ class _Run:
         # registry is process-wide); every section of this algorithm at every point,
         # 0 where it was not entered (a first point has no earlier log to time).
         spent = timeit.todict(percall=False)
+        self.state.add_sections(spent)
         names = tuple(n for n in TIMED if (n != "buffer" or self.algo.off_policy)
                       and (n != "select" or self.selection is not None))
         metrics.update({f"time/{name}": spent.get(name, 0.0) for name in names})
