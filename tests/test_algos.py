@@ -74,17 +74,37 @@ def test_compiled_loss_computes_what_the_eager_loss_does():
     # inductor's config is a module with __getattr__: monkeypatch.setattr would
     # delattr it on undo and break every later compile; its own patch restores it.
     with inductor_config.patch(fallback_random=True):
-        eager, compiled = _algo("sac-v2"), _algo("sac-v2", "training.compile=true")
+        caps = "algorithm.smoothness={temporal: 1.0, spatial: 0.5}"
+        eager, compiled = _algo("sac-v2", caps), _algo("sac-v2", caps, "training.compile=true")
         compiled.loss.load_state_dict(eager.loss.state_dict())
         batch = _batch(64)
-        torch.manual_seed(1)
-        want = eager.compute_loss(batch.clone())
-        torch.manual_seed(1)
-        got = compiled.compute_loss(batch.clone())
+        q_losses = []
+        for step in range(2):
+            torch.manual_seed(1)
+            want = eager.compute_loss(batch.clone())
+            torch.manual_seed(1)
+            got = compiled.compute_loss(batch.clone())
+            q_losses.append(got["loss_qvalue"].item())
+            for key in ("loss_actor", "loss_qvalue", "loss_alpha", "entropy"):
+                torch.testing.assert_close(got[key], want[key], rtol=1e-4, atol=1e-5)
+            # the compiled graph reads the target parameters, not a copy taken when it
+            # compiled: move them in place, as SoftUpdate does, and the losses still agree
+            with torch.no_grad():
+                for algo in (eager, compiled):
+                    torch.manual_seed(10 + step)
+                    for v in algo.loss.target_qvalue_network_params.values(include_nested=True, leaves_only=True):
+                        v.add_(0.3 * torch.randn_like(v))
+        assert q_losses[0] != q_losses[1]  # the move changed the targets the loss sees
         assert type(compiled._compiled_loss).__name__ == "OptimizedModule"
         assert eager._compiled_loss is eager.loss
-        for key in ("loss_actor", "loss_qvalue", "loss_alpha", "entropy"):
-            torch.testing.assert_close(got[key], want[key], rtol=1e-4, atol=1e-5)
+        # CAPS's terms, compiled on their own, equal the eager ones
+        torch.manual_seed(2)
+        caps_want = eager.smoothness_loss(batch)[1]
+        torch.manual_seed(2)
+        caps_got = compiled.smoothness_loss(batch)[1]
+        assert caps_want.keys() == caps_got.keys() == {"loss_smooth_temporal", "loss_smooth_spatial"}
+        for key in caps_want:
+            torch.testing.assert_close(caps_got[key], caps_want[key], rtol=1e-4, atol=1e-6)
         # and the gradients through the compiled backward match too
         for algo, out in ((eager, want), (compiled, got)):
             algo.loss.zero_grad(set_to_none=True)
