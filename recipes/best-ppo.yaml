@@ -33,5 +33,4 @@ curriculum:
 env:
   action_rate_penalty: 0.0
 training:
-  compile: false   # eager, as its study cells trained (best-sac.yaml compiles its loss)
   select: {every: 20480, episodes: 200, modes: [deterministic]}

@@ -86,7 +86,6 @@ curriculum:
   - {name: random, scenario: maps/random-four.yaml, timesteps: 45000}
 training:
   seed: 0
-  compile: true   # the loss through torch.compile: 10.4 ms an update against 14.3 eager, 7.8 minutes a seed against 10.0 (docs/benchmarks.md)
   log_every: 1000
   checkpoint_every: 10000
   select: {every: 5000, episodes: 200, modes: [deterministic, stochastic]}

@@ -44,5 +44,3 @@ algorithm:
   td3: {preactivation_l2: 0.1}
   n_steps: 1   # 3-step targets lost with TD3: seed 1 failed test II (study --redo TD3, docs/results.md)
   guidance: {weight: 30.0, teacher: pilot, lookahead: 12.0, gain: 0.5}   # the pilot's labels, at 30 (header)
-training:
-  compile: false   # eager, as its study cells trained (best-sac.yaml compiles its loss)
