@@ -58,7 +58,9 @@ def test_a_killed_workers_cell_is_taken_over_after_its_heartbeat_stops(tmp_path)
     open_storage(f"sqlite:///{tmp_path / 'q.db'}", heartbeat=1)
     slow = _worker(tmp_path, "dies", hold=600)
     t0 = time.monotonic()
-    while not (tmp_path / "log.jsonl").exists():
+    log_file = tmp_path / "log.jsonl"
+    # its claim's line written whole: open(..., "a") makes the file before the line is in it
+    while not (log_file.exists() and log_file.read_text().endswith("\n")):
         assert slow.poll() is None and time.monotonic() - t0 < 120, slow.stderr.read()[-2000:]
         time.sleep(0.1)
     slow.send_signal(signal.SIGKILL)
