@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -64,7 +65,11 @@ def main() -> None:
     ap.add_argument("--evaluate", action="store_true", help="keep the recipe's final evaluation (not timed)")
     ap.add_argument("--warm-cache", action="store_true", help="keep the compile cache between runs")
     ap.add_argument("overrides", nargs="*")
-    args = ap.parse_args()
+    # KEY=VALUE overrides may come anywhere, also after --seeds or --recipes (whose nargs would take them)
+    argv = sys.argv[1:]
+    overrides = [a for a in argv if "=" in a and not a.startswith("-")]
+    args = ap.parse_args([a for a in argv if a not in overrides])
+    args.overrides = overrides
     rows = []
     maps: list[str] = []
     for path in args.recipes:
