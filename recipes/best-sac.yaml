@@ -16,11 +16,7 @@
 #   targets) instead of the one fixed train II map: it generalises, and with
 #   smoothing on it is what stops the policy flying into a circle on the line;
 # - SAC v2 (twin target Qs, learned temperature), 64 x 64 networks, 8 UAVs per env
-#   step at 0.25 updates per timestep of 512 transitions each: minutes on a laptop CPU
-#   instead of hours. An update of 512 costs what one of 256 does on these networks
-#   (14.0 ms, docs/benchmarks.md), so the same transitions are replayed as at 0.5
-#   updates of 256 in half the updates: seed 1 trained alone in 5.8 min against 10.0
-#   (and 16-17 when the host was slow), inside issue 9's 15 minutes.
+#   step at 0.5 updates per timestep: minutes on a laptop CPU instead of hours.
 # - guidance (algorithm.guidance, uavrl/guidance.py): each collected state is labelled
 #   with a teacher's action and weight x |pi(s) - a_teacher|^2 joins the actor's loss.
 #   The teacher was first the shortest-route pilot (the whole map's shortest route,
@@ -75,10 +71,10 @@ env:
 algorithm:
   name: sac_v2
   lr: 1.0e-3
-  batch_size: 512                # 0.25 updates of 512: header
+  batch_size: 256
   buffer_size: 100000
   learning_starts: 1000
-  updates_per_step: 0.25
+  updates_per_step: 0.5
   n_steps: 3
   smoothness: {temporal: 1.0, spatial: 0.5}
   guidance: {weight: 10.0, teacher: preview, gain: 0.5}   # field pursuit's action on every state flown (DAgger): half the preview's angle a step
