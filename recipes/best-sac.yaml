@@ -17,6 +17,10 @@
 #   smoothing on it is what stops the policy flying into a circle on the line;
 # - SAC v2 (twin target Qs, learned temperature), 64 x 64 networks, 8 UAVs per env
 #   step at 0.5 updates per timestep: minutes on a laptop CPU instead of hours.
+#   0.25 updates of 512 (the same transitions replayed, an update of 512 costing what
+#   one of 256 does) trained each study seed in 6.1-6.9 minutes against 10-17 alone, but its
+#   five cells turned 14.14 on test II against 13.94; a compiled loss (7.8 minutes)
+#   turned more too: both kept out (docs/results.md).
 # - guidance (algorithm.guidance, uavrl/guidance.py): each collected state is labelled
 #   with a teacher's action and weight x |pi(s) - a_teacher|^2 joins the actor's loss.
 #   The teacher was first the shortest-route pilot (the whole map's shortest route,
