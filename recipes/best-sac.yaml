@@ -16,11 +16,15 @@
 #   targets) instead of the one fixed train II map: it generalises, and with
 #   smoothing on it is what stops the policy flying into a circle on the line;
 # - SAC v2 (twin target Qs, learned temperature), 64 x 64 networks, 8 UAVs per env
-#   step at 0.5 updates per timestep: minutes on a laptop CPU instead of hours.
-#   0.25 updates of 512 (the same transitions replayed, an update of 512 costing what
-#   one of 256 does) trained each study seed in 6.1-6.9 minutes against 10-17 alone, but its
-#   five cells turned 14.14 on test II against 13.94; a compiled loss (7.8 minutes)
-#   turned more too: both kept out (docs/results.md).
+#   step at 0.25 updates per timestep of 512 transitions each, with guidance at weight
+#   30 (below): an update of 512 costs what one of 256 does at 64 x 64, so this replays
+#   the transitions of 0.5 updates of 256 in half the updates, 6-7 minutes a seed alone
+#   against 10-17 (issue 9's limit is 15). At guidance weight 10 it turned more: its five
+#   study cells 14.14 on test II from jittered starts against 13.94 at 0.5 updates of 256
+#   (docs/results.md, "SAC at 0.25 updates of 512"); at weight 30 probes of seeds 0, 1
+#   and 3 turned 13.65, 13.46 and 13.61 (1,000 jittered episodes; their weight-10 cells
+#   13.96, 14.16, 14.46; docs/benchmarks.md). A compiled loss (7.8 minutes) turned more
+#   too and is not used.
 # - guidance (algorithm.guidance, uavrl/guidance.py): each collected state is labelled
 #   with a teacher's action and weight x |pi(s) - a_teacher|^2 joins the actor's loss.
 #   The teacher was first the shortest-route pilot (the whole map's shortest route,
@@ -75,13 +79,13 @@ env:
 algorithm:
   name: sac_v2
   lr: 1.0e-3
-  batch_size: 256
+  batch_size: 512                # 0.25 updates of 512: header
   buffer_size: 100000
   learning_starts: 1000
-  updates_per_step: 0.5
+  updates_per_step: 0.25
   n_steps: 3
   smoothness: {temporal: 1.0, spatial: 0.5}
-  guidance: {weight: 10.0, teacher: preview, gain: 0.5}   # field pursuit's action on every state flown (DAgger): half the preview's angle a step
+  guidance: {weight: 30.0, teacher: preview, gain: 0.5}   # field pursuit's action on every state flown (DAgger): half the preview's angle a step; 30 at 0.25 updates of 512 (header)
 network:
   actor: [64, 64]
   critic: [64, 64]
