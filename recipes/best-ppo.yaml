@@ -26,7 +26,7 @@ algorithm:
   ppo: {frames_per_batch: 2048, epochs: 10}
   smoothness: {temporal: 0.0, spatial: 0.0}
   n_steps: 1   # PPO's advantage is GAE's; best-sac.yaml's n-step targets are off-policy
-  guidance: {weight: 10.0, teacher: preview, gain: 0.5}   # best-sac.yaml's (header)
+  guidance: {weight: 10.0, teacher: preview, gain: 0.5}   # best-sac.yaml's until 1c6aa40 (it has 30 since; header)
 curriculum:
   - {name: open, scenario: train_open, timesteps: 30000}
   - {name: random, scenario: maps/random-four.yaml, timesteps: 170000}

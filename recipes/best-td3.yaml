@@ -26,7 +26,7 @@
 # (docs/results.md, "A teacher that reads the preview"). The preview at 30 (env.route_preview
 # below), not best-sac.yaml's 24: a probe of seed 0 turned 11.5 / 13.9 on routes 397.6 / 398.6
 # with it, 0.7 / 1.0 less than at 24, every row 100% (docs/results.md, the same subsection).
-# Guidance weight 30 and 0.5 updates per timestep, as best-sac.yaml's: the five cells at
+# Guidance weight 30 and 0.5 updates per timestep of 256 (best-sac.yaml's ratio until 1c6aa40): the five cells at
 # weight 10 and one update a timestep turned 12.73 / 15.22 from the fixed start, above the
 # paper's 14.9 on test II (a probe of seed 2 at 30: 12.0 / 14.3 against its cell's 12.51 /
 # 15.18), and trained 18.7 minutes a seed alone, above the 15 of issue 9
@@ -40,7 +40,7 @@ algorithm:
   name: td3
   lr: 3.0e-4
   batch_size: 256
-  updates_per_step: 0.5   # best-sac.yaml's; 1.0 trained 18.7 min a seed (header)
+  updates_per_step: 0.5   # best-sac.yaml's until 1c6aa40; 1.0 trained 18.7 min a seed (header)
   td3: {preactivation_l2: 0.1}
   n_steps: 1   # 3-step targets lost with TD3: seed 1 failed test II (study --redo TD3, docs/results.md)
   guidance: {weight: 30.0, teacher: pilot, lookahead: 12.0, gain: 0.5}   # the pilot's labels, at 30 (header)

@@ -13,11 +13,12 @@ algorithms:
 seeds: [0, 1, 2]
 # These cells ran before best-sac.yaml had policy selection (training.select), the
 # geodesic attraction (env.attraction), 3-step critic targets (algorithm.n_steps),
-# guidance by the pilot (algorithm.guidance) and the route preview (env.route_preview):
+# guidance by the pilot (algorithm.guidance), the route preview (env.route_preview)
+# and 0.25 updates per timestep of 512 (it had 0.5 of 256):
 # each variant here is best-sac.yaml without them, as it was at the cells' commits
 # (cfb2ec0 and before).
 overrides: [training.select.every=0, env.attraction=paper, env.route_preview=0, algorithm.n_steps=1,
-            algorithm.guidance.weight=0]
+            algorithm.guidance.weight=0, algorithm.updates_per_step=0.5, algorithm.batch_size=256]
 evaluation:
   scenarios: [test_unfamiliar, test_sudden_threat]
   episodes: 1000
