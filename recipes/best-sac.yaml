@@ -18,7 +18,7 @@
 # - SAC v2 (twin target Qs, learned temperature), 64 x 64 networks, 8 UAVs per env
 #   step at 0.25 updates per timestep of 512 transitions each, with guidance at weight
 #   30 (below): an update of 512 costs what one of 256 does at 64 x 64, so this replays
-#   the transitions of 0.5 updates of 256 in half the updates, 6-7.5 minutes a seed alone
+#   the transitions of 0.5 updates of 256 in half the updates, 6-8.5 minutes a seed alone
 #   against 10-17 (issue 9's limit is 15). At guidance weight 10 it turned more: its five
 #   study cells 14.14 on test II from jittered starts against 13.94 at 0.5 updates of 256
 #   (docs/results.md, "SAC at 0.25 updates of 512, guidance weight 10"); at weight 30 probes of seeds 0, 1
