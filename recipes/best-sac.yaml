@@ -23,7 +23,8 @@
 #   study cells 14.14 on test II from jittered starts against 13.94 at 0.5 updates of 256
 #   (docs/results.md, "SAC at 0.25 updates of 512, guidance weight 10"); at weight 30 probes of seeds 0, 1
 #   and 3 turned 13.65, 13.46 and 13.61 (1,000 jittered episodes; their weight-10 cells
-#   13.96, 14.16, 14.46; docs/benchmarks.md). A compiled loss (7.8 minutes) turned more
+#   13.96, 14.16, 14.46; docs/benchmarks.md), and its five study cells 13.56 (10,000
+#   episodes, docs/results.md). A compiled loss (7.8 minutes) turned more
 #   too and is not used.
 # - guidance (algorithm.guidance, uavrl/guidance.py): each collected state is labelled
 #   with a teacher's action and weight x |pi(s) - a_teacher|^2 joins the actor's loss.
