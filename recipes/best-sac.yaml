@@ -60,7 +60,8 @@
 # - the route preview (env.route_preview: 24): two more numbers, the angle from the
 #   heading to the point 24 down the geodesic field; the 26 probes see 5 ahead, where
 #   the route's next turn does not show yet. With it the pilot's labels are a simple
-#   function of what the policy sees, so guidance weighs 10 instead of 3 (at 10 without
+#   function of what the policy sees, so guidance weighed 10 instead of 3 (30 since
+#   1c6aa40, above; at 10 without
 #   the preview the policy wobbled round the pilot's route, at 6-10 steps a period).
 #   Probes of seed 0 (1,000 jittered episodes per map; docs/results.md): M_a 13.4 / 16.1
 #   with the preview at weight 3, 12.7 / 15.3 at weight 10 (M_l 395.6 / 396.6), against
