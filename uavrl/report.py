@@ -161,22 +161,26 @@ def _generalisation_table(data: dict[str, Any]) -> tuple[str, list[dict[str, Any
 
 
 def _failed_maps_figure(data: dict[str, Any], limit: int = 8):
-    """The unseen maps where a learned policy failed, with one failed route each (first seed per algorithm)."""
+    """The unseen maps where a planner of the generalisation table failed, with one failed route each:
+    each algorithm's first seed, and the APF yardstick; None where nothing failed."""
     import matplotlib.pyplot as plt
 
     from uavrl.generalisation import generalisation_maps
     from uavrl.plots import plot_scenario
 
-    seen, failed = set(), []  # (map name, label, route)
+    seen, sets, failed = set(), [], []  # sets: (label, generalisation rows); failed: (map name, label, route)
     for c in data["children"]:
         if not c.get("generalisation") or c["label"] in seen:
             continue
         seen.add(c["label"])
-        failed += [(r["map"], c["label"], r["failed_routes"][0]) for r in c["generalisation"] if r["failed_routes"]]
+        sets.append((c["label"], c["generalisation"]))
+    if data.get("yardstick_generalisation"):
+        sets.append(("APF planner", data["yardstick_generalisation"]))
+    for label, rows in sets:
+        failed += [(r["map"], label, r["failed_routes"][0]) for r in rows if r.get("failed_routes")]
     if not failed:
         return None
-    maps = {s.name: s for s in generalisation_maps(len(next(c["generalisation"] for c in data["children"]
-                                                            if c.get("generalisation"))))}
+    maps = {s.name: s for s in generalisation_maps(len(sets[0][1]))}
     shown = failed[:limit]
     cols = min(4, len(shown))
     rows = math.ceil(len(shown) / cols)
@@ -185,10 +189,23 @@ def _failed_maps_figure(data: dict[str, Any], limit: int = 8):
         ax.axis("off")
     for ax, (name, label, route) in zip(axes.flat, shown, strict=False):
         plot_scenario(maps[name], routes={label: np.asarray(route)}, field=False, ax=ax, title=f"{name}: {label}")
-    fig.suptitle(f"{data['name']}: unseen maps with a failed episode ({len(failed)} map-policy pairs, "
-                 f"{len(shown)} shown; first seed of each algorithm)")
+    fig.suptitle(f"{data['name']}: unseen maps with a failed episode ({len(failed)} map-planner pairs, "
+                 f"{len(shown)} shown; first seed of each algorithm, and the APF planner)")
     fig.tight_layout()
     return fig
+
+
+def _write_failed_maps(data: dict[str, Any], out: Path) -> Path | None:
+    """``out/generalisation_failures.png`` where an unseen map failed, else no such file
+    (an earlier report's figure in ``out`` would show failures that are gone)."""
+    from uavrl.plots import save_figure
+
+    path = out / "generalisation_failures.png"
+    fig = _failed_maps_figure(data)
+    if fig is None:
+        path.unlink(missing_ok=True)
+        return None
+    return save_figure(fig, path)
 
 
 def _table(data: dict[str, Any]) -> tuple[str, list[dict[str, Any]]]:
@@ -257,8 +274,9 @@ def _curves_figure(data: dict[str, Any]):
         axes[0, col].set_title(f"stage {stage + 1}")
         axes[0, col].set_ylabel("episode return (MA 50)")
         axes[1, col].set_ylabel("success rate (MA 50)")
-        axes[1, col].set_xlabel("timesteps in stage")
+        axes[1, col].set_xlabel("timesteps in stage (thousands)")
         for r in range(2):
+            axes[r, col].xaxis.set_major_formatter(lambda x, _pos: f"{x / 1000:g}")  # 150000 ticks run together
             axes[r, col].grid(alpha=0.3)
             axes[r, col].legend(fontsize=7)
     fig.suptitle(f"{data['name']}: training curves, mean and min-max band over seeds")
@@ -422,9 +440,8 @@ def build_report(study: str, out_dir: str | Path, tracking_uri: str | None = Non
     _write_csv(paths["tables.csv"], rows)
     if gen_rows:
         paths["generalisation.csv"] = _write_csv(out / "generalisation.csv", gen_rows)
-        fig = _failed_maps_figure(data)
-        if fig is not None:
-            paths["generalisation_failures.png"] = save_figure(fig, out / "generalisation_failures.png")
+    if (failures := _write_failed_maps(data, out)) is not None:
+        paths["generalisation_failures.png"] = failures
     paths["training_curves.png"] = save_figure(_curves_figure(data), out / "training_curves.png")
     for sc, fig in _routes_figures(data).items():
         paths[f"routes_{sc}.png"] = save_figure(fig, out / f"routes_{sc}.png")
