@@ -141,12 +141,15 @@ def _evaluate(args: argparse.Namespace) -> int:
     import json
 
     from uavrl.evaluate import MODES, evaluate_scenarios, evaluation_table, load_policy
-    from uavrl.recipes import EnvSection
     from uavrl.scenarios import ScenarioError, resolve_scenario
 
     if (args.source is None) == (args.planner is None):
         print("uavrl evaluate: give a SOURCE (model, checkpoint, run folder or MLflow run id) or --planner "
               "apf|apf-geodesic|field-pursuit|shortest-route", file=sys.stderr)
+        return 2
+    if args.planners and args.planner:
+        print("uavrl evaluate: --planners flies the planners beside a SOURCE; --planner evaluates one alone: "
+              "expected one of them", file=sys.stderr)
         return 2
     if args.episodes < 1:
         print(f"uavrl evaluate: --episodes: expected an integer >= 1, got {args.episodes}", file=sys.stderr)
@@ -161,32 +164,33 @@ def _evaluate(args: argparse.Namespace) -> int:
     if not args.pursuit_distance > 0:
         print(f"uavrl evaluate: --pursuit-distance: expected a distance > 0, got {args.pursuit_distance:g}", file=sys.stderr)
         return 2
-    if args.planner:
-        from uavrl.experts import ShortestRoutePilot
-        from uavrl.geodesic import GeodesicFields
-        from uavrl.planners import APFPlanner, FieldPursuit
+    from uavrl.yardsticks import Yardstick, planner_env, yardsticks_for
 
-        es = EnvSection()
-        rows = []
-        for sc in scenarios:
-            s = resolve_scenario(sc)
-            if args.planner == "apf":
-                planner, label = APFPlanner(s.size, es.apf), "APF planner"
-            elif args.planner == "apf-geodesic":  # the field with env.attraction: geodesic
-                planner, label = APFPlanner(s.size, es.apf, geodesic=GeodesicFields(s.size)), "APF planner, geodesic field"
-            elif args.planner == "field-pursuit":  # what env.route_preview shows a policy, pursued at half its angle
-                d = args.pursuit_distance
-                planner, label = FieldPursuit(GeodesicFields(s.size), d), f"field pursuit ({d:g} down the geodesic field, gain 0.5)"
-            else:
-                planner, label = ShortestRoutePilot(), "shortest-route pilot"
-            rows += evaluate_scenarios(planner, [s], args.episodes, "deterministic", args.jitter_radius,
-                                       args.jitter_heading, es, args.device, args.seed, 0, 1, label)
+    def fly(yardsticks: list[Yardstick], world=None) -> list[dict]:
+        """The planners, deterministic, on the same maps, starts, episodes and seeds as the policy."""
+        out = []
+        for y in yardsticks:
+            for i, sc in enumerate(scenarios):
+                s = resolve_scenario(sc)
+                out += evaluate_scenarios(y.build(s.size, world), [s], args.episodes, "deterministic", args.jitter_radius,
+                                          args.jitter_heading, planner_env(world), args.device, args.seed + i, 0, 1,
+                                          y.label, input_class=y.input_class)
+        return out
+
+    if args.planner:
+        rows = fly([Yardstick(args.planner, args.pursuit_distance)])
     else:
+        from uavrl.provenance import provenance
+
         try:
             actor, recipe = load_policy(args.source)
         except FileNotFoundError as exc:
             print(f"uavrl evaluate: {exc}", file=sys.stderr)
             return 2
+        known = provenance(recipe)
+        help_ = "; ".join(f"{k}: {v}" for k, v in known["training_help"].items()) or "none"
+        print(f"{args.source}: input class {known['input_class']} ({known['flight_inputs']}); "
+              f"help in training only: {help_}")
         actor = actor.to(args.device)
         rows = []
         for mode in args.mode or ["deterministic"]:
@@ -196,6 +200,8 @@ def _evaluate(args: argparse.Namespace) -> int:
             rows += evaluate_scenarios(actor, scenarios, args.episodes, mode, args.jitter_radius, args.jitter_heading,
                                        recipe.env, args.device, args.seed, args.planning_trajectories, 1, recipe.algorithm.name,
                                        compile_planner=not args.eager_planner)
+        if args.planners:
+            rows += fly(yardsticks_for([recipe.env]), recipe.env.world)
     print(evaluation_table(rows))
     if args.out:
         from pathlib import Path
@@ -364,6 +370,10 @@ def build_parser() -> argparse.ArgumentParser:
                          "the field of env.attraction: geodesic), pure pursuit of the point 24 down the geodesic field "
                          "(field-pursuit: what env.route_preview shows a policy), or the shortest route round the "
                          "circles (4 clear) pursued under the turn limit (it reads the whole map: a privileged expert)")
+    ev.add_argument("--planners", action="store_true",
+                    help="also fly the planners beside the policy, deterministic, on the same maps, starts, episodes "
+                         "and seeds: the APF planner, field pursuit at the policy's route-preview distance (24 without "
+                         "one) and the shortest-route pilot, each row with its input class")
     ev.add_argument("--pursuit-distance", type=float, default=24.0,
                     help="--planner field-pursuit: how far down the field the point pursued lies (default 24)")
     ev.add_argument("--scenario", action="append", help="test scenario (repeatable; default: both test maps)")

@@ -3,7 +3,9 @@
 Over ``N`` episodes, ``N_s`` successful:
 
 - ``M_s = N_s / N`` (``success_rate``);
-- ``M_r``: mean return of the successful episodes (``return``);
+- ``M_r``: mean return of the successful episodes (``return``), always scored with
+  the paper's reward (:data:`SCORING_REWARD`) whatever the policy's own env pays, so
+  one table's rows (learned policies on either field, planners) compare;
 - ``M_a``: mean ``Σ_t |a_t|`` of the successful episodes, ``a`` in [-1, 1]
   (``smoothness``), and in degrees (``smoothness_deg``);
 - ``M_l``: mean path length of the successful episodes (``length``);
@@ -59,6 +61,29 @@ __all__ = [
 ]
 
 MODES = ("deterministic", "stochastic")
+
+#: The reward every evaluation's ``M_r`` is scored with, whatever the policy's env pays.
+SCORING_REWARD = ("the paper's reward (eqs. 23-24 on the paper's field, R_0 = 0.5, +100 at the target, "
+                  "-100 on a crash or range exceeded)")
+
+
+def paper_potential(td: TensorDictBase, size: tuple[float, float]) -> torch.Tensor:
+    """``[N]``: the paper's potential ``U`` (eq. 15, the paper's field) at each UAV's
+    position, over the circles active in ``td``."""
+    from uavrl.apf import ApfParams, total_potential
+
+    return total_potential(td["position"][..., None, :], td["goal"], td["obstacle_center"], td["obstacle_radius"],
+                           td["obstacle_active"], size, ApfParams())[..., 0]
+
+
+def paper_return(start_potential: torch.Tensor, end_potential: torch.Tensor, steps: torch.Tensor,
+                 outcome: torch.Tensor, arrival: float = 100.0, failure: float = -100.0,
+                 baseline: float = 0.5) -> torch.Tensor:
+    """The paper's return of finished episodes: its per-step reward ``U_t - U_{t+1} - R_0``
+    (eqs. 23-24) summed telescopes to ``U_0 - U_T - R_0 T``, plus the final reward."""
+    final = torch.where(outcome == OUTCOME["success"], arrival,
+                        torch.where(outcome == OUTCOME["flying"], 0.0, failure))
+    return (start_potential - end_potential).double() - baseline * steps.double() + final.double()
 
 
 class EvaluationPolicy(nn.Module):
@@ -241,7 +266,8 @@ def run_episodes(
 ) -> Episodes:
     """Run ``episodes`` episodes at once; each row's first episode counts.
 
-    The reward is the paper's (no turn penalty), so returns compare across recipes.
+    ``Episodes.returns`` is scored with the paper's reward (:data:`SCORING_REWARD`), not
+    with the reward of the policy's env, so returns compare across recipes and planners.
     ``record_routes`` keeps the positions of the first k episodes. ``policy`` acts
     through :func:`evaluation_policy` in ``mode``, its noise drawn from a generator
     seeded by ``seed`` (a policy already wrapped in :class:`EvaluationPolicy` is used
@@ -269,11 +295,13 @@ def run_episodes(
         policy = evaluation_policy(policy, mode, generator=torch.Generator(device=dev).manual_seed(policy_seed(seed)))
     ids = torch.arange(episodes, device=dev)  # which episode each live row is
     outcome = torch.zeros(episodes, dtype=torch.long, device=dev)
-    returns = torch.zeros(episodes, device=dev)
     turn = torch.zeros(episodes, device=dev)
     steps = torch.zeros(episodes, dtype=torch.long, device=dev)
     t0 = time.perf_counter()
     td = env.reset()
+    size = env.base_env.size
+    start_u = paper_potential(td, size).double()  # the scoring reward telescopes (paper_return)
+    end_u = torch.zeros(episodes, dtype=torch.float64, device=dev)
     routes = [[p] for p in td["position"][:record_routes].cpu().numpy()] if record_routes else []
     copies = fly_copies_once and mode == "deterministic" and episodes > 1 and _copies_of_one(td)
     if copies:  # fly the first row alone: the same compaction as below, at the start
@@ -285,7 +313,6 @@ def run_episodes(
         td = env.step(td)
         nxt = td["next"]
         alive = ids[live]
-        returns.index_add_(0, alive, nxt["reward"].squeeze(-1)[live].to(returns.dtype))
         turn.index_add_(0, alive, td["action"].clamp(-1.0, 1.0).abs().sum(-1)[live].to(turn.dtype))
         steps[alive] += 1
         if record_routes:
@@ -297,6 +324,7 @@ def run_episodes(
         newly = nxt["done"].squeeze(-1) & live
         if bool(newly.any()):
             outcome[ids[newly]] = nxt["outcome"].squeeze(-1)[newly]
+            end_u[ids[newly]] = paper_potential(nxt, size).double()[newly]
             live = live & ~newly
             if not bool(live.any()):
                 break
@@ -306,9 +334,13 @@ def run_episodes(
         if float(live.float().mean()) < compact_below:
             keep = live.nonzero().squeeze(-1)
             ids, td = ids[keep], td[keep]
+            if hasattr(policy.actor, "keep_rows"):  # a planner with per-row state (its routes) keeps it
+                policy.actor.keep_rows(keep)
             live = torch.ones(keep.numel(), dtype=torch.bool, device=dev)
             env = make_env(sc, batch_size=int(keep.numel()), device=device, seed=seed, geodesic=geodesic, **kw)
     seconds = time.perf_counter() - t0
+    w = es.world
+    returns = paper_return(start_u, end_u, steps, outcome, w.arrival_reward, w.failure_reward).float()
     if copies:  # every episode is the first one's
         for t in (outcome, returns, turn, steps):
             t[1:] = t[0]
@@ -483,17 +515,23 @@ def evaluate_scenarios(
     record_routes: int = 0,
     label: str = "policy",
     compile_planner: bool = False,
+    input_class: str | None = None,
 ) -> list[dict[str, Any]]:
-    """One row of metrics per scenario, with the mode, N, M_t both ways and the length bound."""
+    """One row of metrics per scenario, with the mode, N, M_t both ways and the length bound.
+
+    ``input_class``: what ``policy`` knows when it flies (:mod:`uavrl.provenance`); by
+    default the class of ``env_section``'s observation."""
     from uavrl.planners import shortest_path_length
+    from uavrl.provenance import input_class as class_of
 
     es = env_section or EnvSection()
     rows = []
     for i, scenario in enumerate(scenarios):
         sc = resolve_scenario(scenario)
         ep = run_episodes(policy, sc, episodes, mode, jitter_radius, jitter_heading_deg, es, device, seed + i, record_routes)
-        row: dict[str, Any] = {"policy": label, "scenario": sc.name, "mode": mode, "jitter_radius": jitter_radius,
-                               "jitter_heading_deg": jitter_heading_deg}
+        row: dict[str, Any] = {"policy": label, "input_class": input_class or class_of(es), "scenario": sc.name,
+                               "mode": mode, "jitter_radius": jitter_radius, "jitter_heading_deg": jitter_heading_deg,
+                               "seed": seed + i}
         row.update(episode_metrics(ep.outcome, ep.returns, ep.turn, ep.steps, es.world.step_length, es.world.turn_limit_deg))
         row["seconds_per_trajectory_batched"] = ep.seconds / ep.flown
         if planning_trajectories:  # learned actors only (see planning_time)
@@ -515,15 +553,15 @@ def evaluation_table(rows: list[dict[str, Any]]) -> str:
     def f(v, fmt):
         return "" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, fmt)
 
-    head = ("| map | policy | mode | N | M_s | M_r | M_a | M_a (deg) | M_l | shortest | gap | "
+    head = ("| map | policy | inputs | mode | N | M_s | M_r | M_a | M_a (deg) | M_l | shortest | gap | "
             "M_t batch 1 (s) | M_t batched (s) | crash | range exceeded |")
-    lines = [head, "|" + "---|" * 15]
+    lines = [head, "|" + "---|" * 16]
     for r in rows:
         mode = r["mode"] + (f", jitter {r['jitter_radius']:g}/±{r['jitter_heading_deg']:g}°" if r["jitter_radius"] or r["jitter_heading_deg"] else "")
         lines.append(
-            f"| {r['scenario']} | {r['policy']} | {mode} | {r['episodes']} | {r['success_rate']:.1%} | {f(r['return'], '.2f')} | "
+            f"| {r['scenario']} | {r['policy']} | {r.get('input_class', '')} | {mode} | {r['episodes']} | {r['success_rate']:.1%} | {f(r['return'], '.2f')} | "
             f"{f(r['smoothness'], '.2f')} | {f(r['smoothness_deg'], '.1f')} | {f(r['length'], '.1f')} | "
             f"{f(r.get('shortest_length'), '.1f')} | {f(r.get('length_gap'), '+.1%')} | {f(r.get('planning_seconds'), '.4f')} | "
             f"{f(r['seconds_per_trajectory_batched'], '.5f')} | {r['crash_rate']:.1%} | {r['range_exceeded_rate']:.1%} |"
         )
-    return "\n".join(lines)
+    return "\n".join([*lines, "", f"M_r: {SCORING_REWARD}, for every row."])

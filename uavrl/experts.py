@@ -10,8 +10,8 @@ It is a policy like any other (reads the env's tensordict, writes ``"action"``),
 is evaluated with the same metrics; it is also what a recipe's ``algorithm.guidance``
 imitates in training (:mod:`uavrl.guidance`).
 
-The learned policies see only the 33 (or 34) local numbers; this one reads the map
-itself, so it is a yardstick and a teacher, not a planner the paper's setting allows.
+It reads the whole map (input class ``map-wide``, :mod:`uavrl.provenance`): a yardstick
+for every policy, and a teacher in training only (``algorithm.guidance.teacher: pilot``).
 """
 
 from __future__ import annotations
@@ -165,6 +165,14 @@ class ShortestRoutePilot(nn.Module):
         err = torch.remainder(err + math.pi, 2 * math.pi) - math.pi
         td.set("action", (err * (self.gain / self.turn_limit)).clamp(-1.0, 1.0).unsqueeze(-1))
         return td
+
+    def keep_rows(self, keep: torch.Tensor) -> None:
+        """Keep the routes of rows ``keep`` only, in that order: a batch compacted onto
+        its live rows (:func:`uavrl.evaluate.run_episodes`) flies on without planning again."""
+        if self._routes is None:
+            return
+        self._routes, self._progress = self._routes[keep], self._progress[keep]
+        self._planned_for, self._grown = self._planned_for[keep], self._grown[keep]
 
     def _farthest_visible(self, pos: torch.Tensor, centers: torch.Tensor, radii: torch.Tensor, active: torch.Tensor) -> torch.Tensor:
         """[N] index of the farthest route point ahead that the straight

@@ -40,6 +40,9 @@ __all__ = [
     "RandomObstacles",
     "Scenario",
     "PAPER_SCENARIOS",
+    "TEST_SCENARIOS",
+    "VALIDATION_SCENARIOS",
+    "is_test_scenario",
     "get_scenario",
     "scenario_names",
     "resolve_scenario",
@@ -188,14 +191,44 @@ PAPER_SCENARIOS: dict[str, Scenario] = {
 }
 
 
+#: The paper's two test maps: for the final table only, never for a choice.
+TEST_SCENARIOS = ("test_unfamiliar", "test_sudden_threat")
+
+#: The validation family, where every choice is made (policy selection, the median seed,
+#: recipe keys, tuning): test I's start and target, four random circles per episode, one
+#: across the start-target line in half of them; ``validation_emergent`` adds an emergent
+#: threat across that line in half of them (test II's kind of case). Never the test maps,
+#: never the generalisation set (:mod:`uavrl.generalisation`).
+VALIDATION_SCENARIOS: dict[str, Scenario] = {
+    "validation": Scenario(
+        name="validation",
+        start=Start(position=(10.0, 10.0), heading_deg=45.0),
+        target=Target(position=(280.0, 280.0)),
+        random_obstacles=RandomObstacles(count=4, radius=(20.0, 35.0), clearance=10.0, head_on=0.5),
+    ),
+}
+VALIDATION_SCENARIOS["validation_emergent"] = replace(
+    VALIDATION_SCENARIOS["validation"], name="validation_emergent",
+    random_obstacles=replace(VALIDATION_SCENARIOS["validation"].random_obstacles, emergent=0.5))
+
+
 def scenario_names() -> list[str]:
-    return sorted(PAPER_SCENARIOS)
+    return sorted(PAPER_SCENARIOS) + sorted(VALIDATION_SCENARIOS)
+
+
+def is_test_scenario(scenario: Scenario) -> bool:
+    """``scenario`` is one of the test maps: by name, or by its map (start, target, circles)."""
+    if scenario.name in TEST_SCENARIOS:
+        return True
+    same = ("target", "obstacles", "random_obstacles", "size")  # any start jitter: still the test map
+    return any(all(getattr(scenario, k) == getattr(PAPER_SCENARIOS[t], k) for k in same)
+               and scenario.start.position == PAPER_SCENARIOS[t].start.position for t in TEST_SCENARIOS)
 
 
 def get_scenario(name: str) -> Scenario:
-    """One of the paper's scenarios by name."""
+    """One of the paper's scenarios, or a validation family, by name."""
     try:
-        return PAPER_SCENARIOS[name]
+        return PAPER_SCENARIOS[name] if name in PAPER_SCENARIOS else VALIDATION_SCENARIOS[name]
     except KeyError:
         raise ScenarioError(
             f"scenario: unknown name {name!r}; expected one of {', '.join(scenario_names())}"
@@ -212,6 +245,8 @@ def resolve_scenario(scenario: str | Scenario | Mapping[str, Any], source: str =
         text = str(scenario)
         if text in PAPER_SCENARIOS:
             return PAPER_SCENARIOS[text]
+        if text in VALIDATION_SCENARIOS:
+            return VALIDATION_SCENARIOS[text]
         if text.endswith((".yaml", ".yml")):
             return load_scenario(text)
         return get_scenario(text)

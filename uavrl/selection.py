@@ -38,7 +38,7 @@ from typing import Any
 from torch import nn
 
 from uavrl.geodesic import GeodesicFields
-from uavrl.scenarios import RandomObstacles, Scenario, Start, Target
+from uavrl.scenarios import VALIDATION_SCENARIOS, Scenario
 
 __all__ = ["VALIDATION_SEED", "VALIDATION_MAPS", "Candidate", "PolicySelection", "choose", "validate",
            "validation_maps"]
@@ -46,13 +46,9 @@ __all__ = ["VALIDATION_SEED", "VALIDATION_MAPS", "Candidate", "PolicySelection",
 #: The seed of the validation run's generator (its maps and its jitter).
 VALIDATION_SEED = 8_000_000
 
-#: Test I's start and target, four random circles per episode, one head-on in half.
-VALIDATION_MAPS = Scenario(
-    name="validation",
-    start=Start(position=(10.0, 10.0), heading_deg=45.0),
-    target=Target(position=(280.0, 280.0)),
-    random_obstacles=RandomObstacles(count=4, radius=(20.0, 35.0), clearance=10.0, head_on=0.5),
-)
+#: Test I's start and target, four random circles per episode, one head-on in half
+#: (the scenario named ``validation``).
+VALIDATION_MAPS = VALIDATION_SCENARIOS["validation"]
 
 
 def validation_maps(emergent: float = 0.0) -> Scenario:

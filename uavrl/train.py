@@ -18,6 +18,7 @@ them are left out (:meth:`uavrl.tracking.Tracker.skip_logged_points`).
 
 from __future__ import annotations
 
+import json
 import math
 import signal
 import sys
@@ -52,6 +53,7 @@ from uavrl.checkpoint import (
     set_rng_state,
 )
 from uavrl.physics import OUTCOME
+from uavrl.provenance import INPUT_CLASS_TAG, provenance
 from uavrl.recipes import (
     Recipe,
     Stage,
@@ -597,9 +599,12 @@ def _open_run(recipe: Recipe, ckpt: dict[str, Any] | None, ckpt_path: Path | Non
                   "run (the points it has keep their values; the same steps are not logged again)", file=sys.stderr)
     if ckpt is None:
         resolved = recipe_to_dict(recipe)
-        tracker.log_params(flatten(resolved))
+        known = provenance(recipe)
+        tracker.log_params({**flatten(resolved), "input_class": known["input_class"]})
         tracker.set_tags(
             {
+                INPUT_CLASS_TAG: known["input_class"],
+                "uavrl.training_help": json.dumps(known["training_help"]) if known["training_help"] else "none",
                 "algorithm": recipe.algorithm.name,
                 "scenario": " -> ".join(s.label for s in recipe.curriculum),
                 "seed": recipe.training.seed,
@@ -727,6 +732,7 @@ class _Run:
                 "version": CHECKPOINT_VERSION,
                 "id": self.checkpoint_id,  # a spool file written after it names it
                 "recipe": self_contained(recipe_to_dict(self.recipe)),  # loads where the map files are not
+                "provenance": provenance(self.recipe),
                 "run_id": self.tracker.run_id,
                 "output_dir": str(self.out_dir),
                 "algorithm": self.algo.state_dict(),
@@ -1096,7 +1102,8 @@ def _save_outputs(recipe: Recipe, algo: Algorithm, state: TrainState, tracker, o
     model = out_dir / "model.pt"
     # Self-contained: scenario files are inlined, so the model loads where they are absent.
     data = self_contained(recipe_to_dict(recipe))
-    save_checkpoint({"recipe": data, "actor": algo.actor.state_dict(), "algorithm": recipe.algorithm.name}, model)
+    save_checkpoint({"recipe": data, "actor": algo.actor.state_dict(), "algorithm": recipe.algorithm.name,
+                     "provenance": provenance(recipe)}, model)
     tracker.log_artifact(model, "model")
     if state.curve:
         stages = [(start, s.label) for start, s in zip(state.stage_starts, recipe.curriculum, strict=False)]
