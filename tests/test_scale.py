@@ -22,7 +22,8 @@ TINY = [
     "curriculum.0.timesteps=160", "curriculum.1.timesteps=80", "algorithm.learning_starts=100",
     "env.world.max_steps=60", "training.log_every=40",
 ]
-EVAL = ("evaluation: {scenarios: [test_unfamiliar, test_sudden_threat], episodes: 6, modes: [deterministic], "
+EVAL = ("selection: {episodes: 4, modes: [deterministic]}\n"
+        "evaluation: {scenarios: [test_unfamiliar, test_sudden_threat], episodes: 6, modes: [deterministic], "
         "jitter: null, planning_trajectories: 0, compile_planner: false}\n")
 
 pytestmark = pytest.mark.skipif(binaries() is None, reason="PostgreSQL's initdb/pg_ctl are not installed "

@@ -9,8 +9,10 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 from mlflow.tracking import MlflowClient
 
+from uavrl.recipes import RecipeError
 from uavrl.study import run_study
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -30,6 +32,7 @@ def test_small_study_end_to_end(tmp_path, monkeypatch):
     study.write_text(
         f"name: tiny\nalgorithms: {{SAC: {ROOT}/recipes/quick.yaml, PPO: {ROOT}/recipes/quick-ppo.yaml, "
         f"TD3: {ROOT}/recipes/quick-td3.yaml}}\nseeds: [0, 1]\n"
+        "selection: {episodes: 6}\n"
         "evaluation: {scenarios: [test_unfamiliar, test_sudden_threat], episodes: 12, modes: [deterministic, stochastic], "
         "jitter: {radius: 5, heading_deg: 10}, planning_trajectories: 1, compile_planner: false, "
         "generalisation: {maps: 3, episodes: 4}}\n"
@@ -46,6 +49,25 @@ def test_small_study_end_to_end(tmp_path, monkeypatch):
     assert "eval/test_sudden_threat/stochastic-jitter/success_rate" in kids[0].data.metrics
     assert kids[0].data.metrics["gen/maps"] == 3 and "gen/success_rate" in kids[0].data.metrics
     assert p.data.metrics["yardstick/apf/gen/maps"] == 3
+    assert p.data.metrics["yardstick/shortest-route/gen/maps"] == 3
+    assert p.data.tags["uavrl.selection"] == "validation, validation_emergent"
+    assert p.data.tags["uavrl.selection_on_test_maps"] == "0"
+    from uavrl.report import download_json as _dj
+
+    val = _dj(client, kids[0].info.run_id, "validation.json")  # where the median seed is chosen
+    assert {(r["scenario"], r["row"], r["episodes"]) for r in val} == {
+        (m, mode, 6) for m in ("validation", "validation_emergent") for mode in ("deterministic", "stochastic")}
+    assert {r["input_class"] for r in val} == {"local"}
+    yard = _dj(client, parent, "yardsticks.json")  # the planners on every seed's own episodes
+    assert {(r["policy"], r["input_class"]) for r in yard} == {
+        ("APF planner (paper's field)", "local"), ("field pursuit 24 (geodesic field)", "map-wide"),
+        ("shortest-route pilot", "map-wide")}
+    for k in kids[:2]:
+        seed = int(k.data.tags["seed"])
+        ev = _dj(client, k.info.run_id, "evaluation.json")
+        for r in (r for r in ev if r["mode"] == "deterministic"):
+            same = [y for y in yard if y["study_seed"] == seed and y["scenario"] == r["scenario"] and y["row"] == r["row"]]
+            assert len(same) == 3 and {y["seed"] for y in same} == {r["seed"]} and {y["episodes"] for y in same} == {12}
     # Running it again resumes: nothing is retrained.
     before = {k.info.run_id for k in kids}
     assert run_study(study, TINY) == parent
@@ -62,16 +84,20 @@ def test_small_study_end_to_end(tmp_path, monkeypatch):
                        text=True, env=dict(os.environ, MLFLOW_TRACKING_URI=uri), cwd=tmp_path)
     assert r.returncode == 0, r.stderr[-2000:]
     md = (out / "tables.md").read_text()
-    for label in ("SAC", "PPO", "TD3", "APF planner"):
+    for label in ("SAC", "PPO", "TD3", "APF planner (paper's field) | local", "shortest-route pilot | map-wide",
+                  "field pursuit 24 (geodesic field) | map-wide"):
         assert f"| {label}" in md
+    assert "M_r in every table: the paper's reward" in md and "chosen on the selection family" in md
+    assert "### The selection family" in md
     assert "### test_sudden_threat: deterministic, start jitter 5 / ±10°, N = 12" in md
     assert "### Generalisation: 3 unseen random maps" in md
-    assert "| test_unfamiliar | the paper's SAC | 1 | 100.0% |" in md  # the paper's numbers beside ours
-    assert "| SAC | 1 |" in md and "M_s stochastic-jitter" in md  # every seed on its own line, every row
+    assert "| test_unfamiliar | the paper's SAC | local | 1 | 100.0% |" in md
+    assert "| test_unfamiliar | shortest-route pilot | map-wide | 2 |" in md  # beside the paper, on both seeds  # the paper's numbers beside ours
+    assert "| SAC | local | 1 |" in md and "M_s stochastic-jitter" in md  # every seed on its own line, every row
     from uavrl.report import download_json
 
-    seed_rows = {tuple(line.split(" | ")[:2]): line for line in md.splitlines() if line.startswith("| ") and
-                 line.split(" | ")[1:2] in (["0"], ["1"])}
+    seed_rows = {(line.split(" | ")[0], line.split(" | ")[2]): line for line in md.splitlines()
+                 if line.startswith("| ") and line.split(" | ")[2:3] in (["0"], ["1"])}
     for k in kids:
         line = seed_rows[(f"| {k.data.tags['study_label']}", k.data.tags["seed"])]
         if k.info.run_id == old.info.run_id:  # the sum of its time/* sections, marked as a lower bound
@@ -90,7 +116,8 @@ def test_small_study_end_to_end(tmp_path, monkeypatch):
                            for row in ("deterministic", "jitter"))
         assert shown in line, (shown, line)
     gen = {r["algorithm"]: r for r in csv.DictReader((out / "generalisation.csv").open())}
-    assert set(gen) == {"SAC", "PPO", "TD3", "APF planner (yardstick)"} and gen["SAC"]["seeds"] == "2"
+    assert set(gen) == {"SAC", "PPO", "TD3", "APF planner (paper's field)", "field pursuit 24 (geodesic field)",
+                        "shortest-route pilot"} and gen["SAC"]["seeds"] == "2" and gen["shortest-route pilot"]["seeds"] == "2"
     assert (out / "generalisation_failures.png").stat().st_size > 10_000  # tiny policies fail somewhere
     rows = list(csv.DictReader((out / "tables.csv").open()))
     assert {r["algorithm"] for r in rows} >= {"SAC", "PPO", "TD3"} and all(r["seeds"] in ("1", "2") for r in rows)
@@ -109,6 +136,11 @@ def test_small_study_end_to_end(tmp_path, monkeypatch):
         assert f"## `{label.lower()}.pt`: {label}" in readme and med["run_id"] in readme
         assert main(["evaluate", str(tmp_path / "ship" / f"{label.lower()}.pt"), "--episodes", "3", "--scenario",
                      "test_unfamiliar", "--planning-trajectories", "0"]) == 0
+        shipped = torch.load(tmp_path / "ship" / f"{label.lower()}.pt", weights_only=False)
+        assert shipped["provenance"]["input_class"] == "local"  # the file says what it knows
+    assert readme.count("- input class **local**") == 3 and "median chosen on the selection family" in readme
+    assert "| shortest-route pilot | map-wide |" in readme  # the planners beside each shipped policy
+    assert "--jitter-radius 5 --jitter-heading 10 --seed" in readme and "--planners" in readme
 
     # `uavrl evaluate` on a child run id, and on the APF planner.
 
@@ -120,10 +152,68 @@ def test_small_study_end_to_end(tmp_path, monkeypatch):
 
     rows = json.loads(out_json.read_text())
     assert [(r["scenario"], r["mode"], r["episodes"]) for r in rows] == [("test_unfamiliar", "deterministic", 6), ("test_unfamiliar", "stochastic", 6)]
+    assert {r["input_class"] for r in rows} == {"local"}
+    # --planners: the planners beside the policy, on the policy's own episodes (the same seed per map).
+    assert main(["evaluate", child.info.run_id, "--episodes", "5", "--scenario", "test_unfamiliar", "--planners",
+                 "--planning-trajectories", "0", "--jitter-radius", "5", "--jitter-heading", "10",
+                 "--out", str(out_json)]) == 0
+    rows = json.loads(out_json.read_text())
+    assert [(r["policy"], r["input_class"], r["seed"], r["episodes"]) for r in rows] == [
+        ("sac_v2", "local", 0, 5), ("APF planner (paper's field)", "local", 0, 5),
+        ("field pursuit 24 (geodesic field)", "map-wide", 0, 5), ("shortest-route pilot", "map-wide", 0, 5)]
+
+    # Evaluated again on today's code: a new point, the same trained policy, the planners too.
+    from uavrl.study import reevaluate_cells
+
+    assert main(["study", str(study), "--reevaluate", "SAC", "--reevaluate", "yardsticks"]) == 0
+    again = {k.info.run_id: k for k in client.search_runs([p.info.experiment_id], "tags.study_label = 'SAC'")}
+    assert all(k.data.tags["uavrl.evaluations"] == "2" and k.data.tags.get("uavrl.reevaluated") for k in again.values())
+    for k in again.values():  # deterministic numbers: the same policy on the same episodes
+        hist = client.get_metric_history(k.info.run_id, "eval/test_unfamiliar/jitter/crash_rate")
+        assert sorted(m.step for m in hist) == [0, 1] and len({m.value for m in hist}) == 1
+    with pytest.raises(RecipeError, match="--reevaluate: expected labels"):
+        reevaluate_cells(study, ["DQN"])
     assert main(["evaluate", "--planner", "apf", "--episodes", "3", "--scenario", "test_unfamiliar"]) == 0
     assert main(["evaluate", "--planner", "apf-geodesic", "--episodes", "3", "--scenario", "test_unfamiliar"]) == 0
     assert main(["evaluate", "no-such-run", "--episodes", "3"]) == 2
     assert main(["evaluate", "--planner", "apf", "--scenario", "atlantis"]) == 2
+
+
+def test_a_test_map_as_the_selection_objective_is_refused_unless_allowed(tmp_path, monkeypatch):
+    from uavrl.cli import main
+    from uavrl.study import load_study, selection_tags
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
+    study = tmp_path / "study.yaml"
+    body = (f"name: peek\nalgorithms: {{SAC: {ROOT}/recipes/quick.yaml}}\nseeds: [0]\n"
+            f"output_dir: {tmp_path / 'studies'}\nselection: {{scenarios: [validation, test_sudden_threat]}}\n")
+    study.write_text(body)
+    with pytest.raises(RecipeError, match=r"study.yaml:selection.scenarios\[1\]: test_sudden_threat is a test map"):
+        load_study(study)
+    assert main(["study", str(study)]) == 2
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["study.yaml"]  # nothing created: no store, no run
+    jittered = tmp_path / "jittered.yaml"  # the test map under another name is the test map still
+    jittered.write_text("name: mine\ntarget: {position: [280, 280]}\nobstacles: [{center: [80, 80], radius: 30}, "
+                        "{center: [220, 220], radius: 30}, {center: [115, 175], radius: 30}, "
+                        "{center: [175, 115], radius: 30}]\nstart: {jitter: {radius: 3}}\n")
+    study.write_text(body.replace("test_sudden_threat", str(jittered)))
+    with pytest.raises(RecipeError, match="mine is a test map"):
+        load_study(study)
+    study.write_text(body + "allow_test_objective: true\n")
+    spec, _ = load_study(study)
+    assert selection_tags(spec) == {"uavrl.selection": "validation, test_sudden_threat",
+                                    "uavrl.selection_on_test_maps": "1"}
+    from types import SimpleNamespace
+
+    from uavrl.report import _header
+
+    kid = {"label": "SAC", "seed": 0, "input_class": "local", "validation": [{"row": "deterministic"}]}
+    data = {"name": "peek", "children": [kid], "selection": "validation, test_sudden_threat"}
+    parent = SimpleNamespace(info=SimpleNamespace(run_id="r"))
+    assert "**Chosen on the test maps:**" in _header({**data, "selection_on_test_maps": True}, parent)
+    assert "**Chosen on the test maps:**" not in _header({**data, "selection_on_test_maps": False}, parent)
+    assert "**Chosen on the test maps:**" in _header({**data, "children": [{**kid, "validation": None}]}, parent)
 
 
 def _one_cell_study(tmp_path, timesteps=(240, 160)) -> Path:
@@ -131,6 +221,7 @@ def _one_cell_study(tmp_path, timesteps=(240, 160)) -> Path:
     study.write_text(
         f"name: one\nalgorithms: {{SAC: {ROOT}/recipes/quick.yaml}}\nseeds: [0]\nyardsticks: false\n"
         f"output_dir: {tmp_path / 'studies'}\n"
+        "selection: {episodes: 4, modes: [deterministic]}\n"
         "evaluation: {scenarios: [test_unfamiliar], episodes: 4, modes: [deterministic], jitter: null, "
         "planning_trajectories: 1, compile_planner: false}\n"
     )
@@ -233,6 +324,7 @@ def test_redo_trains_one_algorithm_again_and_leaves_the_others(tmp_path, monkeyp
     study.write_text(
         f"name: two\nalgorithms: {{SAC: {ROOT}/recipes/quick.yaml, TD3: {ROOT}/recipes/quick-td3.yaml}}\n"
         "seeds: [0]\nyardsticks: false\n"
+        "selection: {episodes: 4, modes: [deterministic]}\n"
         "evaluation: {scenarios: [test_unfamiliar], episodes: 4, modes: [deterministic], jitter: null, "
         "planning_trajectories: 1, compile_planner: false}\n")
     parent = run_study(study, TINY)
@@ -319,6 +411,7 @@ def test_retime_planning_rewrites_only_the_planning_numbers_of_finished_cells(tm
     study.write_text(
         f"name: one\nalgorithms: {{SAC: {ROOT}/recipes/quick.yaml}}\nseeds: [0]\nyardsticks: false\n"
         f"output_dir: {tmp_path / 'studies'}\n"
+        "selection: {episodes: 4, modes: [deterministic]}\n"
         f"evaluation: {{scenarios: [test_unfamiliar, {corner}], episodes: 4, modes: [deterministic], "
         "jitter: {radius: 5, heading_deg: 10}, planning_trajectories: 1, compile_planner: false}\n")
     parent = run_study(study, TINY)

@@ -240,6 +240,15 @@ def _workers_command(args: argparse.Namespace, what: str) -> int:
         spec = load(args.recipe, args.overrides)[0]
         storage = args.storage or default_storage(default_tracking_uri(spec.tracking.tracking_uri),
                                                   Path(spec.output_dir) / spec.name)
+        if what == "study" and args.reevaluate:  # nothing to train: finished cells evaluated again
+            from uavrl.study import reevaluate_cells
+
+            if args.redo or args.restore:
+                print("uavrl study: --reevaluate with --redo or --restore: expected one of them", file=sys.stderr)
+                return 2
+            done = reevaluate_cells(args.recipe, args.reevaluate, args.overrides)
+            print(f"uavrl study: {len(done)} run(s) evaluated again: {', '.join(done)}", file=sys.stderr)
+            return 0
         if what == "study" and args.restore:  # nothing to train: the earlier runs come back
             from uavrl.study import restore_cells
 
@@ -399,6 +408,9 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--restore", action="append", default=[], metavar="LABEL",
                     help="undo the last --redo of this algorithm (its recipe change lost): the child runs it "
                          "deleted come back and the ones trained since are deleted; trains nothing; repeatable")
+    st.add_argument("--reevaluate", action="append", default=[], metavar="LABEL",
+                    help="evaluate this algorithm's finished cells again on today's code (after a change to the "
+                         "evaluation), or `yardsticks` to fly the planners again; trains nothing; repeatable")
     st.set_defaults(func=_study)
 
     tu = sub.add_parser("tune", help="search recipe keys with Optuna (a tune file names the base recipe and the space)")

@@ -14,6 +14,9 @@ from typing import Any
 
 import numpy as np
 
+from uavrl.evaluate import SCORING_REWARD
+from uavrl.provenance import INPUT_CLASS_TAG
+
 __all__ = ["ci95", "find_study", "collect_study", "build_report", "median_child", "ship_policies"]
 
 # Two-sided 95% Student t quantiles by degrees of freedom.
@@ -83,21 +86,43 @@ def collect_study(client, parent) -> dict[str, Any]:
             continue
         hist = {k: [(m.step, m.value) for m in client.get_metric_history(c.info.run_id, k)]
                 for k in ("train/return_ma50", "train/success_rate_ma50", "train/stage")}
+        rows = download_json(client, c.info.run_id, "evaluation.json")
         out.append({
             "run_id": c.info.run_id,
             "label": c.data.tags.get("study_label", c.data.tags.get("algorithm", "?")),
+            "input_class": c.data.tags.get(INPUT_CLASS_TAG) or _class_of_params(c.data.params),
+            "validation": _optional_json(client, c.info.run_id, "validation.json"),
             "seed": int(c.data.tags.get("seed", 0)),
             "commit": c.data.tags.get("git_commit", ""),
-            "rows": download_json(client, c.info.run_id, "evaluation.json"),
+            "rows": rows,
             "generalisation": _optional_json(client, c.info.run_id, "generalisation.json"),
             "history": hist,
             **_train_minutes(client, c),
         })
     yard = _optional_json(client, parent.info.run_id, "yardsticks.json") or []
+    for r in yard:  # a study's planners before they were named: the APF planner alone
+        r.setdefault("policy", "APF planner (paper's field)")
+        r.setdefault("input_class", "local")
     yard_gen = _optional_json(client, parent.info.run_id, "yardstick_generalisation.json")
+    if isinstance(yard_gen, list):  # the APF planner alone, one seed
+        yard_gen = {"APF planner (paper's field)": [yard_gen]}
     out.sort(key=lambda c: (c["label"], c["seed"]))
-    return {"children": out, "yardsticks": yard, "yardstick_generalisation": yard_gen,
-            "name": parent.data.tags.get("uavrl.study", parent.info.run_name)}
+    tags = parent.data.tags
+    return {"children": out, "yardsticks": yard, "yardstick_generalisation": yard_gen or {},
+            "yardstick_validation": _optional_json(client, parent.info.run_id, "yardstick_validation.json") or [],
+            "selection": tags.get("uavrl.selection", ""),
+            "selection_on_test_maps": tags.get("uavrl.selection_on_test_maps") == "1",
+            "name": tags.get("uavrl.study", parent.info.run_name)}
+
+
+def _class_of_params(params: dict[str, str]) -> str:
+    """A run's input class from its recipe params (a run logged before the tag existed)."""
+    from types import SimpleNamespace
+
+    from uavrl.provenance import input_class
+
+    return input_class(SimpleNamespace(attraction=params.get("env.attraction", "paper"),
+                                       route_preview=float(params.get("env.route_preview", 0) or 0)))
 
 
 def _train_minutes(client, run) -> dict[str, Any]:
@@ -134,30 +159,42 @@ def _generalisation_table(data: dict[str, Any]) -> tuple[str, list[dict[str, Any
     from uavrl.generalisation import generalisation_summary
 
     by_algo: dict[str, list[dict[str, float]]] = {}
+    classes: dict[str, str] = {}
     for c in data["children"]:
         if c.get("generalisation"):
             by_algo.setdefault(c["label"], []).append(generalisation_summary(c["generalisation"]))
-    if data.get("yardstick_generalisation"):
-        by_algo["APF planner (yardstick)"] = [generalisation_summary(data["yardstick_generalisation"])]
+            classes[c["label"]] = c["input_class"]
+    for label, per_seed in (data.get("yardstick_generalisation") or {}).items():
+        by_algo[label] = [generalisation_summary(g) for g in per_seed]
+        classes[label] = _yardstick_class(data, label)
     if not by_algo:
         return "", []
     first = next(c["generalisation"] for c in data["children"] if c.get("generalisation"))
     md = [f"### Generalisation: {len(first)} unseen random maps (uavrl.generalisation), "
           f"{first[0]['episodes']} episodes each, deterministic with the start jitter", "",
-          "| algorithm | seeds | " + " | ".join(h for _, h, _ in GENERALISATION_METRICS) + " |",
-          "|---|---:|" + "---:|" * len(GENERALISATION_METRICS)]
+          "Planners fly each seed's episodes (its starts on every map).", "",
+          "| policy | inputs | seeds | " + " | ".join(h for _, h, _ in GENERALISATION_METRICS) + " |",
+          "|---|---|---:|" + "---:|" * len(GENERALISATION_METRICS)]
     csv_rows = []
     for algo, sums in by_algo.items():
-        rec: dict[str, Any] = {"scenario": "generalisation", "mode": "jitter", "algorithm": algo, "seeds": len(sums)}
+        rec: dict[str, Any] = {"scenario": "generalisation", "mode": "jitter", "algorithm": algo,
+                               "input_class": classes[algo], "seeds": len(sums)}
         cells = []
         for key, _, fmt in GENERALISATION_METRICS:
             mean, half = ci95([s[key] for s in sums])
             rec[key], rec[f"{key}_ci95"] = mean, half
             cells.append("" if math.isnan(mean) else fmt.format(mean) if math.isnan(half)
                          else f"{fmt.format(mean)} ± {fmt.format(half).lstrip('+')}")
-        md.append(f"| {algo} | {len(sums)} | " + " | ".join(cells) + " |")
+        md.append(f"| {algo} | {classes[algo]} | {len(sums)} | " + " | ".join(cells) + " |")
         csv_rows.append(rec)
     return "\n".join([*md, ""]), csv_rows
+
+
+def _yardstick_class(data: dict[str, Any], label: str) -> str:
+    """A planner's input class, from its rows."""
+    from uavrl.provenance import LOCAL
+
+    return next((r["input_class"] for r in data["yardsticks"] if r.get("policy") == label), LOCAL)
 
 
 def _failed_maps_figure(data: dict[str, Any], limit: int = 8):
@@ -174,8 +211,8 @@ def _failed_maps_figure(data: dict[str, Any], limit: int = 8):
             continue
         seen.add(c["label"])
         sets.append((c["label"], c["generalisation"]))
-    if data.get("yardstick_generalisation"):
-        sets.append(("APF planner", data["yardstick_generalisation"]))
+    for label, per_seed in (data.get("yardstick_generalisation") or {}).items():
+        sets.append((label, per_seed[0]))
     for label, rows in sets:
         failed += [(r["map"], label, r["failed_routes"][0]) for r in rows if r.get("failed_routes")]
     if not failed:
@@ -190,7 +227,7 @@ def _failed_maps_figure(data: dict[str, Any], limit: int = 8):
     for ax, (name, label, route) in zip(axes.flat, shown, strict=False):
         plot_scenario(maps[name], routes={label: np.asarray(route)}, field=False, ax=ax, title=f"{name}: {label}")
     fig.suptitle(f"{data['name']}: unseen maps with a failed episode ({len(failed)} map-planner pairs, "
-                 f"{len(shown)} shown; first seed of each algorithm, and the APF planner)")
+                 f"{len(shown)} shown; first seed of each algorithm and planner)")
     fig.tight_layout()
     return fig
 
@@ -210,11 +247,14 @@ def _write_failed_maps(data: dict[str, Any], out: Path) -> Path | None:
 
 def _table(data: dict[str, Any]) -> tuple[str, list[dict[str, Any]]]:
     groups: dict[tuple[str, str], dict[str, list[dict[str, Any]]]] = {}
+    classes: dict[str, str] = {}
     for c in data["children"]:
+        classes[c["label"]] = c["input_class"]
         for r in c["rows"]:
             groups.setdefault((r["scenario"], r["row"]), {}).setdefault(c["label"], []).append(r)
     for r in data["yardsticks"]:
-        groups.setdefault((r["scenario"], r["row"]), {}).setdefault("APF planner (yardstick)", []).append(r)
+        classes[r["policy"]] = r["input_class"]
+        groups.setdefault((r["scenario"], r["row"]), {}).setdefault(r["policy"], []).append(r)
     md, csv_rows = [], []
     for (scenario, row_label), by_algo in sorted(groups.items()):
         any_row = next(iter(by_algo.values()))[0]
@@ -224,11 +264,12 @@ def _table(data: dict[str, Any]) -> tuple[str, list[dict[str, Any]]]:
         md += [f"### {scenario}: {mode}, N = {any_row['episodes']} episodes per seed", ""]
         if bound:
             md += [f"Shortest collision-free length (lower bound of M_l): {bound:.1f}.", ""]
-        md += ["| algorithm | seeds | " + " | ".join(h for _, h, _ in METRICS) + " |", "|---|---:|" + "---:|" * len(METRICS)]
+        md += ["| policy | inputs | seeds | " + " | ".join(h for _, h, _ in METRICS) + " |",
+               "|---|---|---:|" + "---:|" * len(METRICS)]
         for algo, rows in by_algo.items():
             cells = []
-            rec: dict[str, Any] = {"scenario": scenario, "mode": row_label, "algorithm": algo, "seeds": len(rows),
-                                   "episodes": any_row["episodes"]}
+            rec: dict[str, Any] = {"scenario": scenario, "mode": row_label, "algorithm": algo,
+                                   "input_class": classes[algo], "seeds": len(rows), "episodes": any_row["episodes"]}
             for key, _, fmt in METRICS:
                 mean, half = ci95([r.get(key, math.nan) for r in rows])
                 rec[key] = mean
@@ -239,7 +280,7 @@ def _table(data: dict[str, Any]) -> tuple[str, list[dict[str, Any]]]:
                     cells.append(fmt.format(mean))
                 else:
                     cells.append(f"{fmt.format(mean)} ± {fmt.format(half).lstrip('+')}")
-            md.append(f"| {algo} | {len(rows)} | " + " | ".join(cells) + " |")
+            md.append(f"| {algo} | {classes[algo]} | {len(rows)} | " + " | ".join(cells) + " |")
             csv_rows.append(rec)
         md.append("")
     return "\n".join(md), csv_rows
@@ -360,29 +401,42 @@ def _paper_table(data: dict[str, Any]) -> str:
     rows = list(dict.fromkeys(r["row"] for c in data["children"] for r in c["rows"]))
     scenarios = list(dict.fromkeys(r["scenario"] for c in data["children"] for r in c["rows"]))
     labels = sorted({c["label"] for c in data["children"]})
+    classes = {c["label"]: c["input_class"] for c in data["children"]}
+    planners: dict[str, list[dict[str, Any]]] = {}  # label: one pseudo-child per seed, its rows
+    for r in data["yardsticks"]:
+        classes[r["policy"]] = r["input_class"]
+        seeds = planners.setdefault(r["policy"], [])
+        kid = next((k for k in seeds if k["seed"] == r.get("study_seed")), None)
+        if kid is None:
+            seeds.append(kid := {"seed": r.get("study_seed"), "rows": []})
+        kid["rows"].append(r)
     md = ["### Beside the paper", "",
           "The paper's numbers are single runs (its Tables 2-3); this study's are the mean over seeds, "
-          "with the worst seed in brackets. M_a, M_l and M_t are the deterministic row's.", "",
-          "| test map | algorithm | seeds | " + " | ".join(f"M_s {r}" for r in rows) + " | M_a | M_l | M_t (s) |",
-          "|---|---|---:|" + "---:|" * (len(rows) + 3)]
+          "with the worst seed in brackets. M_a, M_l and M_t are the deterministic row's (the fixed start). "
+          "The planners fly every seed's episodes, deterministic (– in the sampled rows); "
+          "inputs: `local` (the paper's field and observation) or `map-wide` (solved from the whole map "
+          "at flight time).", "",
+          "| test map | policy | inputs | seeds | " + " | ".join(f"M_s {r}" for r in rows) + " | M_a | M_l | M_t (s) |",
+          "|---|---|---|---:|" + "---:|" * (len(rows) + 3)]
     for sc in scenarios:
-        for label in labels + [k[1] for k in PAPER_TABLE if k[0] == sc and k[1] not in labels]:
+        for label in labels + [k[1] for k in PAPER_TABLE if k[0] == sc and k[1] not in labels] + list(planners):
             paper = PAPER_TABLE.get((sc, label))
             if paper is not None:
-                md.append(f"| {sc} | the paper's {label} | 1 | {_fmt(paper[0], '{:.1%}')}" + " |" * len(rows)
+                md.append(f"| {sc} | the paper's {label} | local | 1 | {_fmt(paper[0], '{:.1%}')}" + " |" * len(rows)
                           + f" {_fmt(paper[2], '{:.1f}')} | {_fmt(paper[3], '{:.1f}')} | {_fmt(paper[4], '{:.2f}')} |")
-            kids = [c for c in data["children"] if c["label"] == label]
+            kids = planners.get(label) or [c for c in data["children"] if c["label"] == label]
             if not kids:
                 continue
             cells = []
             for r in rows:
-                v = [_row_metric(c, sc, r, "success_rate") for c in kids]
-                cells.append(f"{_fmt(statistics.mean(v), '{:.1%}')} ({_fmt(min(v), '{:.1%}')})")
+                v = [x for x in (_row_metric(c, sc, r, "success_rate") for c in kids) if not math.isnan(x)]
+                cells.append(f"{_fmt(statistics.mean(v), '{:.1%}')} ({_fmt(min(v), '{:.1%}')})" if v else "–")
             for key, fmt, worst in (("smoothness", "{:.1f}", max), ("length", "{:.1f}", max),
                                     ("planning_seconds", "{:.3f}", max)):
                 v = [x for x in (_row_metric(c, sc, "deterministic", key) for c in kids) if not math.isnan(x)]
                 cells.append(f"{_fmt(statistics.mean(v), fmt)} ({_fmt(worst(v), fmt)})" if v else "–")
-            md.append(f"| {sc} | uavrl {label} | {len(kids)} | " + " | ".join(cells) + " |")
+            name = label if label in planners else f"uavrl {label}"
+            md.append(f"| {sc} | {name} | {classes[label]} | {len(kids)} | " + " | ".join(cells) + " |")
     return "\n".join([*md, ""])
 
 
@@ -406,9 +460,9 @@ def _seeds_table(data: dict[str, Any]) -> str:
     metrics = [(key, row, f"{name} {label}") for key, name in (("smoothness", "M_a"), ("length", "M_l"))
                for row, label in routes]
     md = ["### Every seed", "", legend + ".", "",
-          "| algorithm | seed | " + " | ".join(f"M_s {r}" for r in rows) + " | "
+          "| algorithm | inputs | seed | " + " | ".join(f"M_s {r}" for r in rows) + " | "
           + " | ".join(head for _, _, head in metrics) + " | unseen maps | training (min) | commit |",
-          "|---|---:|" + "---:|" * (len(rows) + len(metrics) + 2) + "---|"]
+          "|---|---|---:|" + "---:|" * (len(rows) + len(metrics) + 2) + "---|"]
     for c in data["children"]:
         cells = [" / ".join(_fmt(_row_metric(c, sc, r, "success_rate"), "{:.1%}") for sc in scenarios) for r in rows]
         for key, row, _ in metrics:
@@ -418,8 +472,61 @@ def _seeds_table(data: dict[str, Any]) -> str:
         minutes = _fmt(c.get("train_minutes", math.nan), "{:.1f}")
         cells.append(("≥ " if c.get("train_minutes_from") == "sections" and minutes != "–" else "") + minutes)
         cells.append(f"`{c['commit'][:7]}`" if c.get("commit") else "–")
-        md.append(f"| {c['label']} | {c['seed']} | " + " | ".join(cells) + " |")
+        md.append(f"| {c['label']} | {c['input_class']} | {c['seed']} | " + " | ".join(cells) + " |")
     return "\n".join([*md, ""])
+
+
+def _validation_table(data: dict[str, Any]) -> str:
+    """Every policy on the selection family, where the median seed is chosen: mean over
+    seeds of success, M_a and M_l in each mode (planners: deterministic)."""
+    groups: dict[tuple[str, str, str], dict[str, list[dict[str, Any]]]] = {}
+    classes: dict[str, str] = {}
+    for c in data["children"]:
+        classes[c["label"]] = c["input_class"]
+        for r in c.get("validation") or []:
+            groups.setdefault((r["scenario"], r["row"], r["mode"]), {}).setdefault(c["label"], []).append(r)
+    if not groups:
+        return ""
+    for r in data.get("yardstick_validation") or []:
+        classes[r["policy"]] = r["input_class"]
+        groups.setdefault((r["scenario"], r["row"], r["mode"]), {}).setdefault(r["policy"], []).append(r)
+    md = ["### The selection family (validation maps: where the median seed is chosen, never the test maps)", "",
+          "| map | mode | N | policy | inputs | seeds | M_s | M_a | M_l |", "|---|---|---:|---|---|---:|---:|---:|---:|"]
+    for (sc, _row, mode), by in sorted(groups.items()):
+        for label, rows in by.items():
+            cells = []
+            for key, fmt in (("success_rate", "{:.1%}"), ("smoothness", "{:.2f}"), ("length", "{:.1f}")):
+                mean, half = ci95([r.get(key, math.nan) for r in rows])
+                cells.append(_fmt(mean, fmt) + ("" if math.isnan(half) else f" ± {fmt.format(half)}"))
+            md.append(f"| {sc} | {mode} | {rows[0]['episodes']} | {label} | {classes[label]} | {len(rows)} | "
+                      + " | ".join(cells) + " |")
+    return "\n".join([*md, ""])
+
+
+def _header(data: dict[str, Any], parent) -> str:
+
+    seeds = sorted({c["seed"] for c in data["children"]})
+    by_label: dict[str, list[dict[str, Any]]] = {}
+    for c in data["children"]:
+        by_label.setdefault(c["label"], []).append(c)
+    basis = {median_basis(kids) for kids in by_label.values()}
+    lines = [f"# Study {data['name']}", "",
+             f"MLflow parent run `{parent.info.run_id}`; {len(data['children'])} child runs, seeds {seeds}. Each cell: "
+             "mean ± half-width of the 95% confidence interval over seeds (Student t); means over successful "
+             "episodes, as in the paper. The planners beside the learners fly the same maps, starts and "
+             "episodes as each seed's evaluation.", "",
+             f"M_r in every table: {SCORING_REWARD}, for learners and planners alike.", "",
+             "Inputs: " + ", ".join(f"{label} `{kids[0]['input_class']}`" for label, kids in sorted(by_label.items()))
+             + " (`local`: the paper's field and observation; `map-wide`: anything solved from the whole map at "
+             "flight time, the geodesic field or the route preview).", ""]
+    if "test" in basis or data.get("selection_on_test_maps"):
+        lines += ["**Chosen on the test maps:** the median seed of this study is ranked on its test-map rows "
+                  "(the study has no evaluation on its selection family, or its recipe says "
+                  "`allow_test_objective: true`), so these tables are not an unbiased measure.", ""]
+    else:
+        lines += [f"The median seed of each algorithm is chosen on the selection family "
+                  f"({data.get('selection') or 'validation maps'}), never on the test maps.", ""]
+    return "\n".join(lines) + "\n"
 
 
 def build_report(study: str, out_dir: str | Path, tracking_uri: str | None = None, experiment: str = "uavrl-studies",
@@ -430,11 +537,10 @@ def build_report(study: str, out_dir: str | Path, tracking_uri: str | None = Non
     client, parent, data, out = _open_study(study, out_dir, tracking_uri, experiment)
     md, rows = _table(data)
     gen_md, gen_rows = _generalisation_table(data)
-    md = _paper_table(data) + "\n" + _seeds_table(data) + "\n" + md + (("\n" + gen_md) if gen_md else "")
-    seeds = sorted({c["seed"] for c in data["children"]})
-    header = (f"# Study {data['name']}\n\nMLflow parent run `{parent.info.run_id}`; {len(data['children'])} child runs, "
-              f"seeds {seeds}. Each cell: mean ± half-width of the 95% confidence interval over seeds "
-              f"(Student t); means over successful episodes, as in the paper.\n\n")
+    val_md = _validation_table(data)
+    md = (_paper_table(data) + "\n" + _seeds_table(data) + "\n" + md + (("\n" + gen_md) if gen_md else "")
+          + (("\n" + val_md) if val_md else ""))
+    header = _header(data, parent)
     paths = {"tables.md": out / "tables.md", "tables.csv": out / "tables.csv"}
     paths["tables.md"].write_text(header + md)
     _write_csv(paths["tables.csv"], rows)
@@ -451,25 +557,54 @@ def build_report(study: str, out_dir: str | Path, tracking_uri: str | None = Non
     return paths
 
 
+def median_basis(children: list[dict[str, Any]]) -> str:
+    """Which rows the median seed is ranked on: ``"validation"`` (the study's selection
+    family) where every child has them, else ``"test"`` (a study evaluated before it had a
+    selection family; the report and the shipped README then say so)."""
+    return "validation" if children and all(c.get("validation") for c in children) else "test"
+
+
 def median_child(children: list[dict[str, Any]]) -> dict[str, Any]:
     """The median seed of one algorithm's children, not the best: ranked by mean success over
-    every evaluation row, then by lower deterministic ``M_a``; the lower median for an even count."""
+    every row of the selection family (:func:`median_basis`), then by lower deterministic
+    ``M_a`` there; the lower median for an even count."""
+    key = "validation" if median_basis(children) == "validation" else "rows"
 
     def score(c: dict[str, Any]) -> tuple[float, float]:
-        succ = [r["success_rate"] for r in c["rows"]]
-        det = [r["smoothness"] for r in c["rows"] if r["row"] == "deterministic" and not math.isnan(r["smoothness"])]
+        succ = [r["success_rate"] for r in c[key]]
+        det = [r["smoothness"] for r in c[key] if r["row"] == "deterministic" and not math.isnan(r["smoothness"])]
         return (statistics.mean(succ), -(statistics.mean(det) if det else math.inf))
 
     ranked = sorted(children, key=score)
     return ranked[(len(ranked) - 1) // 2]
 
 
+def _row_command(path: Path, row: dict[str, Any], seed: int) -> str:
+    """The ``uavrl evaluate`` line that flies one study row again (its mode, start jitter, N
+    and evaluation seed), with the planners beside the policy."""
+    parts = [f"uavrl evaluate {path}", f"--scenario {row['scenario']}", f"--episodes {row['episodes']}",
+             f"--mode {row['mode']}"]
+    if row.get("jitter_radius") or row.get("jitter_heading_deg"):
+        parts.append(f"--jitter-radius {row['jitter_radius']:g} --jitter-heading {row['jitter_heading_deg']:g}")
+    if row.get("seed") is not None:
+        parts.append(f"--seed {row['seed']}")
+    else:  # rows evaluated before they kept their seed: the study's rule (seed x 101, + the map's index)
+        parts.append(f"--seed {seed * 101}")
+    return " ".join(parts) + (" --planners" if row["mode"] == "deterministic" else "")
+
+
 def ship_policies(study: str, out_dir: str | Path, tracking_uri: str | None = None,
                   experiment: str = "uavrl-studies") -> dict[str, Path]:
-    """Copy each algorithm's median-seed ``model.pt`` to ``out_dir/<label>.pt`` and write
-    ``out_dir/README.md`` with its recipe, seed, commit and metrics, all read from MLflow."""
-    import shutil
+    """Copy each algorithm's median-seed ``model.pt`` to ``out_dir/<label>.pt`` (with its
+    provenance, :mod:`uavrl.provenance`) and write ``out_dir/README.md`` with its recipe,
+    seed, commit, input class, what it needs at flight time, its metrics beside the
+    planners' on the same episodes, and the command of each row, all read from MLflow."""
     import tempfile
+
+    from uavrl.checkpoint import load_checkpoint, save_checkpoint
+    from uavrl.evaluate import SCORING_REWARD
+    from uavrl.provenance import provenance
+    from uavrl.recipes import recipe_from_mapping
 
     client, parent, data, out = _open_study(study, out_dir, tracking_uri, experiment)
     by_label: dict[str, list[dict[str, Any]]] = {}
@@ -478,31 +613,50 @@ def ship_policies(study: str, out_dir: str | Path, tracking_uri: str | None = No
     paths: dict[str, Path] = {}
     lines = [f"# Shipped policies of study `{data['name']}`", "",
              f"Written by `uavrl report {data['name']} --ship {out}` from MLflow parent run `{parent.info.run_id}`. "
-             "Each file is the median seed of its algorithm (ranked by mean success over every evaluation row, "
-             "then by lower deterministic M_a), not the best one.", "",
-             "```bash", f"uavrl evaluate {out}/<name>.pt --episodes 10000", "```", ""]
+             "Each file is the median seed of its algorithm, not the best one: ranked by mean success over every "
+             "row of the study's selection family (validation maps, never the test maps), then by lower "
+             "deterministic M_a there. Each table puts the planners beside the policy, flown on the same maps, "
+             f"starts and episodes (the same evaluation seed); M_r is {SCORING_REWARD}.", ""]
     for label, kids in sorted(by_label.items()):
         c = median_child(kids)
+        basis = median_basis(kids)
         run = client.get_run(c["run_id"])
         dest = out / f"{label.lower()}.pt"
         with tempfile.TemporaryDirectory() as tmp:
-            local = client.download_artifacts(c["run_id"], "model/model.pt", tmp)
-            part = dest.with_suffix(".pt.part")
-            shutil.copyfile(local, part)
-            part.replace(dest)  # no half-written policy file
+            state = load_checkpoint(client.download_artifacts(c["run_id"], "model/model.pt", tmp))
+        recipe = recipe_from_mapping(state["recipe"], f"{c['run_id']}:model/model.pt")
+        known = provenance(recipe)
+        state["provenance"] = known
+        save_checkpoint(state, dest)  # written whole, then moved into place: no half-written policy file
         paths[label] = dest
         tags = run.data.tags
+        help_ = "; ".join(f"{k}: {v}" for k, v in known["training_help"].items()) or "none"
         lines += [f"## `{dest.name}`: {label}", "",
+                  f"- input class **{known['input_class']}**; at flight time it needs {known['flight_inputs']}",
+                  f"- help in training only: {help_}",
                   f"- recipe `{tags.get('recipe', run.data.params.get('name', '?'))}`, algorithm "
                   f"`{run.data.params.get('algorithm.name', '?')}`, seed {c['seed']} of "
                   f"{sorted(k['seed'] for k in kids)}, commit `{tags.get('git_commit', tags.get('mlflow.source.git.commit', '?'))}`, "
-                  f"MLflow run `{c['run_id']}`; {dest.stat().st_size / 1024:.0f} KiB", "",
-                  "| map | mode | N | M_s | M_a | M_l | gap to shortest |", "|---|---|---:|---:|---:|---:|---:|"]
+                  f"MLflow run `{c['run_id']}`; {dest.stat().st_size / 1024:.0f} KiB",
+                  "- median chosen on " + ("the selection family (validation maps)" if basis == "validation" else
+                                           "**the test maps** (the study has no selection-family evaluation)"),
+                  "", "| map | mode | N | policy | inputs | M_s | M_r | M_a | M_l | gap to shortest |",
+                  "|---|---|---:|---|---|---:|---:|---:|---:|---:|"]
+        commands = []
         for r in c["rows"]:
-            gap = r.get("length_gap", math.nan)
-            lines.append(f"| {r['scenario']} | {r['row']} | {r['episodes']} | {r['success_rate']:.2%} | "
-                         f"{r['smoothness']:.2f} | {r['length']:.1f} | "
-                         f"{'' if gap is None or math.isnan(gap) else format(gap, '+.1%')} |")
+            mode = r["row"]
+            same = [y for y in data["yardsticks"] if y["scenario"] == r["scenario"] and y.get("row") == mode
+                    and y.get("study_seed") == c["seed"]]
+            for who, x in [(label, r), *((y["policy"], y) for y in same)]:
+                gap = x.get("length_gap", math.nan)
+                lines.append(f"| {x['scenario']} | {mode} | {x['episodes']} | {who} | "
+                             f"{x.get('input_class', known['input_class'] if who == label else '')} | "
+                             f"{x['success_rate']:.2%} | {_fmt(x.get('return', math.nan), '{:.1f}')} | "
+                             f"{_fmt(x['smoothness'], '{:.2f}')} | {_fmt(x['length'], '{:.1f}')} | "
+                             f"{'' if gap is None or math.isnan(gap) else format(gap, '+.1%')} |")
+            commands.append(_row_command(dest, r, c["seed"]))
+        lines += ["", "Each row again (M_t apart, which `--planning-trajectories` times on this machine):", "",
+                  "```bash", *commands, "```"]
         if c.get("generalisation"):
             from uavrl.generalisation import generalisation_summary
 

@@ -15,8 +15,17 @@ A study recipe::
       jitter: {radius: 5, heading_deg: 10}   # one more row: deterministic with start jitter
       planning_trajectories: 5
       generalisation: {maps: 100, episodes: 20}   # unseen random maps, deterministic, with the jitter
-    yardsticks: true              # the APF planner and the shortest-path bound
+    selection:                    # where the median seed is chosen (uavrl report --ship): never a test map
+      scenarios: [validation, validation_emergent]
+      episodes: 1000
+      modes: [deterministic, stochastic]
+    allow_test_objective: false   # true: a test map may be in selection (the report then says so)
+    yardsticks: true              # the planners beside the learners (uavrl.yardsticks)
     tracking: {experiment: uavrl-studies}
+
+The test maps (``evaluation``) are for the final table only: every choice the study
+makes (the median seed it ships) is made on ``selection``'s validation family, and a
+test map there is refused unless ``allow_test_objective: true``.
 
 Running the same study again resumes it: finished children are not rerun, a
 stopped child continues from its checkpoint.
@@ -42,7 +51,7 @@ from uavrl.recipes import (
 )
 from uavrl.train import StopTraining
 
-__all__ = ["StudyRecipe", "load_study", "run_study", "STUDY_TAG"]
+__all__ = ["StudyRecipe", "load_study", "run_study", "reevaluate_cells", "check_objective", "STUDY_TAG"]
 
 STUDY_TAG = "uavrl.study"
 
@@ -84,12 +93,36 @@ class StudyEvaluation:
 
 
 @dataclass(frozen=True)
+class SelectionSection:
+    """The maps the median seed is chosen on: the validation family by default
+    (:data:`uavrl.scenarios.VALIDATION_SCENARIOS`), deterministic and sampled, with the
+    study's start jitter; ``episodes`` per map and mode."""
+
+    scenarios: list[Any] = field(default_factory=lambda: ["validation", "validation_emergent"])
+    episodes: int = 1000
+    modes: list[Literal["deterministic", "stochastic"]] = field(default_factory=lambda: ["deterministic", "stochastic"])
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise ValueError(f"episodes: expected an integer >= 1, got {self.episodes!r}")
+        if not self.scenarios:
+            raise ValueError("scenarios: expected at least one scenario")
+
+
+#: The seed of a study's validation episodes (apart from training's selection, the test
+#: maps' and the generalisation set's).
+SELECTION_SEED = 9_000_000
+
+
+@dataclass(frozen=True)
 class StudyRecipe:
     name: str = "study"
     algorithms: dict = field(default_factory=dict)
     seeds: list[int] = field(default_factory=lambda: [0])
     overrides: list[str] = field(default_factory=list)
     evaluation: StudyEvaluation = field(default_factory=StudyEvaluation)
+    selection: SelectionSection = field(default_factory=SelectionSection)
+    allow_test_objective: bool = False
     yardsticks: bool = True
     output_dir: str = "outputs/studies"
     tracking: TrackingSection = field(default_factory=lambda: TrackingSection(experiment="uavrl-studies"))
@@ -109,6 +142,7 @@ def load_study(path: str | Path, overrides: list[str] | None = None) -> tuple[St
     study = _build(StudyRecipe, data, "", src)
     if not all(isinstance(k, str) and isinstance(v, str) for k, v in study.algorithms.items()):
         raise RecipeError(f"{path}:algorithms: expected label: recipe-file pairs, got {study.algorithms!r}")
+    check_objective(study.selection.scenarios, study.allow_test_objective, f"{path}:selection.scenarios")
     recipes = {}
     for label, file in study.algorithms.items():
         rp = Path(file) if Path(file).is_absolute() else path.parent / file
@@ -116,6 +150,27 @@ def load_study(path: str | Path, overrides: list[str] | None = None) -> tuple[St
             raise RecipeError(f"{path}:algorithms.{label}: no such recipe file {rp}")
         recipes[label] = load_recipe(rp, [*study.overrides, *(overrides or [])])
     return study, recipes
+
+
+def check_objective(scenarios: list[Any], allow_test: bool, where: str) -> bool:
+    """Refuse a test map among the scenarios a choice is made on (a study's selection, a
+    tune's objective) unless ``allow_test``; True where one is there (and allowed)."""
+    from uavrl.scenarios import ScenarioError, is_test_scenario, resolve_scenario
+
+    on_test = False
+    for i, sc in enumerate(scenarios):
+        try:
+            resolved = resolve_scenario(sc, f"{where}[{i}]")
+        except ScenarioError as exc:
+            raise RecipeError(str(exc)) from None
+        if is_test_scenario(resolved):
+            if not allow_test:
+                raise RecipeError(f"{where}[{i}]: {resolved.name} is a test map; the test maps are for the final "
+                                  "table only: expected validation maps (validation, validation_emergent, or maps of "
+                                  "your own), or allow_test_objective: true to choose on the test maps and have "
+                                  "the report say so")
+            on_test = True
+    return on_test
 
 
 def _flat_metrics(prefix: str, row: dict[str, Any]) -> dict[str, float]:
@@ -202,6 +257,7 @@ def run_study(path: str | Path, overrides: list[str] | None = None, storage: str
                           f"which {uri} does not have") from None
     parent = Tracker(study.tracking.experiment, tracking_uri=uri, run_id=parent_id, spool_path=spool)
     parent.skip_logged_points()  # each (metric, step) once, whoever logs it
+    parent.set_tags(selection_tags(study))
     held = read_spool(spool)
     if held:  # what an outage held back last time
         parent.replay(held["ops"])
@@ -372,6 +428,70 @@ def restore_cells(path: str | Path, labels: list[str], overrides: list[str] | No
     return pairs
 
 
+#: ``uavrl study --reevaluate`` label of the planners' cell.
+REEVALUATE_YARDSTICKS = "yardsticks"
+
+
+def reevaluate_cells(path: str | Path, labels: list[str], overrides: list[str] | None = None,
+                     tracking_uri: str | None = None) -> list[str]:
+    """Evaluate the finished cells of ``labels`` again on the code of now, trained
+    policies unchanged: after a change to the evaluation (its metrics, the selection
+    family, the planners). ``"yardsticks"`` flies the planners again. Each cell's
+    artifacts are written anew and its metrics get a new point (the history keeps the
+    old ones); the run is tagged ``uavrl.reevaluated`` with the commit. Returns the runs
+    evaluated again (the parent's for the planners)."""
+    from mlflow.tracking import MlflowClient
+    from tqdm.auto import tqdm
+
+    from uavrl.evaluate import evaluate_scenarios
+    from uavrl.report import download_json, find_study
+    from uavrl.tracking import Tracker, check_tracking_server, default_tracking_uri, git_commit
+
+    study, recipes = load_study(path, overrides)
+    unknown = sorted(set(labels) - set(study.algorithms) - {REEVALUATE_YARDSTICKS})
+    if unknown:
+        raise RecipeError(f"{path}: --reevaluate: expected labels of the study's `algorithms` "
+                          f"({', '.join(study.algorithms)}) or {REEVALUATE_YARDSTICKS}, got {', '.join(map(repr, unknown))}")
+    uri = default_tracking_uri(tracking_uri or study.tracking.tracking_uri)
+    check_tracking_server(uri)
+    client = MlflowClient(uri)
+    try:
+        parent = find_study(study.name, client, study.tracking.experiment)
+    except LookupError as exc:
+        raise RecipeError(f"{path}: --reevaluate: {exc}") from None
+    commit, done = git_commit(), []
+    kids = [k for k in client.search_runs([parent.info.experiment_id],
+                                          f"tags.`mlflow.parentRunId` = '{parent.info.run_id}'", max_results=10_000)
+            if k.data.tags.get("uavrl.evaluated") == "1" and k.data.tags.get("study_label") in labels]
+    for kid in tqdm(sorted(kids, key=lambda k: k.info.run_name or ""), desc=f"study {study.name}: evaluate again",
+                    unit="cell"):
+        step = int(kid.data.tags.get("uavrl.evaluations", "1"))
+        evaluate_child(study, kid.data.tags["study_label"], int(kid.data.tags.get("seed", 0)), kid.info.run_id, uri,
+                       kid.info.run_id, evaluate_scenarios, step=step,
+                       timed=download_json(client, kid.info.run_id, "evaluation.json"))
+        client.set_tag(kid.info.run_id, "uavrl.evaluations", str(step + 1))
+        client.set_tag(kid.info.run_id, "uavrl.reevaluated", commit)
+        done.append(kid.info.run_id)
+    if REEVALUATE_YARDSTICKS in labels and study.yardsticks:
+        tracker = Tracker(study.tracking.experiment, tracking_uri=uri, run_id=parent.info.run_id)
+        _yardsticks(study, tracker, recipes, evaluate_scenarios)
+        tracker.set_tags({"uavrl.yardsticks_evaluated": commit})
+        tracker.finish("FINISHED")
+        done.append(parent.info.run_id)
+    for k, v in selection_tags(study).items():
+        client.set_tag(parent.info.run_id, k, v)
+    return done
+
+
+def selection_tags(study: StudyRecipe) -> dict[str, str]:
+    """The parent run's record of where the study's choices are made (the report reads it)."""
+    from uavrl.scenarios import is_test_scenario, resolve_scenario
+
+    names = [resolve_scenario(s).name for s in study.selection.scenarios]
+    on_test = any(is_test_scenario(resolve_scenario(s)) for s in study.selection.scenarios)
+    return {"uavrl.selection": ", ".join(names), "uavrl.selection_on_test_maps": "1" if on_test else "0"}
+
+
 class CellLost(StopTraining):
     """Another worker took this worker's cell (or trial) over: its heartbeats came late."""
 
@@ -435,9 +555,6 @@ def _open_parent(study: StudyRecipe, uri: str, out_dir: Path, spool: Path) -> st
 
 def _run_child(study, label, recipe, seed, parent_id, client, exp_id, uri, train, evaluate_scenarios,
                progress=None) -> tuple[str, float]:
-    from uavrl.evaluate import load_policy
-    from uavrl.generalisation import generalisation_summary
-
     found = client.search_runs(
         [exp_id],
         filter_string=f"tags.`mlflow.parentRunId` = '{parent_id}' and tags.study_label = '{label}' and tags.seed = '{seed}'",
@@ -452,10 +569,27 @@ def _run_child(study, label, recipe, seed, parent_id, client, exp_id, uri, train
                          Path(study.output_dir) / study.name / "runs", f"study {study.name}:{label}")
     run_id = train_child(child, found[0] if found else None, parent_id, {"study_label": label}, client, train,
                          progress)
+    local = Path(child.training.output_dir) / run_id / "model.pt"
+    return run_id, evaluate_child(study, label, seed, run_id, uri, local if local.is_file() else run_id,
+                                  evaluate_scenarios)
+
+
+def evaluate_child(study: StudyRecipe, label: str, seed: int, run_id: str, uri: str, source: Any,
+                   evaluate_scenarios, step: int = 0, timed: list[dict[str, Any]] | None = None) -> float:
+    """Evaluate a trained child (``source``: its model file or run id) and log it to its
+    run: every row on the test maps (``evaluation.json``), the selection family
+    (``validation.json``, where the median seed is chosen) and the generalisation set;
+    tagged ``uavrl.evaluated``. ``step``: the metrics' step (0 at the first evaluation; a
+    re-evaluation logs a new point, so the history keeps the old one). Returns the
+    cell's value in the work store. ``timed``: the rows of an earlier evaluation whose
+    ``M_t`` is kept (timed alone; :func:`retime_planning` times it again) instead of
+    timing it now."""
+    from uavrl.evaluate import load_policy
+    from uavrl.generalisation import generalisation_summary
+    from uavrl.provenance import INPUT_CLASS_TAG, input_class
     from uavrl.tracking import Tracker
 
-    local = Path(child.training.output_dir) / run_id / "model.pt"
-    actor, trained = load_policy(local if local.is_file() else run_id, uri)
+    actor, trained = load_policy(source, uri)
     ev = study.evaluation
     # The child's evaluation goes through a Tracker too: queued, and each (metric, step)
     # once even when a rerun evaluates a child again (interrupted mid-evaluation).
@@ -464,22 +598,49 @@ def _run_child(study, label, recipe, seed, parent_id, client, exp_id, uri, train
     rows, logged = [], {}
     for row_label, mode, jr, jh in mode_rows(study):
         for r in evaluate_scenarios(actor, ev.scenarios, ev.episodes, mode, jr, jh, trained.env, "cpu", seed * 101,
-                                    ev.planning_trajectories, ev.routes, label, ev.compile_planner):
+                                    0 if timed else ev.planning_trajectories, ev.routes, label, ev.compile_planner):
             r["row"] = row_label
+            if timed:
+                old = next(o for o in timed if o["scenario"] == r["scenario"] and o.get("row") == row_label)
+                r.update({k: old[k] for k in PLANNING_KEYS if k in old})
             rows.append(r)
             logged.update(_flat_metrics(f"eval/{r['scenario']}/{row_label}", r))
-            tracker.log_metrics(_flat_metrics(f"eval/{r['scenario']}/{row_label}", r), step=0)
+            tracker.log_metrics(_flat_metrics(f"eval/{r['scenario']}/{row_label}", r), step=step)
+    validation = _validation_rows(study, lambda _s: actor, trained.env, label, seed, evaluate_scenarios)
+    for r in validation:
+        tracker.log_metrics(_flat_metrics(f"select/{r['scenario']}/{r['row']}", r), step=step)
     if ev.generalisation is not None:
         gen = _generalisation(study, actor, trained.env, seed * 101)
-        tracker.log_metrics(_flat_metrics("gen", generalisation_summary(gen)), step=0)
+        tracker.log_metrics(_flat_metrics("gen", generalisation_summary(gen)), step=step)
         tracker.log_dict(gen, "generalisation.json")
     tracker.flush()
     tracker.log_dict(rows, "evaluation.json")
-    tracker.set_tags({"uavrl.evaluated": "1"})
+    tracker.log_dict(validation, "validation.json")
+    tracker.set_tags({"uavrl.evaluated": "1", INPUT_CLASS_TAG: input_class(trained.env)})
     if not tracker.finish("FINISHED"):
         print(f"study {study.name}: the evaluation of {label} seed {seed} did not reach {uri}; "
               "the next run of the study evaluates it again", file=sys.stderr)
-    return run_id, _cell_value(logged)
+    return _cell_value(logged)
+
+
+def _validation_rows(study: StudyRecipe, policy_for, env_section, label: str, seed: int, evaluate_scenarios,
+                     input_class: str | None = None, modes: list[str] | None = None) -> list[dict[str, Any]]:
+    """A policy on the study's selection family, in each mode (``modes``: the selection's
+    by default) with the study's start jitter; ``policy_for(scenario)`` gives the policy
+    for each map (a planner is built for its map's size)."""
+    from uavrl.scenarios import resolve_scenario
+
+    sel, j = study.selection, study.evaluation.jitter
+    jr, jh = (j.radius, j.heading_deg) if j is not None else (0.0, 0.0)
+    rows = []
+    for mode in modes or sel.modes:
+        for i, sc in enumerate(sel.scenarios):
+            s = resolve_scenario(sc)
+            for r in evaluate_scenarios(policy_for(s), [s], sel.episodes, mode, jr, jh, env_section, "cpu",
+                                        SELECTION_SEED + 1000 * seed + i, 0, 0, label, input_class=input_class):
+                r["row"] = mode
+                rows.append(r)
+    return rows
 
 
 def _cell_value(metrics: dict[str, float]) -> float:
@@ -522,28 +683,52 @@ def _generalisation(study: StudyRecipe, policy, env_section, seed: int) -> list[
 
 
 def _yardsticks(study: StudyRecipe, parent, recipes, evaluate_scenarios) -> None:
-    from uavrl.planners import APFPlanner
+    """The planners (:func:`uavrl.yardsticks.yardsticks_for` the study's recipes) on the
+    learners' own episodes: for each seed, the starts, maps and N of that seed's
+    evaluation, in every deterministic row; on the selection family and the
+    generalisation set likewise. Artifacts of the parent run: ``yardsticks.json``,
+    ``yardstick_validation.json`` and ``yardstick_generalisation.json`` (label: one list
+    of map rows per seed)."""
+    from tqdm.auto import tqdm
+
     from uavrl.scenarios import resolve_scenario
+    from uavrl.yardsticks import planner_env, yardsticks_for
 
-    env_section = next(iter(recipes.values())).env
-    rows = []
-    for sc in study.evaluation.scenarios:
-        s = resolve_scenario(sc)
-        planner = APFPlanner(s.size, env_section.apf, env_section.world.turn_limit_deg, env_section.world.step_length)
-        for row_label, _, jr, jh in [r for r in mode_rows(study) if r[1] == "deterministic"]:
-            for r in evaluate_scenarios(planner, [s], min(study.evaluation.episodes, 1000), "deterministic", jr, jh,
-                                        env_section, "cpu", 0, 0, study.evaluation.routes, "APF planner"):
-                r["row"] = row_label
-                rows.append(r)
-                parent.log_metrics(_flat_metrics(f"yardstick/apf/{r['scenario']}/{row_label}", r), step=0)
+    envs = [r.env for r in recipes.values()]
+    world = envs[0].world
+    env = planner_env(world)
+    ev = study.evaluation
+    det_rows = [r for r in mode_rows(study) if r[1] == "deterministic"]
+    rows, validation, gen = [], [], {}
+    sticks = yardsticks_for(envs)
+    bar = tqdm(total=len(sticks) * len(study.seeds), desc=f"study {study.name}: planners", unit="seed")
+    for y in sticks:
+        for seed in study.seeds:
+            for i, sc in enumerate(ev.scenarios):
+                s = resolve_scenario(sc)
+                for row_label, _, jr, jh in det_rows:
+                    for r in evaluate_scenarios(y.build(s.size, world), [s], ev.episodes, "deterministic", jr, jh, env,
+                                                "cpu", seed * 101 + i, 0, ev.routes if seed == study.seeds[0] else 0,
+                                                y.label, input_class=y.input_class):
+                        r.update(row=row_label, kind=y.kind, study_seed=seed)
+                        rows.append(r)
+                        parent.log_metrics(_flat_metrics(f"yardstick/{y.key}/{r['scenario']}/{row_label}", r),
+                                           step=seed)
+            validation += [dict(r, kind=y.kind, study_seed=seed) for r in _validation_rows(
+                study, lambda s, y=y: y.build(s.size, world), env, y.label, seed, evaluate_scenarios, y.input_class,
+                modes=["deterministic"])]
+            if ev.generalisation is not None:
+                from uavrl.generalisation import generalisation_maps, generalisation_summary
+
+                size = generalisation_maps(ev.generalisation.maps)[0].size
+                g = _generalisation(study, y.build(size, world), env, seed * 101)
+                gen.setdefault(y.label, []).append(g)
+                parent.log_metrics(_flat_metrics(f"yardstick/{y.key}/gen", generalisation_summary(g)), step=seed)
+            bar.update()
+    bar.close()
     parent.log_dict(rows, "yardsticks.json")
-    if study.evaluation.generalisation is not None:
-        from uavrl.generalisation import generalisation_maps, generalisation_summary
-
-        size = generalisation_maps(study.evaluation.generalisation.maps)[0].size
-        apf = APFPlanner(size, env_section.apf, env_section.world.turn_limit_deg, env_section.world.step_length)
-        gen = _generalisation(study, apf, env_section, 0)
-        parent.log_metrics(_flat_metrics("yardstick/apf/gen", generalisation_summary(gen)), step=0)
+    parent.log_dict(validation, "yardstick_validation.json")
+    if gen:
         parent.log_dict(gen, "yardstick_generalisation.json")
     parent.flush()
 

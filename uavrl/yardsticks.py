@@ -52,6 +52,11 @@ class Yardstick:
                 "shortest-route": "shortest-route pilot"}[self.kind]
 
     @property
+    def key(self) -> str:
+        """A name for MLflow metric keys: ``apf``, ``field-pursuit-24``, ``shortest-route``."""
+        return f"{self.kind}-{self.distance:g}" if self.kind == "field-pursuit" else self.kind
+
+    @property
     def input_class(self) -> str:
         return PLANNER_CLASSES[self.kind]
 
