@@ -145,6 +145,7 @@ def test_exported_policy_equals_the_deterministic_action(tmp_path, algo_name):
     assert np.abs(got - ref.numpy()).max() <= 1e-5
     meta = read_metadata(onnx_file)
     assert meta["graph"] == "policy" and meta["algorithm"] == algo_name and meta["inputs"] == ["observation"]
+    assert meta["input_class"] == "local" and meta["flight_inputs"].startswith("33 inputs: 26 probe potentials of the paper's")
     if algo_name == "sac_v2":  # .pt2, loaded by torch alone (uavrl blocked in that process)
         pt2 = tmp_path / "policy.pt2"
         export(src, pt2)
@@ -200,6 +201,7 @@ def _onnx_route(path: Path, td, world, k: int, observe_previous_action: bool):
 
     sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     meta = read_metadata(path)
+    assert meta["input_class"] == ("map-wide" if "field" in meta["inputs"] else "local")
     field_of = _numpy_field() if "field" in meta["inputs"] else None
     k0 = td["obstacle_center"].shape[1]
     center = np.zeros((1, k, 2), np.float32)

@@ -204,6 +204,8 @@ def test_a_tune_with_two_workers_prunes_and_writes_a_recipe_that_trains(servers,
 
     best = tmp_path / "best.yaml"
     assert "env.world.max_steps=60" in best.read_text().splitlines()[1]
+    assert best.read_text().splitlines()[2].startswith("# objective maps: ") and "TUNED ON THE TEST" not in best.read_text()
+    assert parent.data.tags["uavrl.objective_on_test_maps"] == "0"
     r = subprocess.run([sys.executable, "-m", "uavrl.cli", "train", str(best), "curriculum.0.timesteps=120",
                         "curriculum.1.timesteps=40", "evaluation.episodes=2"], cwd=tmp_path, env=_env(server),
                        capture_output=True, text=True, timeout=600)

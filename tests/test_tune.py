@@ -31,6 +31,8 @@ def _tune(tmp_path: Path, space: str, extra: str = "") -> Path:
     ("  algorithm.lr: {uniform: [1.0e-4, 1.0e-3]}\n", "start: [{algorithm.lr: 0.5}]\n", "start.0.algorithm.lr: 0.5 is not in the space's uniform"),
     ("  algorithm.lr: {uniform: [1.0e-4, 1.0e-3]}\n", "objective: {metrics: {sucess_rate: 1}}\n", "objective.metrics.sucess_rate: not an evaluation metric"),
     ("  algorithm.lr: {uniform: [1.0e-4, 1.0e-3]}\n", "pruner: {name: patient}\n", "pruner.name: expected one of"),
+    ("  algorithm.lr: {uniform: [1.0e-4, 1.0e-3]}\n", "objective: {scenarios: [validation, test_unfamiliar]}\n",
+     "objective.scenarios[1]: test_unfamiliar is a test map; the test maps are for the final table only"),
 ])
 def test_a_bad_tune_file_names_its_file_and_key(tmp_path, capsys, space, extra, message):
     f = _tune(tmp_path, space, extra)
@@ -64,6 +66,17 @@ def test_the_space_round_trips_through_optuna_lists_included(tmp_path):
         v = {d.key: d.suggest(t) for d in dims}
         assert 1e-4 <= v["algorithm.lr"] <= 1e-3 and v["network.actor"] in ([16, 16], [32, 32])
         assert isinstance(v["algorithm.batch_size"], int) and 32 <= v["algorithm.batch_size"] <= 64
+
+
+def test_a_test_map_objective_is_taken_when_allowed_and_marked(tmp_path):
+    from uavrl.tune import _on_test
+
+    f = _tune(tmp_path, "  algorithm.lr: {uniform: [1.0e-4, 1.0e-3]}\n",
+              "objective: {scenarios: [test_unfamiliar]}\nallow_test_objective: true\n")
+    tune, _, _ = load_tune(f)
+    assert _on_test(tune)
+    default, _, _ = load_tune(_tune(tmp_path, "  algorithm.lr: {uniform: [1.0e-4, 1.0e-3]}\n"))
+    assert default.objective.scenarios == ["validation", "validation_emergent"] and not _on_test(default)
 
 
 def test_the_shipped_tune_file_loads():

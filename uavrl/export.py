@@ -286,6 +286,7 @@ def _largest_paper_obstacles() -> int:
 def _metadata(recipe: Recipe, graph: str, observation_size: int, map_size: tuple[float, float] | None,
               max_obstacles: int | None, inputs: list[str], outputs: list[str], source: str) -> dict[str, Any]:
     import uavrl
+    from uavrl.provenance import provenance
 
     w = recipe.env.world
     meta: dict[str, Any] = {
@@ -305,6 +306,7 @@ def _metadata(recipe: Recipe, graph: str, observation_size: int, map_size: tuple
         "max_steps": w.max_steps,
         "observe_previous_action": recipe.env.observe_previous_action,
         "route_preview": recipe.env.route_preview,
+        **provenance(recipe),  # input_class, flight_inputs, training_help (uavrl.provenance)
     }
     if graph == "planner":
         meta["map_size"] = list(map_size)

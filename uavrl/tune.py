@@ -14,8 +14,9 @@ A tune file names a base training recipe and the keys to search::
       network.actor: {choice: [[64, 64], [256, 256]]}
     start:                            # points tried first (each key of the space), then the sampler's
       - {algorithm.lr: 3.0e-4, algorithm.tau: 0.005, algorithm.batch_size: 256, network.actor: [256, 256]}
+    allow_test_objective: false       # true: the objective may fly a test map (best.yaml then says so)
     objective:
-      scenarios: [test_unfamiliar, test_sudden_threat]
+      scenarios: [validation, validation_emergent]   # the validation family: never a test map
       episodes: 200                   # per scenario, each evaluation
       mode: deterministic
       jitter: {radius: 5, heading_deg: 10}
@@ -59,7 +60,7 @@ from uavrl.recipes import (
     recipe_to_dict,
     self_contained,
 )
-from uavrl.study import JitterSection
+from uavrl.study import JitterSection, check_objective
 from uavrl.train import StopTraining
 
 __all__ = ["TuneRecipe", "load_tune", "run_tune", "TUNE_TAG", "DISTRIBUTIONS"]
@@ -76,7 +77,7 @@ DISTRIBUTIONS = {
 
 @dataclass(frozen=True)
 class Objective:
-    scenarios: list[Any] = field(default_factory=lambda: ["test_unfamiliar", "test_sudden_threat"])
+    scenarios: list[Any] = field(default_factory=lambda: ["validation", "validation_emergent"])
     episodes: int = 200
     mode: Literal["deterministic", "stochastic"] = "deterministic"
     jitter: JitterSection = field(default_factory=JitterSection)
@@ -120,6 +121,7 @@ class TuneRecipe:
     space: dict = field(default_factory=dict)
     start: list[dict] = field(default_factory=list)  # points tried first (known-good recipes), then the sampler's
     objective: Objective = field(default_factory=Objective)
+    allow_test_objective: bool = False  # a test map in the objective: refused unless true (then marked)
     sampler: SamplerSection = field(default_factory=SamplerSection)
     pruner: PrunerSection = field(default_factory=PrunerSection)
     output: str | None = None
@@ -217,6 +219,7 @@ def load_tune(path: str | Path, overrides: list[str] | None = None) -> tuple[Tun
     path = Path(path)
     tune = _build(TuneRecipe, _read_yaml(path), "", {"": str(path)})
     dims = _dimensions(tune, path)
+    check_objective(tune.objective.scenarios, tune.allow_test_objective, f"{path}:objective.scenarios")
     base = Path(tune.recipe) if Path(tune.recipe).is_absolute() else path.parent / tune.recipe
     if not base.is_file():
         raise RecipeError(f"{path}:recipe: no such recipe file {base}")
@@ -264,8 +267,8 @@ def run_tune(path: str | Path, overrides: list[str] | None = None, storage: str 
 
     def setup() -> dict[str, Any]:
         parent = Tracker(tune.tracking.experiment, run_name=tune.name, tracking_uri=uri)
-        parent.set_tags({TUNE_TAG: tune.name, "kind": "tune", "git_commit": git_commit(), "recipe": str(base)},
-                        now=True)
+        parent.set_tags({TUNE_TAG: tune.name, "kind": "tune", "git_commit": git_commit(), "recipe": str(base),
+                         "uavrl.objective_on_test_maps": "1" if _on_test(tune) else "0"}, now=True)
         parent.log_params({"trials": tune.trials, "seeds": ",".join(map(str, tune.seeds)),
                            **{f"space.{d.key}": f"{d.kind} {d.args}" for d in dims}})
         parent.finish(None)
@@ -455,6 +458,11 @@ def _run_trial(tune: TuneRecipe, dims, base: Path, fixed, queue, claim, parent_i
     print(f"tune {tune.name}: trial {trial.number} {value:.4g} ({', '.join(sampled)})", file=sys.stderr)
 
 
+def _on_test(tune: TuneRecipe) -> bool:
+    """The tune's objective flies a test map (allowed by ``allow_test_objective``)."""
+    return check_objective(tune.objective.scenarios, True, "objective.scenarios")
+
+
 def _write_best(tune: TuneRecipe, base: Path, fixed, queue, path: Path) -> Path | None:
     """The best trial's recipe as a YAML file that ``uavrl train`` takes as it is."""
     import optuna
@@ -472,7 +480,9 @@ def _write_best(tune: TuneRecipe, base: Path, fixed, queue, path: Path) -> Path 
     out.parent.mkdir(parents=True, exist_ok=True)
     header = (f"# uavrl tune {tune.name}: the best of {len(done)} finished trials, trial {best.number} "
               f"(objective {best.value:.6g})\n# base recipe {base}; searched: "
-              + " ".join(best.user_attrs["overrides"]) + "\n")
+              + " ".join(best.user_attrs["overrides"]) + "\n"
+              + f"# objective maps: {', '.join(map(str, tune.objective.scenarios))}"
+              + (" (TUNED ON THE TEST MAPS: allow_test_objective)" if _on_test(tune) else "") + "\n")
     tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
     tmp.write_text(header + yaml.safe_dump(data, sort_keys=False))
     tmp.replace(out)  # whole or not at all

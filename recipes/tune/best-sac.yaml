@@ -1,6 +1,8 @@
 # Search around the best SAC recipe (docs/scale.md): its learning rate, the update
 # ratio, the smoothing weights and the network size, 30 trials of 2 seeds each,
-# judged on both test maps with start jitter (success first, then smoothness).
+# judged on the validation family with start jitter (success first, then smoothness);
+# the test maps are for the final table only (uavrl tune refuses them without
+# allow_test_objective: true).
 #
 #   uavrl tune recipes/tune/best-sac.yaml                       # one worker
 #   uavrl tune recipes/tune/best-sac.yaml --workers 2           # two on this machine
@@ -21,7 +23,7 @@ start:  # the shipped recipe itself, so the search starts from where we are
   - {algorithm.lr: 1.0e-3, algorithm.updates_per_step: 0.5, algorithm.smoothness.temporal: 1.0,
      algorithm.smoothness.spatial: 0.5, env.action_rate_penalty: 1.0, network.actor: [64, 64]}
 objective:
-  scenarios: [test_unfamiliar, test_sudden_threat]
+  scenarios: [validation, validation_emergent]
   episodes: 200
   mode: deterministic
   jitter: {radius: 5, heading_deg: 10}
