@@ -17,6 +17,7 @@
 # 13.2 on routes 396.9 / 398.1, sampled 100% on both maps; with the preview and the
 # pilot's labels 11.8 / 15.1, sampled 94.7 / 88.0% (docs/results.md, "A teacher that
 # reads the preview").
+# Input class: map-wide (36 inputs); training-only help: teacher, selection.
 extends: best-sac.yaml
 name: best-ppo
 algorithm:

@@ -71,6 +71,7 @@
 #   of the observation, where the pilot's depends on the route it planned and on the
 #   whole map. A probe of seed 0: M_a 11.3 / 13.8, M_l 397.1 / 398.3, against 12.7 /
 #   15.3 with the pilot's labels (docs/results.md, "A teacher that reads the preview").
+# Input class: map-wide (36 inputs); training-only help: teacher, selection.
 name: best-sac
 env:
   num_envs: 8

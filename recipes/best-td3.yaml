@@ -32,6 +32,7 @@
 # 15.18), and trained 18.7 minutes a seed alone, above the 15 of issue 9
 # (docs/benchmarks.md, "Training time of recipes/best-td3.yaml"); the cells at weight 10 are kept as deleted
 # runs (docs/results/best-td3-w10).
+# Input class: map-wide (36 inputs); training-only help: teacher, selection.
 extends: best-sac.yaml
 name: best-td3
 env:

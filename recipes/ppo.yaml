@@ -1,4 +1,5 @@
 # The paper's PPO (Table 1): lr 3e-4, minibatch 64, no replay buffer, 3 x 512 networks.
+# Input class: local (33 inputs); training-only help: none.
 extends: sac.yaml
 name: ppo
 env:

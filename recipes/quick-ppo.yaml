@@ -1,4 +1,5 @@
 # recipes/quick.yaml with PPO.
+# Input class: local (33 inputs); training-only help: none.
 extends: quick.yaml
 name: quick-ppo
 algorithm:

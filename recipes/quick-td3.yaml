@@ -1,4 +1,5 @@
 # recipes/quick.yaml with TD3.
+# Input class: local (33 inputs); training-only help: none.
 extends: quick.yaml
 name: quick-td3
 algorithm:

@@ -1,4 +1,5 @@
 # A SAC run small enough for a laptop CPU: through its curriculum in minutes.
+# Input class: local (33 inputs); training-only help: none.
 name: quick
 env:
   num_envs: 8

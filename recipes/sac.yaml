@@ -1,5 +1,6 @@
 # The paper's SAC (Table 1): the 2018 form with a V network and its target,
 # 3 x 512 networks, curriculum train I -> train II, 100,000 timesteps each.
+# Input class: local (33 inputs); training-only help: none.
 name: sac
 env:
   num_envs: 1            # one UAV, as in the paper; raise it to collect faster

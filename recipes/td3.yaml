@@ -1,4 +1,5 @@
 # The paper's TD3 (Table 1): lr 1e-3, batch 100, 3 x 512 networks.
+# Input class: local (33 inputs); training-only help: none.
 extends: sac.yaml
 name: td3
 algorithm:

@@ -232,3 +232,22 @@ def test_smoothness_study_removes_one_part_at_a_time():
     assert all(r.algorithm.guidance.weight == 0 and r.algorithm.n_steps == 1 for r in recipes.values())
     assert all(r.env.attraction == "paper" and r.training.select.every == 0 and r.env.route_preview == 0
                for r in recipes.values())
+
+
+def test_every_training_recipe_says_its_input_class_in_its_header():
+    """The header's class is the one the recipe's observation has (uavrl.provenance)."""
+    import re
+
+    from uavrl.provenance import input_class, observation_size_of
+
+    checked = 0
+    for f in sorted((ROOT / "recipes").rglob("*.yaml")):
+        try:
+            recipe = load_recipe(f)
+        except RecipeError:
+            continue  # a study, a tune or a map
+        said = re.search(r"^# Input class: (\S+) \((\d+) inputs\)", f.read_text(), re.M)
+        assert said, f"{f}: no '# Input class:' line in its header"
+        assert said.groups() == (input_class(recipe.env), str(observation_size_of(recipe.env))), f
+        checked += 1
+    assert checked >= 16

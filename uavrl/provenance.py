@@ -24,7 +24,7 @@ from __future__ import annotations
 from typing import Any
 
 __all__ = ["INPUT_CLASSES", "LOCAL", "MAP_WIDE", "PLANNER_CLASSES", "INPUT_CLASS_TAG", "input_class",
-           "flight_inputs", "training_help", "provenance"]
+           "flight_inputs", "training_help", "provenance", "observation_size_of"]
 
 LOCAL = "local"
 MAP_WIDE = "map-wide"
@@ -43,11 +43,16 @@ def input_class(env: Any) -> str:
     return MAP_WIDE if (env.attraction == "geodesic" or float(env.route_preview or 0) > 0) else LOCAL
 
 
-def flight_inputs(env: Any) -> str:
-    """What the policy needs at flight time, in words."""
+def observation_size_of(env: Any) -> int:
+    """The length of the observation of ``env`` (an env section)."""
     from uavrl.stack import observation_size
 
-    n = observation_size(env.observe_previous_action, env.route_preview)
+    return observation_size(env.observe_previous_action, env.route_preview)
+
+
+def flight_inputs(env: Any) -> str:
+    """What the policy needs at flight time, in words."""
+    n = observation_size_of(env)
     parts = ["the goal, the nearest obstacle and the range used in the body frame"]
     if env.attraction == "geodesic":
         parts.insert(0, "26 probe potentials of the map's geodesic field (solved from every active circle)")

@@ -17,7 +17,7 @@ A study recipe::
       generalisation: {maps: 100, episodes: 20}   # unseen random maps, deterministic, with the jitter
     selection:                    # where the median seed is chosen (uavrl report --ship): never a test map
       scenarios: [validation, validation_emergent]
-      episodes: 1000
+      episodes: 500
       modes: [deterministic, stochastic]
     allow_test_objective: false   # true: a test map may be in selection (the report then says so)
     yardsticks: true              # the planners beside the learners (uavrl.yardsticks)
@@ -99,7 +99,7 @@ class SelectionSection:
     study's start jitter; ``episodes`` per map and mode."""
 
     scenarios: list[Any] = field(default_factory=lambda: ["validation", "validation_emergent"])
-    episodes: int = 1000
+    episodes: int = 500
     modes: list[Literal["deterministic", "stochastic"]] = field(default_factory=lambda: ["deterministic", "stochastic"])
 
     def __post_init__(self) -> None:
@@ -267,6 +267,7 @@ def run_study(path: str | Path, overrides: list[str] | None = None, storage: str
         label, seed = claim.cell["label"], int(claim.cell["seed"])
         if label == YARDSTICKS:
             _yardsticks(study, parent, recipes, evaluate_scenarios)
+            parent.set_tags({VERSION_TAG: EVALUATION_VERSION})
             claim.complete(0.0)
             return
         try:
@@ -430,6 +431,13 @@ def restore_cells(path: str | Path, labels: list[str], overrides: list[str] | No
 
 #: ``uavrl study --reevaluate`` label of the planners' cell.
 REEVALUATE_YARDSTICKS = "yardsticks"
+#: What a cell's evaluation holds, tagged on it (``uavrl.evaluation_version``): 2 scores
+#: ``M_r`` with the paper's reward, keeps each row's seed and input class and flies the
+#: selection family; the planners' cell (tag on the parent) flies every planner on
+#: every seed's episodes. ``--reevaluate`` skips what already has this version, so a
+#: re-evaluation stopped part way carries on where it stopped.
+EVALUATION_VERSION = "2"
+VERSION_TAG = "uavrl.evaluation_version"
 
 
 def reevaluate_cells(path: str | Path, labels: list[str], overrides: list[str] | None = None,
@@ -462,7 +470,8 @@ def reevaluate_cells(path: str | Path, labels: list[str], overrides: list[str] |
     commit, done = git_commit(), []
     kids = [k for k in client.search_runs([parent.info.experiment_id],
                                           f"tags.`mlflow.parentRunId` = '{parent.info.run_id}'", max_results=10_000)
-            if k.data.tags.get("uavrl.evaluated") == "1" and k.data.tags.get("study_label") in labels]
+            if k.data.tags.get("uavrl.evaluated") == "1" and k.data.tags.get("study_label") in labels
+            and k.data.tags.get(VERSION_TAG) != EVALUATION_VERSION]
     for kid in tqdm(sorted(kids, key=lambda k: k.info.run_name or ""), desc=f"study {study.name}: evaluate again",
                     unit="cell"):
         step = int(kid.data.tags.get("uavrl.evaluations", "1"))
@@ -472,10 +481,10 @@ def reevaluate_cells(path: str | Path, labels: list[str], overrides: list[str] |
         client.set_tag(kid.info.run_id, "uavrl.evaluations", str(step + 1))
         client.set_tag(kid.info.run_id, "uavrl.reevaluated", commit)
         done.append(kid.info.run_id)
-    if REEVALUATE_YARDSTICKS in labels and study.yardsticks:
+    if REEVALUATE_YARDSTICKS in labels and study.yardsticks and parent.data.tags.get(VERSION_TAG) != EVALUATION_VERSION:
         tracker = Tracker(study.tracking.experiment, tracking_uri=uri, run_id=parent.info.run_id)
         _yardsticks(study, tracker, recipes, evaluate_scenarios)
-        tracker.set_tags({"uavrl.yardsticks_evaluated": commit})
+        tracker.set_tags({"uavrl.yardsticks_evaluated": commit, VERSION_TAG: EVALUATION_VERSION})
         tracker.finish("FINISHED")
         done.append(parent.info.run_id)
     for k, v in selection_tags(study).items():
@@ -616,7 +625,7 @@ def evaluate_child(study: StudyRecipe, label: str, seed: int, run_id: str, uri: 
     tracker.flush()
     tracker.log_dict(rows, "evaluation.json")
     tracker.log_dict(validation, "validation.json")
-    tracker.set_tags({"uavrl.evaluated": "1", INPUT_CLASS_TAG: input_class(trained.env)})
+    tracker.set_tags({"uavrl.evaluated": "1", INPUT_CLASS_TAG: input_class(trained.env), VERSION_TAG: EVALUATION_VERSION})
     if not tracker.finish("FINISHED"):
         print(f"study {study.name}: the evaluation of {label} seed {seed} did not reach {uri}; "
               "the next run of the study evaluates it again", file=sys.stderr)

@@ -1,4 +1,5 @@
 # best-sac.yaml trained on the paper's fixed train II map instead of random maps.
+# Input class: map-wide (36 inputs); training-only help: teacher, selection.
 extends: ../best-sac.yaml
 name: ablation-fixed-map
 curriculum:
