@@ -1,20 +1,28 @@
-"""Wall clock to a solved policy, beside Stable-Baselines3.
+"""Time to a solved policy, beside Stable-Baselines3, one thing measured at a time.
 
-uavrl trains ``recipes/best-sac.yaml`` (its curriculum, its UAVs per env step, its
-update ratio); SB3's SAC trains the same networks on the same curriculum, maps and
-reward (through uavrl's gymnasium view: the action-rate penalty and the previous
-action observed included), with 1 or 8 envs. Every ``--eval-every`` timesteps both
-are paused and evaluated on test I and test II (deterministic, start jitter 5 /
-±10°, ``--episodes`` each, uavrl's batched evaluation for both); the clock stops
-while they are evaluated. "Solved" is the first evaluation with success ≥
-``--target`` on both maps; the time to it is the training wall clock up to it.
-Median over seeds; a run that never solves within its budget counts as its whole
-budget and is marked.
+Both sides learn the same problem: ``recipes/best-sac.yaml``'s networks, learning rate,
+batch, buffer, discount, target rate, update ratio, curriculum, maps and reward
+(through uavrl's gymnasium view for SB3: the action-rate penalty and the previous
+action observed included), with none of uavrl's extras on either side: no teacher
+(``algorithm.guidance.weight=0``), no CAPS terms, one-step critic targets, no policy
+selection. It runs on two fields: the paper's (``env.attraction=paper``, no route
+preview: the ``local`` inputs) and best-sac.yaml's geodesic field with the route
+preview (``map-wide``). It reports apart:
+
+1. env steps per second: uavrl's batched env at the recipe's UAVs per step, and SB3's
+   view of the same env with 1 and 8 envs (random actions, UAV-steps per second);
+2. timesteps to a solved policy;
+3. wall clock to it, the evaluations taken out.
+
+Every ``--eval-every`` timesteps both are paused and evaluated on test I and test II
+(deterministic, start jitter 5 / ±10°, ``--episodes`` each, uavrl's batched evaluation
+for both); "solved" is the first evaluation with success ≥ ``--target`` on both maps.
+This is a measurement of speed, not a choice: nothing is kept or tuned by it. Median
+over seeds; a run that never solves within its budget counts as its whole budget and
+is marked.
 
     pip install -c constraints.txt -e ".[bench]"
-    python benchmarks/time_to_solve.py [--seeds 0 1 2] [--sb3-envs 1 8] [--no-write]
-    python benchmarks/time_to_solve.py --uavrl "env.num_envs=64 algorithm.updates_per_step=0.0625"
-    python benchmarks/time_to_solve.py --sb3-envs --no-plain --no-write --uavrl "env.num_envs=32"  # a lever alone
+    python benchmarks/time_to_solve.py [--seeds 0 1 2] [--fields paper geodesic] [--sb3-envs 1 8] [--no-write]
 """
 
 from __future__ import annotations
@@ -36,6 +44,11 @@ from uavrl.recipes import Recipe, load_recipe
 ROOT = Path(__file__).resolve().parent.parent
 RECIPE = ROOT / "recipes" / "best-sac.yaml"
 MAPS = ("test_unfamiliar", "test_sudden_threat")
+#: The same learning problem on both sides: none of uavrl's extras.
+PLAIN = ["algorithm.guidance.weight=0", "algorithm.smoothness.temporal=0", "algorithm.smoothness.spatial=0",
+         "algorithm.n_steps=1", "training.select.every=0"]
+#: The fields compared: the paper's (local inputs) and best-sac.yaml's own (map-wide).
+FIELDS = {"paper": ["env.attraction=paper", "env.route_preview=0"], "geodesic": []}
 
 
 class _Solved(Exception):
@@ -51,7 +64,6 @@ class Clock:
         self.paused = 0.0
         self.next_eval = every
         self.solved: tuple[float, int] | None = None
-        self.last: dict[str, float] = {}
 
     def check(self, step: int, policy: nn.Module) -> bool:
         """Evaluate at the cadence; True once both maps reach the target."""
@@ -59,10 +71,10 @@ class Clock:
             return False
         self.next_eval = step + self.every
         t = time.perf_counter()
-        self.last = {m: evaluate_policy(policy, m, self.episodes, "deterministic", 5.0, 10.0, self.recipe.env,
-                                        seed=7)["success_rate"] for m in MAPS}
+        ok = all(evaluate_policy(policy, m, self.episodes, "deterministic", 5.0, 10.0, self.recipe.env,
+                                 seed=7)["success_rate"] >= self.target for m in MAPS)
         self.paused += time.perf_counter() - t
-        if min(self.last.values()) >= self.target and self.solved is None:
+        if ok and self.solved is None:
             self.solved = (time.perf_counter() - self.t0 - self.paused, step)
         return self.solved is not None
 
@@ -70,15 +82,49 @@ class Clock:
         return time.perf_counter() - self.t0 - self.paused
 
 
-def run_uavrl(seed: int, args, levers: list[str]) -> tuple[float, int, bool]:
+def recipe_for(field: str, seed: int, args, extra: tuple[str, ...] = ()) -> Recipe:
+    return load_recipe(RECIPE, [*PLAIN, *FIELDS[field], f"training.seed={seed}", *args.overrides, *extra])
+
+
+def gym_kwargs(recipe: Recipe) -> dict:
+    e = recipe.env
+    return {"action_rate_penalty": e.action_rate_penalty, "action_rate_power": e.action_rate_power,
+            "probe_spacing": e.probe_spacing, "observe_previous_action": e.observe_previous_action,
+            "apf": e.apf, "world": e.world, "reward_baseline": e.reward_baseline, "attraction": e.attraction,
+            "geodesic_margin": e.geodesic_margin, "shaping": e.shaping, "geodesic_solver": e.geodesic_solver,
+            "route_preview": e.route_preview}
+
+
+def sb3_schedule(n_envs: int, ratio: float) -> tuple[int, int]:
+    """SB3's (train_freq, gradient_steps) for ``ratio`` updates per timestep with ``n_envs``
+    envs (each SB3 step is ``n_envs`` timesteps)."""
+    per_step = n_envs * ratio
+    return (1, max(1, round(per_step))) if per_step >= 1 else (max(1, round(1 / per_step)), 1)
+
+
+def settings(recipe: Recipe, n_envs: list[int]) -> str:
+    a, e = recipe.algorithm, recipe.env
+    lines = [f"- both: SAC, actor and critics {list(recipe.network.actor)}, lr {a.lr:g}, batch {a.batch_size}, "
+             f"buffer {a.buffer_size:,}, learning starts {a.learning_starts:,}, gamma {a.gamma:g}, tau {a.tau:g}, "
+             f"{a.updates_per_step:g} updates per timestep, curriculum "
+             + " then ".join(f"{s.label} {s.timesteps:,}" for s in recipe.curriculum)
+             + f"; reward: the field's potential difference (eqs. 23-24) with the action-rate penalty "
+             f"{e.action_rate_penalty:g}; "
+             "no teacher, no CAPS, one-step targets, no policy selection",
+             f"- uavrl: {e.num_envs} UAVs per env step (TorchRL collector, batched env)"]
+    for n in n_envs:
+        freq, steps = sb3_schedule(n, a.updates_per_step)
+        lines.append(f"- Stable-Baselines3 {n} env{'s' if n > 1 else ''}: train_freq {freq}, gradient_steps {steps} "
+                     "(through uavrl's gymnasium view)")
+    return "\n".join(lines)
+
+
+def run_uavrl(field: str, seed: int, args) -> tuple[float, int, bool]:
     from uavrl.train import train
 
-    # No policy selection (training.select): it chooses the run's final policy among
-    # validations at the end, which a run stopped once solved never reaches; SB3 has none.
-    recipe = load_recipe(RECIPE, [f"training.seed={seed}", "tracking.enabled=false", "training.progress=false",
-                                  "training.select.every=0",
-                                  "evaluation.scenarios=[]", f"training.log_every={args.eval_every // 4}",
-                                  "training.output_dir=outputs/bench-time-to-solve", *args.overrides, *levers])
+    recipe = recipe_for(field, seed, args, ("tracking.enabled=false", "training.progress=false", "evaluation.scenarios=[]",
+                                            f"training.log_every={args.eval_every // 4}",
+                                            "training.output_dir=outputs/bench-time-to-solve"))
     clock = Clock(recipe, args.target, args.episodes, args.eval_every)
 
     def progress(step, metrics, algo):  # noqa: ARG001 - the hook's signature
@@ -104,28 +150,23 @@ class SB3Policy(nn.Module):
         return td.set("action", action.to(td["observation"].dtype).reshape(*td.batch_size, -1))
 
 
-def run_sb3(seed: int, n_envs: int, args) -> tuple[float, int, bool]:
+def sb3_envs(recipe: Recipe, scenario, n_envs: int, seed: int):
     import gymnasium
-    from stable_baselines3 import SAC
-    from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
 
     import uavrl  # noqa: F401 - registers the gymnasium env
 
-    recipe = load_recipe(RECIPE, args.overrides)
-    e, a = recipe.env, recipe.algorithm
-    kwargs = {"action_rate_penalty": e.action_rate_penalty, "action_rate_power": e.action_rate_power,
-              "probe_spacing": e.probe_spacing,
-              "observe_previous_action": e.observe_previous_action,
-              "apf": e.apf, "world": e.world, "reward_baseline": e.reward_baseline,
-              "attraction": e.attraction, "geodesic_margin": e.geodesic_margin, "shaping": e.shaping,
-              "geodesic_solver": e.geodesic_solver, "route_preview": e.route_preview}
+    kwargs = gym_kwargs(recipe)
+    if n_envs == 1:
+        return gymnasium.make("uavrl/RoutePlanning-v0", scenario=scenario, **kwargs)
+    return make_vec_env("uavrl/RoutePlanning-v0", n_envs=n_envs, seed=seed, env_kwargs={"scenario": scenario, **kwargs})
 
-    def envs(scenario):
-        if n_envs == 1:
-            return gymnasium.make("uavrl/RoutePlanning-v0", scenario=scenario, **kwargs)
-        return make_vec_env("uavrl/RoutePlanning-v0", n_envs=n_envs, seed=seed, env_kwargs={"scenario": scenario, **kwargs})
 
+def run_sb3(recipe: Recipe, seed: int, n_envs: int, args) -> tuple[float, int, bool]:
+    from stable_baselines3 import SAC
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    a = recipe.algorithm
     clock = Clock(recipe, args.target, args.episodes, args.eval_every)
     policy = None
 
@@ -138,64 +179,111 @@ def run_sb3(seed: int, n_envs: int, args) -> tuple[float, int, bool]:
             return not clock.check(self.offset + self.num_timesteps, policy)
 
     stages = [(s.scenario, s.timesteps) for s in recipe.curriculum]
-    # One update per a.updates_per_step timesteps, as the recipe (SB3: every env step, n_envs transitions).
-    model = SAC("MlpPolicy", envs(stages[0][0]), learning_rate=a.lr, buffer_size=a.buffer_size,
-                learning_starts=a.learning_starts, batch_size=a.batch_size, tau=a.tau, gamma=a.gamma,
-                train_freq=1, gradient_steps=max(1, round(n_envs * a.updates_per_step)),
+    freq, steps = sb3_schedule(n_envs, a.updates_per_step)
+    model = SAC("MlpPolicy", sb3_envs(recipe, stages[0][0], n_envs, seed), learning_rate=a.lr,
+                buffer_size=a.buffer_size, learning_starts=a.learning_starts, batch_size=a.batch_size, tau=a.tau,
+                gamma=a.gamma, train_freq=freq, gradient_steps=steps,
                 policy_kwargs={"net_arch": list(recipe.network.actor)}, seed=seed, device="cpu", verbose=0)
     policy = SB3Policy(model)
     done = 0
-    for k, (scenario, steps) in enumerate(stages):
+    for k, (scenario, n) in enumerate(stages):
         if k:
-            model.set_env(envs(scenario))
-        model.learn(total_timesteps=steps, callback=Check(done), reset_num_timesteps=True)
-        done += steps
+            model.set_env(sb3_envs(recipe, scenario, n_envs, seed))
+        model.learn(total_timesteps=n, callback=Check(done), reset_num_timesteps=True)
+        done += n
         if clock.solved:
             break
     return (clock.solved[0], clock.solved[1], True) if clock.solved else (clock.elapsed(), done, False)
 
 
+def env_rate(recipe: Recipe, side: str, n: int, seconds: float) -> float:
+    """UAV-steps per second of random actions on stage II's maps: uavrl's batched env
+    (``side='uavrl'``) or SB3's vectorised gymnasium view."""
+    import numpy as np
+
+    scenario = recipe.curriculum[-1].scenario
+    if side == "uavrl":
+        from uavrl.stack import make_env
+
+        env = make_env(scenario, batch_size=n, seed=0, **gym_kwargs(recipe))
+        td = env.reset()
+        gen = torch.Generator().manual_seed(0)
+        steps, t0 = 0, time.perf_counter()
+        while time.perf_counter() - t0 < seconds:
+            td["action"] = torch.rand(n, 1, generator=gen) * 2 - 1
+            _, td = env.step_and_maybe_reset(td)
+            steps += n
+        return steps / (time.perf_counter() - t0)
+    from stable_baselines3.common.env_util import make_vec_env
+
+    import uavrl  # noqa: F401
+
+    venv = make_vec_env("uavrl/RoutePlanning-v0", n_envs=n, seed=0,
+                        env_kwargs={"scenario": scenario, **gym_kwargs(recipe)})
+    venv.reset()
+    rng = np.random.default_rng(0)
+    steps, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        venv.step(rng.uniform(-1, 1, (n, 1)).astype(np.float32))
+        steps += n
+    return steps / (time.perf_counter() - t0)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    ap.add_argument("--sb3-envs", type=int, nargs="*", default=[1, 8], help="none: uavrl alone")
+    ap.add_argument("--fields", nargs="+", choices=list(FIELDS), default=list(FIELDS))
+    ap.add_argument("--sb3-envs", type=int, nargs="*", default=[1, 8])
     ap.add_argument("--eval-every", type=int, default=2000)
     ap.add_argument("--episodes", type=int, default=200)
     ap.add_argument("--target", type=float, default=0.95)
+    ap.add_argument("--rate-seconds", type=float, default=5.0, help="seconds each env-throughput figure is timed")
     ap.add_argument("--no-write", action="store_true")
-    ap.add_argument("--uavrl", action="append", default=[], metavar='"KEY=VALUE ..."',
-                    help="a row of uavrl with these overrides of best-sac.yaml (its levers: num_envs, the update "
-                         "ratio, ...), beside best-sac.yaml as it is; repeatable")
-    ap.add_argument("--no-plain", action="store_true", help="leave out the row of best-sac.yaml as it is")
-    ap.add_argument("overrides", nargs="*", help="KEY=VALUE overrides of best-sac.yaml, for both")
+    ap.add_argument("overrides", nargs="*", help="KEY=VALUE overrides of best-sac.yaml, for both sides")
     args = ap.parse_args()
-    variants = ([] if args.no_plain else [[]]) + [v.split() for v in args.uavrl]
-    labels = ["uavrl best-sac.yaml" + (f" with `{' '.join(v)}`" if v else "") for v in variants]
-    rows: dict[str, list[tuple[float, int, bool]]] = {label: [] for label in labels}
-    rows.update({f"Stable-Baselines3 SAC, {n} env{'s' if n > 1 else ''}": [] for n in args.sb3_envs})
-    for seed in args.seeds:
-        for label, levers in zip(labels, variants, strict=True):
-            rows[label].append(run_uavrl(seed, args, levers))
-        for n in args.sb3_envs:
-            rows[f"Stable-Baselines3 SAC, {n} env{'s' if n > 1 else ''}"].append(run_sb3(seed, n, args))
-        print({k: v[-1] for k, v in rows.items()}, flush=True)
-    med = {k: statistics.median(t for t, _, _ in v) for k, v in rows.items()}
-    best_sb3 = min((v for k, v in med.items() if k.startswith("Stable")), default=float("nan"))
+    sides = ["uavrl"] + [f"SB3 {n} env{'s' if n > 1 else ''}" for n in args.sb3_envs]
+    base = recipe_for(args.fields[0], 0, args)
+    rates = {}
+    for field in args.fields:
+        r = recipe_for(field, 0, args)
+        rates[field, "uavrl"] = env_rate(r, "uavrl", r.env.num_envs, args.rate_seconds)
+        for n, side in zip(args.sb3_envs, sides[1:], strict=True):
+            rates[field, side] = env_rate(r, "sb3", n, args.rate_seconds)
+    results: dict[tuple[str, str], list[tuple[float, int, bool]]] = {}
+    for field in args.fields:
+        for seed in args.seeds:
+            recipe = recipe_for(field, seed, args)
+            results.setdefault((field, "uavrl"), []).append(run_uavrl(field, seed, args))
+            for n, side in zip(args.sb3_envs, sides[1:], strict=True):
+                results.setdefault((field, side), []).append(run_sb3(recipe, seed, n, args))
+            print({k: v[-1] for k, v in results.items() if k[0] == field}, flush=True)
+
+    def cell(v: list[tuple[float, int, bool]], i: int, fmt: str) -> str:
+        med = statistics.median(x[i] for x in v)
+        per = ", ".join(fmt.format(x[i]) + ("" if x[2] else "*") for x in v)
+        return f"{fmt.format(med)} ({per})"
+
     lines = [
         "## Time to a solved policy, beside Stable-Baselines3",
         "",
-        f"`recipes/best-sac.yaml` and SB3's SAC with the same networks, curriculum, maps and reward; evaluated every "
-        f"{args.eval_every:,} timesteps on both test maps (deterministic, start jitter 5 / ±10°, {args.episodes} "
-        f"episodes each), the clock stopped meanwhile. Solved: success ≥ {args.target:.0%} on both maps. Seeds "
-        f"{args.seeds}; torch threads {torch.get_num_threads()}. A run marked * never solved within its budget and "
-        "counts as its whole training time.",
+        f"`python benchmarks/time_to_solve.py` (seeds {args.seeds}; torch threads {torch.get_num_threads()}). The same "
+        f"learning problem on both sides, on each field; evaluated every {args.eval_every:,} timesteps on both test "
+        f"maps (deterministic, start jitter 5 / ±10°, {args.episodes} episodes each), the clock stopped meanwhile; "
+        f"solved: success ≥ {args.target:.0%} on both maps. Median over seeds, each seed in brackets; * never solved "
+        "within its budget (counted as its whole budget).",
         "",
-        "| run | median seconds to solved | per seed (seconds, timesteps) | vs SB3's best |",
-        "|---|---:|---|---:|",
+        settings(base, args.sb3_envs),
+        "",
+        "| field | env steps per second (random actions, stage II maps) | UAV-steps / s |",
+        "|---|---|---:|",
+        *(f"| {field} | {side}{' (' + str(base.env.num_envs) + ' UAVs per step)' if side == 'uavrl' else ''} | "
+          f"{rates[field, side]:,.0f} |" for field in args.fields for side in sides),
+        "",
+        "| field | side | timesteps to solved | wall clock to solved (s) |",
+        "|---|---|---:|---:|",
+        *(f"| {field} | {side} | {cell(results[field, side], 1, '{:,}')} | {cell(results[field, side], 0, '{:.0f}')} |"
+          for field in args.fields for side in sides),
     ]
-    for k, v in rows.items():
-        per = ", ".join(f"{t:.0f}{'' if ok else '*'} ({n:,})" for t, n, ok in v)
-        lines.append(f"| {k} | {med[k]:.0f} | {per} | {med[k] / best_sb3:.2f}x |")
     publish("time-to-solve", "\n".join(lines), not args.no_write)
 
 

@@ -10,9 +10,9 @@ greatest along the shortest route itself, so a greedy policy flies it
 (``env.shaping: geodesic``, :class:`uavrl.transforms.GeodesicProgress`).
 
 The distance solves the eikonal equation ``|grad D| = c`` with ``D = 0`` at the goal,
-by the Jacobi form of Dijkstra's relaxation on a grid with a 16-neighbour stencil (the
-eight neighbours and the eight knight moves, within about 1.5 % of the Euclidean
-length in any direction), every map of the batch at once. The cost ``c`` is 1 in open
+by the Jacobi form of Dijkstra's relaxation on a grid with a 32-neighbour stencil
+(:data:`STENCIL`: every direction (di, dj) with |di|, |dj| <= 3 in lowest terms, within
+about 1.3 % of the Euclidean length in any direction), every map of the batch at once. The cost ``c`` is 1 in open
 space, rises linearly over a ``margin`` around each circle and is ``1 + band_cost``
 inside it, so the shortest route keeps a margin where it can and the field is finite
 everywhere (a UAV that strays into a circle's margin is still guided out).

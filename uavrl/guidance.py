@@ -10,9 +10,11 @@ the routes swerve late"). The pilot replans from where a UAV is once it is
 ``replan_distance`` off its route, so a state is labelled with the shortest route from
 there, not with a way back to the route planned at the episode's start.
 
-The pilot reads the whole map; the policy still sees only its observation, so the
-policy a run ships plans from the paper's numbers alone: the pilot is a teacher in
-training, never at flight time.
+The pilot reads the whole map (input class ``map-wide``); it is a teacher in training
+only, never at flight time. The policy flies on its own observation, whatever class
+that is (:mod:`uavrl.provenance`): the paper's 33 numbers (``local``), or, with
+``env.attraction: geodesic`` or ``env.route_preview``, inputs solved from the whole map
+at flight time (``map-wide``).
 
 ``teacher: preview`` labels with :class:`PreviewLabels` instead: field pursuit
 (:class:`uavrl.planners.FieldPursuit`) read off the observation's route preview
