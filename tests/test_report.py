@@ -13,12 +13,12 @@ def _gen_rows(names, failed_on=()):
 def test_the_apf_planners_failed_maps_are_drawn_and_a_stale_figure_goes(tmp_path):
     names = [s.name for s in generalisation_maps(3)]
     ok = {"label": "SAC", "generalisation": _gen_rows(names)}
-    data = {"name": "t", "children": [ok], "yardstick_generalisation": _gen_rows(names, failed_on=[names[1]])}
+    data = {"name": "t", "children": [ok], "yardstick_generalisation": {"APF planner": [_gen_rows(names, failed_on=[names[1]])]}}
     path = _write_failed_maps(data, tmp_path)
     # Every learned policy solved every map; the APF planner failed one, so the figure is there.
     assert path == tmp_path / "generalisation_failures.png" and path.stat().st_size > 5_000
 
-    data["yardstick_generalisation"] = _gen_rows(names)  # now nothing fails anywhere
+    data["yardstick_generalisation"] = {"APF planner": [_gen_rows(names)]}  # now nothing fails anywhere
     assert _write_failed_maps(data, tmp_path) is None
     assert not path.exists()  # the earlier report's figure would show failures that are gone
 
