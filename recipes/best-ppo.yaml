@@ -1,22 +1,12 @@
-# recipes/best-sac.yaml with PPO. On-policy, so it sees each transition once: more
-# timesteps (200,000) for about the wall clock of SAC's 60,000. Without the CAPS
-# terms: with them, PPO's deterministic policy turned for the target after the first
-# circle of test I and flew into the second (0% on both test maps, seed 0); without
-# them, 100% on both (docs/results.md, probes). No action-rate penalty: with it every
-# seed flew 2-6 longer routes. Without it and without policy selection, seed 4's last
-# actor chattered (M_a 116.5 / 151.6; docs/results/best-ppo-no-rate-penalty/), so the
-# run keeps, of the actors with the best validation success, the smoothest (training.select,
-# every 20,480 timesteps of stage II: ten PPO batches).
-# Guidance as best-sac.yaml's (algorithm.guidance, gain 0.5; first by the shortest-route
-# pilot, now by field pursuit of the preview): the study's PPO cells without it are
-# kept as deleted runs and in docs/results/best-ppo-no-guidance/.
-# With the pilot's labels (weight 3, aim 12, gain 0.5) the probe of seed 0 flew 396.5 /
-# 397.4 and turned 15.3 / 19.5 (the study's seed 0 without guidance: 409.6 / 412.5,
-# 16.6 / 20.5). The route preview and field pursuit's labels as best-sac.yaml's
-# (env.route_preview 24, weight 10, teacher preview): a probe of seed 0 turned 10.7 /
-# 13.2 on routes 396.9 / 398.1, sampled 100% on both maps; with the preview and the
-# pilot's labels 11.8 / 15.1, sampled 94.7 / 88.0% (docs/results.md, "A teacher that
-# reads the preview").
+# recipes/best-sac.yaml with PPO (map-wide, as best-sac.yaml). On-policy, so it sees each
+# transition once: 200,000 timesteps (30,000 + 170,000). Without the CAPS terms and
+# without the action-rate penalty (the previous action is still observed); guidance in
+# training only by field pursuit of the route preview, as best-sac.yaml's but at weight
+# 10; policy selection every 20,480 timesteps of stage II (ten PPO batches),
+# deterministic flights of the validation family only. These values were chosen on
+# the test-map rows of probes and study cells (docs/results.md: "Probes toward the best
+# recipes", "A teacher that reads the preview"); the validation family decides any
+# further choice.
 # Input class: map-wide (36 inputs); training-only help: teacher, selection.
 extends: best-sac.yaml
 name: best-ppo

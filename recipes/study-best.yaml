@@ -1,4 +1,7 @@
 # uavrl's best recipes, every algorithm over 5 seeds: the study behind docs/results.md.
+# All three are map-wide (their headers say so); the planners fly beside them on every
+# seed's episodes (yardsticks). The median seed that --ship copies is chosen on the
+# selection family (the default: validation, validation_emergent), never the test maps.
 #   uavrl study recipes/study-best.yaml
 #   uavrl report best --out docs/results --ship policies
 name: best

@@ -11,12 +11,12 @@ algorithms:
   potential-shaping: ablations/potential-shaping.yaml
   fixed-map: ablations/fixed-map.yaml
 seeds: [0, 1, 2]
-# These cells ran before best-sac.yaml had policy selection (training.select), the
-# geodesic attraction (env.attraction), 3-step critic targets (algorithm.n_steps),
-# guidance by the pilot (algorithm.guidance), the route preview (env.route_preview)
-# and 0.25 updates per timestep of 512 (it had 0.5 of 256):
-# each variant here is best-sac.yaml without them, as it was at the cells' commits
-# (cfb2ec0 and before).
+# The overrides below pin each variant to best-sac.yaml as it was at the cells'
+# commits (cfb2ec0 and before): no policy selection (training.select), the paper's
+# field (env.attraction), no route preview, 1-step critic targets, no guidance, 0.5
+# updates per timestep of 256. So every cell here is local (the paper's field and
+# observation, plus the previous action where observed), with no training-only help,
+# though the variant files alone are map-wide.
 overrides: [training.select.every=0, env.attraction=paper, env.route_preview=0, algorithm.n_steps=1,
             algorithm.guidance.weight=0, algorithm.updates_per_step=0.5, algorithm.batch_size=256]
 evaluation:

@@ -308,12 +308,17 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def _scenarios(args: argparse.Namespace) -> int:
-    from uavrl.scenarios import PAPER_SCENARIOS
+    from uavrl.scenarios import PAPER_SCENARIOS, TEST_SCENARIOS, VALIDATION_SCENARIOS
 
     for name, s in PAPER_SCENARIOS.items():
         target = "random" if s.target.random else f"{list(s.target.position)}"
         emergent = sum(o.appear_at > 0 for o in s.obstacles)
-        print(f"{name:20s} obstacles={len(s.obstacles)} (emergent {emergent})  target={target}")
+        print(f"{name:20s} obstacles={len(s.obstacles)} (emergent {emergent})  target={target}"
+              + ("  (a test map: for the final table only)" if name in TEST_SCENARIOS else ""))
+    for name, s in VALIDATION_SCENARIOS.items():
+        r = s.random_obstacles
+        print(f"{name:20s} random circles={r.count} per episode (emergent share {r.emergent:g})  "
+              f"target={list(s.target.position)}  (validation family: where choices are made)")
     return 0
 
 

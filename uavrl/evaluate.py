@@ -339,8 +339,7 @@ def run_episodes(
             live = torch.ones(keep.numel(), dtype=torch.bool, device=dev)
             env = make_env(sc, batch_size=int(keep.numel()), device=device, seed=seed, geodesic=geodesic, **kw)
     seconds = time.perf_counter() - t0
-    w = es.world
-    returns = paper_return(start_u, end_u, steps, outcome, w.arrival_reward, w.failure_reward).float()
+    returns = paper_return(start_u, end_u, steps, outcome).float()  # the paper's ±100, whatever the world's
     if copies:  # every episode is the first one's
         for t in (outcome, returns, turn, steps):
             t[1:] = t[0]

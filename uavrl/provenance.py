@@ -53,7 +53,7 @@ def observation_size_of(env: Any) -> int:
 def flight_inputs(env: Any) -> str:
     """What the policy needs at flight time, in words."""
     n = observation_size_of(env)
-    parts = ["the goal, the nearest obstacle and the range used in the body frame"]
+    parts = ["the goal and the nearest obstacle in the body frame, the map position and the range used"]
     if env.attraction == "geodesic":
         parts.insert(0, "26 probe potentials of the map's geodesic field (solved from every active circle)")
     else:

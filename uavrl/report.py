@@ -100,7 +100,13 @@ def collect_study(client, parent) -> dict[str, Any]:
             **_train_minutes(client, c),
         })
     yard = _optional_json(client, parent.info.run_id, "yardsticks.json") or []
+    all_local = all(c["input_class"] == "local" for c in out)
+    legacy = False
+    for c in out:  # M_r of rows evaluated before it was scored apart: the env's own reward
+        for r in c["rows"]:
+            legacy |= _legacy_return(r, c["input_class"] == "local")
     for r in yard:  # a study's planners before they were named: the APF planner alone
+        legacy |= _legacy_return(r, all_local)
         r.setdefault("policy", "APF planner (paper's field)")
         r.setdefault("input_class", "local")
     yard_gen = _optional_json(client, parent.info.run_id, "yardstick_generalisation.json")
@@ -111,8 +117,19 @@ def collect_study(client, parent) -> dict[str, Any]:
     return {"children": out, "yardsticks": yard, "yardstick_generalisation": yard_gen or {},
             "yardstick_validation": _optional_json(client, parent.info.run_id, "yardstick_validation.json") or [],
             "selection": tags.get("uavrl.selection", ""),
+            "legacy_return": legacy,
             "selection_on_test_maps": tags.get("uavrl.selection_on_test_maps") == "1",
             "name": tags.get("uavrl.study", parent.info.run_name)}
+
+
+def _legacy_return(row: dict[str, Any], paper_field: bool) -> bool:
+    """A row evaluated before M_r was scored with the paper's reward (it has no
+    ``input_class``) scored it with its env's reward: that is the paper's where the env
+    flew the paper's field (``paper_field``), else not comparable, so left out (NaN)."""
+    if "input_class" not in row and not paper_field:
+        row["return"] = math.nan
+        return True
+    return False
 
 
 def _class_of_params(params: dict[str, str]) -> str:
@@ -337,8 +354,8 @@ def _routes_figures(data: dict[str, Any]):
                 if r["scenario"] == sc and r["row"] == "deterministic" and r.get("routes") and c["label"] not in routes:
                     routes[c["label"]] = np.asarray(r["routes"][0])
         for r in data["yardsticks"]:
-            if r["scenario"] == sc and r["row"] == "deterministic" and r.get("routes"):
-                routes["APF planner"] = np.asarray(r["routes"][0])
+            if r["scenario"] == sc and r["row"] == "deterministic" and r.get("routes") and r["policy"] not in routes:
+                routes[r["policy"]] = np.asarray(r["routes"][0])
         if not routes:
             continue
         fig = plot_scenario(sc, routes=routes, title=f"{sc}: routes (deterministic, first seed)")
@@ -515,7 +532,9 @@ def _header(data: dict[str, Any], parent) -> str:
              "mean ± half-width of the 95% confidence interval over seeds (Student t); means over successful "
              "episodes, as in the paper. The planners beside the learners fly the same maps, starts and "
              "episodes as each seed's evaluation.", "",
-             f"M_r in every table: {SCORING_REWARD}, for learners and planners alike.", "",
+             f"M_r in every table: {SCORING_REWARD}, for learners and planners alike"
+             + ("; a row evaluated before M_r was scored so, on another field, leaves it out (`uavrl study RECIPE "
+                "--reevaluate LABEL` fills it)." if data.get("legacy_return") else "."), "",
              "Inputs: " + ", ".join(f"{label} `{kids[0]['input_class']}`" for label, kids in sorted(by_label.items()))
              + " (`local`: the paper's field and observation; `map-wide`: anything solved from the whole map at "
              "flight time, the geodesic field or the route preview).", ""]
@@ -579,7 +598,7 @@ def median_child(children: list[dict[str, Any]]) -> dict[str, Any]:
     return ranked[(len(ranked) - 1) // 2]
 
 
-def _row_command(path: Path, row: dict[str, Any], seed: int) -> str:
+def _row_command(path: Path, row: dict[str, Any], seed: int, index: int) -> str:
     """The ``uavrl evaluate`` line that flies one study row again (its mode, start jitter, N
     and evaluation seed), with the planners beside the policy."""
     parts = [f"uavrl evaluate {path}", f"--scenario {row['scenario']}", f"--episodes {row['episodes']}",
@@ -589,7 +608,7 @@ def _row_command(path: Path, row: dict[str, Any], seed: int) -> str:
     if row.get("seed") is not None:
         parts.append(f"--seed {row['seed']}")
     else:  # rows evaluated before they kept their seed: the study's rule (seed x 101, + the map's index)
-        parts.append(f"--seed {seed * 101}")
+        parts.append(f"--seed {seed * 101 + index}")
     return " ".join(parts) + (" --planners" if row["mode"] == "deterministic" else "")
 
 
@@ -654,7 +673,8 @@ def ship_policies(study: str, out_dir: str | Path, tracking_uri: str | None = No
                              f"{x['success_rate']:.2%} | {_fmt(x.get('return', math.nan), '{:.1f}')} | "
                              f"{_fmt(x['smoothness'], '{:.2f}')} | {_fmt(x['length'], '{:.1f}')} | "
                              f"{'' if gap is None or math.isnan(gap) else format(gap, '+.1%')} |")
-            commands.append(_row_command(dest, r, c["seed"]))
+            maps = list(dict.fromkeys(x["scenario"] for x in c["rows"]))  # the study's order of its maps
+            commands.append(_row_command(dest, r, c["seed"], maps.index(r["scenario"])))
         lines += ["", "Each row again (M_t apart, which `--planning-trajectories` times on this machine):", "",
                   "```bash", *commands, "```"]
         if c.get("generalisation"):

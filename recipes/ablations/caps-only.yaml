@@ -1,4 +1,4 @@
-# best-sac.yaml with the CAPS loss terms only (no action-rate penalty, the paper's 33 numbers).
+# best-sac.yaml with the CAPS loss terms only (no action-rate penalty, the previous action not observed).
 # Input class: map-wide (35 inputs); training-only help: teacher, selection.
 extends: ../best-sac.yaml
 name: ablation-caps-only

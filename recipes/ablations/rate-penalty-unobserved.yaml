@@ -1,4 +1,4 @@
-# best-sac.yaml without the previous action in the observation (the paper's 33 numbers).
+# best-sac.yaml without the previous action in the observation (the rate penalty kept).
 # Input class: map-wide (35 inputs); training-only help: teacher, selection.
 extends: ../best-sac.yaml
 name: ablation-rate-penalty-unobserved

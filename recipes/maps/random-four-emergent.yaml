@@ -1,8 +1,7 @@
 # random-four.yaml with, in half of the episodes, an emergent threat as test II's:
 # one more circle across the start-target line that appears when a UAV flying that
 # line straight would be 0-20 from it (docs/environment.md, "Random obstacles").
-# The policies of random-four.yaml have only ever met circles that were there from
-# the start; test II's stochastic rows are where they fail most.
+# Policies trained on random-four.yaml meet only circles that are there from the start.
 name: random_four_emergent
 size: [300, 300]
 start: {position: [17.5, 17.5], heading_deg: 45, jitter: {radius: 12, heading_deg: 20}}
