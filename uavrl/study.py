@@ -474,6 +474,9 @@ def reevaluate_cells(path: str | Path, labels: list[str], overrides: list[str] |
             and k.data.tags.get(VERSION_TAG) != EVALUATION_VERSION]
     for kid in tqdm(sorted(kids, key=lambda k: k.info.run_name or ""), desc=f"study {study.name}: evaluate again",
                     unit="cell"):
+        kid = client.get_run(kid.info.run_id)  # another process may have evaluated it since
+        if kid.data.tags.get(VERSION_TAG) == EVALUATION_VERSION:
+            continue
         step = int(kid.data.tags.get("uavrl.evaluations", "1"))
         evaluate_child(study, kid.data.tags["study_label"], int(kid.data.tags.get("seed", 0)), kid.info.run_id, uri,
                        kid.info.run_id, evaluate_scenarios, step=step,
