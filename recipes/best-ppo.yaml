@@ -4,9 +4,8 @@
 # training only by field pursuit of the route preview, as best-sac.yaml's but at weight
 # 10; policy selection every 20,480 timesteps of stage II (ten PPO batches),
 # deterministic flights of the validation family only. These values were chosen on
-# the test-map rows of probes and study cells (docs/results.md: "Probes toward the best
-# recipes", "A teacher that reads the preview"); the validation family decides any
-# further choice.
+# the test-map rows of probes and study cells (docs/results.md, "Recipe choices, and
+# where they were made"); the validation family decides any further choice.
 # Input class: map-wide (36 inputs); training-only help: teacher, selection.
 extends: best-sac.yaml
 name: best-ppo

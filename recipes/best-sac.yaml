@@ -15,8 +15,8 @@
 #   targets) instead of the fixed train II map;
 # - SAC v2 (twin target Qs, learned temperature), 64 x 64 networks, 8 UAVs per env
 #   step, 0.25 updates per timestep of 512 transitions, 3-step critic targets
-#   (algorithm.n_steps): 6.5-7.4 minutes a seed alone on 2 CPU cores
-#   (docs/benchmarks.md, "Training time of recipes/best-sac.yaml");
+#   (algorithm.n_steps): minutes a seed on 2 CPU cores (docs/benchmarks.md,
+#   "Training time of recipes/best-sac.yaml");
 # - guidance, in training only (algorithm.guidance, uavrl/guidance.py): each collected
 #   state is labelled with field pursuit of the preview (half its angle a step, an exact
 #   function of the observation) and 30 x |pi(s) - a_teacher|^2 joins the actor's loss;
@@ -24,8 +24,8 @@
 #   stage II the actor flies 200 maps of the scenario `validation` (never the test maps),
 #   deterministically and sampled, and the run keeps the best one.
 # These values were chosen on the test-map rows of probes and study cells
-# (docs/results.md: the subsections of "The study `best`", and "Probes toward the best
-# recipes"); the validation family decides any further choice (recipes/tune/best-sac.yaml).
+# (docs/results.md, "Recipe choices, and where they were made"); the validation family
+# decides any further choice (recipes/tune/best-sac.yaml).
 # Input class: map-wide (36 inputs); training-only help: teacher, selection.
 name: best-sac
 env:

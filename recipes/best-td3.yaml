@@ -1,8 +1,7 @@
 # recipes/best-sac.yaml with TD3 (map-wide, as best-sac.yaml): the same maps, smoothing,
 # networks and policy selection, and what TD3 needs beside them:
-# - lr 3e-4, batch 256, 0.5 updates per timestep (6.6-8.8 minutes a seed alone on 2 CPU
-#   cores, docs/results.md's targets table; one update a timestep trained 18.7, "TD3 at
-#   guidance weight 10 and one update a timestep"), one-step critic targets;
+# - lr 3e-4, batch 256, 0.5 updates per timestep (the study's training minutes per seed:
+#   docs/results.md, "Every seed"), one-step critic targets;
 # - td3.preactivation_l2 0.1, a small penalty on the actor's pre-tanh output: a tanh
 #   actor at its flat end gets no Q gradient and both CAPS terms are zero there; SAC's
 #   log-probability term penalises saturation, and TD3 has nothing like it;
@@ -10,8 +9,7 @@
 # - guidance in training only by the shortest-route pilot (teacher: pilot, which reads
 #   the whole map), weight 30, aimed 12 ahead, gain 0.5.
 # These values were chosen on the test-map rows of probes and study cells
-# (docs/results.md: "TD3 at guidance weight 10 and one update a timestep", "A teacher
-# that reads the preview", "Probes toward the best recipes"); the validation family
+# (docs/results.md, "Recipe choices, and where they were made"); the validation family
 # decides any further choice.
 # Input class: map-wide (36 inputs); training-only help: teacher, selection.
 extends: best-sac.yaml
@@ -24,5 +22,5 @@ algorithm:
   batch_size: 256
   updates_per_step: 0.5   # best-sac.yaml's until 1c6aa40; 1.0 trained 18.7 min a seed (header)
   td3: {preactivation_l2: 0.1}
-  n_steps: 1   # 3-step targets lost with TD3: seed 1 failed test II (study --redo TD3, docs/results.md)
+  n_steps: 1   # one-step critic targets (chosen on test-map rows: docs/results.md, "Recipe choices")
   guidance: {weight: 30.0, teacher: pilot, lookahead: 12.0, gain: 0.5}   # the pilot's labels, at 30 (header)

@@ -1,5 +1,5 @@
 # What each part of best-sac.yaml buys: the smoothing methods and the random maps,
-# each removed or swapped in turn, over 3 seeds (docs/results.md, "What each part buys").
+# each removed or swapped in turn, over 3 seeds (docs/results.md, "The study `smoothness`").
 #   uavrl study recipes/study-smoothness.yaml && uavrl report smoothness --out docs/results/smoothness
 name: smoothness
 algorithms:

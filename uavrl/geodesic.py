@@ -289,9 +289,7 @@ def tangent_field(goal: Tensor, centers: Tensor, radii: Tensor, active: Tensor, 
     """:func:`tangent_distance` at the nodes of :func:`geodesic_field`'s grid: [B, nx, ny].
 
     The grid relaxation's 32 directions make its distance up to 1.5 % long and its slope
-    swing by several degrees between neighbouring points behind the circles
-    (docs/results.md, "The policy's own route, an exact field and a longer horizon");
-    this one is exact up to the samples on each circle. Maps are solved ``chunk`` at a
+    swing by several degrees between neighbouring points behind the circles; this one is exact up to the samples on each circle. Maps are solved ``chunk`` at a
     time (the graph of one map holds about (96 K)^2 / 2 chords)."""
     h = max(float(size[0]), float(size[1])) / cells
     nx, ny = geodesic_grid_shape(size, cells)

@@ -5,8 +5,7 @@ privileged pilot (:class:`uavrl.experts.ShortestRoutePilot`) would do at each of
 states, and adds ``weight * |pi(s) - a_pilot(s)|^2`` to the actor's loss on every
 transition (:meth:`uavrl.algos.base.Algorithm.imitation_loss`). This is DAgger inside
 training: the states are the learner's own, so the term teaches it where it actually
-flies, which demonstrations of the pilot's own routes do not (docs/results.md, "Why
-the routes swerve late"). The pilot replans from where a UAV is once it is
+flies, which demonstrations of the pilot's own routes do not. The pilot replans from where a UAV is once it is
 ``replan_distance`` off its route, so a state is labelled with the shortest route from
 there, not with a way back to the route planned at the episode's start.
 

@@ -121,7 +121,7 @@ class RandomObstacles:
     beside the first, their boundaries ``pair_gap`` apart (uniform in the range), on
     either side of the start-target line's direction at 30-150 degrees from it: the
     narrow passage test II's threat leaves beside a circle the route hugs, which
-    uniform draws rarely make (docs/results.md, "Where the rest of the turning is").
+    uniform draws rarely make.
     """
 
     count: int

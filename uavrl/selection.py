@@ -2,7 +2,7 @@
 
 An off-policy learner's policy keeps moving to the end of training, and where it
 stops is partly luck: the same recipe and seed, trained on two commits of the code,
-has ended both at 100 % on the test maps and at 0 % (docs/results.md). With
+has ended both at 100 % on the test maps and at 0 %. With
 ``training.select``, every ``every`` timesteps of the last curriculum stage the actor
 is flown on a validation set and the best one so far is kept; the run ends with it
 (the final evaluation, ``model.pt`` and the shipped policy are that actor). The
