@@ -165,7 +165,8 @@ def test_cli_evaluates_field_pursuit(tmp_path, capsys):
     assert main(["evaluate", "--planner", "field-pursuit", "--pursuit-distance", "30", "--episodes", "5",
                  "--scenario", "test_unfamiliar", "--out", str(out)]) == 0
     (row,) = json.loads(out.read_text())
-    assert row["policy"].startswith("field pursuit (30 down") and row["success_rate"] == 1.0
+    assert row["policy"] == "field pursuit 30 (geodesic field)" and row["success_rate"] == 1.0
+    assert row["input_class"] == "map-wide"
     assert main(["evaluate", "--planner", "field-pursuit", "--pursuit-distance", "0"]) == 2
     assert "--pursuit-distance: expected a distance > 0, got 0" in capsys.readouterr().err
 

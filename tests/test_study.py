@@ -165,12 +165,17 @@ def test_small_study_end_to_end(tmp_path, monkeypatch):
     # Evaluated again on today's code: a new point, the same trained policy, the planners too.
     from uavrl.study import reevaluate_cells
 
+    sac = sorted(client.search_runs([p.info.experiment_id], "tags.study_label = 'SAC'"), key=lambda k: k.info.run_name)
+    assert all(k.data.tags["uavrl.evaluation_version"] == "2" for k in sac)
+    client.delete_tag(sac[0].info.run_id, "uavrl.evaluation_version")  # as a cell evaluated by older code
+    client.delete_tag(parent, "uavrl.evaluation_version")
     assert main(["study", str(study), "--reevaluate", "SAC", "--reevaluate", "yardsticks"]) == 0
-    again = {k.info.run_id: k for k in client.search_runs([p.info.experiment_id], "tags.study_label = 'SAC'")}
-    assert all(k.data.tags["uavrl.evaluations"] == "2" and k.data.tags.get("uavrl.reevaluated") for k in again.values())
-    for k in again.values():  # deterministic numbers: the same policy on the same episodes
-        hist = client.get_metric_history(k.info.run_id, "eval/test_unfamiliar/jitter/crash_rate")
-        assert sorted(m.step for m in hist) == [0, 1] and len({m.value for m in hist}) == 1
+    old_cell, current = (client.get_run(k.info.run_id) for k in sac)
+    assert old_cell.data.tags["uavrl.evaluations"] == "2" and old_cell.data.tags.get("uavrl.reevaluated")
+    assert "uavrl.reevaluated" not in current.data.tags  # already today's: skipped
+    hist = client.get_metric_history(old_cell.info.run_id, "eval/test_unfamiliar/jitter/crash_rate")
+    assert sorted(m.step for m in hist) == [0, 1] and len({m.value for m in hist}) == 1  # the same policy, episodes
+    assert client.get_run(parent).data.tags["uavrl.evaluation_version"] == "2"  # the planners flown again
     with pytest.raises(RecipeError, match="--reevaluate: expected labels"):
         reevaluate_cells(study, ["DQN"])
     assert main(["evaluate", "--planner", "apf", "--episodes", "3", "--scenario", "test_unfamiliar"]) == 0
