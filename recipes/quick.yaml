@@ -1,4 +1,4 @@
-# A SAC run small enough for a laptop CPU: through its curriculum in minutes.
+# A SAC run small enough for 2 CPU cores: through its curriculum in minutes.
 # Input class: local (33 inputs); training-only help: none.
 name: quick
 env:

@@ -1,4 +1,4 @@
-# A small study for a laptop: the quick recipe with each algorithm (local), 2 seeds.
+# A small study for 2 CPU cores: the quick recipe with each algorithm (local), 2 seeds.
 name: quick
 algorithms:
   SAC: quick.yaml
