@@ -288,7 +288,10 @@ def _table(data: dict[str, Any]) -> tuple[str, list[dict[str, Any]]]:
             rec: dict[str, Any] = {"scenario": scenario, "mode": row_label, "algorithm": algo,
                                    "input_class": classes[algo], "seeds": len(rows), "episodes": any_row["episodes"]}
             for key, _, fmt in METRICS:
-                mean, half = ci95([r.get(key, math.nan) for r in rows])
+                values = [r.get(key, math.nan) for r in rows]
+                if key == "return" and any(v is None or math.isnan(v) for v in values):
+                    values = [math.nan]  # M_r of every seed or none: a mean over some seeds would pass for all
+                mean, half = ci95(values)
                 rec[key] = mean
                 rec[f"{key}_ci95"] = half
                 if math.isnan(mean):
@@ -539,9 +542,11 @@ def _header(data: dict[str, Any], parent) -> str:
              + " (`local`: the paper's field and observation; `map-wide`: anything solved from the whole map at "
              "flight time, the geodesic field or the route preview).", ""]
     if "test" in basis or data.get("selection_on_test_maps"):
-        lines += ["**Chosen on the test maps:** the median seed of this study is ranked on its test-map rows "
-                  "(the study has no evaluation on its selection family, or its recipe says "
-                  "`allow_test_objective: true`), so these tables are not an unbiased measure.", ""]
+        on = sorted(label for label, kids in by_label.items() if median_basis(kids) == "test")
+        lines += ["**Chosen on the test maps:** the median seed " + (f"of {', '.join(on)} " if on else "")
+                  + "is ranked on its test-map rows (not every seed has been flown on the selection family, "
+                  "or the recipe says `allow_test_objective: true`), so these tables are not an unbiased "
+                  "measure of it.", ""]
     else:
         lines += [f"The median seed of each algorithm is chosen on the selection family "
                   f"({data.get('selection') or 'validation maps'}), never on the test maps.", ""]
@@ -658,7 +663,7 @@ def ship_policies(study: str, out_dir: str | Path, tracking_uri: str | None = No
                   f"{sorted(k['seed'] for k in kids)}, commit `{tags.get('git_commit', tags.get('mlflow.source.git.commit', '?'))}`, "
                   f"MLflow run `{c['run_id']}`; {dest.stat().st_size / 1024:.0f} KiB",
                   "- median chosen on " + ("the selection family (validation maps)" if basis == "validation" else
-                                           "**the test maps** (the study has no selection-family evaluation)"),
+                                           "**the test maps** (not every seed has been flown on the selection family)"),
                   "", "| map | mode | N | policy | inputs | M_s | M_r | M_a | M_l | gap to shortest |",
                   "|---|---|---:|---|---|---:|---:|---:|---:|---:|"]
         commands = []
