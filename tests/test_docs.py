@@ -38,12 +38,12 @@ def test_the_generated_blocks_of_results_md_are_what_their_command_writes():
     tables = _bench("results_tables")
     doc = (DOCS / "results.md").read_text()
     studies = _studies_in(doc)
-    assert "best" in studies
+    assert studies == {"best", "smoothness", "paper"}  # every study of the page, none dropped
     for study in studies:
         source = DOCS / "results" / study / "tables.md"
         filled, keys = tables.fill(doc, source.read_text(), study, source)
         assert filled == doc, f"docs/results.md's {study} blocks differ from {source}: rerun results_tables.py"
-        assert keys
+        assert set(keys) >= {"paper", "seeds"} and (study != "best" or set(keys) == set(tables.SECTIONS)), keys
 
 
 @pytest.mark.long

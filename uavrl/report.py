@@ -533,8 +533,12 @@ def _header(data: dict[str, Any], parent) -> str:
     lines = [f"# Study {data['name']}", "",
              f"MLflow parent run `{parent.info.run_id}`; {len(data['children'])} child runs, seeds {seeds}. Each cell: "
              "mean ± half-width of the 95% confidence interval over seeds (Student t); means over successful "
-             "episodes, as in the paper. The planners beside the learners fly the same maps, starts and "
-             "episodes as each seed's evaluation.", "",
+             "episodes, as in the paper. "
+             + ("The planners beside the learners fly the same maps, starts and episodes as each seed's evaluation."
+                if any("kind" in r for r in data.get("yardsticks", [])) else
+                "This study's planner cell predates planners flown on every seed's episodes: it holds the APF "
+                "planner alone, on one seed's starts (`uavrl study RECIPE --reevaluate yardsticks` flies them all)."
+                if data.get("yardsticks") else "This study flew no planners."), "",
              f"M_r in every table: {SCORING_REWARD}, for learners and planners alike"
              + ("; a row evaluated before M_r was scored so, on another field, leaves it out (`uavrl study RECIPE "
                 "--reevaluate LABEL` fills it)." if data.get("legacy_return") else "."), "",
