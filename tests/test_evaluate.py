@@ -15,6 +15,7 @@ from uavrl.evaluate import (
     load_policy,
     planning_time,
     run_episodes,
+    with_start_jitter,
 )
 from uavrl.kernel import WorldKernel
 from uavrl.physics import OUTCOME
@@ -411,3 +412,30 @@ def test_a_fixed_start_flown_deterministically_is_one_episode_counted_n_times():
     # Jittered starts, or a sampled policy: the rows differ, every one is flown.
     assert run_episodes(actor, "test_sudden_threat", 3, "deterministic", 5.0, 10.0, recipe.env, seed=5).flown == 3
     assert run_episodes(actor, "test_sudden_threat", 3, "stochastic", env_section=recipe.env, seed=5).flown == 3
+
+
+def test_m_r_is_the_papers_return_whatever_the_field_the_policy_flies():
+    """run_episodes scores every episode with the paper's reward: on the paper's field it is
+    the env's own summed reward (crashes included); on the geodesic field, whose reward
+    differs, the same flights score the same M_r."""
+    from uavrl.planners import APFPlanner
+    from uavrl.recipes import EnvSection
+    from uavrl.scenarios import resolve_scenario
+
+    sc = with_start_jitter(resolve_scenario("test_sudden_threat"), 5.0, 10.0)
+    env = make_env(sc, batch_size=32, seed=3)
+    planner = APFPlanner(sc.size)
+    td, total = env.reset(), torch.zeros(32, dtype=torch.float64)
+    live = torch.ones(32, dtype=torch.bool)
+    for _ in range(env.base_env.params.max_steps + 1):
+        td = env.step(planner(td))
+        total += td["next", "reward"].squeeze(-1).double() * live
+        live &= ~td["next", "done"].squeeze(-1)
+        if not live.any():
+            break
+        td = step_mdp(td)
+    ep = run_episodes(APFPlanner(sc.size), sc, 32, jitter_radius=0.0, seed=3)
+    assert {int(o) for o in ep.outcome} >= {1, 2}  # successes and crashes both scored
+    assert torch.allclose(ep.returns.double(), total, atol=1e-3)
+    geodesic = run_episodes(APFPlanner(sc.size), sc, 32, seed=3, env_section=EnvSection(attraction="geodesic"))
+    assert torch.equal(geodesic.outcome, ep.outcome) and torch.allclose(geodesic.returns, ep.returns, atol=1e-3)
