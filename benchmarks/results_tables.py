@@ -17,7 +17,7 @@ from pathlib import Path
 
 #: Marker key: the report's heading whose first table goes between the markers.
 SECTIONS = {"paper": "### Beside the paper", "seeds": "### Every seed", "generalisation": "### Generalisation",
-            "selection": "### The selection family"}
+            "selection": "### The selection family", "cost": "### Cost"}
 
 
 def first_table(text: str, heading: str, source: Path) -> str:

@@ -306,3 +306,20 @@ def test_descent_and_lookup_are_the_per_coordinate_lookup_bit_for_bit(seed, batc
     points = torch.rand(batch, 7, 2, generator=gen) * 340 - 20
     same(field_lookup(fields, points, SIZE, 100, rows), lookup(fields, points, rows))
     same(field_lookup(fields, pos, SIZE, 100, rows), lookup(fields, pos.unsqueeze(1), rows))
+
+
+def test_planning_time_reports_the_field_solves_share(monkeypatch):
+    """M_t at batch 1 of a policy that pursues the preview: it succeeds on test II, its
+    time solving the geodesic field (at the start and when the threat appears) is a
+    positive part of M_t; on the paper's field nothing is solved."""
+    import uavrl.nets
+
+    pursue = FieldPursuitActor()
+    monkeypatch.setattr(uavrl.nets, "deterministic_action_fn", lambda _actor: pursue)
+    r = load_recipe("recipes/quick.yaml", ["env.attraction=geodesic", "env.observe_previous_action=true",
+                                           "env.route_preview=24"])
+    m = planning_time(None, "test_sudden_threat", r.env, trajectories=1)
+    assert m["planning_successes"] == 1
+    assert 0 < m["planning_field_seconds"] < m["planning_seconds"]
+    paper = planning_time(None, "test_unfamiliar", load_recipe("recipes/quick.yaml").env, trajectories=1)
+    assert paper["planning_field_seconds"] == 0.0

@@ -115,6 +115,13 @@ def test_small_study_end_to_end(tmp_path, monkeypatch):
         shown = " | ".join(" / ".join("–" if math.isnan(m_a[sc, row]) else f"{m_a[sc, row]:.1f}" for sc in maps)
                            for row in ("deterministic", "jitter"))
         assert shown in line, (shown, line)
+    # The cost table: training minutes of every seed, M_t on each map, nothing solved on the paper's field.
+    cost = md[md.index("### Cost"):].split("\n\n###")[0]
+    sac = [float(k.data.tags["uavrl.train_seconds"]) / 60 for k in kids if k.data.tags["study_label"] == "SAC"]
+    line = next(li for li in cost.splitlines() if li.startswith("| SAC |"))
+    assert line.startswith(f"| SAC | local | 2 | {sum(sac) / 2:.1f} ({max(sac):.1f}) | ") and "| none |" in line, line
+    assert next(li for li in cost.splitlines() if li.startswith("| TD3 |")).split(" | ")[3].startswith("≥ ")
+    assert "| shortest-route pilot | map-wide | 2 | – | – | – |" in cost
     gen = {r["algorithm"]: r for r in csv.DictReader((out / "generalisation.csv").open())}
     assert set(gen) == {"SAC", "PPO", "TD3", "APF planner (paper's field)", "field pursuit 24 (geodesic field)",
                         "shortest-route pilot"} and gen["SAC"]["seeds"] == "2" and gen["shortest-route pilot"]["seeds"] == "2"
@@ -438,7 +445,8 @@ def test_retime_planning_rewrites_only_the_planning_numbers_of_finished_cells(tm
         calls.append((scenario.name, jitter_radius, jitter_heading_deg, trajectories, seed, compile))
         n = len(calls)
         return {"planning_seconds": 100.0 + n, "planning_seconds_per_step": 0.5 + n, "planning_trajectories": 1,
-                "planning_successes": 1, "planning_compile_seconds": 0.0, "planning_compiled": 0.0}
+                "planning_successes": 1, "planning_compile_seconds": 0.0, "planning_compiled": 0.0,
+                "planning_field_seconds": 0.0}
 
     monkeypatch.setattr(evaluate, "planning_time", fake_planning_time)
     key = "eval/corner/jitter/planning_seconds"

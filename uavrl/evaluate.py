@@ -390,6 +390,8 @@ def planning_time(
     all. ``compile=True`` fuses observe-act-step with ``torch.compile`` first (its
     compilation, once per actor and map, is reported apart, not in ``M_t``): at
     batch 1 the cost is the number of small tensor operations, which fusing cuts.
+    ``planning_field_seconds`` is the part of ``M_t`` spent solving the map's geodesic
+    field (at the first observation and when a circle appears; 0 on the paper's field).
     """
     from uavrl.kernel import WorldKernel, WorldState
     from uavrl.nets import deterministic_action_fn
@@ -425,14 +427,14 @@ def planning_time(
 
             warnings.warn(f"torch.compile of the planning step failed ({exc}); timing M_t eagerly", stacklevel=2)
         compile_seconds = time.perf_counter() - t0
-    times, per_step, ok = [], [], []
+    times, per_step, ok, solving = [], [], [], []
     for _ in range(trajectories):
         if geodesic:  # a fresh memo: each trajectory pays for solving its map's fields
             kernel.geodesic = GeodesicFields(env.base_env.size, margin=es.geodesic_margin, solver=es.geodesic_solver)
         td0 = env.reset()
         t_solve = time.perf_counter()
         s = kernel.state_from(td0)  # the first observation's probes: the map's field is solved here
-        t_solve = time.perf_counter() - t_solve if geodesic else 0.0
+        t_solve = t_first = time.perf_counter() - t_solve if geodesic else 0.0
         pos, heading, steps, potential, prev, preview = s.position, s.heading, s.steps, s.potential, s.prev_action, s.preview
         # The geodesic field changes only when a circle appears: the steps at which one
         # does, known from the map, are when a new field is taken from the memo (solved
@@ -443,23 +445,29 @@ def planning_time(
         t0 = time.perf_counter()
         if geodesic:
             field = kernel.field_for(s, steps + 1)
+            t_solve += time.perf_counter() - t0
         while True:
             if appear and n + 1 == appear[0]:  # the step that lands on an appearance
                 appear.pop(0)
+                t1 = time.perf_counter()
                 field = kernel.field_for(s, steps + 1)
+                t_solve += time.perf_counter() - t1
             pos, heading, steps, potential, prev, preview, outcome = step_fn(
                 pos, heading, s.goal, s.centers, s.radii, s.appear_at, steps, potential, prev, preview, field
             )
             n += 1
             if int(outcome) != OUTCOME["flying"]:
                 break
-        dt = time.perf_counter() - t0 + t_solve
+        dt = time.perf_counter() - t0 + t_first
         times.append(dt)
+        solving.append(t_solve)
         per_step.append(dt / n)
         ok.append(int(outcome) == OUTCOME["success"])
     good = [t for t, s_ok in zip(times, ok, strict=True) if s_ok]
+    solved = [t for t, s_ok in zip(solving, ok, strict=True) if s_ok]
     return {
         "planning_seconds": sum(good) / len(good) if good else math.nan,
+        "planning_field_seconds": (sum(solved) / len(solved) if solved else math.nan) if geodesic else 0.0,
         "planning_seconds_per_step": sum(per_step) / len(per_step),
         "planning_trajectories": trajectories,
         "planning_successes": sum(ok),

@@ -496,6 +496,59 @@ def _seeds_table(data: dict[str, Any]) -> str:
     return "\n".join([*md, ""])
 
 
+#: The row whose batched time stands for the evaluation's cost: the first a study has of
+#: these (the deterministic fixed-start row flies one route for all its copies).
+_COST_ROWS = ("jitter", "stochastic-jitter", "stochastic", "deterministic")
+
+
+def _cost_table(data: dict[str, Any]) -> str:
+    """What each policy costs: training minutes per seed (mean, slowest), ``M_t`` at batch
+    1 on each test map (the fixed start, deterministic) with the share of it spent solving
+    the geodesic field, and the evaluation's time per 1,000 routes flown in one batch."""
+    scenarios = list(dict.fromkeys(r["scenario"] for c in data["children"] for r in c["rows"]))
+    rows = {r["row"] for c in data["children"] for r in c["rows"]}
+    row = next((r for r in _COST_ROWS if r in rows), None)
+    by_label: dict[str, list[dict[str, Any]]] = {}
+    for c in data["children"]:
+        by_label.setdefault(c["label"], []).append(c)
+    for r in data["yardsticks"]:
+        kids = by_label.setdefault(r["policy"], [])
+        kid = next((k for k in kids if k["seed"] == r.get("study_seed")), None)
+        if kid is None:
+            kids.append(kid := {"seed": r.get("study_seed"), "rows": [], "input_class": r["input_class"]})
+        kid["rows"].append(r)
+    n = next((r["episodes"] for c in data["children"] for r in c["rows"] if r["row"] == row), 0)
+    md = ["### Cost", "",
+          f"Training: minutes of wall clock per seed, mean (slowest). M_t: one route at batch 1, "
+          f"deterministic from the fixed start ({' / '.join(scenarios)}), mean over seeds; field solve: the "
+          f"share of M_t spent solving the geodesic field (none on the paper's field; – where it was not "
+          f"timed apart). Evaluation: "
+          f"seconds per 1,000 routes flown in one batch (row `{row}`, N = {n} per seed); the planners are "
+          "not trained and not timed at batch 1.", "",
+          "| policy | inputs | seeds | training (min) | M_t batch 1 (s) | field solve | evaluation (s / 1,000 routes) |",
+          "|---|---|---:|---:|---:|---:|---:|"]
+    for label, kids in by_label.items():
+        minutes = [k["train_minutes"] for k in kids if not math.isnan(k.get("train_minutes", math.nan))]
+        lower = any(k.get("train_minutes_from") == "sections" for k in kids)
+        train = (("≥ " if lower else "") + f"{statistics.mean(minutes):.1f} ({max(minutes):.1f})") if minutes else "–"
+        planning = []
+        for sc in scenarios:
+            v = [x for x in (_row_metric(k, sc, "deterministic", "planning_seconds") for k in kids) if not math.isnan(x)]
+            planning.append(_fmt(statistics.mean(v), "{:.3f}") if v else "–")
+        solves = [(_row_metric(k, sc, "deterministic", "planning_field_seconds"),
+                   _row_metric(k, sc, "deterministic", "planning_seconds")) for k in kids for sc in scenarios]
+        shares = [f / t for f, t in solves if not math.isnan(f) and not math.isnan(t) and t > 0]
+        solve = ("none" if solves and all(f == 0.0 for f, _ in solves)  # the paper's field: nothing to solve
+                 else f"{statistics.mean(shares):.0%}" if shares else "–")
+        batched = [x for x in (_row_metric(k, sc, row, "seconds_per_trajectory_batched") for k in kids
+                               for sc in scenarios) if not math.isnan(x)]
+        md.append(f"| {label} | {kids[0]['input_class']} | {len(kids)} | {train} | "
+                  f"{' / '.join(planning) if any(p != '–' for p in planning) else '–'} | "
+                  f"{solve} | "
+                  f"{_fmt(1000 * statistics.mean(batched), '{:.1f}') if batched else '–'} |")
+    return "\n".join([*md, ""])
+
+
 def _validation_table(data: dict[str, Any]) -> str:
     """Every policy on the selection family, where the median seed is chosen: mean over
     seeds of success, M_a and M_l in each mode (planners: deterministic)."""
@@ -566,8 +619,8 @@ def build_report(study: str, out_dir: str | Path, tracking_uri: str | None = Non
     md, rows = _table(data)
     gen_md, gen_rows = _generalisation_table(data)
     val_md = _validation_table(data)
-    md = (_paper_table(data) + "\n" + _seeds_table(data) + "\n" + md + (("\n" + gen_md) if gen_md else "")
-          + (("\n" + val_md) if val_md else ""))
+    md = (_paper_table(data) + "\n" + _seeds_table(data) + "\n" + _cost_table(data) + "\n" + md
+          + (("\n" + gen_md) if gen_md else "") + (("\n" + val_md) if val_md else ""))
     header = _header(data, parent)
     paths = {"tables.md": out / "tables.md", "tables.csv": out / "tables.csv"}
     paths["tables.md"].write_text(header + md)

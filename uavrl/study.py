@@ -745,8 +745,8 @@ def _yardsticks(study: StudyRecipe, parent, recipes, evaluate_scenarios) -> None
     parent.flush()
 
 
-PLANNING_KEYS = ("planning_seconds", "planning_seconds_per_step", "planning_trajectories", "planning_successes",
-                 "planning_compile_seconds", "planning_compiled")
+PLANNING_KEYS = ("planning_seconds", "planning_field_seconds", "planning_seconds_per_step", "planning_trajectories",
+                 "planning_successes", "planning_compile_seconds", "planning_compiled")
 
 
 def retime_planning(path: str | Path, tracking_uri: str | None = None, labels: list[str] | None = None,
