@@ -22,7 +22,8 @@ over seeds; a run that never solves within its budget counts as its whole budget
 is marked.
 
     pip install -c constraints.txt -e ".[bench]"
-    python benchmarks/time_to_solve.py [--seeds 0 1 2] [--fields paper geodesic] [--sb3-envs 1 8] [--no-write]
+    python benchmarks/time_to_solve.py [--seeds 0 1 2] [--fields paper geodesic] [--sb3-envs 1 8]
+        [--sb3-train-envs 1] [--no-write]
 """
 
 from __future__ import annotations
@@ -233,7 +234,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--fields", nargs="+", choices=list(FIELDS), default=list(FIELDS))
-    ap.add_argument("--sb3-envs", type=int, nargs="*", default=[1, 8])
+    ap.add_argument("--sb3-envs", type=int, nargs="*", default=[1, 8], help="SB3 env counts whose steps/s are timed")
+    ap.add_argument("--sb3-train-envs", type=int, nargs="*", default=[1],
+                    help="SB3 env counts trained to a solved policy (each a run per field and seed)")
     ap.add_argument("--eval-every", type=int, default=2000)
     ap.add_argument("--episodes", type=int, default=200)
     ap.add_argument("--target", type=float, default=0.95)
@@ -241,7 +244,11 @@ def main() -> None:
     ap.add_argument("--no-write", action="store_true")
     ap.add_argument("overrides", nargs="*", help="KEY=VALUE overrides of best-sac.yaml, for both sides")
     args = ap.parse_args()
-    sides = ["uavrl"] + [f"SB3 {n} env{'s' if n > 1 else ''}" for n in args.sb3_envs]
+    def sb3_side(n: int) -> str:
+        return f"SB3 {n} env{'s' if n > 1 else ''}"
+
+    sides = ["uavrl"] + [sb3_side(n) for n in args.sb3_envs]
+    trained = ["uavrl"] + [sb3_side(n) for n in args.sb3_train_envs]
     base = recipe_for(args.fields[0], 0, args)
     rates = {}
     for field in args.fields:
@@ -254,8 +261,8 @@ def main() -> None:
         for seed in args.seeds:
             recipe = recipe_for(field, seed, args)
             results.setdefault((field, "uavrl"), []).append(run_uavrl(field, seed, args))
-            for n, side in zip(args.sb3_envs, sides[1:], strict=True):
-                results.setdefault((field, side), []).append(run_sb3(recipe, seed, n, args))
+            for n in args.sb3_train_envs:
+                results.setdefault((field, sb3_side(n)), []).append(run_sb3(recipe, seed, n, args))
             print({k: v[-1] for k, v in results.items() if k[0] == field}, flush=True)
 
     def cell(v: list[tuple[float, int, bool]], i: int, fmt: str) -> str:
@@ -272,7 +279,7 @@ def main() -> None:
         f"solved: success ≥ {args.target:.0%} on both maps. Median over seeds, each seed in brackets; * never solved "
         "within its budget (counted as its whole budget).",
         "",
-        settings(base, args.sb3_envs),
+        settings(base, sorted(set(args.sb3_envs) | set(args.sb3_train_envs))),
         "",
         "| field | env steps per second (random actions, stage II maps) | UAV-steps / s |",
         "|---|---|---:|",
@@ -282,7 +289,7 @@ def main() -> None:
         "| field | side | timesteps to solved | wall clock to solved (s) |",
         "|---|---|---:|---:|",
         *(f"| {field} | {side} | {cell(results[field, side], 1, '{:,}')} | {cell(results[field, side], 0, '{:.0f}')} |"
-          for field in args.fields for side in sides),
+          for field in args.fields for side in trained),
     ]
     publish("time-to-solve", "\n".join(lines), not args.no_write)
 
