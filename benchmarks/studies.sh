@@ -15,7 +15,7 @@ store="${STUDY_STORE:-${root}/runs/study-store}"
 mkdir -p "${store}"
 cd "${store}"
 export MLFLOW_TRACKING_URI="sqlite:///${store}/mlflow.db"
-for study in study-best study-smoothness study-paper; do
+for study in study-best study-smoothness study-paper study-paper-faithful; do
     echo "$(date -u +%FT%TZ) start ${study}"
     uavrl study "${root}/recipes/${study}.yaml" training.progress=false --workers "${WORKERS:-1}"
     echo "$(date -u +%FT%TZ) done ${study}"

@@ -251,3 +251,25 @@ def test_every_training_recipe_says_its_input_class_in_its_header():
         assert said.groups() == (input_class(recipe.env), str(observation_size_of(recipe.env))), f
         checked += 1
     assert checked >= 16
+
+
+def test_the_faithful_study_runs_table_1_as_the_paper_ran_it():
+    """One UAV per env step, one update per timestep (SAC, TD3), Table 1's values, the
+    2018 SAC, train I then train II at 100,000 timesteps each, local inputs only."""
+    from uavrl.provenance import input_class
+    from uavrl.study import load_study
+
+    study, recipes = load_study(RECIPES / "study-paper-faithful.yaml")
+    assert set(recipes) == {"SAC", "TD3", "PPO"} and len(study.seeds) >= 3
+    table_1 = {"sac": (3e-4, 256, 1_000_000), "td3": (1e-3, 100, 1_000_000), "ppo": (3e-4, 64, None)}
+    for r in recipes.values():
+        a = r.algorithm
+        assert r.env.num_envs == 1 and input_class(r.env) == "local" and r.env.attraction == "paper"
+        assert (a.lr, a.batch_size) == table_1[a.name][:2] and a.gamma == 0.99 and r.env.world.max_steps == 800
+        if a.name != "ppo":
+            assert a.updates_per_step == 1.0 and a.buffer_size == table_1[a.name][2]
+        assert r.network.actor == [512, 512, 512] and r.network.critic == [512, 512, 512]
+        assert [(s.scenario, s.timesteps) for s in r.curriculum] == [("train_open", 100_000), ("train_obstacles", 100_000)]
+        assert a.guidance.weight == 0 and not a.smoothness.enabled and r.training.select.every == 0
+    assert recipes["SAC"].algorithm.name == "sac"  # the paper's form, with its V network
+    assert study.evaluation.episodes == 10_000 and study.yardsticks
