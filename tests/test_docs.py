@@ -29,7 +29,7 @@ def _bench(name: str):
 
 
 def _studies_in(doc: str) -> set[str]:
-    return set(re.findall(r"<!-- BEGIN (\w+)-(?:paper|seeds|generalisation|selection) -->", doc))
+    return set(re.findall(r"<!-- BEGIN (\w+)-(?:paper|seeds|generalisation|selection|cost) -->", doc))
 
 
 def test_the_generated_blocks_of_results_md_are_what_their_command_writes():

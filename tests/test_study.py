@@ -183,6 +183,12 @@ def test_small_study_end_to_end(tmp_path, monkeypatch):
     hist = client.get_metric_history(old_cell.info.run_id, "eval/test_unfamiliar/jitter/crash_rate")
     assert sorted(m.step for m in hist) == [0, 1] and len({m.value for m in hist}) == 1  # the same policy, episodes
     assert client.get_run(parent).data.tags["uavrl.evaluation_version"] == "2"  # the planners flown again
+    # Asked for by name, the planners fly for a study whose recipe had none.
+    client.delete_tag(parent, "uavrl.evaluation_version")
+    none = tmp_path / "no-planners.yaml"
+    none.write_text(study.read_text() + "yardsticks: false\n")
+    assert parent in reevaluate_cells(none, ["yardsticks"])
+    assert client.get_run(parent).data.tags["uavrl.evaluation_version"] == "2"
     with pytest.raises(RecipeError, match="--reevaluate: expected labels"):
         reevaluate_cells(study, ["DQN"])
     assert main(["evaluate", "--planner", "apf", "--episodes", "3", "--scenario", "test_unfamiliar"]) == 0

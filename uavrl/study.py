@@ -484,7 +484,8 @@ def reevaluate_cells(path: str | Path, labels: list[str], overrides: list[str] |
         client.set_tag(kid.info.run_id, "uavrl.evaluations", str(step + 1))
         client.set_tag(kid.info.run_id, "uavrl.reevaluated", commit)
         done.append(kid.info.run_id)
-    if REEVALUATE_YARDSTICKS in labels and study.yardsticks and parent.data.tags.get(VERSION_TAG) != EVALUATION_VERSION:
+    # Asked for by name, the planners fly even where the study recipe had none (`yardsticks: false`).
+    if REEVALUATE_YARDSTICKS in labels and parent.data.tags.get(VERSION_TAG) != EVALUATION_VERSION:
         tracker = Tracker(study.tracking.experiment, tracking_uri=uri, run_id=parent.info.run_id)
         _yardsticks(study, tracker, recipes, evaluate_scenarios)
         tracker.set_tags({"uavrl.yardsticks_evaluated": commit, VERSION_TAG: EVALUATION_VERSION})
