@@ -437,8 +437,29 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """The command line, options and KEY=VALUE overrides in any order.
+
+    argparse's intermixed parsing does not take subparsers, so the subcommand (and
+    ``plot``'s own) is picked first and its parser alone parses the rest intermixed;
+    ``argparse`` has no public way to walk its subparsers, hence ``_actions``.
+    """
+    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    leaf, rest, chosen = parser, argv, {}
+    while True:
+        subs = [a for a in leaf._actions if isinstance(a, argparse._SubParsersAction)]
+        if not subs or not rest or rest[0] not in subs[0].choices:
+            break
+        chosen[subs[0].dest] = rest[0]
+        leaf, rest = subs[0].choices[rest[0]], rest[1:]
+    if leaf is parser or any(isinstance(a, argparse._SubParsersAction) for a in leaf._actions):
+        return parser.parse_args(argv)  # no (or an unknown) subcommand: argparse's own message
+    return leaf.parse_intermixed_args(rest, argparse.Namespace(**chosen))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = parse_args(argv)
     return int(args.func(args))
 
 
