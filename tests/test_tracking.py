@@ -85,16 +85,20 @@ def _no_step_twice(client: MlflowClient, run_id: str) -> None:
         assert max(steps.values()) == 1, key
 
 
-def test_absent_server_fails_at_once_with_one_line_and_creates_nothing(tmp_path):
-    uri = f"http://127.0.0.1:{free_port()}"  # nothing listens there
+@pytest.mark.parametrize("user", ["", "bob:s3cretpw@"], ids=["plain", "with-password"])
+def test_absent_server_fails_at_once_with_one_line_and_creates_nothing(tmp_path, user):
+    port = free_port()
+    uri = f"http://{user}127.0.0.1:{port}"  # nothing listens there
     r = subprocess.run([sys.executable, "-m", "uavrl.cli", "train", str(ROOT / "recipes" / "quick.yaml"),
                         f"training.output_dir={tmp_path / 'outputs'}"],
                        cwd=tmp_path, env=_env(uri), capture_output=True, text=True,
                        timeout=120)  # a cap: MLflow's own retries would take about 4 minutes
     assert r.returncode == 2, r.stderr[-2000:]
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1 and uri in lines[0] and "does not answer" in lines[0], r.stderr
-    assert "Traceback" not in r.stderr
+    shown = f"http://{'bob:***@' if user else ''}127.0.0.1:{port}"
+    assert len(lines) == 1 and shown in lines[0] and "does not answer" in lines[0], r.stderr
+    assert "Traceback" not in r.stderr and "s3cretpw" not in r.stderr + r.stdout
+    assert "refused" in lines[0], lines[0]  # the port refused: the host was read as the host
     assert not list(tmp_path.iterdir())  # no outputs, no store
 
 
@@ -233,4 +237,29 @@ def test_run_killed_during_an_outage_loses_no_point(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
+        server.stop()
+
+
+def test_a_tracking_uri_with_a_password_is_never_stored_or_shown(tmp_path):
+    """A run on a server reached as ``http://user:password@host``: it trains and logs, and
+    the password is in no param, tag, the recipe artifact or the output."""
+    import json
+
+    import yaml
+
+    server = MlflowServer(tmp_path / "server").start()
+    try:
+        uri = server.url.replace("http://", "http://bob:s3cretpw@")
+        r = subprocess.run([sys.executable, "-m", "uavrl.cli", "train", str(ROOT / "recipes" / "quick.yaml"), *TINY,
+                            "curriculum.0.timesteps=200", "curriculum.1.timesteps=200", f"tracking.tracking_uri={uri}"],
+                           cwd=tmp_path, env=_env("sqlite:///unused.db"), capture_output=True, text=True, timeout=CAP)
+        assert r.returncode == 0, r.stderr[-3000:]
+        assert "s3cretpw" not in r.stdout + r.stderr
+        client = MlflowClient(server.url)
+        run = client.get_run(_run_id(client))
+        assert run.data.params["tracking.tracking_uri"] == server.url.replace("http://", "http://bob:***@")
+        assert not [k for k, v in {**run.data.params, **run.data.tags}.items() if "s3cretpw" in v]
+        recipe = yaml.safe_load(Path(client.download_artifacts(run.info.run_id, "recipe.yaml", str(tmp_path))).read_text())
+        assert "s3cretpw" not in json.dumps(recipe)
+    finally:
         server.stop()

@@ -14,6 +14,8 @@ import pytest
 
 from uavrl.workers import claims, default_storage, open_queue, open_storage
 
+ROOT = Path(__file__).resolve().parent.parent
+
 WORKER = r"""
 import json, sys, time
 from uavrl.workers import claims, open_queue, open_storage
@@ -138,3 +140,25 @@ def test_every_worker_beats_as_the_creator_of_the_study_does(tmp_path):
     late = open_storage(url, heartbeat=1)
     open_queue(late, "q", [{"cell": 0}], dict)
     assert (late.heartbeat_interval, late.grace_period) == (7, 28)
+
+
+@pytest.mark.parametrize("what, recipe", [("study", "recipes/study-quick.yaml"), ("tune", "recipes/tune/best-sac.yaml")])
+@pytest.mark.parametrize("workers", ["1", "2"])
+def test_an_unreachable_storage_is_refused_before_anything_is_made_and_its_password_never_shown(
+        tmp_path, what, recipe, workers):
+    """A PostgreSQL URL with a password on a port nobody listens on: exit 2, a message
+    that names the store with its password hidden, and the working folder as it was."""
+    import socket
+
+    with socket.socket() as s:  # a free port, closed again: nothing answers there
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    url = f"postgresql+psycopg://uavrl:s3cretpw@127.0.0.1:{port}/optuna"
+    env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
+    r = subprocess.run([sys.executable, "-m", "uavrl.cli", what, str(ROOT / recipe), "--storage", url,
+                        "--workers", workers, "training.seed=1"],
+                       capture_output=True, text=True, cwd=tmp_path, env=env, timeout=300)
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert "s3cretpw" not in r.stdout + r.stderr
+    assert f"--storage postgresql+psycopg://uavrl:***@127.0.0.1:{port}/optuna" in r.stderr, r.stderr[-2000:]
+    assert list(tmp_path.iterdir()) == []  # no mlflow.db, no outputs/

@@ -8,6 +8,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from uavrl.urls import masked
+
 __all__ = ["main"]
 
 
@@ -132,7 +134,7 @@ def _train(args: argparse.Namespace) -> int:
         from uavrl.tracking import default_tracking_uri
 
         uri = default_tracking_uri(recipe.tracking.tracking_uri if recipe else None)
-        print(f"MLflow run {result.run_id}; see it with: mlflow ui --backend-store-uri {uri}")
+        print(f"MLflow run {result.run_id}; see it with: mlflow ui --backend-store-uri {masked(uri)}")
     print(f"outputs in {result.output_dir}")
     return 0
 
@@ -268,9 +270,9 @@ def _workers_command(args: argparse.Namespace, what: str) -> int:
                   "(tagged uavrl.redone)", file=sys.stderr)
         if args.workers > 1:
             uri = default_tracking_uri(spec.tracking.tracking_uri)
-            check_tracking_server(uri)  # before anything is made
-            prepare_tracking_store(uri)  # the tables of both stores made once, before the workers race to
-            open_storage(storage, args.heartbeat)
+            check_tracking_server(uri)  # both stores answer before anything is made
+            open_storage(storage, args.heartbeat)  # the tables of both stores made once, before the workers race to
+            prepare_tracking_store(uri)
             return spawn_workers([what, args.recipe, *args.overrides, "--storage", storage,
                                   "--heartbeat", str(args.heartbeat)], args.workers)
         parent = run(args.recipe, args.overrides, storage=storage, heartbeat=args.heartbeat)
@@ -280,7 +282,7 @@ def _workers_command(args: argparse.Namespace, what: str) -> int:
     if what == "study":
         print(f"study finished: MLflow parent run {parent}; build its report with: uavrl report {parent}")
     else:
-        print(f"tune finished: MLflow parent run {parent}; the trials: optuna-dashboard {storage}")
+        print(f"tune finished: MLflow parent run {parent}; the trials: optuna-dashboard {masked(storage)}")
     return 0
 
 

@@ -50,6 +50,7 @@ from uavrl.recipes import (
     load_recipe,
 )
 from uavrl.train import StopTraining
+from uavrl.urls import masked
 
 __all__ = ["StudyRecipe", "load_study", "run_study", "reevaluate_cells", "check_objective", "STUDY_TAG"]
 
@@ -236,11 +237,11 @@ def run_study(path: str | Path, overrides: list[str] | None = None, storage: str
     git_commit()  # this worker's code, read now: its cells are tagged with it, however long it runs
     study, recipes = load_study(path, overrides)
     uri = default_tracking_uri(study.tracking.tracking_uri)
-    check_tracking_server(uri)  # before anything is created
-    client = MlflowClient(uri)
+    check_tracking_server(uri)  # both stores answer before anything is created
     out_dir = Path(study.output_dir) / study.name
-    out_dir.mkdir(parents=True, exist_ok=True)
     store = open_storage(storage or default_storage(uri, out_dir), heartbeat or DEFAULT_HEARTBEAT)
+    client = MlflowClient(uri)
+    out_dir.mkdir(parents=True, exist_ok=True)
     spool = out_dir / "tracking-pending.json"
     cells = study_cells(study)
     queue = open_queue(store, f"uavrl-study:{study.name}", cells, lambda: {
@@ -254,7 +255,7 @@ def run_study(path: str | Path, overrides: list[str] | None = None, storage: str
         client.get_run(parent_id)
     except Exception:
         raise RecipeError(f"{path}: the work store's study {study.name!r} belongs to MLflow run {parent_id}, "
-                          f"which {uri} does not have") from None
+                          f"which {masked(uri)} does not have") from None
     parent = Tracker(study.tracking.experiment, tracking_uri=uri, run_id=parent_id, spool_path=spool)
     parent.skip_logged_points()  # each (metric, step) once, whoever logs it
     parent.set_tags(selection_tags(study))
@@ -286,7 +287,7 @@ def run_study(path: str | Path, overrides: list[str] | None = None, storage: str
         if status == "FINISHED" and not _all_complete(queue):
             status = "FAILED"
         if not parent.finish(status):
-            print(f"study {study.name}: {uri} did not answer; the parent run's last points wait in {spool} "
+            print(f"study {study.name}: {masked(uri)} did not answer; the parent run's last points wait in {spool} "
                   "for the next run of the study", file=sys.stderr)
 
     work_through(queue, work, finish, "study", parent_id,
@@ -630,7 +631,7 @@ def evaluate_child(study: StudyRecipe, label: str, seed: int, run_id: str, uri: 
     tracker.log_dict(validation, "validation.json")
     tracker.set_tags({"uavrl.evaluated": "1", INPUT_CLASS_TAG: input_class(trained.env), VERSION_TAG: EVALUATION_VERSION})
     if not tracker.finish("FINISHED"):
-        print(f"study {study.name}: the evaluation of {label} seed {seed} did not reach {uri}; "
+        print(f"study {study.name}: the evaluation of {label} seed {seed} did not reach {masked(uri)}; "
               "the next run of the study evaluates it again", file=sys.stderr)
     return _cell_value(logged)
 

@@ -32,6 +32,8 @@ from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
+from uavrl.urls import masked, scrub
+
 __all__ = [
     "Tracker",
     "NullTracker",
@@ -65,6 +67,21 @@ def _is_http(uri: str) -> bool:
     return uri.startswith(("http://", "https://"))
 
 
+def _health_request(uri: str) -> urllib.request.Request:
+    """``GET <uri>/health``; user info in the URI goes as HTTP basic auth, as MLflow's own
+    client sends it (urllib would read it as part of the host name)."""
+    import base64
+    from urllib.parse import unquote, urlsplit, urlunsplit
+
+    parts = urlsplit(uri.rstrip("/"))
+    headers = {}
+    if parts.username is not None:
+        token = f"{unquote(parts.username)}:{unquote(parts.password or '')}".encode()
+        headers["Authorization"] = "Basic " + base64.b64encode(token).decode()
+        parts = parts._replace(netloc=parts.netloc.rsplit("@", 1)[1])
+    return urllib.request.Request(urlunsplit(parts._replace(path=parts.path + "/health")), headers=headers)
+
+
 def check_tracking_server(uri: str, timeout: float = 5.0) -> None:
     """Raise :class:`TrackingUnavailable` unless an ``http(s)`` tracking server answers ``/health``.
 
@@ -74,7 +91,7 @@ def check_tracking_server(uri: str, timeout: float = 5.0) -> None:
     if not _is_http(uri):
         return
     try:
-        with urllib.request.urlopen(f"{uri.rstrip('/')}/health", timeout=timeout) as r:
+        with urllib.request.urlopen(_health_request(uri), timeout=timeout) as r:
             if r.status == 200:
                 return
             reason = f"HTTP {r.status}"
@@ -83,7 +100,7 @@ def check_tracking_server(uri: str, timeout: float = 5.0) -> None:
     except (OSError, ValueError) as exc:
         reason = str(getattr(exc, "reason", exc))
     raise TrackingUnavailable(
-        f"tracking server {uri} does not answer ({reason}): start it (mlflow server --host ... --port ...) "
+        f"tracking server {masked(uri)} does not answer ({scrub(reason, uri)}): start it (mlflow server --host ... --port ...) "
         "or point MLFLOW_TRACKING_URI / tracking.tracking_uri at one that runs"
     )
 
@@ -107,7 +124,7 @@ def run_url(uri: str, experiment_id: str, run_id: str) -> str | None:
     """The run's page in the MLflow UI of an ``http(s)`` tracking server; None for local stores."""
     if not _is_http(uri):
         return None
-    return f"{uri.rstrip('/')}/#/experiments/{experiment_id}/runs/{run_id}"
+    return f"{masked(uri).rstrip('/')}/#/experiments/{experiment_id}/runs/{run_id}"
 
 
 @functools.cache
@@ -272,6 +289,8 @@ class Tracker:
         from mlflow.tracking import MlflowClient
 
         self.uri = default_tracking_uri(tracking_uri)
+        if masked(self.uri) != self.uri:  # MLflow would print the run's URL with its password; ours is masked
+            os.environ["MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT"] = "true"
         check_tracking_server(self.uri)
         self.client = MlflowClient(tracking_uri=self.uri)
         self.spool_path = Path(spool_path) if spool_path else None
@@ -297,7 +316,7 @@ class Tracker:
         # during an outage); the sender says so once instead. Process-wide, as the
         # logger is.
         logging.getLogger("urllib3.connectionpool").setLevel(logging.ERROR)
-        self._sender = _Sender(self._deliver, f"tracking server {self.uri}")
+        self._sender = _Sender(self._deliver, f"tracking server {masked(self.uri)}")
 
     # -- params (synchronous: only at the start of a run) ----------------------
     def log_params(self, params: Mapping[str, Any]) -> None:

@@ -72,6 +72,7 @@ from uavrl.tracking import (
     make_tracker,
     read_spool,
 )
+from uavrl.urls import masked, masked_values
 
 if TYPE_CHECKING:  # the annotation's; guidance_labels imports them where it uses them
     from uavrl.guidance import PilotLabels, PreviewLabels
@@ -600,7 +601,7 @@ def _open_run(recipe: Recipe, ckpt: dict[str, Any] | None, ckpt_path: Path | Non
     if ckpt is None:
         resolved = recipe_to_dict(recipe)
         known = provenance(recipe)
-        tracker.log_params({**flatten(resolved), "input_class": known["input_class"]})
+        tracker.log_params(masked_values({**flatten(resolved), "input_class": known["input_class"]}))
         tracker.set_tags(
             {
                 INPUT_CLASS_TAG: known["input_class"],
@@ -615,7 +616,8 @@ def _open_run(recipe: Recipe, ckpt: dict[str, Any] | None, ckpt_path: Path | Non
             },
             now=True,
         )
-        tracker.log_dict(resolved, "recipe.yaml")
+        shown = {**resolved, "tracking": masked_values(resolved["tracking"])}  # the URL's password: not in the store
+        tracker.log_dict(shown, "recipe.yaml")
     else:
         # A spool written after this very checkpoint holds all its undelivered ops and
         # the later ones; an older one (its run resumed and checkpointed since) does not.
@@ -817,7 +819,7 @@ class _Run:
                                         after_checkpoint=self.checkpoint_id)
         if not delivered:
             print(
-                f"\ntracking: {self.tracker.uri} did not answer; the run's undelivered points, tags and model "
+                f"\ntracking: {masked(self.tracker.uri)} did not answer; the run's undelivered points, tags and model "
                 f"are kept in {self.out_dir} ({SPOOL_NAME}); deliver them later with: "
                 f"uavrl train --resume {self.out_dir}",
                 file=sys.stderr,

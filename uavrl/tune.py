@@ -62,6 +62,7 @@ from uavrl.recipes import (
 )
 from uavrl.study import JitterSection, check_objective
 from uavrl.train import StopTraining
+from uavrl.urls import masked
 
 __all__ = ["TuneRecipe", "load_tune", "run_tune", "TUNE_TAG", "DISTRIBUTIONS"]
 
@@ -259,11 +260,11 @@ def run_tune(path: str | Path, overrides: list[str] | None = None, storage: str 
     tune, dims, base = load_tune(path, overrides)
     fixed = [*tune.overrides, *(overrides or [])]
     uri = default_tracking_uri(tune.tracking.tracking_uri)
-    check_tracking_server(uri)
-    client = MlflowClient(uri)
+    check_tracking_server(uri)  # both stores answer before anything is created
     out_dir = Path(tune.output_dir) / tune.name
-    out_dir.mkdir(parents=True, exist_ok=True)
     store = open_storage(storage or default_storage(uri, out_dir), heartbeat or DEFAULT_HEARTBEAT)
+    client = MlflowClient(uri)
+    out_dir.mkdir(parents=True, exist_ok=True)
 
     def setup() -> dict[str, Any]:
         parent = Tracker(tune.tracking.experiment, run_name=tune.name, tracking_uri=uri)
@@ -287,7 +288,7 @@ def run_tune(path: str | Path, overrides: list[str] | None = None, storage: str 
         exp_id = client.get_run(parent_id).info.experiment_id
     except Exception:
         raise RecipeError(f"{path}: the work store's tune {tune.name!r} belongs to MLflow run {parent_id}, "
-                          f"which {uri} does not have") from None
+                          f"which {masked(uri)} does not have") from None
     # Each worker, and each rerun, draws from a stream of its own: two that start
     # together (or a resumed tune) do not propose the same points again.
     worker = int(os.environ.get("UAVRL_WORKER", "0"))

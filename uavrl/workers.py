@@ -33,6 +33,8 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+from uavrl.urls import masked, scrub
+
 __all__ = ["DEFAULT_HEARTBEAT", "default_storage", "open_storage", "open_queue", "claims", "Claim", "spawn_workers"]
 
 #: Seconds between a worker's heartbeats; a cell is taken over after 4 missed ones.
@@ -77,7 +79,8 @@ def open_storage(url: str, heartbeat: int = DEFAULT_HEARTBEAT):
                 # Workers starting together on a new database race to create its tables;
                 # the loser's second try finds them made.
                 if attempt == 2 or "duplicate" not in str(exc).lower() and "exists" not in str(exc).lower():
-                    raise StorageUnavailable(f"--storage {url}: {str(exc).splitlines()[0]}") from None
+                    reason = scrub(str(exc).splitlines()[0] if str(exc) else type(exc).__name__, url)
+                    raise StorageUnavailable(f"--storage {masked(url)}: {reason}") from None
                 time.sleep(1.0 + attempt)
     if sqlite:
         # Optuna's claim reads a trial "FOR UPDATE" and then moves it to RUNNING; SQLite
