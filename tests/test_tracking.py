@@ -193,11 +193,38 @@ def test_server_still_away_at_the_end_keeps_everything_for_resume(tmp_path):
         server.stop()
 
 
-@pytest.mark.parametrize("uri", ["sqlite:///x.db", "file:///tmp/mlruns"])
-def test_local_stores_are_not_probed(uri):
-    from uavrl.tracking import check_tracking_server
+def test_local_stores_are_not_probed_and_servers_are(monkeypatch):
+    """A local store is never asked (there is no server); a server is asked for /health,
+    its user info sent as basic auth, not as part of the host."""
+    import urllib.request
 
-    check_tracking_server(uri)  # no server to ask: nothing raised
+    from uavrl.tracking import TrackingUnavailable, check_tracking_server
+
+    asked = []
+
+    class Answer:
+        status = 200
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            return False
+
+    def urlopen(request, timeout):
+        asked.append((request.full_url, request.get_header("Authorization")))
+        if "down" in request.full_url:
+            raise urllib.error.URLError("refused")
+        return Answer()
+
+    monkeypatch.setattr(urllib.request, "urlopen", urlopen)
+    for uri in ("sqlite:///x.db", "file:///tmp/mlruns", "mlruns"):
+        check_tracking_server(uri)
+    assert asked == []
+    check_tracking_server("http://bob:pw@127.0.0.1:5000/")
+    assert asked == [("http://127.0.0.1:5000/health", "Basic Ym9iOnB3")]  # base64 of bob:pw
+    with pytest.raises(TrackingUnavailable, match=r"tracking server https://down\.example does not answer \(refused\)"):
+        check_tracking_server("https://down.example")
 
 
 def test_a_new_sqlite_store_gets_its_tables_before_workers_start(tmp_path):

@@ -92,11 +92,14 @@ def test_nearest_obstacle_point_circles_and_walls():
 
 
 def _compare_with_reference(scenario, seed, steps, n=8):
+    """Every row of every step against the reference; returns what was compared: the
+    number of (row, step) pairs, how many of them had an emergent obstacle present, and
+    the distinct maps flown."""
     env = make_env(scenario, batch_size=n, seed=seed)
     size = env.base_env.size
     gen = torch.Generator().manual_seed(seed)
     td = env.reset()
-    checked = 0
+    checked, emergent, maps = 0, 0, set()
     for _ in range(steps):
         td["action"] = torch.rand(n, 1, generator=gen) * 2.4 - 1.2
         stepped, nxt_td = env.step_and_maybe_reset(td)
@@ -105,6 +108,8 @@ def _compare_with_reference(scenario, seed, steps, n=8):
             obstacles = obstacles_of(td, i)
             goal = tuple(td["goal"][i].tolist())
             q, h, t = tuple(td["position"][i].tolist()), td["heading"][i].item(), td["steps"][i].item()
+            maps.add(tuple(obstacles))
+            emergent += any(0 < o[3] <= t for o in obstacles)  # an emergent obstacle present in this state
             # Observation of the current state.
             ref_obs = reference.observation(q, h, goal, obstacles, t, size)
             np.testing.assert_allclose(td["observation"][i].numpy(), ref_obs, atol=2e-4, rtol=1e-4)
@@ -120,12 +125,13 @@ def _compare_with_reference(scenario, seed, steps, n=8):
             assert names[nxt["outcome"][i].item()] == outcome
             checked += 1
         td = nxt_td
-    return checked
+    return checked, emergent, len(maps)
 
 
 @pytest.mark.parametrize("name", ["train_open", "train_obstacles", "test_unfamiliar", "test_sudden_threat"])
 def test_stack_matches_reference_on_paper_scenarios(name):
-    assert _compare_with_reference(name, seed=1, steps=40) == 320
+    checked, _, maps = _compare_with_reference(name, seed=1, steps=40)
+    assert checked == 320 and maps >= 1
 
 
 def test_stack_matches_reference_through_the_emergent_obstacle():
@@ -135,7 +141,8 @@ def test_stack_matches_reference_through_the_emergent_obstacle():
         target=Target(position=(280.0, 280.0)),
         obstacles=(Obstacle((80.0, 80.0), 30.0), Obstacle((175.0, 175.0), 20.0, appear_at=12)),
     )
-    _compare_with_reference(sc, seed=2, steps=30)
+    checked, emergent, _ = _compare_with_reference(sc, seed=2, steps=30)
+    assert checked == 240 and emergent >= 8 * 10  # every row, for most steps after step 12
 
 
 def test_stack_matches_reference_on_unseen_random_maps():
@@ -145,7 +152,8 @@ def test_stack_matches_reference_on_unseen_random_maps():
         target=Target(clearance=8.0),
         random_obstacles=RandomObstacles(count=6, radius=(8.0, 25.0), clearance=5.0, head_on=0.5),
     )
-    _compare_with_reference(sc, seed=3, steps=40)
+    checked, _, maps = _compare_with_reference(sc, seed=3, steps=40)
+    assert checked == 320 and maps >= 8  # each row its own random map (more after resets)
 
 
 def test_emergent_obstacle_step_pays_for_its_appearance():
