@@ -3,14 +3,22 @@
 A study (``benchmarks/studies.sh``) runs for many hours, longer than a working
 session, and each session may start on a fresh clone. Its live store, an SQLite
 MLflow store with its artifacts and the Optuna work store beside it, lives in
-``runs/study-store/`` (ignored by git). ``save`` copies a consistent snapshot of it
-into ``studies/store/`` (tracked): both databases through SQLite's backup API (a
-copy taken while a worker writes would be torn), and every artifact but the
-checkpoints (each is up to tens of MB; a cell stopped mid-training is trained again
-from its start in the same run, see ``uavrl.study.train_child``). ``restore`` lays a
-snapshot out as the live store of this clone, its artifact paths rewritten for
-where this clone is, so the study resumes (``bash benchmarks/studies.sh``) and
-``uavrl report`` reads it::
+``runs/study-store/`` (ignored by git). ``save`` writes a snapshot of it into
+``studies/store/`` (tracked):
+
+- the MLflow database as text (``mlflow/``: its schema, one file per run with that
+  run's rows, one per other table), dumped from a consistent copy (SQLite's backup
+  API: a copy taken while a worker writes would be torn). A binary database is stored
+  again whole by git at every save; here a save adds the files of the runs that
+  changed, no others;
+- the Optuna work store (``optuna.db``, a row per cell);
+- every artifact but the checkpoints (each up to tens of MB; a cell stopped
+  mid-training is trained again from its start in the same run, see
+  ``uavrl.study.train_child``).
+
+``restore`` builds the live store of this clone from a snapshot, its artifact paths
+rewritten for where this clone is, so the study resumes (``bash benchmarks/studies.sh``)
+and ``uavrl report`` reads it::
 
     python benchmarks/study_store.py restore     # once, on a fresh clone
     nohup bash benchmarks/studies.sh > studies.log 2>&1 &
@@ -21,15 +29,19 @@ where this clone is, so the study resumes (``bash benchmarks/studies.sh``) and
 from __future__ import annotations
 
 import argparse
+import json
 import shutil
 import sqlite3
 import sys
+import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 LIVE = ROOT / "runs" / "study-store"
 SNAPSHOT = ROOT / "studies" / "store"
-DATABASES = ("mlflow.db", "optuna.db")
+MLFLOW_DB = "mlflow.db"
+OPTUNA_DB = "optuna.db"  # the work store: small (a row per cell), kept as the SQLite file
+DUMP = "mlflow"  # the MLflow store as text: schema.sql, tables/<table>.json, runs/<run id>.json
 ARTIFACTS = "mlruns"
 STATE_GLOB = "outputs/studies/*/study.json"  # each study's parent run, written by its creator
 ROOT_FILE = "live_root.txt"  # the live store's absolute path when the snapshot was taken
@@ -56,13 +68,96 @@ def _copy_tree(src: Path, dst: Path) -> int:
     return sum(1 for p in dst.rglob("*") if p.is_file())
 
 
+def _write(path: Path, data) -> None:
+    """``data`` as JSON, one row a line, rewritten only when it differs (git sees no change)."""
+    text = "{\n" + ",\n".join(
+        f"{json.dumps(k)}: " + ("[\n" + ",\n".join(json.dumps(r) for r in v) + "\n]" if isinstance(v, list) and v
+                                and isinstance(v[0], list) else json.dumps(v))
+        for k, v in data.items()) + "\n}\n"
+    if not path.is_file() or path.read_text() != text:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text)
+
+
+def dump_database(db: Path, out: Path) -> dict[str, int]:
+    """The SQLite MLflow store ``db`` as text under ``out``: its schema, each table's rows
+    sorted (``tables/<table>.json``), and the rows of every table keyed by run in one file
+    per run (``runs/<run id>.json``). A binary database changes as a whole at each save and
+    git stores it again; here a save changes the files of the runs that changed and no
+    other. Returns rows written per table."""
+    con = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
+    schema = [sql for (sql,) in con.execute("SELECT sql FROM sqlite_master WHERE sql IS NOT NULL ORDER BY rowid")]
+    _write(out / "schema.json", {"statements": schema})
+    counts: dict[str, int] = {}
+    per_run: dict[str, dict[str, list]] = {}
+    written = set()
+    for (table,) in con.execute("SELECT name FROM sqlite_master WHERE type = 'table' ORDER BY name").fetchall():
+        columns = [c[1] for c in con.execute(f"PRAGMA table_info('{table}')")]
+        rows = [list(r) for r in con.execute(f"SELECT * FROM '{table}' ORDER BY " + ", ".join(f'"{c}"' for c in columns))]
+        counts[table] = len(rows)
+        if not rows:
+            continue
+        if "run_uuid" in columns:
+            at = columns.index("run_uuid")
+            for r in rows:
+                per_run.setdefault(r[at], {}).setdefault(table, []).append(r)
+            per_run.setdefault("_columns", {})[table] = columns
+        else:
+            _write(out / "tables" / f"{table}.json", {"columns": columns, "rows": rows})
+            written.add(out / "tables" / f"{table}.json")
+    con.close()
+    columns = per_run.pop("_columns", {})
+    _write(out / "run_columns.json", columns)
+    for run, tables in per_run.items():
+        _write(out / "runs" / f"{run}.json", dict(sorted(tables.items())))
+        written.add(out / "runs" / f"{run}.json")
+    for stale in [*(out / "tables").glob("*.json"), *(out / "runs").glob("*.json")]:
+        if stale not in written:  # a run deleted from the store since the last save
+            stale.unlink()
+    return counts
+
+
+def load_database(dump: Path, db: Path) -> None:
+    """The SQLite store :func:`dump_database` wrote, made again at ``db``: tables first,
+    then the rows, then the indexes and triggers."""
+    schema = json.loads((dump / "schema.json").read_text())["statements"]
+    tmp = db.with_name(db.name + ".tmp")
+    tmp.unlink(missing_ok=True)
+    con = sqlite3.connect(tmp)
+    tables = [s for s in schema if s.lstrip().upper().startswith("CREATE TABLE")]
+    for sql in tables:
+        con.execute(sql)
+
+    def insert(table: str, columns: list[str], rows: list[list]) -> None:
+        names = ", ".join(f'"{c}"' for c in columns)
+        con.executemany(f"INSERT INTO '{table}' ({names}) VALUES ({', '.join('?' * len(columns))})", rows)
+
+    for f in sorted((dump / "tables").glob("*.json")):
+        data = json.loads(f.read_text())
+        insert(f.stem, data["columns"], data["rows"])
+    columns = json.loads((dump / "run_columns.json").read_text())
+    for f in sorted((dump / "runs").glob("*.json")):
+        for table, rows in json.loads(f.read_text()).items():
+            insert(table, columns[table], rows)
+    for sql in schema:
+        if sql not in tables:
+            con.execute(sql)
+    con.commit()
+    con.close()
+    tmp.replace(db)
+
+
 def save(live: Path = LIVE, snapshot: Path = SNAPSHOT) -> None:
-    if not (live / "mlflow.db").is_file():
+    if not (live / MLFLOW_DB).is_file():
         sys.exit(f"study_store save: no live store at {live} (run benchmarks/studies.sh first)")
     snapshot.mkdir(parents=True, exist_ok=True)
-    for db in DATABASES:
-        if (live / db).is_file():
-            _backup(live / db, snapshot / db)
+    with tempfile.TemporaryDirectory() as tmp:  # a consistent copy first: a worker may be writing
+        copy = Path(tmp) / MLFLOW_DB
+        _backup(live / MLFLOW_DB, copy)
+        counts = dump_database(copy, snapshot / DUMP)
+    (snapshot / MLFLOW_DB).unlink(missing_ok=True)  # the binary form of earlier snapshots
+    if (live / OPTUNA_DB).is_file():
+        _backup(live / OPTUNA_DB, snapshot / OPTUNA_DB)
     n = _copy_tree(live / ARTIFACTS, snapshot / ARTIFACTS)
     for state in live.glob(STATE_GLOB):
         out = snapshot / state.relative_to(live)
@@ -70,18 +165,23 @@ def save(live: Path = LIVE, snapshot: Path = SNAPSHOT) -> None:
         shutil.copy2(state, out)
     (snapshot / ROOT_FILE).write_text(str(live) + "\n")
     size = sum(p.stat().st_size for p in snapshot.rglob("*") if p.is_file()) / 2**20
-    print(f"saved {live} -> {snapshot}: {', '.join(DATABASES)}, {n} artifact files, {size:.1f} MiB")
+    print(f"saved {live} -> {snapshot}: {counts.get('runs', 0)} runs, {counts.get('metrics', 0):,} metric points, "
+          f"{OPTUNA_DB}, {n} artifact files, {size:.1f} MiB")
 
 
 def restore(live: Path = LIVE, snapshot: Path = SNAPSHOT, force: bool = False) -> None:
-    if not (snapshot / "mlflow.db").is_file():
+    dumped, binary = (snapshot / DUMP / "schema.json").is_file(), (snapshot / MLFLOW_DB).is_file()
+    if not dumped and not binary:
         sys.exit(f"study_store restore: no snapshot at {snapshot}")
-    if (live / "mlflow.db").exists() and not force:
+    if (live / MLFLOW_DB).exists() and not force:
         sys.exit(f"study_store restore: {live} already holds a store; --force replaces it")
     live.mkdir(parents=True, exist_ok=True)
-    for db in DATABASES:
-        if (snapshot / db).is_file():
-            shutil.copy2(snapshot / db, live / db)
+    if dumped:
+        load_database(snapshot / DUMP, live / MLFLOW_DB)
+    else:  # a snapshot saved before the text form
+        shutil.copy2(snapshot / MLFLOW_DB, live / MLFLOW_DB)
+    if (snapshot / OPTUNA_DB).is_file():
+        shutil.copy2(snapshot / OPTUNA_DB, live / OPTUNA_DB)
     _copy_tree(snapshot / ARTIFACTS, live / ARTIFACTS)
     for state in snapshot.glob(STATE_GLOB):
         out = live / state.relative_to(snapshot)
@@ -89,7 +189,7 @@ def restore(live: Path = LIVE, snapshot: Path = SNAPSHOT, force: bool = False) -
         shutil.copy2(state, out)
     old = (snapshot / ROOT_FILE).read_text().strip()
     if old != str(live):  # MLflow keeps absolute artifact locations: point them at this clone
-        with sqlite3.connect(live / "mlflow.db") as con:
+        with sqlite3.connect(live / MLFLOW_DB) as con:
             con.execute("UPDATE experiments SET artifact_location = replace(artifact_location, ?, ?)", (old, str(live)))
             con.execute("UPDATE runs SET artifact_uri = replace(artifact_uri, ?, ?)", (old, str(live)))
         con.close()

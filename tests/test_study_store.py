@@ -38,7 +38,9 @@ def test_a_saved_store_restores_elsewhere_with_its_artifacts_and_without_checkpo
 
     snapshot = tmp_path / "repo" / "studies" / "store"
     store.save(live, snapshot)
-    assert {p.name for p in snapshot.iterdir()} >= {"mlflow.db", "optuna.db", "mlruns", "outputs"}
+    assert {p.name for p in snapshot.iterdir()} >= {"mlflow", "optuna.db", "mlruns", "outputs"}
+    assert not (snapshot / "mlflow.db").exists()  # the MLflow store as text, one file per run
+    assert {p.name for p in (snapshot / "mlflow" / "runs").iterdir()} == {f"{run}.json"}
     assert not list(snapshot.rglob("checkpoint.pt"))
 
     elsewhere = tmp_path / "machine-b" / "runs" / "study-store"
@@ -51,3 +53,42 @@ def test_a_saved_store_restores_elsewhere_with_its_artifacts_and_without_checkpo
     assert (elsewhere / "outputs" / "studies" / "best" / "study.json").read_text() == '{"parent_run_id": "p"}'
     with pytest.raises(SystemExit, match="already holds a store"):
         store.restore(elsewhere, snapshot)
+
+
+def test_the_text_form_gives_back_the_same_database_and_a_save_rewrites_only_what_changed(tmp_path):
+    """Every row of every table comes back; a second save after one run changed rewrites
+    that run's file and no other (what git stores anew)."""
+    import sqlite3
+
+    store = _module()
+    db = tmp_path / "mlflow.db"
+    client = MlflowClient(f"sqlite:///{db}")
+    exp = client.create_experiment("uavrl-studies")
+    runs = [client.create_run(exp, run_name=f"r{i}").info.run_id for i in range(3)]
+    for i, run in enumerate(runs):
+        client.log_param(run, "seed", i)
+        client.set_tag(run, "note", "ünïcode, 'quotes' and \\n")
+        for step in range(50):
+            client.log_metric(run, "train/return", -100.0 + step / 3, step=step)
+    client.log_metric(runs[0], "eval/nan", float("nan"))
+    dump = tmp_path / "dump"
+    counts = store.dump_database(db, dump)
+    assert counts["runs"] == 3 and counts["metrics"] == 151
+    back = tmp_path / "back.db"
+    store.load_database(dump, back)
+
+    def content(path):
+        con = sqlite3.connect(path)
+        out = {t: sorted(map(repr, con.execute(f"SELECT * FROM '{t}'")))
+               for (t,) in con.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+        out["schema"] = sorted(map(repr, con.execute("SELECT type, name, sql FROM sqlite_master")))
+        con.close()
+        return out
+
+    assert content(back) == content(db)
+    assert MlflowClient(f"sqlite:///{back}").get_run(runs[2]).data.metrics["train/return"] == -100.0 + 49 / 3
+    before = {p: p.stat().st_mtime_ns for p in dump.rglob("*.json")}
+    client.log_metric(runs[1], "train/return", 7.0, step=50)
+    store.dump_database(db, dump)
+    changed = {p for p in dump.rglob("*.json") if p.stat().st_mtime_ns != before.get(p)}
+    assert changed == {dump / "runs" / f"{runs[1]}.json"}
