@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Rebuild docs/img/mlflow-*.png from the study behind docs/results.md: its saved store
-# (studies/store, benchmarks/study_store.py) laid out in a temporary folder, a real
+# (studies/store, scripts/study_store.py) laid out in a temporary folder, a real
 # `mlflow server` on 127.0.0.1, and headless Chromium driven by selenium
 # (apt-get install chromium chromium-driver; pip install selenium).
 set -euo pipefail
@@ -11,7 +11,7 @@ export MLFLOW_DISABLE_TELEMETRY=true MLFLOW_SERVER_ENABLE_JOB_EXECUTION=false
 python - "$WORK/store" <<P
 import importlib.util, sys
 from pathlib import Path
-spec = importlib.util.spec_from_file_location("study_store", "$ROOT/benchmarks/study_store.py")
+spec = importlib.util.spec_from_file_location("study_store", "$ROOT/scripts/study_store.py")
 store = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(store)
 store.restore(Path(sys.argv[1]))

@@ -10,7 +10,7 @@
 # help: none.
 # Cost: one update of the 3 x 512 SAC takes about 70 ms on a 2-core CPU, about 5 hours a
 # SAC seed on one core; each cell checkpoints every 10,000 timesteps and a stopped study
-# resumes from there (`bash benchmarks/studies.sh`, or `uavrl study` on this file).
+# resumes from there (`bash scripts/studies.sh`, or `uavrl study` on this file).
 name: paper-faithful
 algorithms:
   PPO: ppo.yaml

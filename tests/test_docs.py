@@ -19,10 +19,10 @@ def test_transforms_doc_examples_run(index):
     exec(compile(blocks[index], f"docs/transforms.md[{index}]", "exec"), {})
 
 
-def _bench(name: str):
+def _script(name: str):
     import importlib.util
 
-    spec = importlib.util.spec_from_file_location(name, DOCS.parent / "benchmarks" / f"{name}.py")
+    spec = importlib.util.spec_from_file_location(name, DOCS.parent / "scripts" / f"{name}.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
@@ -33,9 +33,9 @@ def _studies_in(doc: str) -> set[str]:
 
 
 def test_the_generated_blocks_of_results_md_are_what_their_command_writes():
-    """Every table between markers in docs/results.md is the one benchmarks/results_tables.py
+    """Every table between markers in docs/results.md is the one scripts/results_tables.py
     copies from docs/results/<study>/tables.md (the report of the saved store), byte for byte."""
-    tables = _bench("results_tables")
+    tables = _script("results_tables")
     doc = (DOCS / "results.md").read_text()
     studies = _studies_in(doc)
     assert studies == {"best", "smoothness", "paper"}  # every study of the page, none dropped
@@ -52,7 +52,7 @@ def test_the_saved_stores_report_is_the_one_in_docs(tmp_path, monkeypatch):
     as committed: the tables in the docs are the store's."""
     from uavrl.report import build_report
 
-    store = _bench("study_store")
+    store = _script("study_store")
     live = tmp_path / "store"
     store.restore(live, DOCS.parent / "studies" / "store")
     monkeypatch.chdir(tmp_path)

@@ -283,7 +283,7 @@ def test_gain_turns_that_share_of_the_heading_error_each_step():
 
 
 def test_the_pilot_at_a_low_gain_still_flies_both_test_maps():
-    # The teacher's own routes at gain 0.3 (benchmarks/pilot_sweep.py --gain): the
+    # The teacher's own routes at gain 0.3: the
     # turn back onto the route is spread over steps, the route is the same.
     for scenario in ("test_unfamiliar", "test_sudden_threat"):
         m = evaluate_policy(ShortestRoutePilot(lookahead=12.0, replan_distance=3.0, gain=0.3), scenario, episodes=8,

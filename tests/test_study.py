@@ -402,7 +402,7 @@ def test_redo_trains_one_algorithm_again_and_leaves_the_others(tmp_path, monkeyp
 
 
 def test_retime_planning_rewrites_only_the_planning_numbers_of_finished_cells(tmp_path, monkeypatch):
-    """benchmarks/retime_planning.py: each finished cell's M_t timed again for every map
+    """scripts/retime_planning.py: each finished cell's M_t timed again for every map
     and row (each row's own start jitter, the cell's seed), written as a new metric point
     and into evaluation.json (which the report reads), every other number of a row
     unchanged; a map given as a YAML file is named as the evaluation named it; an

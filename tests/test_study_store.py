@@ -1,4 +1,4 @@
-"""benchmarks/study_store.py: a study's store saved into the repository and laid out
+"""scripts/study_store.py: a study's store saved into the repository and laid out
 again on a clone elsewhere, its artifacts found there, its checkpoints left out."""
 
 import importlib.util
@@ -12,7 +12,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def _module():
-    spec = importlib.util.spec_from_file_location("study_store", ROOT / "benchmarks" / "study_store.py")
+    spec = importlib.util.spec_from_file_location("study_store", ROOT / "scripts" / "study_store.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod

@@ -9,7 +9,7 @@ times every finished cell's ``M_t`` again and writes it into the cell's MLflow r
 ``uavrl report`` reads), tagged ``uavrl.planning_retimed`` with the commit.
 
     MLFLOW_TRACKING_URI=sqlite:///runs/study-store/mlflow.db \\
-        python benchmarks/retime_planning.py recipes/study-best.yaml [--labels SAC] [--dry-run]
+        python scripts/retime_planning.py recipes/study-best.yaml [--labels SAC] [--dry-run]
 """
 
 from __future__ import annotations

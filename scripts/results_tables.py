@@ -1,6 +1,6 @@
 """Copy a study report's tables into docs/results.md, between markers.
 
-    python benchmarks/results_tables.py docs/results/best/tables.md docs/results.md --study best
+    python scripts/results_tables.py docs/results/best/tables.md docs/results.md --study best
 
 ``uavrl report`` writes the tables (from MLflow alone, e.g. on the saved store
 ``studies/store``); docs/results.md carries them between ``<!-- BEGIN <study>-<key> -->``

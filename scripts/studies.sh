@@ -2,12 +2,12 @@
 # The long studies behind docs/results.md, one after another. Each resumes where it
 # stopped (finished cells are skipped, a stopped one continues from its checkpoint),
 # so rerunning this script after an interruption carries on. The store is
-# runs/study-store (MLflow, its artifacts, the work store); benchmarks/study_store.py
+# runs/study-store (MLflow, its artifacts, the work store); scripts/study_store.py
 # saves it into studies/store (tracked) and restores it on a fresh clone.
 #
-#   python benchmarks/study_store.py restore            # on a fresh clone with a snapshot
-#   WORKERS=2 nohup bash benchmarks/studies.sh > studies.log 2>&1 &
-#   python benchmarks/study_store.py save               # then commit studies/store
+#   python scripts/study_store.py restore            # on a fresh clone with a snapshot
+#   WORKERS=2 nohup bash scripts/studies.sh > studies.log 2>&1 &
+#   python scripts/study_store.py save               # then commit studies/store
 #   MLFLOW_TRACKING_URI=sqlite:///runs/study-store/mlflow.db uavrl report best --out docs/results --ship policies
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"

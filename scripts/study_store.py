@@ -1,6 +1,6 @@
 """The long studies' store, carried across machines in the repository.
 
-A study (``benchmarks/studies.sh``) runs for many hours, longer than a working
+A study (``scripts/studies.sh``) runs for many hours, longer than a working
 session, and each session may start on a fresh clone. Its live store, an SQLite
 MLflow store with its artifacts and the Optuna work store beside it, lives in
 ``runs/study-store/`` (ignored by git). ``save`` writes a snapshot of it into
@@ -17,12 +17,12 @@ MLflow store with its artifacts and the Optuna work store beside it, lives in
   ``uavrl.study.train_child``).
 
 ``restore`` builds the live store of this clone from a snapshot, its artifact paths
-rewritten for where this clone is, so the study resumes (``bash benchmarks/studies.sh``)
+rewritten for where this clone is, so the study resumes (``bash scripts/studies.sh``)
 and ``uavrl report`` reads it::
 
-    python benchmarks/study_store.py restore     # once, on a fresh clone
-    nohup bash benchmarks/studies.sh > studies.log 2>&1 &
-    python benchmarks/study_store.py save        # whenever, then commit studies/store
+    python scripts/study_store.py restore     # once, on a fresh clone
+    nohup bash scripts/studies.sh > studies.log 2>&1 &
+    python scripts/study_store.py save        # whenever, then commit studies/store
     MLFLOW_TRACKING_URI=sqlite:///runs/study-store/mlflow.db uavrl report best --out docs/results
 """
 
@@ -149,7 +149,7 @@ def load_database(dump: Path, db: Path) -> None:
 
 def save(live: Path = LIVE, snapshot: Path = SNAPSHOT) -> None:
     if not (live / MLFLOW_DB).is_file():
-        sys.exit(f"study_store save: no live store at {live} (run benchmarks/studies.sh first)")
+        sys.exit(f"study_store save: no live store at {live} (run scripts/studies.sh first)")
     snapshot.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:  # a consistent copy first: a worker may be writing
         copy = Path(tmp) / MLFLOW_DB
