@@ -19,3 +19,45 @@ def test_shipped_sac_keeps_99_percent_on_test_ii():
     m = evaluate_policy(actor, "test_sudden_threat", 300, "deterministic", 5.0, 10.0, recipe.env, seed=123)
     assert m["success_rate"] >= 0.99, m
     assert (POLICIES / "sac.pt").stat().st_size < 10 * 2**20
+
+
+
+@pytest.mark.parametrize("name", ["sac", "td3", "ppo"])
+def test_a_policy_file_stands_alone_and_old_files_still_load(tmp_path, monkeypatch, name):
+    """A policy file with its network's config (``policy``) loads with no env and no
+    algorithm built, and acts as the actor rebuilt the old way, through its recipe (as a
+    file without that config still loads)."""
+    import torch
+    from tensordict import TensorDict
+
+    import uavrl.algos
+    import uavrl.evaluate
+    from uavrl.checkpoint import load_checkpoint, save_checkpoint
+    from uavrl.nets import actor_config
+    from uavrl.recipes import recipe_from_mapping
+
+    state = load_checkpoint(POLICIES / f"{name}.pt")
+    state.pop("policy", None)
+    old = tmp_path / "old.pt"
+    save_checkpoint(state, old)
+    rebuilt, recipe = load_policy(old)  # the old way: recipe, env, algorithm
+    obs = torch.randn(64, recipe.env.observation_size, generator=torch.Generator().manual_seed(0))
+
+    def act(actor):
+        with torch.no_grad():
+            return actor(TensorDict({"observation": obs}, batch_size=[64]))["action" if name == "td3" else "loc"]
+
+    state["policy"] = actor_config(rebuilt, recipe_from_mapping(state["recipe"]).network, recipe.env.observation_size,
+                                   "map-wide")
+    new = tmp_path / "new.pt"
+    save_checkpoint(state, new)
+
+    def forbidden(*_a, **_k):
+        raise AssertionError("built an env or an algorithm to load a policy")
+
+    monkeypatch.setattr(uavrl.algos, "make_algorithm", forbidden)
+    monkeypatch.setattr(uavrl.evaluate, "make_env", forbidden)
+    alone, _ = load_policy(new)
+    torch.testing.assert_close(act(alone), act(rebuilt), rtol=0, atol=0)
+    assert type(alone) is type(rebuilt)
+    assert getattr(alone, "exploration_noise", None) == getattr(rebuilt, "exploration_noise", None)

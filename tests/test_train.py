@@ -102,6 +102,18 @@ def test_each_algorithm_trains_and_is_tracked(tmp_path, algo):
     assert {"recipe.yaml", "model", "checkpoint"} <= artifacts
     assert [a.path for a in client.list_artifacts(result.run_id, "checkpoint")] == ["checkpoint/checkpoint.pt"]
     assert any(a.path.endswith(".png") for a in client.list_artifacts(result.run_id, "plots")) or algo == "ppo"
+    # The model and the checkpoint each stand alone: the actor from its saved config, the
+    # weights of the one trained, built with no env and no algorithm.
+    from uavrl.checkpoint import load_checkpoint
+    from uavrl.evaluate import load_policy
+
+    model = load_checkpoint(result.output_dir / "model.pt")
+    assert model["policy"] == {**load_checkpoint(result.output_dir / "checkpoint.pt")["policy"]}
+    assert model["policy"]["observation_size"] == 33 and model["policy"]["input_class"] == "local"
+    assert model["policy"]["kind"] == ("deterministic" if algo == "td3" else "tanh_normal")
+    for f in ("model.pt", "checkpoint.pt"):
+        actor, _ = load_policy(result.output_dir / f)
+        assert all(torch.equal(v, model["actor"][k]) for k, v in actor.state_dict().items())
 
 
 def test_progress_bar_names_each_stage(tmp_path, capsys):

@@ -478,8 +478,8 @@ def planning_time(
 
 def load_policy(source: str | Path, tracking_uri: str | None = None) -> tuple[nn.Module, Recipe]:
     """The actor of a trained run: a ``model.pt``, a checkpoint, a run folder, or an MLflow run id."""
-    from uavrl.algos import make_algorithm
     from uavrl.checkpoint import load_checkpoint
+    from uavrl.nets import actor_from_config
     from uavrl.recipes import recipe_from_mapping
 
     p = Path(source)
@@ -498,14 +498,20 @@ def load_policy(source: str | Path, tracking_uri: str | None = None) -> tuple[nn
         p = Path(local)
     state = load_checkpoint(p)
     recipe = recipe_from_mapping(state["recipe"], str(p))
-    spec = make_env("train_open").action_spec_unbatched
-    algo = make_algorithm(recipe, spec, "cpu")
-    if "actor" in state:
-        algo.actor.load_state_dict(state["actor"])
-    else:
-        algo.load_state_dict(state["algorithm"])
-    algo.actor.eval()
-    return algo.actor, recipe
+    if "policy" in state and "actor" in state:  # the network's config is in the file: nothing else is built
+        actor = actor_from_config(state["policy"])
+        actor.load_state_dict(state["actor"])
+    else:  # a file from before the config was saved: the actor of the whole algorithm, from its recipe
+        from uavrl.algos import make_algorithm
+
+        algo = make_algorithm(recipe, make_env("train_open").action_spec_unbatched, "cpu")
+        if "actor" in state:
+            algo.actor.load_state_dict(state["actor"])
+        else:
+            algo.load_state_dict(state["algorithm"])
+        actor = algo.actor
+    actor.eval()
+    return actor, recipe
 
 
 def evaluate_scenarios(

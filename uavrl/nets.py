@@ -12,7 +12,7 @@ from tensordict.nn import (
     TensorDictSequential,
 )
 from torch import nn
-from torchrl.data import TensorSpec
+from torchrl.data import Bounded, TensorSpec
 from torchrl.modules import MLP, ProbabilisticActor, TanhModule, TanhNormal, ValueOperator
 
 from uavrl.recipes import NetworkSection
@@ -25,6 +25,8 @@ __all__ = [
     "make_v_critic",
     "action_bounds",
     "deterministic_action_fn",
+    "actor_config",
+    "actor_from_config",
 ]
 
 _ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
@@ -102,6 +104,36 @@ def action_bounds(actor: nn.Module) -> tuple[torch.Tensor, torch.Tensor]:
     if isinstance(actor, TensorDictSequential) and isinstance(actor[-1], TanhModule):
         return actor[-1].action_low, actor[-1].action_high
     raise TypeError(f"action_bounds: expected an actor of uavrl.nets, got {type(actor).__name__}")
+
+
+def actor_config(actor: nn.Module, net: NetworkSection, observation_size: int, input_class: str) -> dict:
+    """What rebuilds ``actor`` with :func:`actor_from_config`, with no env and no
+    algorithm: its kind, observation size, action bounds, layers and activation (and
+    TD3's exploration noise), saved beside its weights (``policy`` in model.pt and in
+    checkpoints), with the input class of what it flies on."""
+    low, high = action_bounds(actor)
+    stochastic = isinstance(actor, ProbabilisticActor)
+    return {"kind": "tanh_normal" if stochastic else "deterministic", "observation_size": int(observation_size),
+            "action_low": low.reshape(-1).tolist(), "action_high": high.reshape(-1).tolist(),
+            "layers": list(net.actor), "activation": net.activation,
+            "log_prob": bool(actor.module[1].return_log_prob) if stochastic else False,
+            "exploration_noise": float(getattr(actor, "exploration_noise", 0.0)), "input_class": input_class}
+
+
+def actor_from_config(config: dict, device: str | torch.device = "cpu") -> nn.Module:
+    """The actor :func:`actor_config` describes, with fresh weights (load its state dict)."""
+    low = torch.tensor(config["action_low"], dtype=torch.float32)
+    high = torch.tensor(config["action_high"], dtype=torch.float32)
+    spec = Bounded(low=low, high=high, shape=low.shape, device=device)
+    net = NetworkSection(actor=list(config["layers"]), activation=config["activation"])
+    dev = torch.device(device)
+    if config["kind"] == "tanh_normal":
+        return make_stochastic_actor(net, spec, dev, log_prob=config["log_prob"],
+                                     observation_size=config["observation_size"])
+    if config["kind"] == "deterministic":
+        return make_deterministic_actor(net, spec, dev, exploration_noise=config["exploration_noise"],
+                                        observation_size=config["observation_size"])
+    raise ValueError(f"policy config: kind: expected 'tanh_normal' or 'deterministic', got {config['kind']!r}")
 
 
 def deterministic_action_fn(actor: nn.Module) -> Callable[[torch.Tensor], torch.Tensor]:

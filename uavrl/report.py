@@ -683,7 +683,8 @@ def ship_policies(study: str, out_dir: str | Path, tracking_uri: str | None = No
     import tempfile
 
     from uavrl.checkpoint import load_checkpoint, save_checkpoint
-    from uavrl.evaluate import SCORING_REWARD
+    from uavrl.evaluate import SCORING_REWARD, load_policy
+    from uavrl.nets import actor_config
     from uavrl.provenance import provenance
     from uavrl.recipes import recipe_from_mapping
 
@@ -708,6 +709,12 @@ def ship_policies(study: str, out_dir: str | Path, tracking_uri: str | None = No
         recipe = recipe_from_mapping(state["recipe"], f"{c['run_id']}:model/model.pt")
         known = provenance(recipe)
         state["provenance"] = known
+        if "policy" not in state:  # trained before the network's config was saved: written in now
+            with tempfile.TemporaryDirectory() as tmp:
+                old = Path(tmp) / "model.pt"
+                save_checkpoint(state, old)
+                actor, _ = load_policy(old)
+            state["policy"] = actor_config(actor, recipe.network, recipe.env.observation_size, known["input_class"])
         save_checkpoint(state, dest)  # written whole, then moved into place: no half-written policy file
         paths[label] = dest
         tags = run.data.tags

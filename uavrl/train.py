@@ -735,6 +735,8 @@ class _Run:
                 "id": self.checkpoint_id,  # a spool file written after it names it
                 "recipe": self_contained(recipe_to_dict(self.recipe)),  # loads where the map files are not
                 "provenance": provenance(self.recipe),
+                "policy": policy_config(self.algo, self.recipe),  # with "actor": a policy file on its own
+                "actor": self.algo.actor.state_dict(),
                 "run_id": self.tracker.run_id,
                 "output_dir": str(self.out_dir),
                 "algorithm": self.algo.state_dict(),
@@ -1098,14 +1100,21 @@ def _final_evaluation(recipe: Recipe, algo: Algorithm, tracker, state: TrainStat
     return results
 
 
+def policy_config(algo: Algorithm, recipe: Recipe) -> dict[str, Any]:
+    """The network config that rebuilds the run's actor alone (:func:`uavrl.nets.actor_config`)."""
+    from uavrl.nets import actor_config
+
+    return actor_config(algo.actor, recipe.network, recipe.env.observation_size, provenance(recipe)["input_class"])
+
+
 def _save_outputs(recipe: Recipe, algo: Algorithm, state: TrainState, tracker, out_dir: Path) -> None:
     from uavrl.plots import plot_training_curves, save_figure
 
     model = out_dir / "model.pt"
     # Self-contained: scenario files are inlined, so the model loads where they are absent.
     data = self_contained(recipe_to_dict(recipe))
-    save_checkpoint({"recipe": data, "actor": algo.actor.state_dict(), "algorithm": recipe.algorithm.name,
-                     "provenance": provenance(recipe)}, model)
+    save_checkpoint({"recipe": data, "actor": algo.actor.state_dict(), "policy": policy_config(algo, recipe),
+                     "algorithm": recipe.algorithm.name, "provenance": provenance(recipe)}, model)
     tracker.log_artifact(model, "model")
     if state.curve:
         stages = [(start, s.label) for start, s in zip(state.stage_starts, recipe.curriculum, strict=False)]
