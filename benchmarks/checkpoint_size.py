@@ -17,10 +17,10 @@ from pathlib import Path
 
 import torch
 
-from uavrl.algos.base import TRANSITION_KEYS
-from uavrl.checkpoint import buffer_state, load_buffer_state, save_checkpoint
-from uavrl.recipes import Recipe, load_recipe
-from uavrl.train import make_replay_buffer, make_train_env
+from uavrl.config.recipes import Recipe, load_recipe
+from uavrl.learning.algos.base import TRANSITION_KEYS
+from uavrl.learning.train import make_replay_buffer, make_train_env
+from uavrl.records.checkpoint import buffer_state, load_buffer_state, save_checkpoint
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -18,13 +18,13 @@ import torch
 
 import uavrl  # noqa: F401 - registers the gymnasium env
 from uavrl import make_env
-from uavrl.kernel import WorldKernel
+from uavrl.world.kernel import WorldKernel
 
 SCENARIO = "test_sudden_threat"
 
 
 def bare_world(n: int, compile_kernel: bool = False):
-    """The world's step as plain batched torch (``uavrl.kernel``): physics, probes, observation, reward."""
+    """The world's step as plain batched torch (``uavrl.world.kernel``): physics, probes, observation, reward."""
     env = make_env(SCENARIO, batch_size=n, seed=0)
     kernel = WorldKernel(env.base_env, compile=compile_kernel)
     td = env.reset()
@@ -132,7 +132,7 @@ def main() -> None:
         "",
         f"Scenario `{SCENARIO}` (5 obstacles, 26 probes, walls), random actions, finished rows reset "
         "(`step_and_maybe_reset`). *Stacked env*: `make_env` (world + APF transforms + TorchRL). "
-        "*Bare*: the same physics and observation as plain batched torch calls (`uavrl.kernel`, no TensorDict). "
+        "*Bare*: the same physics and observation as plain batched torch calls (`uavrl.world.kernel`, no TensorDict). "
         f"*Gym loop*: the gymnasium view, one UAV per `step`: **{gym:,.0f} steps/s**. "
         "*Geodesic field*: the stacked env with `attraction=\"geodesic\"` (each map's field solved once, "
         "then a lookup per probe; the emergent threat makes a second map). "

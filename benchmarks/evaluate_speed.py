@@ -19,12 +19,13 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from uavrl.algos import make_algorithm
-from uavrl.evaluate import episode_metrics, load_policy, planning_time, run_episodes
-from uavrl.nets import deterministic_action_fn
-from uavrl.planners import APFPlanner
-from uavrl.recipes import load_recipe
-from uavrl.stack import make_env
+from uavrl.config.recipes import load_recipe
+from uavrl.evaluation.actors import deterministic_action_fn
+from uavrl.evaluation.evaluate import episode_metrics, planning_time, run_episodes
+from uavrl.learning.algos import make_algorithm
+from uavrl.learning.policies import load_policy
+from uavrl.pilots.planners import APFPlanner
+from uavrl.world.stack import make_env
 
 SCENARIO = "test_sudden_threat"
 

@@ -23,9 +23,10 @@ import numpy as np
 import torch
 from _report import publish
 
-from uavrl.evaluate import load_policy, planning_time
-from uavrl.export import export
-from uavrl.scenarios import resolve_scenario
+from uavrl.evaluation.evaluate import planning_time
+from uavrl.learning.policies import load_policy
+from uavrl.reporting.export import export
+from uavrl.world.scenarios import resolve_scenario
 
 SCENARIO = "test_sudden_threat"
 
@@ -122,7 +123,7 @@ def export_reference_planner(actor, recipe, path: Path) -> None:
     """The planner in the shared functions' form (``PlannerGraph(lean=False)``), exported
     as ``uavrl export`` exports the lean one, for a side-by-side time."""
     from uavrl import export as ex
-    from uavrl.recipes import stage_scenario
+    from uavrl.config.recipes import stage_scenario
 
     graph = ex.PlannerGraph(ex.PolicyGraph(actor).eval(), recipe, stage_scenario(recipe.curriculum[-1]).size,
                             lean=False).eval()

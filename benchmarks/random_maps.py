@@ -22,7 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
 from test_scenarios import broken_rules, head_on_rows, pair_rows, paper_like, resets  # noqa: E402
 
-from uavrl.scenarios import Target, load_scenario  # noqa: E402
+from uavrl.world.scenarios import Target, load_scenario  # noqa: E402
 
 MAPS = Path(__file__).resolve().parent.parent / "recipes" / "maps"
 

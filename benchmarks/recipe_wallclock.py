@@ -14,8 +14,8 @@ from pathlib import Path
 
 import torch
 
-from uavrl.recipes import load_recipe
-from uavrl.train import train
+from uavrl.config.recipes import load_recipe
+from uavrl.learning.train import train
 
 
 def main() -> None:

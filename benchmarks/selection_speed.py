@@ -7,7 +7,7 @@ solves them at its first validation and looks them up after. This flies a shippe
 policy through the validations of its own recipe (``training.select``: its episodes and
 modes) both ways, alternating, and checks that both give the same numbers:
 
-- fresh fields: :func:`uavrl.selection.validate` with no memo, so each validation solves
+- fresh fields: :func:`uavrl.learning.selection.validate` with no memo, so each validation solves
   its maps (once each: its compacted envs share them);
 - the run's memo: :meth:`PolicySelection.consider`, as training calls it.
 
@@ -26,8 +26,8 @@ import time
 import torch
 from _report import write_section
 
-from uavrl.evaluate import load_policy
-from uavrl.selection import VALIDATION_SEED, PolicySelection, validate
+from uavrl.learning.policies import load_policy
+from uavrl.learning.selection import VALIDATION_SEED, PolicySelection, validate
 
 
 def time_policy(path: str, rounds: int) -> dict[str, float | int | str | bool]:

@@ -39,8 +39,8 @@ from _report import publish
 from tensordict import TensorDictBase
 from torch import nn
 
-from uavrl.evaluate import evaluate_policy
-from uavrl.recipes import Recipe, load_recipe
+from uavrl.config.recipes import Recipe, load_recipe
+from uavrl.evaluation.evaluate import evaluate_policy
 
 ROOT = Path(__file__).resolve().parent.parent
 RECIPE = ROOT / "recipes" / "best-sac.yaml"
@@ -121,7 +121,7 @@ def settings(recipe: Recipe, n_envs: list[int]) -> str:
 
 
 def run_uavrl(field: str, seed: int, args) -> tuple[float, int, bool]:
-    from uavrl.train import train
+    from uavrl.learning.train import train
 
     recipe = recipe_for(field, seed, args, ("tracking.enabled=false", "training.progress=false", "evaluation.scenarios=[]",
                                             f"training.log_every={args.eval_every // 4}",
@@ -204,7 +204,7 @@ def env_rate(recipe: Recipe, side: str, n: int, seconds: float) -> float:
 
     scenario = recipe.curriculum[-1].scenario
     if side == "uavrl":
-        from uavrl.stack import make_env
+        from uavrl.world.stack import make_env
 
         env = make_env(scenario, batch_size=n, seed=0, **gym_kwargs(recipe))
         td = env.reset()

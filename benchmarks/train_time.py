@@ -29,8 +29,8 @@ from pathlib import Path
 import torch
 from _report import write_section
 
-from uavrl.recipes import load_recipe
-from uavrl.train import train
+from uavrl.config.recipes import load_recipe
+from uavrl.learning.train import train
 
 
 def updates(recipe) -> str:

@@ -40,8 +40,8 @@ def run_sb3(timesteps: int, hidden: list[int], learning_starts: int, seed: int, 
 
 
 def run_uavrl(timesteps: int, hidden: list[int], learning_starts: int, seed: int, extra: list[str]) -> float:
-    from uavrl.recipes import load_recipe
-    from uavrl.train import train
+    from uavrl.config.recipes import load_recipe
+    from uavrl.learning.train import train
 
     recipe = load_recipe(
         ROOT_RECIPE,

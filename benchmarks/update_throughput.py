@@ -19,9 +19,9 @@ from tensordict import TensorDict
 from torch import nn
 from tqdm import tqdm
 
-from uavrl.algos import make_algorithm
-from uavrl.recipes import load_recipe
-from uavrl.stack import make_env
+from uavrl.config.recipes import load_recipe
+from uavrl.learning.algos import make_algorithm
+from uavrl.world.stack import make_env
 
 OBS, ACT = 33, 1
 

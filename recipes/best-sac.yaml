@@ -17,7 +17,7 @@
 #   step, 0.25 updates per timestep of 512 transitions, 3-step critic targets
 #   (algorithm.n_steps): minutes a seed on 2 CPU cores (docs/benchmarks.md,
 #   "Training time of recipes/best-sac.yaml");
-# - guidance, in training only (algorithm.guidance, uavrl/guidance.py): each collected
+# - guidance, in training only (algorithm.guidance, uavrl/learning/guidance.py): each collected
 #   state is labelled with field pursuit of the preview (half its angle a step, an exact
 #   function of the observation) and 30 x |pi(s) - a_teacher|^2 joins the actor's loss;
 # - policy selection, in training only (training.select): every 5,000 timesteps of

@@ -3,7 +3,7 @@
 ``M_t`` (the wall clock of one trajectory at batch 1, observe-act-step, as on board) is
 measured when a study evaluates a cell, on the code of that moment. When the planning
 step gets faster (or a cell was evaluated on code that could not compile it), the
-study's cells carry times of different code. :func:`uavrl.study.retime_planning`
+study's cells carry times of different code. :func:`uavrl.orchestration.study.retime_planning`
 times every finished cell's ``M_t`` again and writes it into the cell's MLflow run
 (the ``eval/<map>/<row>/planning_*`` metrics and its ``evaluation.json``, which
 ``uavrl report`` reads), tagged ``uavrl.planning_retimed`` with the commit.
@@ -18,7 +18,7 @@ import argparse
 
 import torch
 
-from uavrl.study import retime_planning
+from uavrl.orchestration.study import retime_planning
 
 
 def main() -> None:

@@ -14,7 +14,7 @@ MLflow store with its artifacts and the Optuna work store beside it, lives in
 - the Optuna work store (``optuna.db``, a row per cell);
 - every artifact but the checkpoints (each up to tens of MB; a cell stopped
   mid-training is trained again from its start in the same run, see
-  ``uavrl.study.train_child``).
+  ``uavrl.orchestration.study.train_child``).
 
 ``restore`` builds the live store of this clone from a snapshot, its artifact paths
 rewritten for where this clone is, so the study resumes (``bash scripts/studies.sh``)

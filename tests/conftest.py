@@ -25,7 +25,7 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
 
 def obstacles_of(td, row: int) -> list[tuple[float, float, float, int]]:
     """The obstacles of one env row as (cx, cy, r, appear_at), padding left out."""
-    from uavrl.env import NEVER
+    from uavrl.world.env import NEVER
 
     out = []
     for c, r, a in zip(

@@ -8,10 +8,10 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from uavrl.algos import make_algorithm
-from uavrl.algos.base import make_adam
-from uavrl.recipes import load_recipe
-from uavrl.stack import make_env
+from uavrl.config.recipes import load_recipe
+from uavrl.learning.algos import make_algorithm
+from uavrl.learning.algos.base import make_adam
+from uavrl.world.stack import make_env
 
 SPEC = make_env("train_open").action_spec_unbatched
 NETS = ["network.actor=[32, 32]", "network.critic=[32, 32]"]
@@ -291,7 +291,7 @@ def test_td3_update_is_the_loss_forward_s_update_bit_for_bit():
     and value_loss called apart); every parameter, target and optimiser state after 7
     updates of best-td3.yaml's algorithm (CAPS, guidance, pre-activation penalty) is
     what the loss's forward on every update gives, exactly."""
-    from uavrl.algos.base import EXPERT_ACTION_KEY
+    from uavrl.learning.algos.base import EXPERT_ACTION_KEY
 
     new, old = _algo("best-td3"), _algo("best-td3")
     obs = new.recipe.env.observation_size
@@ -386,7 +386,7 @@ def _random_weights(actor) -> None:
 def test_deterministic_action_fn_equals_the_policy_deterministic_action(name):
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-    from uavrl.nets import deterministic_action_fn
+    from uavrl.evaluation.actors import deterministic_action_fn
 
     actor = _tiny(name).actor
     _random_weights(actor)
@@ -429,7 +429,7 @@ def _obs_batch(n: int, seed: int = 1) -> TensorDict:
 
 
 def test_td3_stochastic_evaluation_adds_its_exploration_noise_clipped_to_the_bounds():
-    from uavrl.evaluate import evaluation_policy
+    from uavrl.evaluation.evaluate import evaluation_policy
 
     actor = _tiny("td3", "algorithm.td3.exploration_noise=0.1").actor
     assert actor.exploration_noise == 0.1
@@ -454,7 +454,7 @@ def test_td3_stochastic_evaluation_adds_its_exploration_noise_clipped_to_the_bou
 
 @pytest.mark.parametrize("name", ["sac", "ppo"])
 def test_tanh_gaussian_stochastic_evaluation_samples_the_policy(name):
-    from uavrl.evaluate import evaluation_policy
+    from uavrl.evaluation.evaluate import evaluation_policy
 
     actor = _tiny(name).actor
     td = _obs_batch(20_000)
@@ -472,13 +472,14 @@ def test_tanh_gaussian_stochastic_evaluation_samples_the_policy(name):
 
 
 def test_stochastic_episodes_of_td3_differ_from_deterministic_also_from_a_saved_model(tmp_path):
-    from uavrl.checkpoint import save_checkpoint
-    from uavrl.env import WorldParams
-    from uavrl.evaluate import load_policy, run_episodes
-    from uavrl.recipes import EnvSection, recipe_to_dict
+    from uavrl.config.recipes import EnvSection, recipe_to_dict
+    from uavrl.evaluation.evaluate import run_episodes
+    from uavrl.learning.policies import load_policy
+    from uavrl.records.checkpoint import save_checkpoint
+    from uavrl.world.env import WorldParams
 
     algo = _tiny("td3", "algorithm.td3.exploration_noise=0.3")
-    # As training saves it (uavrl/train.py): the actor's state, the recipe, the algorithm's name.
+    # As training saves it (uavrl/learning/train.py): the actor's state, the recipe, the algorithm's name.
     path = tmp_path / "model.pt"
     save_checkpoint({"recipe": recipe_to_dict(algo.recipe), "actor": algo.actor.state_dict(), "algorithm": "td3"}, path)
     actor, recipe = load_policy(path)
@@ -494,9 +495,9 @@ def test_stochastic_episodes_of_td3_differ_from_deterministic_also_from_a_saved_
 
 @pytest.mark.parametrize("name", ["td3", "sac"])
 def test_stochastic_evaluation_runs_on_cuda(name, cuda_device):
-    from uavrl.env import WorldParams
-    from uavrl.evaluate import run_episodes
-    from uavrl.recipes import EnvSection
+    from uavrl.config.recipes import EnvSection
+    from uavrl.evaluation.evaluate import run_episodes
+    from uavrl.world.env import WorldParams
 
     spec = make_env("train_open", device=cuda_device).action_spec_unbatched
     algo = make_algorithm(load_recipe("recipes/quick.yaml", [*TINY, f"algorithm.name={name}"]), spec, cuda_device)

@@ -7,7 +7,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from uavrl.apf import (
+from uavrl.world.apf import (
     ApfParams,
     attractive_classic,
     attractive_improved,

@@ -50,7 +50,7 @@ def test_the_generated_blocks_of_results_md_are_what_their_command_writes():
 def test_the_saved_stores_report_is_the_one_in_docs(tmp_path, monkeypatch):
     """`uavrl report` on the saved store (studies/store) writes docs/results/<study>/tables.md
     as committed: the tables in the docs are the store's."""
-    from uavrl.report import build_report
+    from uavrl.reporting.report import build_report
 
     store = _script("study_store")
     live = tmp_path / "store"

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from torchrl.envs.utils import check_env_specs, step_mdp
 
 from uavrl import OBSERVATION_LAYOUT, Obstacle, Scenario, Start, Target, UAVWorldEnv, make_env
-from uavrl.physics import OUTCOME
+from uavrl.world.physics import OUTCOME
 
 PAPER = ["train_open", "train_obstacles", "test_unfamiliar", "test_sudden_threat"]
 

@@ -9,17 +9,17 @@ import torch
 from torchrl.envs.utils import step_mdp
 
 from uavrl import Obstacle, Scenario, Start, Target, make_env
-from uavrl.evaluate import (
+from uavrl.evaluation.evaluate import (
     episode_metrics,
     evaluate_policy,
-    load_policy,
     planning_time,
     run_episodes,
     with_start_jitter,
 )
-from uavrl.kernel import WorldKernel
-from uavrl.physics import OUTCOME
-from uavrl.planners import APFPlanner, shortest_path, shortest_path_length
+from uavrl.learning.policies import load_policy
+from uavrl.pilots.planners import APFPlanner, shortest_path, shortest_path_length
+from uavrl.world.kernel import WorldKernel
+from uavrl.world.physics import OUTCOME
 
 
 class Straight(torch.nn.Module):
@@ -158,8 +158,8 @@ def test_kernel_probes_follow_the_step_length():
 
 
 def test_planning_time_runs_at_batch_1():
-    from uavrl.algos import make_algorithm
-    from uavrl.recipes import load_recipe
+    from uavrl.config.recipes import load_recipe
+    from uavrl.learning.algos import make_algorithm
 
     r = load_recipe("recipes/quick.yaml")
     algo = make_algorithm(r, make_env("train_open").action_spec_unbatched, "cpu")
@@ -177,9 +177,9 @@ def test_planning_compiled_flies_the_eager_route(monkeypatch, attraction):
     and off the compiled function's outputs. With the geodesic attraction the field is
     an input of the compiled step, taken anew when the emergent circle appears (step 100).
     """
-    from uavrl.env import WorldParams
-    from uavrl.nets import make_stochastic_actor
-    from uavrl.recipes import EnvSection, NetworkSection
+    from uavrl.config.recipes import EnvSection, NetworkSection
+    from uavrl.learning.nets import make_stochastic_actor
+    from uavrl.world.env import WorldParams
 
     torch.manual_seed(0)
     spec = make_env("train_open").action_spec_unbatched
@@ -242,9 +242,9 @@ def test_the_kernel_observes_the_geodesic_field_as_the_env_does():
     it with the field as an input (solved from the memo outside the compiled step)."""
     from dataclasses import replace as with_
 
-    from uavrl.algos import make_algorithm
-    from uavrl.geodesic import GeodesicFields
-    from uavrl.recipes import EnvSection, load_recipe
+    from uavrl.config.recipes import EnvSection, load_recipe
+    from uavrl.learning.algos import make_algorithm
+    from uavrl.world.geodesic import GeodesicFields
 
     env = make_env("test_sudden_threat", batch_size=[3], seed=0, attraction="geodesic")
     kernel = WorldKernel(env.base_env, geodesic=GeodesicFields(env.base_env.size))
@@ -293,7 +293,7 @@ def test_apf_planner_on_the_geodesic_field_flies_nearer_the_shortest_route():
     """Descending the field whose attraction runs round the circles (env.attraction:
     geodesic), the planner turns for the tangent early instead of when the repulsion is
     felt: a shorter route than on the paper's field, within 4% of the bound."""
-    from uavrl.geodesic import GeodesicFields
+    from uavrl.world.geodesic import GeodesicFields
 
     sc = Scenario(start=Start(position=(20.0, 140.0), heading_deg=0.0), target=Target(position=(280.0, 150.0)),
                   obstacles=(Obstacle((150.0, 150.0), 30.0),))
@@ -317,9 +317,9 @@ def test_apf_planner_on_the_geodesic_field_flies_nearer_the_shortest_route():
 def test_probe_spacing_in_env_kernel_and_planner():
     """``env.probe_spacing``: the probes spread along their rays in the env, the
     planning kernel and the exported planner alike; null keeps the step length."""
-    from uavrl.export import PlannerGraph, PolicyGraph
-    from uavrl.recipes import load_recipe
-    from uavrl.transforms import PotentialProbes
+    from uavrl.config.recipes import load_recipe
+    from uavrl.reporting.export import PlannerGraph, PolicyGraph
+    from uavrl.world.transforms import PotentialProbes
 
     env = make_env("test_sudden_threat", batch_size=[5], seed=0, probe_spacing=3.0)
     probes = next(t for t in env.transform if isinstance(t, PotentialProbes))
@@ -337,15 +337,15 @@ def test_probe_spacing_in_env_kernel_and_planner():
     assert not torch.equal(plain.reset()["observation"], env.reset()["observation"])
     r = load_recipe("recipes/quick.yaml", ["env.probe_spacing=3.0", "network.actor=[16]", "network.critic=[16]"])
     assert r.env.probe_step == 3.0 and load_recipe("recipes/quick.yaml").env.probe_step == 1.0
-    from uavrl.algos import make_algorithm
+    from uavrl.learning.algos import make_algorithm
 
     actor = make_algorithm(r, make_env("train_open").action_spec_unbatched, "cpu").actor
     planner = PlannerGraph(PolicyGraph(actor), r, (300.0, 300.0))
     torch.testing.assert_close(planner.offsets, probes.offsets.float())
     # The recipe's spacing reaches training's env, evaluation's (and so selection's and
     # the generalisation set's) and planning_time's kernel.
-    from uavrl.evaluate import _env_kwargs
-    from uavrl.train import make_train_env
+    from uavrl.evaluation.evaluate import _env_kwargs
+    from uavrl.learning.train import make_train_env
 
     def spacing(e) -> float:
         return float(next(t for t in e.transform if isinstance(t, PotentialProbes)).offsets[5].norm())
@@ -369,8 +369,8 @@ def test_probe_spacing_in_env_kernel_and_planner():
 
 def test_previous_action_in_the_observation_end_to_end():
     """``env.observe_previous_action``: a 34th number in env, kernel, networks, evaluation and planning."""
-    from uavrl.algos import make_algorithm
-    from uavrl.recipes import load_recipe
+    from uavrl.config.recipes import load_recipe
+    from uavrl.learning.algos import make_algorithm
 
     env = make_env("test_sudden_threat", batch_size=[5], seed=0, observe_previous_action=True)
     kernel = WorldKernel(env.base_env, observe_previous_action=True)
@@ -418,9 +418,9 @@ def test_m_r_is_the_papers_return_whatever_the_field_the_policy_flies():
     """run_episodes scores every episode with the paper's reward: on the paper's field it is
     the env's own summed reward (crashes included); on the geodesic field, whose reward
     differs, the same flights score the same M_r."""
-    from uavrl.planners import APFPlanner
-    from uavrl.recipes import EnvSection
-    from uavrl.scenarios import resolve_scenario
+    from uavrl.config.recipes import EnvSection
+    from uavrl.pilots.planners import APFPlanner
+    from uavrl.world.scenarios import resolve_scenario
 
     sc = with_start_jitter(resolve_scenario("test_sudden_threat"), 5.0, 10.0)
     env = make_env(sc, batch_size=32, seed=3)

@@ -7,12 +7,12 @@ from pathlib import Path
 import pytest
 import torch
 
-from uavrl.evaluate import evaluate_policy, run_episodes
-from uavrl.experts import ShortestRoutePilot, _densify
-from uavrl.planners import shortest_path_length
-from uavrl.recipes import RecipeError, load_recipe
-from uavrl.scenarios import Obstacle, Scenario, Start, Target
-from uavrl.stack import make_env
+from uavrl.config.recipes import RecipeError, load_recipe
+from uavrl.evaluation.evaluate import evaluate_policy, run_episodes
+from uavrl.pilots.experts import ShortestRoutePilot, _densify
+from uavrl.pilots.planners import shortest_path_length
+from uavrl.world.scenarios import Obstacle, Scenario, Start, Target
+from uavrl.world.stack import make_env
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -72,8 +72,8 @@ def test_plans_again_when_a_threat_appears():
 
 
 def test_demonstrations_go_into_the_replay_buffer_before_the_stage(tmp_path):
-    from uavrl.checkpoint import load_checkpoint
-    from uavrl.train import train
+    from uavrl.learning.train import train
+    from uavrl.records.checkpoint import load_checkpoint
 
     recipe = load_recipe(ROOT / "recipes" / "quick.yaml", [
         "curriculum=[{scenario: recipes/maps/random-four.yaml, timesteps: 80, demonstrations: 600}]", "env.num_envs=2",
@@ -114,7 +114,7 @@ def _demo_batch(n: int = 64):
 
 
 def _imitating(name: str, weight: float = 10.0):
-    from uavrl.algos import make_algorithm
+    from uavrl.learning.algos import make_algorithm
 
     torch.manual_seed(0)
     recipe = load_recipe(ROOT / "recipes" / "quick.yaml", [
@@ -126,7 +126,7 @@ def _imitating(name: str, weight: float = 10.0):
 
 @pytest.mark.parametrize("name", ["sac_v2", "td3"])
 def test_imitation_term_is_the_squared_error_on_the_demonstrations_only(name):
-    from uavrl.nets import deterministic_action_fn
+    from uavrl.evaluation.actors import deterministic_action_fn
 
     algo, batch = _imitating(name), _demo_batch()
     weighted, terms = algo.imitation_loss(batch)

@@ -11,15 +11,15 @@ import torch
 from torchrl.envs.utils import step_mdp
 
 from uavrl import make_env
-from uavrl.algos import make_algorithm
-from uavrl.checkpoint import save_checkpoint
 from uavrl.cli import main
-from uavrl.evaluate import evaluation_policy
-from uavrl.export import export, read_metadata
-from uavrl.kernel import WorldKernel
-from uavrl.nets import deterministic_action_fn
-from uavrl.physics import OUTCOME
-from uavrl.recipes import load_recipe, recipe_to_dict
+from uavrl.config.recipes import load_recipe, recipe_to_dict
+from uavrl.evaluation.actors import deterministic_action_fn
+from uavrl.evaluation.evaluate import evaluation_policy
+from uavrl.learning.algos import make_algorithm
+from uavrl.records.checkpoint import save_checkpoint
+from uavrl.reporting.export import export, read_metadata
+from uavrl.world.kernel import WorldKernel
+from uavrl.world.physics import OUTCOME
 
 ort = pytest.importorskip("onnxruntime", reason="the [export] extra is not installed")
 ROOT = Path(__file__).resolve().parent.parent
@@ -67,9 +67,9 @@ def test_planner_graph_observes_what_the_env_observes(attractive, repulsive):
     """The planner's observation (the lean form with improved repulsion, either
     attraction; the shared functions with classic repulsion) equals make_env's on rollouts of every map, and
     uavrl's assembly on states anywhere in the map, inside circles included."""
-    from uavrl.export import PlannerGraph, PolicyGraph
-    from uavrl.kernel import assemble_observation
-    from uavrl.transforms import probe_potentials
+    from uavrl.reporting.export import PlannerGraph, PolicyGraph
+    from uavrl.world.kernel import assemble_observation
+    from uavrl.world.transforms import probe_potentials
 
     overrides = [f"env.apf.repulsive={repulsive}", f"env.apf.attractive={attractive}", "env.observe_previous_action=true"]
     recipe = load_recipe(ROOT / "recipes" / "quick.yaml", overrides)
@@ -111,8 +111,8 @@ def test_planner_step_flies_as_physics_fly(step_length):
     and flies as the env does, headings far outside [-pi, pi) included."""
     import math
 
-    from uavrl.export import PlannerGraph, PolicyGraph
-    from uavrl.physics import fly
+    from uavrl.reporting.export import PlannerGraph, PolicyGraph
+    from uavrl.world.physics import fly
 
     recipe = load_recipe(ROOT / "recipes" / "quick.yaml", [f"env.world.step_length={step_length}"])
     actor = make_algorithm(recipe, make_env("train_open").action_spec_unbatched, "cpu").actor
@@ -161,7 +161,7 @@ def test_exported_policy_equals_the_deterministic_action(tmp_path, algo_name):
 
 def _uavrl_route(actor, scenario, observe_previous_action: bool, attraction: str = "paper", preview: float = 0.0):
     """uavrl's own deterministic route at batch 1 (positions per step, outcome) and the env's tensors."""
-    from uavrl.geodesic import GeodesicFields
+    from uavrl.world.geodesic import GeodesicFields
 
     env = make_env(scenario, batch_size=1, seed=0, observe_previous_action=observe_previous_action,
                    attraction=attraction, route_preview=preview)
@@ -197,7 +197,7 @@ def _numpy_field():
 def _onnx_route(path: Path, td, world, k: int, observe_previous_action: bool):
     """The same flight through the exported planner in ONNX Runtime; outcome from uavrl's physics.
     A geodesic planner is fed docs/deploy.md's numpy field, solved again when a circle appears."""
-    from uavrl.physics import crashed, outcome_of, reached
+    from uavrl.world.physics import crashed, outcome_of, reached
 
     sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     meta = read_metadata(path)
@@ -306,8 +306,8 @@ def test_bad_input_is_one_line_exit_2_and_leaves_nothing(tmp_path, capsys, monke
 def test_numpy_field_of_the_deploy_doc_is_uavrl_s(tmp_path):
     """docs/deploy.md's numpy geodesic_field against uavrl's on the paper's test maps (test
     II's threat absent and present) and random maps, to 1e-4 of the distance."""
-    from uavrl.geodesic import geodesic_field
-    from uavrl.scenarios import generate_scenario, get_scenario
+    from uavrl.world.geodesic import geodesic_field
+    from uavrl.world.scenarios import generate_scenario, get_scenario
 
     field_of = _numpy_field()
     maps = [get_scenario("test_unfamiliar"), get_scenario("test_sudden_threat"), get_scenario("train_open"),

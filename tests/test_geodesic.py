@@ -10,11 +10,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from torchrl.envs.utils import check_env_specs
 
-from uavrl.geodesic import field_lookup, geodesic_field
-from uavrl.planners import shortest_path
-from uavrl.scenarios import generate_scenario, resolve_scenario
-from uavrl.stack import make_env
-from uavrl.transforms import GeodesicProgress
+from uavrl.pilots.planners import shortest_path
+from uavrl.world.geodesic import field_lookup, geodesic_field
+from uavrl.world.scenarios import generate_scenario, resolve_scenario
+from uavrl.world.stack import make_env
+from uavrl.world.transforms import GeodesicProgress
 
 SIZE = (300.0, 300.0)
 RECIPES = Path(__file__).resolve().parent.parent / "recipes"
@@ -130,7 +130,7 @@ def test_the_field_follows_a_circle_that_appears_and_a_batch_indexed_apart():
 def _probes(attraction: str, position, heading_deg: float, scenario="test_unfamiliar"):
     from dataclasses import replace
 
-    from uavrl.scenarios import Start
+    from uavrl.world.scenarios import Start
 
     sc = resolve_scenario(scenario)
     sc = replace(sc, start=Start(position=tuple(position), heading_deg=heading_deg))
@@ -191,7 +191,7 @@ def test_the_memo_solves_each_map_once():
     """A batch of many UAVs on one map solves one field; its shrinking sub-batches (the
     evaluation's compaction) solve nothing; a partial reset on random maps solves only
     the new maps."""
-    from uavrl.geodesic import GeodesicFields
+    from uavrl.world.geodesic import GeodesicFields
 
     env = make_env("test_unfamiliar", batch_size=[64], seed=0, attraction="geodesic")
     memo = env.transform[0].geodesic
@@ -218,7 +218,7 @@ def test_the_memo_solves_each_map_once():
 
 
 def test_a_full_memo_forgets_the_least_recently_used_maps_never_those_in_use():
-    from uavrl.geodesic import GeodesicFields
+    from uavrl.world.geodesic import GeodesicFields
 
     goal = torch.tensor([[250.0, 250.0]] * 3)
     centers = torch.tensor([[[100.0 + 30 * i, 120.0]] for i in range(3)])
@@ -235,7 +235,7 @@ def test_a_full_memo_forgets_the_least_recently_used_maps_never_those_in_use():
 
 
 def test_fields_of_another_map_or_margin_are_refused():
-    from uavrl.geodesic import GeodesicFields
+    from uavrl.world.geodesic import GeodesicFields
 
     with pytest.raises(ValueError, match=r"geodesic: fields of a \(300.0, 300.0\) map with margin 2.0 by the 'stencil' "
                                          r"solver, but this env's map is \(300.0, 300.0\), its geodesic_margin 5.0"):
@@ -254,9 +254,9 @@ def test_attraction_is_checked():
 def test_recipe_keys_reach_the_training_and_evaluation_envs():
     """env.attraction and env.geodesic_margin from a recipe: the training env's probes and
     the evaluation's env both attract round circles grown by that margin."""
-    from uavrl.evaluate import _env_kwargs
-    from uavrl.recipes import load_recipe
-    from uavrl.train import make_train_env
+    from uavrl.config.recipes import load_recipe
+    from uavrl.evaluation.evaluate import _env_kwargs
+    from uavrl.learning.train import make_train_env
 
     r = load_recipe(RECIPES / "best-sac.yaml", ["env.attraction=geodesic", "env.geodesic_margin=2"])
     train_env = make_train_env(r, r.curriculum[1], seed=0)

@@ -9,14 +9,14 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from uavrl.algos.base import EXPERT_ACTION_KEY
-from uavrl.evaluate import evaluate_policy
-from uavrl.experts import ShortestRoutePilot, _densify
-from uavrl.guidance import PilotLabels
-from uavrl.planners import shortest_path
-from uavrl.recipes import GuidanceSection, RecipeError, load_recipe
-from uavrl.scenarios import Obstacle, Scenario, Start, Target
-from uavrl.stack import make_env
+from uavrl.config.recipes import GuidanceSection, RecipeError, load_recipe
+from uavrl.evaluation.evaluate import evaluate_policy
+from uavrl.learning.algos.base import EXPERT_ACTION_KEY
+from uavrl.learning.guidance import PilotLabels
+from uavrl.pilots.experts import ShortestRoutePilot, _densify
+from uavrl.pilots.planners import shortest_path
+from uavrl.world.scenarios import Obstacle, Scenario, Start, Target
+from uavrl.world.stack import make_env
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -186,7 +186,7 @@ def _batch(n: int = 64):
 
 
 def _guided(name: str, weight: float):
-    from uavrl.algos import make_algorithm
+    from uavrl.learning.algos import make_algorithm
 
     torch.manual_seed(0)
     base = "quick-ppo.yaml" if name == "ppo" else "quick.yaml"
@@ -199,7 +199,7 @@ def _guided(name: str, weight: float):
 
 @pytest.mark.parametrize("name", ["sac_v2", "td3", "ppo"])
 def test_guidance_term_is_the_squared_error_to_the_pilot_on_every_transition(name):
-    from uavrl.nets import deterministic_action_fn
+    from uavrl.evaluation.actors import deterministic_action_fn
 
     algo, batch = _guided(name, 3.0), _batch()
     weighted, terms = algo.imitation_loss(batch)
@@ -222,7 +222,7 @@ def test_updates_with_guidance_bring_the_actor_to_the_pilot(name):
 
 
 def _train(tmp_path, name: str, weight: float):
-    from uavrl.train import train
+    from uavrl.learning.train import train
 
     base = "quick-ppo.yaml" if name == "ppo" else "quick.yaml"
     over = [
@@ -242,8 +242,8 @@ def test_training_with_guidance_turns_as_the_pilot_would(tmp_path, name):
     """A real (short) run: on states of random flights over maps it never trained on
     (another seed), labelled by the pilot as training labels them, the actor's action
     is far nearer the pilot's with guidance than the same run's without it."""
-    from uavrl.evaluate import load_policy
-    from uavrl.nets import deterministic_action_fn
+    from uavrl.evaluation.actors import deterministic_action_fn
+    from uavrl.learning.policies import load_policy
 
     env = make_env("recipes/maps/random-four.yaml", batch_size=16, seed=99)
     torch.manual_seed(5)
@@ -338,8 +338,8 @@ def test_bad_guidance_values_are_named():
 
 
 def test_guidance_beside_demonstrations_labels_the_pilot_s_own_transitions_too(tmp_path):
-    from uavrl.checkpoint import load_checkpoint
-    from uavrl.train import train
+    from uavrl.learning.train import train
+    from uavrl.records.checkpoint import load_checkpoint
 
     recipe = load_recipe(ROOT / "recipes" / "quick.yaml", [
         "curriculum=[{scenario: recipes/maps/random-four.yaml, timesteps: 96, demonstrations: 64}]", "env.num_envs=2",
@@ -361,9 +361,9 @@ def test_demonstrations_with_guidance_are_flown_by_the_guidance_pilot(tmp_path, 
     # The demonstrator's action is stored as the label of its own transitions, so it
     # must be the labelling pilot (its lookahead, veer_left), not one built from
     # expert_margin and the pilot's defaults.
-    import uavrl.guidance
-    from uavrl.experts import ShortestRoutePilot
-    from uavrl.train import train
+    import uavrl.learning.guidance
+    from uavrl.learning.train import train
+    from uavrl.pilots.experts import ShortestRoutePilot
 
     flown: list[tuple[float, float, float]] = []
 
@@ -372,7 +372,7 @@ def test_demonstrations_with_guidance_are_flown_by_the_guidance_pilot(tmp_path, 
             flown.append((self.margin, self.lookahead, self.veer_left, self.gain))
             return super().forward(td)
 
-    monkeypatch.setattr(uavrl.guidance, "ShortestRoutePilot", Recording)
+    monkeypatch.setattr(uavrl.learning.guidance, "ShortestRoutePilot", Recording)
     recipe = load_recipe(ROOT / "recipes" / "quick.yaml", [
         "curriculum=[{scenario: recipes/maps/random-four.yaml, timesteps: 16, demonstrations: 8, expert_margin: 9}]",
         "env.num_envs=2", "network.actor=[16]", "network.critic=[16]", "algorithm.learning_starts=10000",

@@ -7,8 +7,8 @@ import matplotlib.image as mpimg
 import numpy as np
 
 from uavrl.cli import main
-from uavrl.plots import plot_scenario, potential_grid, save_figure
-from uavrl.scenarios import get_scenario
+from uavrl.evaluation.plots import plot_scenario, potential_grid, save_figure
+from uavrl.world.scenarios import get_scenario
 
 
 def test_cli_writes_png(tmp_path, capsys):
@@ -62,11 +62,11 @@ def test_potential_grid_on_the_geodesic_field(tmp_path):
 def test_plot_route_flies_the_policy_and_draws_the_shortest_path(tmp_path, monkeypatch, capsys):
     import torch
 
-    import uavrl.plots
+    import uavrl.evaluation.plots
     from uavrl import make_env
-    from uavrl.algos import make_algorithm
-    from uavrl.checkpoint import save_checkpoint
-    from uavrl.recipes import load_recipe, recipe_to_dict
+    from uavrl.config.recipes import load_recipe, recipe_to_dict
+    from uavrl.learning.algos import make_algorithm
+    from uavrl.records.checkpoint import save_checkpoint
 
     recipe = load_recipe("recipes/quick.yaml", ["network.actor=[16]", "network.critic=[16]"])
     torch.manual_seed(0)
@@ -74,8 +74,8 @@ def test_plot_route_flies_the_policy_and_draws_the_shortest_path(tmp_path, monke
     src = tmp_path / "sac.pt"
     save_checkpoint({"recipe": recipe_to_dict(recipe), "actor": algo.actor.state_dict(), "algorithm": "sac_v2"}, src)
     drawn = {}
-    real_save = uavrl.plots.save_figure
-    monkeypatch.setattr(uavrl.plots, "save_figure", lambda fig, path: drawn.setdefault("fig", fig) and real_save(fig, path))
+    real_save = uavrl.evaluation.plots.save_figure
+    monkeypatch.setattr(uavrl.evaluation.plots, "save_figure", lambda fig, path: drawn.setdefault("fig", fig) and real_save(fig, path))
     out = tmp_path / "route.png"
     assert main(["plot", "route", str(src), "--out", str(out), "--episodes", "2", "--jitter-radius", "5"]) == 0
     assert "wrote" in capsys.readouterr().out and out.is_file()

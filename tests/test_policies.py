@@ -8,7 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from uavrl.evaluate import evaluate_policy, load_policy
+from uavrl.evaluation.evaluate import evaluate_policy
+from uavrl.learning.policies import load_policy
 
 POLICIES = Path(__file__).resolve().parent.parent / "policies"
 
@@ -30,11 +31,11 @@ def test_a_policy_file_stands_alone_and_old_files_still_load(tmp_path, monkeypat
     import torch
     from tensordict import TensorDict
 
-    import uavrl.algos
-    import uavrl.evaluate
-    from uavrl.checkpoint import load_checkpoint, save_checkpoint
-    from uavrl.nets import actor_config
-    from uavrl.recipes import recipe_from_mapping
+    import uavrl.learning.algos
+    import uavrl.learning.policies
+    from uavrl.config.recipes import recipe_from_mapping
+    from uavrl.learning.nets import actor_config
+    from uavrl.records.checkpoint import load_checkpoint, save_checkpoint
 
     state = load_checkpoint(POLICIES / f"{name}.pt")
     state.pop("policy", None)
@@ -55,8 +56,8 @@ def test_a_policy_file_stands_alone_and_old_files_still_load(tmp_path, monkeypat
     def forbidden(*_a, **_k):
         raise AssertionError("built an env or an algorithm to load a policy")
 
-    monkeypatch.setattr(uavrl.algos, "make_algorithm", forbidden)
-    monkeypatch.setattr(uavrl.evaluate, "make_env", forbidden)
+    monkeypatch.setattr(uavrl.learning.algos, "make_algorithm", forbidden)
+    monkeypatch.setattr(uavrl.learning.policies, "make_env", forbidden)
     alone, _ = load_policy(new)
     torch.testing.assert_close(act(alone), act(rebuilt), rtol=0, atol=0)
     assert type(alone) is type(rebuilt)

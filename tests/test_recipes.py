@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from uavrl.cli import main
-from uavrl.recipes import RecipeError, flatten, load_recipe, recipe_to_dict
+from uavrl.config.recipes import RecipeError, flatten, load_recipe, recipe_to_dict
 
 ROOT = Path(__file__).resolve().parent.parent
 RECIPES = ROOT / "recipes"
@@ -21,7 +21,7 @@ def test_shipped_recipes_load(name):
 
 
 def test_best_recipes_share_the_field_and_the_random_maps():
-    from uavrl.study import load_study
+    from uavrl.orchestration.study import load_study
 
     study, recipes = load_study(RECIPES / "study-best.yaml")
     assert len(study.seeds) >= 5 and study.evaluation.episodes == 10_000 and study.evaluation.generalisation.maps == 100
@@ -171,7 +171,7 @@ def test_sac_alpha_auto_or_a_number():
 
 
 def test_sac_alpha_round_trips_and_old_saved_recipes_load():
-    from uavrl.recipes import recipe_from_mapping
+    from uavrl.config.recipes import recipe_from_mapping
 
     r = load_recipe(RECIPES / "sac.yaml", ["algorithm.sac.alpha=0.2"])
     assert recipe_from_mapping(recipe_to_dict(r)) == r
@@ -217,7 +217,7 @@ def test_bad_sac_alpha_in_a_file_names_the_file(tmp_path):
 
 
 def test_smoothness_study_removes_one_part_at_a_time():
-    from uavrl.study import load_study
+    from uavrl.orchestration.study import load_study
 
     _, recipes = load_study(RECIPES / "study-smoothness.yaml")
     best = recipes["best-sac"]
@@ -235,10 +235,10 @@ def test_smoothness_study_removes_one_part_at_a_time():
 
 
 def test_every_training_recipe_says_its_input_class_in_its_header():
-    """The header's class is the one the recipe's observation has (uavrl.provenance)."""
+    """The header's class is the one the recipe's observation has (uavrl.config.provenance)."""
     import re
 
-    from uavrl.provenance import input_class, observation_size_of
+    from uavrl.config.provenance import input_class, observation_size_of
 
     checked = 0
     for f in sorted((ROOT / "recipes").rglob("*.yaml")):
@@ -256,8 +256,8 @@ def test_every_training_recipe_says_its_input_class_in_its_header():
 def test_the_faithful_study_runs_table_1_as_the_paper_ran_it():
     """One UAV per env step, one update per timestep (SAC, TD3), Table 1's values, the
     2018 SAC, train I then train II at 100,000 timesteps each, local inputs only."""
-    from uavrl.provenance import input_class
-    from uavrl.study import load_study
+    from uavrl.config.provenance import input_class
+    from uavrl.orchestration.study import load_study
 
     study, recipes = load_study(RECIPES / "study-paper-faithful.yaml")
     assert set(recipes) == {"SAC", "TD3", "PPO"} and len(study.seeds) >= 3

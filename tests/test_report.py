@@ -1,7 +1,7 @@
 """The report's figure of failed unseen maps, on hand-made study data (no MLflow)."""
 
-from uavrl.generalisation import generalisation_maps
-from uavrl.report import _write_failed_maps
+from uavrl.evaluation.generalisation import generalisation_maps
+from uavrl.reporting.report import _write_failed_maps
 
 
 def _gen_rows(names, failed_on=()):

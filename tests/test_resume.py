@@ -18,7 +18,7 @@ import pytest
 import torch
 from mlflow.tracking import MlflowClient
 
-from uavrl.checkpoint import load_checkpoint
+from uavrl.records.checkpoint import load_checkpoint
 
 ROOT = Path(__file__).resolve().parent.parent
 CAP = 600  # seconds: a generous cap on waits for events, not a timing assertion
@@ -50,8 +50,8 @@ def _train(tmp: Path, args: list[str]) -> subprocess.CompletedProcess:
 
 def _train_here(tmp: Path, recipe: str, extra: list[str]) -> None:
     """The run left alone, in this process (the same code as ``uavrl train``)."""
-    from uavrl.recipes import load_recipe
-    from uavrl.train import train
+    from uavrl.config.recipes import load_recipe
+    from uavrl.learning.train import train
 
     train(load_recipe(ROOT / "recipes" / recipe, _args(tmp, recipe, extra)[1:]))
 
@@ -195,8 +195,8 @@ def test_sigkill_then_resume_is_the_same_run(tmp_path, case):
 
 
 def test_resume_without_a_checkpointed_buffer_waits_learning_starts_again(tmp_path, monkeypatch):
-    import uavrl.train as tr
-    from uavrl.recipes import load_recipe
+    import uavrl.learning.train as tr
+    from uavrl.config.recipes import load_recipe
 
     recipe = load_recipe(ROOT / "recipes" / "quick.yaml", [
         "network.actor=[16, 16]", "network.critic=[16, 16]", "training.progress=false", "tracking.enabled=false",
@@ -245,9 +245,9 @@ def test_training_seconds_add_up_over_resumes_and_leave_out_the_evaluation(tmp_p
     each process's training up to its last checkpoint, summed."""
     import types
 
-    import uavrl.evaluate as ev
-    import uavrl.train as tr
-    from uavrl.recipes import load_recipe
+    import uavrl.evaluation.evaluate as ev
+    import uavrl.learning.train as tr
+    from uavrl.config.recipes import load_recipe
 
     clock = types.SimpleNamespace(now=0.0, stop_at=None, stop_in_evaluation=False)
     monkeypatch.setattr(tr, "time", types.SimpleNamespace(perf_counter=lambda: clock.now, strftime=time.strftime))
@@ -304,9 +304,9 @@ def test_training_seconds_add_up_over_resumes_and_leave_out_the_evaluation(tmp_p
 
 
 def test_a_run_resumed_from_a_checkpoint_without_its_clock_has_no_training_time(tmp_path, monkeypatch):
-    import uavrl.train as tr
-    from uavrl.checkpoint import save_checkpoint
-    from uavrl.recipes import load_recipe
+    import uavrl.learning.train as tr
+    from uavrl.config.recipes import load_recipe
+    from uavrl.records.checkpoint import save_checkpoint
 
     recipe = load_recipe(ROOT / "recipes" / "quick.yaml", [
         "network.actor=[16, 16]", "network.critic=[16, 16]", "training.progress=false",

@@ -11,13 +11,13 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from torchrl.envs.utils import check_env_specs, step_mdp
 
-from uavrl.algos import make_algorithm
-from uavrl.evaluate import evaluate_policy, planning_time
-from uavrl.geodesic import GeodesicFields, field_descent, route_preview, tangent_field
-from uavrl.kernel import WorldKernel
-from uavrl.planners import FieldPursuit
-from uavrl.recipes import RecipeError, load_recipe
-from uavrl.stack import apf_transforms, make_env
+from uavrl.config.recipes import RecipeError, load_recipe
+from uavrl.evaluation.evaluate import evaluate_policy, planning_time
+from uavrl.learning.algos import make_algorithm
+from uavrl.pilots.planners import FieldPursuit
+from uavrl.world.geodesic import GeodesicFields, field_descent, route_preview, tangent_field
+from uavrl.world.kernel import WorldKernel
+from uavrl.world.stack import apf_transforms, make_env
 
 SIZE = (300.0, 300.0)
 
@@ -175,9 +175,9 @@ def test_preview_teacher_labels_each_state_with_field_pursuit_s_action():
     """``algorithm.guidance.teacher: preview``: the label of every state, read off its
     observation alone, is the action field pursuit takes there (distance and gain the
     same), along flights past test II's threat; a batch of any shape is labelled."""
-    from uavrl.algos.base import EXPERT_ACTION_KEY
-    from uavrl.guidance import PreviewLabels
-    from uavrl.recipes import GuidanceSection
+    from uavrl.config.recipes import GuidanceSection
+    from uavrl.learning.algos.base import EXPERT_ACTION_KEY
+    from uavrl.learning.guidance import PreviewLabels
 
     env = make_env("test_sudden_threat", batch_size=[2], seed=1, attraction="geodesic", observe_previous_action=True,
                    route_preview=24.0)
@@ -199,8 +199,8 @@ def test_preview_teacher_needs_the_preview_and_no_demonstrations():
                                            "curriculum=[{scenario: train_open, timesteps: 1000, demonstrations: 500}]"])
     with pytest.raises(RecipeError, match="algorithm.guidance.teacher: expected one of 'pilot', 'preview'"):
         load_recipe("recipes/quick.yaml", ["algorithm.guidance.teacher=oracle"])
-    from uavrl.guidance import PilotLabels, PreviewLabels
-    from uavrl.train import guidance_labels
+    from uavrl.learning.guidance import PilotLabels, PreviewLabels
+    from uavrl.learning.train import guidance_labels
 
     r = load_recipe("recipes/quick.yaml", [*base, "env.route_preview=24"])
     assert isinstance(guidance_labels(r), PreviewLabels)  # what training labels its batches with
@@ -212,11 +212,11 @@ def test_training_stores_field_pursuit_s_label_with_every_transition(tmp_path):
     """A real (short) SAC run with 3-step targets: every transition in its replay buffer
     carries, as its label, field pursuit's action at its own observation, which the
     pilot's labels (a route over the whole map) would not be."""
-    from uavrl.algos.base import EXPERT_ACTION_KEY
-    from uavrl.checkpoint import load_checkpoint
-    from uavrl.guidance import PreviewLabels
-    from uavrl.recipes import GuidanceSection
-    from uavrl.train import train
+    from uavrl.config.recipes import GuidanceSection
+    from uavrl.learning.algos.base import EXPERT_ACTION_KEY
+    from uavrl.learning.guidance import PreviewLabels
+    from uavrl.learning.train import train
+    from uavrl.records.checkpoint import load_checkpoint
 
     recipe = load_recipe("recipes/quick.yaml", [
         "curriculum=[{scenario: recipes/maps/random-four.yaml, timesteps: 96}]", "env.num_envs=2",
@@ -269,7 +269,7 @@ def test_descent_and_lookup_are_the_per_coordinate_lookup_bit_for_bit(seed, batc
     coordinates in one tensor) give, bit for bit, what the per-coordinate lookup the
     study's policies were trained on gives (written out here): rows index a few maps,
     points anywhere on and off the map."""
-    from uavrl.geodesic import ROUTE_PREVIEW_STEP, field_lookup
+    from uavrl.world.geodesic import ROUTE_PREVIEW_STEP, field_lookup
 
     def lookup(field, pos, rows):  # the lookup as it was: u and v apart, the corners made per call
         h, (nx, ny) = 300.0 / 100, field.shape[-2:]
@@ -312,10 +312,10 @@ def test_planning_time_reports_the_field_solves_share(monkeypatch):
     """M_t at batch 1 of a policy that pursues the preview: it succeeds on test II, its
     time solving the geodesic field (at the start and when the threat appears) is a
     positive part of M_t; on the paper's field nothing is solved."""
-    import uavrl.nets
+    import uavrl.evaluation.actors
 
     pursue = FieldPursuitActor()
-    monkeypatch.setattr(uavrl.nets, "deterministic_action_fn", lambda _actor: pursue)
+    monkeypatch.setattr(uavrl.evaluation.actors, "deterministic_action_fn", lambda _actor: pursue)
     r = load_recipe("recipes/quick.yaml", ["env.attraction=geodesic", "env.observe_previous_action=true",
                                            "env.route_preview=24"])
     m = planning_time(None, "test_sudden_threat", r.env, trajectories=1)

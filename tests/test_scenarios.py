@@ -12,8 +12,8 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from uavrl import UAVWorldEnv
-from uavrl.env import NEVER
-from uavrl.scenarios import (
+from uavrl.world.env import NEVER
+from uavrl.world.scenarios import (
     PAPER_SCENARIOS,
     Obstacle,
     RandomObstacles,
@@ -390,7 +390,7 @@ def test_an_emergent_circle_lies_across_the_line_and_appears_before_any_uav_can_
 
 
 def test_an_emergent_random_circle_is_absent_until_its_step_then_collides():
-    from uavrl.stack import make_env
+    from uavrl.world.stack import make_env
 
     lay = RandomObstacles(count=1, radius=(25.0, 25.0), clearance=5.0, emergent=1.0, emergent_lead=(0.0, 0.0))
     sc = Scenario(start=Start(position=(20.0, 150.0), heading_deg=0.0), target=Target(position=(280.0, 150.0)),

@@ -10,11 +10,11 @@ from mlflow.tracking import MlflowClient
 from test_train import small
 
 from uavrl import selection as selection_module
-from uavrl.checkpoint import load_checkpoint
-from uavrl.recipes import EnvSection, RecipeError, SelectSection, load_recipe
-from uavrl.scenarios import resolve_scenario
-from uavrl.selection import VALIDATION_MAPS, VALIDATION_SEED, PolicySelection, validate
-from uavrl.train import train
+from uavrl.config.recipes import EnvSection, RecipeError, SelectSection, load_recipe
+from uavrl.learning.selection import VALIDATION_MAPS, VALIDATION_SEED, PolicySelection, validate
+from uavrl.learning.train import train
+from uavrl.records.checkpoint import load_checkpoint
+from uavrl.world.scenarios import resolve_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -66,8 +66,8 @@ class _Straight(torch.nn.Module):
 
 
 def test_the_validation_run_is_the_same_for_every_candidate_on_test_i_like_maps():
-    from uavrl.evaluate import run_episodes
-    from uavrl.physics import OUTCOME
+    from uavrl.evaluation.evaluate import run_episodes
+    from uavrl.world.physics import OUTCOME
 
     select = SelectSection(every=1, episodes=100)
     runs = [run_episodes(_Straight(), VALIDATION_MAPS, 100, "deterministic", 5.0, 10.0, EnvSection(), "cpu",
@@ -88,9 +88,9 @@ def test_validations_solve_their_maps_once_and_fly_as_fields_solved_afresh(monke
     smaller envs, and the numbers are those of fields solved afresh."""
     from dataclasses import replace
 
-    import uavrl.evaluate as evaluate_module
-    import uavrl.geodesic as geodesic_module
-    from uavrl.evaluate import load_policy
+    import uavrl.evaluation.evaluate as evaluate_module
+    import uavrl.world.geodesic as geodesic_module
+    from uavrl.learning.policies import load_policy
 
     actor, recipe = load_policy(ROOT / "policies" / "sac.pt")
     assert recipe.env.attraction == "geodesic"
@@ -222,9 +222,9 @@ def test_a_checkpoint_of_the_single_best_form_still_loads():
 
 
 def test_validation_maps_with_emergent_threats_differ_only_by_them():
-    from uavrl.evaluate import run_episodes
-    from uavrl.physics import OUTCOME
-    from uavrl.selection import validation_maps
+    from uavrl.evaluation.evaluate import run_episodes
+    from uavrl.learning.selection import validation_maps
+    from uavrl.world.physics import OUTCOME
 
     assert validation_maps(0.0) is VALIDATION_MAPS
     maps = validation_maps(0.5)

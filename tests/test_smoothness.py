@@ -7,9 +7,9 @@ import pytest
 import torch
 from test_algos import SPEC, _batch, _ppo_rollout, _tiny
 
-from uavrl.algos import make_algorithm
-from uavrl.nets import deterministic_action_fn
-from uavrl.recipes import RecipeError, load_recipe
+from uavrl.config.recipes import RecipeError, load_recipe
+from uavrl.evaluation.actors import deterministic_action_fn
+from uavrl.learning.algos import make_algorithm
 
 ON = ["algorithm.smoothness.temporal=1.0", "algorithm.smoothness.spatial=0.5"]
 

@@ -12,8 +12,8 @@ import pytest
 import torch
 from mlflow.tracking import MlflowClient
 
-from uavrl.recipes import RecipeError
-from uavrl.study import run_study
+from uavrl.config.recipes import RecipeError
+from uavrl.orchestration.study import run_study
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = [
@@ -52,7 +52,7 @@ def test_small_study_end_to_end(tmp_path, monkeypatch):
     assert p.data.metrics["yardstick/shortest-route/gen/maps"] == 3
     assert p.data.tags["uavrl.selection"] == "validation, validation_emergent"
     assert p.data.tags["uavrl.selection_on_test_maps"] == "0"
-    from uavrl.report import download_json as _dj
+    from uavrl.reporting.report import download_json as _dj
 
     val = _dj(client, kids[0].info.run_id, "validation.json")  # where the median seed is chosen
     assert {(r["scenario"], r["row"], r["episodes"]) for r in val} == {
@@ -94,7 +94,7 @@ def test_small_study_end_to_end(tmp_path, monkeypatch):
     assert "| test_unfamiliar | the paper's SAC | local | 1 | 100.0% |" in md
     assert "| test_unfamiliar | shortest-route pilot | map-wide | 2 |" in md  # beside the paper, on both seeds  # the paper's numbers beside ours
     assert "| SAC | local | 1 |" in md and "M_s stochastic-jitter" in md  # every seed on its own line, every row
-    from uavrl.report import download_json
+    from uavrl.reporting.report import download_json
 
     seed_rows = {(line.split(" | ")[0], line.split(" | ")[2]): line for line in md.splitlines()
                  if line.startswith("| ") and line.split(" | ")[2:3] in (["0"], ["1"])}
@@ -134,7 +134,7 @@ def test_small_study_end_to_end(tmp_path, monkeypatch):
 
     # The shipped policies: the median seed of each algorithm, loadable as files.
     from uavrl.cli import main
-    from uavrl.report import collect_study, median_child
+    from uavrl.reporting.report import collect_study, median_child
 
     readme = (tmp_path / "ship" / "README.md").read_text()
     data = collect_study(client, p)
@@ -170,7 +170,7 @@ def test_small_study_end_to_end(tmp_path, monkeypatch):
         ("field pursuit 24 (geodesic field)", "map-wide", 0, 5), ("shortest-route pilot", "map-wide", 0, 5)]
 
     # Evaluated again on today's code: a new point, the same trained policy, the planners too.
-    from uavrl.study import reevaluate_cells
+    from uavrl.orchestration.study import reevaluate_cells
 
     sac = sorted(client.search_runs([p.info.experiment_id], "tags.study_label = 'SAC'"), key=lambda k: k.info.run_name)
     assert all(k.data.tags["uavrl.evaluation_version"] == "2" for k in sac)
@@ -199,7 +199,7 @@ def test_small_study_end_to_end(tmp_path, monkeypatch):
 
 def test_a_test_map_as_the_selection_objective_is_refused_unless_allowed(tmp_path, monkeypatch):
     from uavrl.cli import main
-    from uavrl.study import load_study, selection_tags
+    from uavrl.orchestration.study import load_study, selection_tags
 
     monkeypatch.chdir(tmp_path)
     monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
@@ -224,7 +224,7 @@ def test_a_test_map_as_the_selection_objective_is_refused_unless_allowed(tmp_pat
                                     "uavrl.selection_on_test_maps": "1"}
     from types import SimpleNamespace
 
-    from uavrl.report import _header
+    from uavrl.reporting.report import _header
 
     kid = {"label": "SAC", "seed": 0, "input_class": "local", "validation": [{"row": "deterministic"}]}
     data = {"name": "peek", "children": [kid], "selection": "validation, test_sudden_threat"}
@@ -254,7 +254,7 @@ def _children(client, parent):
 def test_child_stopped_before_its_first_checkpoint_trains_again_in_the_same_run(tmp_path, monkeypatch, capsys):
     import pytest
 
-    import uavrl.train as tr
+    import uavrl.learning.train as tr
 
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
@@ -290,7 +290,7 @@ def test_sigterm_marks_the_study_killed_and_a_rerun_resumes_it(tmp_path):
     import signal
     import time
 
-    from uavrl.checkpoint import load_checkpoint
+    from uavrl.records.checkpoint import load_checkpoint
 
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     env = dict(os.environ, MLFLOW_TRACKING_URI=uri, MLFLOW_DISABLE_TELEMETRY="true", PYTHONUNBUFFERED="1")
@@ -331,9 +331,9 @@ def test_redo_trains_one_algorithm_again_and_leaves_the_others(tmp_path, monkeyp
     import pytest
 
     from uavrl.cli import main
-    from uavrl.recipes import RecipeError
-    from uavrl.study import redo_cells
-    from uavrl.workers import _give_back, open_storage
+    from uavrl.config.recipes import RecipeError
+    from uavrl.orchestration.study import redo_cells
+    from uavrl.orchestration.workers import _give_back, open_storage
 
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
@@ -378,7 +378,7 @@ def test_redo_trains_one_algorithm_again_and_leaves_the_others(tmp_path, monkeyp
     assert len(_children(client, parent)) == 2
 
     # --restore TD3 (the recipe change lost): the earlier child is back, the redone one deleted.
-    from uavrl.study import restore_cells
+    from uavrl.orchestration.study import restore_cells
 
     with pytest.raises(RecipeError, match="SAC seed 0 has no earlier run to bring back"):
         restore_cells(study, ["SAC"], TINY)
@@ -415,10 +415,10 @@ def test_retime_planning_rewrites_only_the_planning_numbers_of_finished_cells(tm
     unfinished cell is left alone; a dry run writes nothing."""
     import math
 
-    import uavrl.evaluate as evaluate
-    from uavrl.report import download_json
-    from uavrl.study import PLANNING_KEYS, retime_planning
-    from uavrl.tracking import git_commit
+    import uavrl.evaluation.evaluate as evaluate
+    from uavrl.orchestration.study import PLANNING_KEYS, retime_planning
+    from uavrl.records.tracking import git_commit
+    from uavrl.reporting.report import download_json
 
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
@@ -484,7 +484,7 @@ def test_the_commit_is_read_once_so_a_worker_keeps_the_one_it_started_with(monke
     """A study worker runs the code it started with for hours; its cells are tagged with
     that commit, not with wherever the checkout has moved since (``run_study`` reads
     it at its start)."""
-    import uavrl.tracking as tracking
+    import uavrl.records.tracking as tracking
 
     heads = iter(["a" * 40, "b" * 40])
     monkeypatch.setattr(tracking.subprocess, "run",

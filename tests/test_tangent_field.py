@@ -11,17 +11,17 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from torchrl.envs.utils import check_env_specs
 
-from uavrl.geodesic import (
+from uavrl.config.recipes import RecipeError, load_recipe
+from uavrl.pilots.planners import shortest_path
+from uavrl.world.geodesic import (
     GeodesicFields,
     field_lookup,
     geodesic_field,
     tangent_distance,
     tangent_field,
 )
-from uavrl.planners import shortest_path
-from uavrl.recipes import RecipeError, load_recipe
-from uavrl.scenarios import generate_scenario, get_scenario
-from uavrl.stack import make_env
+from uavrl.world.scenarios import generate_scenario, get_scenario
+from uavrl.world.stack import make_env
 
 SIZE = (300.0, 300.0)
 

@@ -17,7 +17,7 @@ import pytest
 from mlflow.tracking import MlflowClient
 from mlflow_server import MlflowServer, free_port
 
-from uavrl.checkpoint import load_checkpoint
+from uavrl.records.checkpoint import load_checkpoint
 
 ROOT = Path(__file__).resolve().parent.parent
 CAP = 600  # seconds: a generous cap on waiting for an event, not a timing assertion
@@ -198,7 +198,7 @@ def test_local_stores_are_not_probed_and_servers_are(monkeypatch):
     its user info sent as basic auth, not as part of the host."""
     import urllib.request
 
-    from uavrl.tracking import TrackingUnavailable, check_tracking_server
+    from uavrl.records.tracking import TrackingUnavailable, check_tracking_server
 
     asked = []
 
@@ -232,7 +232,7 @@ def test_a_new_sqlite_store_gets_its_tables_before_workers_start(tmp_path):
     migrating one new file at once crash (alembic's batch copy of a table)."""
     import sqlite3
 
-    from uavrl.tracking import prepare_tracking_store
+    from uavrl.records.tracking import prepare_tracking_store
 
     db = tmp_path / "mlflow.db"
     prepare_tracking_store(f"sqlite:///{db}")

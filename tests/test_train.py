@@ -12,9 +12,9 @@ import pytest
 import torch
 from mlflow.tracking import MlflowClient
 
-from uavrl.evaluate import evaluate_policy
-from uavrl.recipes import load_recipe
-from uavrl.train import NonFiniteLoss, train
+from uavrl.config.recipes import load_recipe
+from uavrl.evaluation.evaluate import evaluate_policy
+from uavrl.learning.train import NonFiniteLoss, train
 
 ROOT = Path(__file__).resolve().parent.parent
 QUICK = ROOT / "recipes" / "quick.yaml"
@@ -46,13 +46,13 @@ def test_sac_learns_the_open_map(tmp_path):
          "curriculum=[{scenario: train_open, timesteps: 4000}]", "evaluation.scenarios=[]"],
     )
     torch.manual_seed(0)
-    from uavrl.algos import make_algorithm
-    from uavrl.stack import make_env
+    from uavrl.learning.algos import make_algorithm
+    from uavrl.world.stack import make_env
 
     untrained = make_algorithm(recipe, make_env("train_open").action_spec_unbatched, "cpu")
     before = evaluate_policy(untrained.actor, "train_open", episodes=100, seed=1)["success_rate"]
     result = train(recipe)
-    from uavrl.checkpoint import load_checkpoint
+    from uavrl.records.checkpoint import load_checkpoint
 
     trained = make_algorithm(recipe, make_env("train_open").action_spec_unbatched, "cpu")
     trained.actor.load_state_dict(load_checkpoint(result.output_dir / "model.pt")["actor"])
@@ -104,8 +104,8 @@ def test_each_algorithm_trains_and_is_tracked(tmp_path, algo):
     assert any(a.path.endswith(".png") for a in client.list_artifacts(result.run_id, "plots")) or algo == "ppo"
     # The model and the checkpoint each stand alone: the actor from its saved config, the
     # weights of the one trained, built with no env and no algorithm.
-    from uavrl.checkpoint import load_checkpoint
-    from uavrl.evaluate import load_policy
+    from uavrl.learning.policies import load_policy
+    from uavrl.records.checkpoint import load_checkpoint
 
     model = load_checkpoint(result.output_dir / "model.pt")
     assert model["policy"] == {**load_checkpoint(result.output_dir / "checkpoint.pt")["policy"]}
@@ -126,7 +126,7 @@ def test_progress_bar_names_each_stage(tmp_path, capsys):
 def test_same_seed_same_result_bit_for_bit(tmp_path):
     a = train(small(tmp_path / "a", "tracking.enabled=false"))
     b = train(small(tmp_path / "b", "tracking.enabled=false"))
-    from uavrl.checkpoint import load_checkpoint
+    from uavrl.records.checkpoint import load_checkpoint
 
     ma, mb = (load_checkpoint(r.output_dir / "model.pt")["actor"] for r in (a, b))
     assert all(torch.equal(ma[k], mb[k]) for k in ma)
@@ -137,7 +137,7 @@ def test_same_seed_same_result_bit_for_bit(tmp_path):
 
 
 def test_nan_loss_stops_with_failed_run_and_keeps_checkpoint(tmp_path, monkeypatch):
-    from uavrl.algos.sac import SAC
+    from uavrl.learning.algos.sac import SAC
 
     real = SAC.update
     calls = {"n": 0}
@@ -156,7 +156,7 @@ def test_nan_loss_stops_with_failed_run_and_keeps_checkpoint(tmp_path, monkeypat
     client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
     (run,) = client.search_runs([client.get_experiment_by_name("uavrl").experiment_id])
     assert run.info.status == "FAILED"
-    from uavrl.checkpoint import load_checkpoint
+    from uavrl.records.checkpoint import load_checkpoint
 
     ckpt = load_checkpoint(run.data.tags["uavrl.checkpoint"])
     assert 0 < ckpt["state"]["total_frames"] < 900
@@ -174,7 +174,7 @@ CAP = 600  # seconds: a generous cap on waiting for an event, not a timing asser
 
 
 def _wait_checkpoint_frames(path: Path, frames: int, proc) -> None:
-    from uavrl.checkpoint import load_checkpoint
+    from uavrl.records.checkpoint import load_checkpoint
 
     t0 = time.monotonic()
     while time.monotonic() - t0 < CAP:
@@ -191,12 +191,30 @@ def _overrides(tmp_path, steps):
             f"training.output_dir={tmp_path / 'outputs'}", f"tracking.tracking_uri=sqlite:///{tmp_path / 'mlflow.db'}"]
 
 
+def _has_a_run(db: Path) -> bool:
+    """The store exists with its tables and a run, read without MLflow: an MLflow client
+    opened on a store that the training process is still creating would create its
+    tables too, and one of the two would fail."""
+    import sqlite3
+
+    try:
+        con = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
+        try:
+            return con.execute("SELECT count(*) FROM runs").fetchone()[0] > 0
+        finally:
+            con.close()
+    except sqlite3.Error:
+        return False
+
+
 def _checkpoint_of_first_run(tmp_path, proc) -> tuple[str, Path]:
-    client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    client = None
     t0 = time.monotonic()
     while time.monotonic() - t0 < CAP:
         assert proc.poll() is None, proc.stdout.read()
-        exp = client.get_experiment_by_name("uavrl") if (tmp_path / "mlflow.db").exists() else None
+        if client is None and _has_a_run(tmp_path / "mlflow.db"):
+            client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
+        exp = client.get_experiment_by_name("uavrl") if client else None
         runs = client.search_runs([exp.experiment_id]) if exp else []
         if runs and "uavrl.checkpoint" in runs[0].data.tags:
             return runs[0].info.run_id, Path(runs[0].data.tags["uavrl.checkpoint"])
@@ -216,7 +234,7 @@ def test_ctrl_c_or_sigterm_writes_checkpoint_and_marks_run_killed(tmp_path, sig)
     assert "resume with: uavrl train --resume" in out
     client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
     assert client.get_run(run_id).info.status == "KILLED"
-    from uavrl.checkpoint import load_checkpoint
+    from uavrl.records.checkpoint import load_checkpoint
 
     state = load_checkpoint(ckpt)
     assert state["state"]["total_frames"] >= 400 and state["stage_state"] is not None
@@ -227,8 +245,8 @@ def test_second_ctrl_c_during_the_checkpoint_write_leaves_a_whole_checkpoint(tmp
     """Two Ctrl-C while a checkpoint is being written: the write completes, the run
     stops at once (no second, mid-batch checkpoint), and resuming from that file
     ends where a run left alone does, weight for weight."""
-    import uavrl.train as tr
-    from uavrl.checkpoint import load_checkpoint
+    import uavrl.learning.train as tr
+    from uavrl.records.checkpoint import load_checkpoint
 
     def recipe(where):
         return small(where, "tracking.enabled=false", "training.checkpoint_every=400", "evaluation.scenarios=[]")
@@ -268,7 +286,8 @@ def test_training_on_cuda(tmp_path, cuda_device):
 def test_smoothness_options_train_and_the_model_loads_without_its_map_file(tmp_path):
     """A run with the action-rate penalty, the previous action observed and a map file;
     its model.pt carries the map, so it loads and flies after the file is gone."""
-    from uavrl.evaluate import evaluate_policy, load_policy
+    from uavrl.evaluation.evaluate import evaluate_policy
+    from uavrl.learning.policies import load_policy
 
     maps = tmp_path / "maps"
     maps.mkdir()
@@ -292,7 +311,7 @@ def test_smoothness_options_train_and_the_model_loads_without_its_map_file(tmp_p
 def test_a_progress_hook_sees_every_logged_point_and_can_stop_the_run(tmp_path):
     from mlflow.tracking import MlflowClient
 
-    from uavrl.train import StopTraining
+    from uavrl.learning.train import StopTraining
 
     seen = []
 
@@ -318,8 +337,8 @@ def test_lr_end_anneals_every_optimiser_linearly_in_the_timesteps(tmp_path, algo
     a checkpoint keeps the start rates, so a loaded optimiser anneals from them."""
     import math
 
-    from uavrl.algos import make_algorithm
-    from uavrl.stack import make_env
+    from uavrl.learning.algos import make_algorithm
+    from uavrl.world.stack import make_env
 
     extra = {"sac_v2": ["algorithm.sac.alpha_lr=2.0e-3"], "td3": ["algorithm.name=td3"],
              "ppo": ["algorithm.name=ppo", "algorithm.ppo={frames_per_batch: 128, epochs: 1}"]}[algo]
@@ -377,8 +396,8 @@ def test_n_step_transitions():
     one-step next observation kept for CAPS; each UAV's last n steps held back."""
     from tensordict import TensorDict
 
-    from uavrl.algos.base import ONE_STEP_NEXT_OBSERVATION
-    from uavrl.train import NStepReturns
+    from uavrl.learning.algos.base import ONE_STEP_NEXT_OBSERVATION
+    from uavrl.learning.train import NStepReturns
 
     n_step = NStepReturns(3, 0.5, chunk=1)
     crash = 4  # UAV 0 crashes at step 4 and starts again at step 5; UAV 1 flies on
@@ -434,9 +453,9 @@ def test_n_step_transitions():
 def test_an_n_step_run_fills_its_buffer_with_n_step_transitions(tmp_path):
     """A run with algorithm.n_steps: its (checkpointed) replay buffer holds transitions
     of up to 3 steps, mostly 3, each with its one-step next observation; CAPS trains."""
-    from uavrl.algos.base import ONE_STEP_NEXT_OBSERVATION
-    from uavrl.checkpoint import load_buffer_state, load_checkpoint
-    from uavrl.train import make_replay_buffer
+    from uavrl.learning.algos.base import ONE_STEP_NEXT_OBSERVATION
+    from uavrl.learning.train import make_replay_buffer
+    from uavrl.records.checkpoint import load_buffer_state, load_checkpoint
 
     recipe = small(tmp_path, "tracking.enabled=false", "algorithm.n_steps=3", "algorithm.smoothness={temporal: 1.0}",
                    steps=(300, 200))
@@ -458,9 +477,9 @@ def test_n_step_returns_reach_the_critic_target(algo):
     """The loss module's value estimator sees each transition's steps_to_next_obs (what
     TorchRL raises gamma to), for every off-policy form; the critic's loss changes with
     it, unless every transition ends its episode (no bootstrap)."""
-    from uavrl.algos import make_algorithm
-    from uavrl.stack import make_env
-    from uavrl.train import NStepReturns
+    from uavrl.learning.algos import make_algorithm
+    from uavrl.learning.train import NStepReturns
+    from uavrl.world.stack import make_env
 
     recipe = load_recipe(QUICK, [*SMALL, f"algorithm.name={algo}", "algorithm.n_steps=3"])
     algo = make_algorithm(recipe, make_env("train_open").action_spec_unbatched, "cpu")

@@ -13,7 +13,7 @@ from torchrl.envs import EnvBase, TransformedEnv
 from torchrl.envs.utils import check_env_specs, step_mdp
 
 from uavrl import Obstacle, RandomObstacles, Scenario, Start, Target, make_env
-from uavrl.transforms import (
+from uavrl.world.transforms import (
     ActionRatePenalty,
     BodyFrame,
     PotentialFieldNorm,
@@ -306,8 +306,8 @@ def test_squared_action_rate_penalty_charges_chatter_more_than_a_ramp():
     with pytest.raises(ValueError, match="power"):
         make_env("test_unfamiliar", batch_size=[1], action_rate_penalty=1.0, action_rate_power=0.5)
     # A recipe's power reaches training's env.
-    from uavrl.recipes import load_recipe
-    from uavrl.train import make_train_env
+    from uavrl.config.recipes import load_recipe
+    from uavrl.learning.train import make_train_env
 
     r = load_recipe("recipes/best-sac.yaml", ["env.action_rate_power=2.0"])
     train_env = make_train_env(r, r.curriculum[0], seed=0)
@@ -329,7 +329,7 @@ def test_potential_shaping_is_gamma_discounted_and_zero_at_termination():
     paper = plain.step(td)["next", "reward"].squeeze(-1)
     assert paper.tolist() == pytest.approx((u0 - u1 - 0.5).tolist(), rel=1e-5)
     # Phi of a terminal state is 0: the last reward is U_t - R_0 (plus the world's R_ar / R_de).
-    from uavrl.transforms import PotentialShaping
+    from uavrl.world.transforms import PotentialShaping
 
     now = TensorDict({"probe_potential": torch.full((2, 26), 120.0)}, [2])
     nxt = TensorDict(

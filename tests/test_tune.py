@@ -7,8 +7,8 @@ import optuna
 import pytest
 
 from uavrl.cli import main
-from uavrl.recipes import RecipeError
-from uavrl.tune import load_tune
+from uavrl.config.recipes import RecipeError
+from uavrl.orchestration.tune import load_tune
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -69,7 +69,7 @@ def test_the_space_round_trips_through_optuna_lists_included(tmp_path):
 
 
 def test_a_test_map_objective_is_taken_when_allowed_and_marked(tmp_path):
-    from uavrl.tune import _on_test
+    from uavrl.orchestration.tune import _on_test
 
     f = _tune(tmp_path, "  algorithm.lr: {uniform: [1.0e-4, 1.0e-3]}\n",
               "objective: {scenarios: [test_unfamiliar]}\nallow_test_objective: true\n")

@@ -2,7 +2,7 @@
 
 import pytest
 
-from uavrl.urls import masked, masked_values, scrub
+from uavrl.records.urls import masked, masked_values, scrub
 
 
 @pytest.mark.parametrize("url, shown", [

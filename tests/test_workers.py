@@ -1,4 +1,4 @@
-"""The work queue itself (uavrl.workers), on a real SQLite store shared by real processes:
+"""The work queue itself (uavrl.orchestration.workers), on a real SQLite store shared by real processes:
 each cell is held by one worker, a dead worker's cell is taken over, the setup is made
 once. No training here: tests/test_scale.py runs studies and tunes through it."""
 
@@ -12,13 +12,13 @@ from pathlib import Path
 
 import pytest
 
-from uavrl.workers import claims, default_storage, open_queue, open_storage
+from uavrl.orchestration.workers import claims, default_storage, open_queue, open_storage
 
 ROOT = Path(__file__).resolve().parent.parent
 
 WORKER = r"""
 import json, sys, time
-from uavrl.workers import claims, open_queue, open_storage
+from uavrl.orchestration.workers import claims, open_queue, open_storage
 url, log, hold = sys.argv[1], sys.argv[2], float(sys.argv[3])
 q = open_queue(open_storage(url, heartbeat=1), "q", [{"cell": i} for i in range(6)],
                lambda: {"made_by": sys.argv[4]})

@@ -1,0 +1,799 @@
+"""Recipes: one YAML file describes a whole run, typed and validated before anything runs.
+
+A recipe may ``extends: other.yaml`` (a path relative to the file) and override
+any of its keys; the command line overrides keys too (``algorithm.lr=1e-3``,
+``curriculum.0.timesteps=5000``). Every key is known and typed: an unknown key,
+a wrong type, a value out of range, a missing file or an unknown scenario is a
+:class:`RecipeError` naming ``file:key`` and what was expected.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import types
+import typing
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+
+from uavrl.world.apf import ApfParams
+from uavrl.world.env import WorldParams
+from uavrl.world.geodesic import GEODESIC_SOLVERS
+from uavrl.world.scenarios import Scenario, ScenarioError, resolve_scenario
+from uavrl.world.stack import ATTRACTIONS, SHAPINGS, observation_size
+
+__all__ = [
+    "RecipeError",
+    "EnvSection",
+    "Stage",
+    "SacSection",
+    "TD3Section",
+    "PPOSection",
+    "SmoothnessSection",
+    "GuidanceSection",
+    "AlgorithmSection",
+    "NetworkSection",
+    "SelectSection",
+    "TrainingSection",
+    "EvaluationSection",
+    "TrackingSection",
+    "Recipe",
+    "load_recipe",
+    "recipe_from_mapping",
+    "recipe_to_dict",
+    "flatten",
+    "apply_overrides",
+]
+
+
+class RecipeError(ValueError):
+    """A recipe that cannot run; the message names ``file:key``."""
+
+
+def _check(cond: bool, key: str, expected: str, got: Any) -> None:
+    if not cond:
+        raise ValueError(f"{key}: expected {expected}, got {got!r}")
+
+
+@dataclass(frozen=True)
+class EnvSection:
+    """The environment: parallel UAVs, potential field, vehicle, reward shaping."""
+
+    num_envs: int = 8
+    apf: ApfParams = field(default_factory=ApfParams)
+    world: WorldParams = field(default_factory=WorldParams)
+    reward_baseline: float = 0.5
+    turn_penalty: float = 0.0  # reward -= turn_penalty * |a| (smoothness; 0 = the paper)
+    action_rate_penalty: float = 0.0  # reward -= c * |a_t - a_{t-1}|^p (0 = the paper)
+    # p: 1 charges a turn twice its peak however it ramps (turns spread wide and late);
+    # 2 charges the left-right chatter (large changes) and barely a smooth ramp
+    action_rate_power: float = 1.0
+    # "paper": U_t - U_{t+1} - R_0; "potential": U_t - gamma U_{t+1} - R_0;
+    # "geodesic": D_t - D_{t+1} - R_0, D the distance to the goal around the circles
+    shaping: str = "paper"
+    # "paper": the field attracts by the straight-line distance to the goal (eq. 12);
+    # "geodesic": by the distance round the circles (observation and reward)
+    attraction: str = "paper"
+    geodesic_margin: float = 5.0  # the clearance the geodesic distance keeps from each circle where it can
+    # how that distance is solved: "stencil" (a grid relaxation, 32 directions) or "tangent"
+    # (exact routes of tangents and arcs round the circles, uavrl.world.geodesic.tangent_field)
+    geodesic_solver: str = "stencil"
+    observe_previous_action: bool = False  # the observation's 34th number: a_{t-1} (False = the paper's 33)
+    probe_spacing: float | None = None  # distance between the field's probes along a ray (None: the step length, the paper's)
+    # > 0: the observation's last two numbers, (sin, cos) of the angle from the heading to
+    # the point this far down the geodesic field (0: none, the paper's observation)
+    route_preview: float = 0.0
+    compile_probes: bool = False
+
+    @property
+    def observation_size(self) -> int:
+        return observation_size(self.observe_previous_action, self.route_preview)
+
+    def __post_init__(self) -> None:
+        _check(self.num_envs >= 1, "num_envs", "an integer >= 1", self.num_envs)
+        _check(self.turn_penalty >= 0, "turn_penalty", "a number >= 0", self.turn_penalty)
+        _check(self.action_rate_penalty >= 0, "action_rate_penalty", "a number >= 0", self.action_rate_penalty)
+        _check(1.0 <= self.action_rate_power <= 4.0, "action_rate_power", "a number in [1, 4]", self.action_rate_power)
+        _check(self.shaping in SHAPINGS, "shaping", f"one of {list(SHAPINGS)}", self.shaping)
+        _check(self.attraction in ATTRACTIONS, "attraction", f"one of {list(ATTRACTIONS)}", self.attraction)
+        _check(self.geodesic_margin >= 0, "geodesic_margin", "a number >= 0", self.geodesic_margin)
+        _check(self.geodesic_solver in GEODESIC_SOLVERS, "geodesic_solver", f"one of {list(GEODESIC_SOLVERS)}",
+               self.geodesic_solver)
+        # At most 20: the farthest probe then lies 100 ahead, a third of the paper's maps
+        # (much farther, the walls' repulsion at a probe overflows float32).
+        _check(self.probe_spacing is None or (isinstance(self.probe_spacing, (int, float))
+                                              and not isinstance(self.probe_spacing, bool) and 0 < self.probe_spacing <= 20),
+               "probe_spacing", "a number in (0, 20] or null (the step length)", self.probe_spacing)
+        _check(isinstance(self.route_preview, (int, float)) and not isinstance(self.route_preview, bool)
+               and 0 <= self.route_preview <= 100, "route_preview", "a distance in [0, 100] (0: no preview)",
+               self.route_preview)
+        _check(not self.route_preview or self.attraction == "geodesic", "route_preview",
+               "0 unless attraction is 'geodesic' (the preview descends the geodesic field)", self.route_preview)
+
+    @property
+    def probe_step(self) -> float:
+        """The probes' spacing: ``probe_spacing``, or the world's step length where it is null."""
+        return float(self.world.step_length if self.probe_spacing is None else self.probe_spacing)
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One curriculum stage: a scenario (name, YAML path or mapping) and a budget.
+
+    ``demonstrations``: timesteps flown by the shortest-route expert
+    (:class:`uavrl.pilots.experts.ShortestRoutePilot`, clearance ``expert_margin``) on the
+    stage's maps and put into the replay buffer before the stage's own collection
+    (off-policy algorithms only; they are not counted in ``timesteps``). With
+    ``algorithm.guidance`` on, the demonstrator is the guidance pilot, with its settings
+    (its action is the label of its own transitions), and ``expert_margin`` is unused.
+    """
+
+    scenario: Any = "train_open"
+    timesteps: int = 100_000
+    name: str | None = None
+    demonstrations: int = 0
+    expert_margin: float = 4.0
+
+    def __post_init__(self) -> None:
+        _check(self.timesteps >= 1, "timesteps", "an integer >= 1", self.timesteps)
+        _check(self.demonstrations >= 0, "demonstrations", "an integer >= 0", self.demonstrations)
+        _check(self.expert_margin >= 0, "expert_margin", "a number >= 0", self.expert_margin)
+
+    @property
+    def label(self) -> str:
+        if self.name:
+            return self.name
+        return self.scenario if isinstance(self.scenario, str) else "custom"
+
+
+@dataclass(frozen=True)
+class SacSection:
+    """The temperature: ``alpha: auto`` (the default) learns it from ``alpha_init``
+    towards ``target_entropy``; ``alpha: <number>`` fixes it at that value.
+
+    ``fixed_alpha: true`` (older recipes) fixes it at ``alpha_init``, the same as
+    ``alpha: <alpha_init>``. ``null`` in ``alpha``, ``alpha_init`` and ``fixed_alpha``
+    means not set (``alpha`` auto, ``alpha_init`` 1.0, ``fixed_alpha`` false), so
+    that a contradiction between them can be told from a default.
+    """
+
+    alpha: float | Literal["auto"] | None = None  # None: auto (unless the legacy fixed_alpha)
+    alpha_init: float | None = None  # None: 1.0 (or alpha's number)
+    fixed_alpha: bool | None = None  # legacy; None: false (or true with a number in alpha)
+    target_entropy: float | None = None  # None: -dim(action)
+    alpha_lr: float | None = None  # None: algorithm.lr
+
+    def __post_init__(self) -> None:
+        _check(self.alpha in (None, "auto") or self.alpha > 0, "alpha", "'auto' or a number > 0", self.alpha)
+        _check(self.alpha_init is None or self.alpha_init > 0, "alpha_init", "a number > 0 or null", self.alpha_init)
+        _check(self.alpha_lr is None or self.alpha_lr > 0, "alpha_lr", "a number > 0 or null", self.alpha_lr)
+        if isinstance(self.alpha, float):
+            _check(self.fixed_alpha is not False, "fixed_alpha",
+                   f"true or null with alpha: {self.alpha:g} (a number fixes the temperature)", self.fixed_alpha)
+            _check(self.alpha_init is None or self.alpha_init == self.alpha, "alpha_init",
+                   f"null or {self.alpha:g} with alpha: {self.alpha:g} (a fixed temperature has no separate "
+                   "initial value; alpha_init is where alpha: auto starts)", self.alpha_init)
+        elif self.alpha == "auto":
+            _check(not self.fixed_alpha, "fixed_alpha", "false or null with alpha: auto (a learned temperature)",
+                   self.fixed_alpha)
+
+    @property
+    def learns_alpha(self) -> bool:
+        """Whether the temperature is learned (an alpha optimiser exists)."""
+        return self.alpha in (None, "auto") and not self.fixed_alpha
+
+    @property
+    def initial_alpha(self) -> float:
+        """The temperature's value at the start (the fixed value when not learned)."""
+        if isinstance(self.alpha, float):
+            return self.alpha
+        return 1.0 if self.alpha_init is None else self.alpha_init
+
+
+@dataclass(frozen=True)
+class TD3Section:
+    policy_delay: int = 2
+    policy_noise: float = 0.2
+    noise_clip: float = 0.5
+    exploration_noise: float = 0.1
+    #: weight of ``mean(z^2)`` in the actor's loss, z the actor's output before tanh:
+    #: keeps the deterministic actor out of tanh's flat ends, where the Q gradient
+    #: vanishes (and CAPS's terms are zero), so a saturated actor can come back.
+    preactivation_l2: float = 0.0
+
+    def __post_init__(self) -> None:
+        _check(self.policy_delay >= 1, "policy_delay", "an integer >= 1", self.policy_delay)
+        for k in ("policy_noise", "noise_clip", "exploration_noise", "preactivation_l2"):
+            _check(getattr(self, k) >= 0, k, "a number >= 0", getattr(self, k))
+
+
+@dataclass(frozen=True)
+class PPOSection:
+    frames_per_batch: int = 2048
+    epochs: int = 10
+    clip_epsilon: float = 0.2
+    gae_lambda: float = 0.95
+    entropy_coef: float = 0.0
+    critic_coef: float = 0.5
+    max_grad_norm: float = 0.5
+
+    def __post_init__(self) -> None:
+        _check(self.frames_per_batch >= 1, "frames_per_batch", "an integer >= 1", self.frames_per_batch)
+        _check(self.epochs >= 1, "epochs", "an integer >= 1", self.epochs)
+        _check(0 < self.clip_epsilon < 1, "clip_epsilon", "a number in (0, 1)", self.clip_epsilon)
+        _check(0 <= self.gae_lambda <= 1, "gae_lambda", "a number in [0, 1]", self.gae_lambda)
+        _check(self.max_grad_norm > 0, "max_grad_norm", "a number > 0", self.max_grad_norm)
+
+
+@dataclass(frozen=True)
+class SmoothnessSection:
+    """Smooth policies by regularising the actor (CAPS, Mysore et al. 2021), any algorithm.
+
+    Added to the actor's loss: ``temporal * |pi(s_t) - pi(s_t+1)|`` (consecutive
+    states of a transition) and ``spatial * |pi(s) - pi(s + eps)|`` with
+    ``eps ~ N(0, spatial_sigma^2)`` per observation number; ``pi`` is the
+    deterministic action. ``magnitude * |pi(s)|`` (not CAPS: an L1 term on the action
+    itself, which sets the deterministic turn to exactly 0 where the critic barely
+    prefers a side; the slow weave of smooth policies). 0, 0 and 0: the paper's losses.
+    ``power``: each CAPS distance is raised to it (1: CAPS's distance, whose pull on
+    a small change is as strong as on a large one; 2: its square, which pulls on the
+    chatter and barely on the small changes a turn ramps up by).
+    """
+
+    temporal: float = 0.0
+    spatial: float = 0.0
+    spatial_sigma: float = 0.05
+    magnitude: float = 0.0
+    power: float = 1.0
+
+    def __post_init__(self) -> None:
+        _check(self.temporal >= 0, "temporal", "a number >= 0", self.temporal)
+        _check(self.spatial >= 0, "spatial", "a number >= 0", self.spatial)
+        _check(self.spatial_sigma > 0, "spatial_sigma", "a number > 0", self.spatial_sigma)
+        _check(self.magnitude >= 0, "magnitude", "a number >= 0", self.magnitude)
+        _check(1.0 <= self.power <= 4.0, "power", "a number in [1, 4]", self.power)
+
+    @property
+    def enabled(self) -> bool:
+        return self.temporal > 0 or self.spatial > 0 or self.magnitude > 0
+
+
+@dataclass(frozen=True)
+class GuidanceSection:
+    """Imitate the shortest-route pilot on the states the policy flies (:mod:`uavrl.learning.guidance`).
+
+    ``weight * |pi(s) - a_pilot(s)|^2`` is added to the actor's loss on every
+    transition (``pi`` the deterministic action; 0: off, the paper's losses); the pilot
+    keeps ``margin`` from the circles (at most half the gap to a circle's nearest
+    neighbour, less 0.5, where that gap is 3 or more), aims ``lookahead`` along its route (a longer
+    one turns more gently back onto it) and plans again once a UAV is
+    ``replan_distance`` off its route; with ``line_of_sight`` it aims at the farthest
+    point of its route a straight line reaches clear of the circles (a UAV beside its
+    route heads for the next tangent point instead of back onto the route); with
+    ``veer_left`` > 0 it plans with a route whose first leg heads right of a circle
+    charged that much extra length (at every plan, from where the UAV is), so where two
+    routes are about as short its labels all pick the left one; ``gain`` < 1 turns only
+    that share of the heading error to the pursued point each step (a UAV beside the
+    route is labelled with a gentle turn back, not the turn limit). The pilot reads the
+    whole map in training only.
+    ``teacher``: ``"pilot"`` (the above) or ``"preview"``: field pursuit of the
+    observation's route preview at ``gain`` (:class:`uavrl.learning.guidance.PreviewLabels`;
+    needs ``env.route_preview`` > 0; ``margin``, ``lookahead``, ``replan_distance``,
+    ``line_of_sight`` and ``veer_left`` are the pilot's and unused), a label that is an
+    exact function of the observation.
+    """
+
+    weight: float = 0.0
+    teacher: Literal["pilot", "preview"] = "pilot"
+    margin: float = 4.0
+    lookahead: float = 6.0
+    replan_distance: float = 3.0
+    line_of_sight: bool = False
+    veer_left: float = 0.0
+    gain: float = 1.0
+
+    def __post_init__(self) -> None:
+        _check(self.weight >= 0, "weight", "a number >= 0", self.weight)
+        _check(self.teacher in ("pilot", "preview"), "teacher", "'pilot' or 'preview'", self.teacher)
+        _check(math.isfinite(self.gain) and 0 < self.gain <= 1, "gain", "a number in (0, 1]", self.gain)
+        _check(math.isfinite(self.veer_left) and self.veer_left >= 0, "veer_left", "a finite number >= 0", self.veer_left)
+        _check(self.margin >= 0, "margin", "a number >= 0", self.margin)
+        _check(self.lookahead > 0, "lookahead", "a number > 0", self.lookahead)
+        _check(self.replan_distance > 0, "replan_distance", "a number > 0", self.replan_distance)
+
+
+@dataclass(frozen=True)
+class AlgorithmSection:
+    """``sac``: the paper's 2018 form (V net + target V); ``sac_v2``: twin target Qs,
+    learned temperature; ``td3``; ``ppo``. Table 1's values are the defaults of sac."""
+
+    name: Literal["sac", "sac_v2", "td3", "ppo"] = "sac"
+    lr: float = 3e-4
+    gamma: float = 0.99
+    batch_size: int = 256
+    buffer_size: int = 1_000_000
+    learning_starts: int = 1000
+    updates_per_step: float = 1.0
+    tau: float = 0.005
+    loss_function: Literal["l2", "smooth_l1"] = "l2"
+    sac: SacSection = field(default_factory=SacSection)
+    td3: TD3Section = field(default_factory=TD3Section)
+    ppo: PPOSection = field(default_factory=PPOSection)
+    smoothness: SmoothnessSection = field(default_factory=SmoothnessSection)
+    guidance: GuidanceSection = field(default_factory=GuidanceSection)
+    # Weight of ``|mu(s) - a_expert|^2`` on the demonstrations in each batch
+    # (``curriculum.*.demonstrations``), added to the actor's loss (0: none).
+    imitation: float = 0.0
+    # The learning rate at the end of the run: every optimiser's rate falls linearly
+    # in the timesteps from its own start (lr, sac.alpha_lr) to that times
+    # lr_end / lr (CleanRL's PPO anneals to 0), each batch's updates at the rate of
+    # the timesteps done before it. None: constant.
+    lr_end: float | None = None
+    # SAC and TD3: the critic's target from n-step returns, r_t + ... + gamma^(n-1) r_(t+n-1)
+    # + gamma^n Q(s_(t+n), .), cut at the end of an episode (1: the one-step target).
+    n_steps: int = 1
+
+    def __post_init__(self) -> None:
+        _check(self.lr > 0, "lr", "a number > 0", self.lr)
+        _check(self.n_steps >= 1, "n_steps", "an integer >= 1", self.n_steps)
+        _check(self.n_steps == 1 or self.name != "ppo", "n_steps",
+               "1 for ppo (its advantage is GAE's, algorithm.ppo.gae_lambda); n-step returns are for sac, sac_v2, td3",
+               self.n_steps)
+        _check(self.lr_end is None or 0 <= self.lr_end <= self.lr, "lr_end", f"a number in [0, lr = {self.lr:g}] or null",
+               self.lr_end)
+        _check(self.imitation >= 0, "imitation", "a number >= 0", self.imitation)
+        _check(0 <= self.gamma <= 1, "gamma", "a number in [0, 1]", self.gamma)
+        _check(self.batch_size >= 1, "batch_size", "an integer >= 1", self.batch_size)
+        if self.name == "sac":
+            _check(self.batch_size % 2 == 0, "batch_size", "an even integer (the paper's SAC trains each Q net on half the batch)", self.batch_size)
+        _check(self.buffer_size >= self.batch_size, "buffer_size", f"an integer >= batch_size ({self.batch_size})", self.buffer_size)
+        _check(self.learning_starts >= 0, "learning_starts", "an integer >= 0", self.learning_starts)
+        _check(self.updates_per_step > 0, "updates_per_step", "a number > 0", self.updates_per_step)
+        _check(0 < self.tau <= 1, "tau", "a number in (0, 1]", self.tau)
+
+    @property
+    def off_policy(self) -> bool:
+        return self.name != "ppo"
+
+
+@dataclass(frozen=True)
+class NetworkSection:
+    actor: list[int] = field(default_factory=lambda: [512, 512, 512])
+    critic: list[int] = field(default_factory=lambda: [512, 512, 512])
+    activation: Literal["relu", "tanh", "elu"] = "relu"
+
+    def __post_init__(self) -> None:
+        for k in ("actor", "critic"):
+            v = getattr(self, k)
+            _check(len(v) >= 1 and all(n >= 1 for n in v), k, "a non-empty list of layer widths >= 1", v)
+
+
+@dataclass(frozen=True)
+class SelectSection:
+    """Keep the best actor of the last stage on validation maps (:mod:`uavrl.learning.selection`).
+
+    ``every`` timesteps of the last curriculum stage (0: off, the last actor is kept),
+    the actor flies ``episodes`` episodes, each on its own random validation map, in
+    each of ``modes``, from starts jittered by ``jitter_radius`` / ``jitter_heading_deg``.
+    The chosen actor: of those within ``tolerance`` of the best mean success, the one
+    with the least ``prefer`` (``M_a`` or ``M_l`` of the first mode).
+    """
+
+    every: int = 0
+    episodes: int = 200
+    modes: list[Literal["deterministic", "stochastic"]] = field(default_factory=lambda: ["deterministic"])
+    jitter_radius: float = 5.0
+    jitter_heading_deg: float = 10.0
+    tolerance: float = 0.0  # candidates within this of the best mean success compete on `prefer`
+    prefer: Literal["smoothness", "length"] = "smoothness"  # M_a or M_l of the first mode
+    emergent: float = 0.0  # share of validation maps with an emergent threat across the line (as test II)
+
+    def __post_init__(self) -> None:
+        _check(self.every >= 0, "every", "an integer >= 0 (0: off)", self.every)
+        _check(0.0 <= self.tolerance <= 1.0, "tolerance", "a success rate in [0, 1]", self.tolerance)
+        _check(0.0 <= self.emergent <= 1.0, "emergent", "a probability in [0, 1]", self.emergent)
+        _check(self.episodes >= 1, "episodes", "an integer >= 1", self.episodes)
+        _check(len(self.modes) >= 1 and len(set(self.modes)) == len(self.modes), "modes",
+               "a non-empty list of distinct modes (deterministic, stochastic)", self.modes)
+        _check(self.jitter_radius >= 0, "jitter_radius", "a number >= 0", self.jitter_radius)
+        _check(self.jitter_heading_deg >= 0, "jitter_heading_deg", "a number >= 0", self.jitter_heading_deg)
+
+    @property
+    def enabled(self) -> bool:
+        return self.every > 0
+
+
+@dataclass(frozen=True)
+class TrainingSection:
+    seed: int = 0
+    device: str = "cpu"
+    carry_buffer: bool = True  # the replay buffer carries over to the next stage
+    checkpoint_every: int = 10_000  # timesteps
+    checkpoint_buffer: bool = True  # save the replay buffer (its filled part) in checkpoints
+    checkpoint_artifacts: bool = True  # also log each checkpoint as the run's MLflow artifact checkpoint/checkpoint.pt
+    log_every: int = 1000  # timesteps
+    precision: Literal["float32", "bf16"] = "float32"
+    compile: bool = False
+    output_dir: str = "outputs"
+    progress: bool = True
+    select: SelectSection = field(default_factory=SelectSection)
+
+    def __post_init__(self) -> None:
+        _check(self.checkpoint_every >= 1, "checkpoint_every", "an integer >= 1", self.checkpoint_every)
+        _check(self.log_every >= 1, "log_every", "an integer >= 1", self.log_every)
+        import torch
+
+        try:
+            torch.device(self.device)
+        except (RuntimeError, TypeError):
+            raise ValueError(f"device: expected a torch device such as 'cpu' or 'cuda', got {self.device!r}") from None
+
+
+@dataclass(frozen=True)
+class EvaluationSection:
+    scenarios: list[Any] = field(default_factory=list)
+    episodes: int = 100
+    mode: Literal["deterministic", "stochastic"] = "deterministic"
+    jitter_radius: float = 0.0
+    jitter_heading_deg: float = 0.0
+
+    def __post_init__(self) -> None:
+        _check(self.episodes >= 1, "episodes", "an integer >= 1", self.episodes)
+        _check(self.jitter_radius >= 0, "jitter_radius", "a number >= 0", self.jitter_radius)
+        _check(self.jitter_heading_deg >= 0, "jitter_heading_deg", "a number >= 0", self.jitter_heading_deg)
+
+
+@dataclass(frozen=True)
+class TrackingSection:
+    enabled: bool = True
+    experiment: str = "uavrl"
+    run_name: str | None = None
+    tracking_uri: str | None = None  # None: $MLFLOW_TRACKING_URI, else sqlite:///mlflow.db
+    # Seconds the end of a run waits for an unreachable server before it keeps the
+    # undelivered points on disk (``uavrl train --resume`` delivers them).
+    drain_timeout: float = 30.0
+
+    def __post_init__(self) -> None:
+        _check(self.drain_timeout >= 0, "drain_timeout", "a number of seconds >= 0", self.drain_timeout)
+
+
+@dataclass(frozen=True)
+class Recipe:
+    name: str = "recipe"
+    env: EnvSection = field(default_factory=EnvSection)
+    algorithm: AlgorithmSection = field(default_factory=AlgorithmSection)
+    network: NetworkSection = field(default_factory=NetworkSection)
+    curriculum: list[Stage] = field(default_factory=lambda: [Stage()])
+    training: TrainingSection = field(default_factory=TrainingSection)
+    evaluation: EvaluationSection = field(default_factory=EvaluationSection)
+    tracking: TrackingSection = field(default_factory=TrackingSection)
+
+    def __post_init__(self) -> None:
+        _check(len(self.curriculum) >= 1, "curriculum", "at least one stage", self.curriculum)
+        if self.curriculum and any(s.demonstrations for s in self.curriculum):
+            _check(self.algorithm.off_policy, "curriculum", "no demonstrations with PPO (they go into a replay buffer)",
+                   [s.demonstrations for s in self.curriculum])
+        g = self.algorithm.guidance
+        if g.weight > 0 and g.teacher == "preview":
+            _check(self.env.route_preview > 0, "algorithm.guidance.teacher",
+                   "'pilot' unless env.route_preview > 0 (the 'preview' teacher reads the preview)", g.teacher)
+            _check(not self.uses_demonstrations, "algorithm.guidance.teacher",
+                   "'pilot' where a stage has demonstrations (their labels are the pilot's own actions)", g.teacher)
+        if self.algorithm.imitation > 0:
+            _check(any(s.demonstrations for s in self.curriculum), "algorithm.imitation",
+                   "a stage with demonstrations > 0 where algorithm.imitation > 0 (it imitates them)", self.algorithm.imitation)
+
+    @property
+    def uses_demonstrations(self) -> bool:
+        return any(s.demonstrations for s in self.curriculum)
+
+    @property
+    def total_timesteps(self) -> int:
+        return sum(s.timesteps for s in self.curriculum)
+
+
+# ---------------------------------------------------------------------------
+# Building typed sections from mappings
+
+
+def _type_name(tp: Any) -> str:
+    origin = typing.get_origin(tp)
+    if origin is Literal:
+        return "one of " + ", ".join(repr(a) for a in typing.get_args(tp))
+    if origin in (typing.Union, types.UnionType):
+        return " or ".join(_type_name(a) for a in typing.get_args(tp))
+    if origin is list:
+        return f"a list of {_type_name(typing.get_args(tp)[0])}"
+    if tp is type(None):
+        return "null"
+    if dataclasses.is_dataclass(tp) or tp is dict:
+        return "a mapping"
+    return {int: "an integer", float: "a number", bool: "true or false", str: "a string"}.get(tp, str(tp))
+
+
+def _convert(value: Any, tp: Any, key: str, source: Mapping[str, str]) -> Any:
+    origin = typing.get_origin(tp)
+    where = source.get(key, source.get("", "<recipe>"))
+
+    def fail() -> RecipeError:
+        return RecipeError(f"{where}:{key}: expected {_type_name(tp)}, got {value!r}")
+
+    if tp is Any:
+        return value
+    if tp is dict or origin is dict:
+        if not isinstance(value, Mapping):
+            raise fail()
+        return dict(value)
+    if origin is Literal:
+        if value not in typing.get_args(tp):
+            raise fail()
+        return value
+    if origin in (typing.Union, types.UnionType):
+        args = typing.get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        for a in args:
+            if a is type(None):
+                continue
+            try:
+                return _convert(value, a, key, source)
+            except RecipeError:
+                continue
+        raise fail()
+    if origin is list:
+        if not isinstance(value, list):
+            raise fail()
+        (item,) = typing.get_args(tp)
+        return [_convert(v, item, f"{key}.{i}", source) for i, v in enumerate(value)]
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, Mapping):
+            raise fail()
+        return _build(tp, value, key, source)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise fail()
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise fail()
+        return value
+    if tp is float:
+        if isinstance(value, str):
+            # YAML 1.1 reads 1e-3 (no dot) as a string; accept what a person means.
+            try:
+                number = float(value)
+            except ValueError:
+                raise fail() from None
+            if not math.isfinite(number):
+                raise fail()
+            return number
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise fail()
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise fail()
+        return value
+    raise fail()  # pragma: no cover
+
+
+def _build(cls: type, data: Mapping[str, Any], prefix: str, source: Mapping[str, str]) -> Any:
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    for k in data:
+        if k not in names:
+            key = f"{prefix}.{k}" if prefix else str(k)
+            where = source.get(key, source.get("", "<recipe>"))
+            raise RecipeError(f"{where}:{key}: unknown key; expected one of {', '.join(names)}")
+    kwargs = {}
+    for name in names:
+        if name in data:
+            key = f"{prefix}.{name}" if prefix else name
+            kwargs[name] = _convert(data[name], hints[name], key, source)
+    try:
+        return cls(**kwargs)
+    except ValueError as exc:
+        msg = str(exc)
+        field_name = msg.split(":", 1)[0]
+        key = f"{prefix}.{field_name}" if prefix else field_name
+        where = source.get(key, source.get(prefix, source.get("", "<recipe>")))
+        raise RecipeError(f"{where}:{key}:{msg.split(':', 1)[1] if ':' in msg else ' ' + msg}") from None
+
+
+def _validate_scenarios(recipe: Recipe, source: Mapping[str, str]) -> None:
+    checks = [(f"curriculum.{i}.scenario", s.scenario) for i, s in enumerate(recipe.curriculum)]
+    checks += [(f"evaluation.scenarios.{i}", s) for i, s in enumerate(recipe.evaluation.scenarios)]
+    for key, scenario in checks:
+        where = source.get(key, source.get("", "<recipe>"))
+        if not isinstance(scenario, (str, Mapping)):
+            raise RecipeError(f"{where}:{key}: expected a scenario name, a YAML path or a mapping, got {scenario!r}")
+        try:
+            resolve_scenario(scenario, f"{where}:{key}")
+        except ScenarioError as exc:
+            text = str(exc)
+            if not text.startswith(f"{where}:{key}"):
+                text = f"{where}:{key}: {text}"
+            raise RecipeError(text) from None
+
+
+def recipe_from_mapping(data: Mapping[str, Any], source: Mapping[str, str] | str = "<recipe>") -> Recipe:
+    """Build and validate a :class:`Recipe` from a mapping (``extends`` already resolved)."""
+    src = {"": source} if isinstance(source, str) else dict(source)
+    recipe = _build(Recipe, data, "", src)
+    _validate_scenarios(recipe, src)
+    return recipe
+
+
+# ---------------------------------------------------------------------------
+# Files, inheritance, overrides
+
+
+def _read_yaml(path: Path, key: str = "") -> dict[str, Any]:
+    if not path.is_file():
+        raise RecipeError(f"{path}:{key or '<file>'}: no such recipe file")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise RecipeError(f"{path}:<file>: not valid YAML: {exc}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise RecipeError(f"{path}:<file>: expected a mapping at the top level, got {type(data).__name__}")
+    return data
+
+
+def _merge(base: dict, over: Mapping, origin: str, source: dict[str, str], prefix: str = "") -> dict:
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        key = f"{prefix}.{k}" if prefix else str(k)
+        if isinstance(v, Mapping) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v, origin, source, key)
+        else:
+            out[k] = copy.deepcopy(v)
+            for existing in [s for s in source if s == key or s.startswith(key + ".")]:
+                del source[existing]
+            _mark(v, key, origin, source)
+    return out
+
+
+def _mark(value: Any, key: str, origin: str, source: dict[str, str]) -> None:
+    source[key] = origin
+    if isinstance(value, Mapping):
+        for k, v in value.items():
+            _mark(v, f"{key}.{k}", origin, source)
+    elif isinstance(value, list):
+        for i, v in enumerate(value):
+            _mark(v, f"{key}.{i}", origin, source)
+
+
+def _load_tree(path: Path, source: dict[str, str], seen: tuple[Path, ...] = ()) -> dict[str, Any]:
+    path = path.resolve() if path.is_absolute() else path
+    if path.resolve() in [p.resolve() for p in seen]:
+        raise RecipeError(f"{path}:extends: recipes extend each other in a cycle")
+    data = _read_yaml(path)
+    parent = data.pop("extends", None) or data.pop("defaults", None)
+    base: dict[str, Any] = {}
+    if parent is not None:
+        if not isinstance(parent, str):
+            raise RecipeError(f"{path}:extends: expected a path to a recipe file, got {parent!r}")
+        parent_path = (path.parent / parent) if not Path(parent).is_absolute() else Path(parent)
+        if not parent_path.is_file():
+            raise RecipeError(f"{path}:extends: no such recipe file {parent_path}")
+        base = _load_tree(parent_path, source, (*seen, path))
+    return _merge(base, data, str(path), source)
+
+
+def _set_path(data: dict[str, Any], dotted: str, value: Any, origin: str) -> None:
+    parts = dotted.split(".")
+    node: Any = data
+    for i, p in enumerate(parts[:-1]):
+        key = ".".join(parts[: i + 1])
+        if isinstance(node, list):
+            if not p.isdigit() or int(p) >= len(node):
+                raise RecipeError(f"{origin}:{key}: expected an index below {len(node)}")
+            node = node[int(p)]
+        else:
+            if p not in node or node[p] is None:
+                node[p] = {}
+            node = node[p]
+            if not isinstance(node, (dict, list)):
+                raise RecipeError(f"{origin}:{key}: is a value, not a section")
+    last = parts[-1]
+    if isinstance(node, list):
+        if not last.isdigit() or int(last) >= len(node):
+            raise RecipeError(f"{origin}:{dotted}: expected an index below {len(node)}")
+        node[int(last)] = value
+    else:
+        node[last] = value
+
+
+def apply_overrides(data: dict[str, Any], overrides: Sequence[str], source: dict[str, str]) -> dict[str, Any]:
+    """Apply ``key.path=value`` overrides (values parsed as YAML) to a recipe mapping."""
+    data = copy.deepcopy(data)
+    for item in overrides:
+        if "=" not in item:
+            raise RecipeError(f"command line:{item}: expected key.path=value")
+        key, text = item.split("=", 1)
+        key = key.strip()
+        try:
+            value = yaml.safe_load(text)
+        except yaml.YAMLError:
+            value = text
+        origin = f"command line ({item})"
+        _set_path(data, key, value, origin)
+        _mark(value, key, origin, source)
+    return data
+
+
+def load_recipe(path: str | Path, overrides: Sequence[str] = ()) -> Recipe:
+    """Load ``path`` (resolving ``extends``), apply overrides, validate."""
+    data, source = load_recipe_mapping(path, overrides)
+    return recipe_from_mapping(data, source)
+
+
+def load_recipe_mapping(path: str | Path, overrides: Sequence[str] = ()) -> tuple[dict[str, Any], dict[str, str]]:
+    path = Path(path)
+    source: dict[str, str] = {"": str(path)}
+    data = _load_tree(path, source)
+    data.setdefault("name", path.stem)
+    # Overrides may name any key, also one the files leave at its default.
+    data = _merge(recipe_to_dict(Recipe()), data, str(path), {})
+    data = apply_overrides(data, overrides, source)
+    # Scenario paths in a recipe are relative to the file that names them.
+    for i, stage in enumerate(data.get("curriculum", []) or []):
+        _relative_scenario(stage, "scenario", source.get(f"curriculum.{i}.scenario", str(path)))
+    return data, source
+
+
+def _relative_scenario(node: Any, key: str, origin: str) -> None:
+    if isinstance(node, dict) and isinstance(node.get(key), str) and node[key].endswith((".yaml", ".yml")):
+        p = Path(node[key])
+        if not p.is_absolute() and not origin.startswith("command line"):
+            node[key] = str(Path(origin).parent / p)
+
+
+def recipe_to_dict(recipe: Recipe) -> dict[str, Any]:
+    """The fully resolved recipe as plain data (for MLflow and checkpoints)."""
+    return dataclasses.asdict(recipe)
+
+
+def self_contained(data: dict[str, Any]) -> dict[str, Any]:
+    """``recipe_to_dict``'s data with every scenario file replaced by its mapping, so the
+    recipe loads on a machine without those files (a shipped ``model.pt``)."""
+    from uavrl.world.scenarios import PAPER_SCENARIOS
+
+    def inline(scenario: Any) -> Any:
+        if isinstance(scenario, str) and scenario not in PAPER_SCENARIOS and Path(scenario).is_file():
+            return dict(_read_yaml(Path(scenario)))
+        return scenario
+
+    out = copy.deepcopy(data)
+    for stage in out.get("curriculum", []):
+        stage["scenario"] = inline(stage["scenario"])
+    ev = out.get("evaluation", {})
+    ev["scenarios"] = [inline(s) for s in ev.get("scenarios", [])]
+    return out
+
+
+def flatten(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """``{"a": {"b": 1}}`` -> ``{"a.b": 1}`` (lists by index)."""
+    out: dict[str, Any] = {}
+    for k, v in data.items():
+        key = f"{prefix}.{k}" if prefix else str(k)
+        if isinstance(v, Mapping):
+            out.update(flatten(v, key))
+        elif isinstance(v, list) and v and all(isinstance(x, Mapping) for x in v):
+            for i, x in enumerate(v):
+                out.update(flatten(x, f"{key}.{i}"))
+        else:
+            out[key] = v
+    return out
+
+
+def stage_scenario(stage: Stage) -> Scenario:
+    return resolve_scenario(stage.scenario)
