@@ -71,7 +71,8 @@ def test_the_old_module_names_work_for_one_release_with_a_warning():
             "warnings.simplefilter('error', DeprecationWarning)\n"
             "import uavrl.transforms, uavrl.world.transforms\n"
             "assert uavrl.transforms is uavrl.world.transforms\n"
-            "for old, new in %r.items():\n"
+            "from uavrl._compat import MOVED\n"
+            "for old, new in MOVED.items():\n"
             "    if old == 'uavrl.transforms': continue\n"
             "    try:\n"
             "        importlib.import_module(old)\n"
@@ -80,12 +81,12 @@ def test_the_old_module_names_work_for_one_release_with_a_warning():
             "    else:\n"
             "        raise AssertionError(old + ' did not warn')\n"
             "warnings.simplefilter('ignore', DeprecationWarning)\n"
-            "for old, new in %r.items():\n"
+            "for old, new in MOVED.items():\n"
             "    sys.modules.pop(old, None)\n"
             "    assert importlib.import_module(old) is importlib.import_module(new), old\n"
             "from uavrl.algos.sac import SAC\n"
             "from uavrl.learning.algos.sac import SAC as S2\n"
-            "assert SAC is S2\n") % (MOVED, MOVED)
+            "assert SAC is S2\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr[-3000:]
     assert set(MOVED.values()) <= {m for m in MOVED.values() if importlib.util.find_spec(m)}
