@@ -413,15 +413,13 @@ def test_a_fixed_alpha_stays_fixed_and_has_no_optimiser(name):
 
 
 @pytest.mark.parametrize("name", ["sac", "sac_v2"])
-def test_auto_alpha_is_learned_from_alpha_init(name):
-    import math
-
-    algo = _tiny(name, "algorithm.sac.alpha=auto", "algorithm.sac.alpha_init=0.5", "algorithm.lr=0.01")
+def test_auto_alpha_is_learned_from_one(name):
+    algo = _tiny(name, "algorithm.sac.alpha=auto", "algorithm.lr=0.01")
     assert "alpha" in algo.optimisers and algo.loss.log_alpha.requires_grad
-    assert algo.loss.log_alpha.item() == pytest.approx(math.log(0.5))
+    assert algo.loss.log_alpha.item() == 0.0
     for k in range(3):
         algo.update(_batch(32, seed=k))
-    assert abs(algo.loss.log_alpha.item() - math.log(0.5)) > 1e-3
+    assert abs(algo.loss.log_alpha.item()) > 1e-3
 
 
 def _obs_batch(n: int, seed: int = 1) -> TensorDict:

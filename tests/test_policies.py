@@ -33,7 +33,6 @@ def test_a_policy_file_stands_alone_and_old_files_still_load(tmp_path, monkeypat
 
     import uavrl.learning.algos
     import uavrl.learning.policies
-    from uavrl.config.recipes import recipe_from_mapping
     from uavrl.learning.nets import actor_config
     from uavrl.records.checkpoint import load_checkpoint, save_checkpoint
 
@@ -48,7 +47,7 @@ def test_a_policy_file_stands_alone_and_old_files_still_load(tmp_path, monkeypat
         with torch.no_grad():
             return actor(TensorDict({"observation": obs}, batch_size=[64]))["action" if name == "td3" else "loc"]
 
-    state["policy"] = actor_config(rebuilt, recipe_from_mapping(state["recipe"]).network, recipe.env.observation_size,
+    state["policy"] = actor_config(rebuilt, recipe.network, recipe.env.observation_size,
                                    "map-wide")
     new = tmp_path / "new.pt"
     save_checkpoint(state, new)

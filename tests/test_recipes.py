@@ -158,43 +158,47 @@ def test_sac_alpha_auto_or_a_number():
         return load_recipe(RECIPES / "sac.yaml", list(overrides)).algorithm.sac
 
     default = sac()
-    assert default.learns_alpha and default.initial_alpha == 1.0
-    auto = sac("algorithm.sac.alpha=auto", "algorithm.sac.alpha_init=0.5")
-    assert auto.alpha == "auto" and auto.learns_alpha and auto.initial_alpha == 0.5
+    assert default.alpha == "auto" and default.learns_alpha and default.initial_alpha == 1.0
     fixed = sac("algorithm.sac.alpha=0.2")
     assert fixed.alpha == 0.2 and not fixed.learns_alpha and fixed.initial_alpha == 0.2
     assert sac("algorithm.sac.alpha=1e-2").initial_alpha == 0.01  # YAML 1.1 reads 1e-2 as a string
-    assert not sac("algorithm.sac.alpha=0.2", "algorithm.sac.fixed_alpha=true", "algorithm.sac.alpha_init=0.2").learns_alpha
-    # Older recipes: fixed_alpha fixes the temperature at alpha_init.
-    legacy = sac("algorithm.sac.fixed_alpha=true", "algorithm.sac.alpha_init=0.3")
-    assert not legacy.learns_alpha and legacy.initial_alpha == 0.3
 
 
 def test_sac_alpha_round_trips_and_old_saved_recipes_load():
-    from uavrl.config.recipes import recipe_from_mapping
+    """A recipe saved by an earlier release (SAC's temperature in three keys, keys since
+    removed) loads in today's form; a removed key saved with another value than the one
+    every run used is refused, naming it."""
+    from uavrl.config.recipes import REMOVED_KEYS, recipe_from_mapping
 
     r = load_recipe(RECIPES / "sac.yaml", ["algorithm.sac.alpha=0.2"])
     assert recipe_from_mapping(recipe_to_dict(r)) == r
     old = recipe_to_dict(load_recipe(RECIPES / "sac.yaml"))
-    old["algorithm"]["sac"] = {"alpha_init": 0.4, "fixed_alpha": False, "target_entropy": None, "alpha_lr": None}
-    s = recipe_from_mapping(old, "model.pt").algorithm.sac
-    assert s.learns_alpha and s.initial_alpha == 0.4
+    old["algorithm"].update(loss_function="l2")
+    old["algorithm"]["ppo"].update(critic_coef=0.5, max_grad_norm=0.5)
+    old["env"]["apf"]["classic_min_distance"] = 1e-3
+    old["training"]["checkpoint_artifacts"] = True
+    old["algorithm"]["sac"] = {"alpha": None, "alpha_init": 0.4, "fixed_alpha": False, "target_entropy": None,
+                               "alpha_lr": None}
+    s = recipe_from_mapping(old, "model.pt", saved=True).algorithm.sac
+    assert s.alpha == "auto"  # a learned temperature: where it is now is in the checkpoint's state
     old["algorithm"]["sac"]["fixed_alpha"] = True
-    s = recipe_from_mapping(old, "model.pt").algorithm.sac
+    s = recipe_from_mapping(old, "model.pt", saved=True).algorithm.sac
     assert not s.learns_alpha and s.initial_alpha == 0.4
+    assert recipe_from_mapping(old, "model.pt", saved=True).algorithm.lr == r.algorithm.lr
+    for key in REMOVED_KEYS:
+        with pytest.raises(RecipeError, match=rf"^command line \(.*\):{key}: unknown key \(removed"):
+            load_recipe(RECIPES / "sac.yaml", [f"{key}={REMOVED_KEYS[key]}"])
+    old["algorithm"]["loss_function"] = "smooth_l1"
+    with pytest.raises(RecipeError, match=r"^model.pt:algorithm.loss_function: this key is gone"):
+        recipe_from_mapping(old, "model.pt", saved=True)
 
 
 BAD_ALPHA = [
     (["algorithm.sac.alpha=-1"], "algorithm.sac.alpha: expected 'auto' or a number > 0, got -1.0"),
     (["algorithm.sac.alpha=0"], "algorithm.sac.alpha: expected 'auto' or a number > 0, got 0.0"),
-    (["algorithm.sac.alpha=foo"], "algorithm.sac.alpha: expected a number or one of 'auto' or null, got 'foo'"),
-    (["algorithm.sac.alpha=true"], "algorithm.sac.alpha: expected a number or one of 'auto' or null, got True"),
-    (["algorithm.sac.alpha=0.2", "algorithm.sac.fixed_alpha=false"],
-     "algorithm.sac.fixed_alpha: expected true or null with alpha: 0.2 (a number fixes the temperature), got False"),
-    (["algorithm.sac.alpha=0.2", "algorithm.sac.alpha_init=0.5"], "algorithm.sac.alpha_init: expected null or 0.2 with alpha: 0.2"),
-    (["algorithm.sac.alpha=auto", "algorithm.sac.fixed_alpha=true"],
-     "algorithm.sac.fixed_alpha: expected false or null with alpha: auto (a learned temperature), got True"),
-    (["algorithm.sac.alpha_init=-2"], "algorithm.sac.alpha_init: expected a number > 0 or null, got -2.0"),
+    (["algorithm.sac.alpha=foo"], "algorithm.sac.alpha: expected a number or one of 'auto', got 'foo'"),
+    (["algorithm.sac.alpha=true"], "algorithm.sac.alpha: expected a number or one of 'auto', got True"),
+    (["algorithm.sac.alpha_init=0.5"], "algorithm.sac.alpha_init: unknown key; expected one of alpha, target_entropy"),
 ]
 
 
@@ -208,11 +212,11 @@ def test_bad_sac_alpha_names_the_key(overrides, message):
 
 def test_bad_sac_alpha_in_a_file_names_the_file(tmp_path):
     f = tmp_path / "mine.yaml"
-    f.write_text(f"extends: {RECIPES / 'sac.yaml'}\nalgorithm:\n  sac: {{alpha: 0.1, alpha_init: 0.7}}\n")
-    with pytest.raises(RecipeError, match=rf"^{f}:algorithm.sac.alpha_init: expected null or 0.1 with alpha: 0.1"):
-        load_recipe(f)
     f.write_text(f"extends: {RECIPES / 'sac.yaml'}\nalgorithm:\n  sac: {{alpha: automatic}}\n")
-    with pytest.raises(RecipeError, match=rf"^{f}:algorithm.sac.alpha: expected a number or one of 'auto' or null"):
+    with pytest.raises(RecipeError, match=rf"^{f}:algorithm.sac.alpha: expected a number or one of 'auto'"):
+        load_recipe(f)
+    f.write_text(f"defaults: {RECIPES / 'sac.yaml'}\n")
+    with pytest.raises(RecipeError, match=rf"^{f}:defaults: unknown key; the parent recipe is named by `extends:`"):
         load_recipe(f)
 
 

@@ -153,46 +153,26 @@ class Stage:
 
 @dataclass(frozen=True)
 class SacSection:
-    """The temperature: ``alpha: auto`` (the default) learns it from ``alpha_init``
-    towards ``target_entropy``; ``alpha: <number>`` fixes it at that value.
+    """The temperature: ``alpha: auto`` (the default) learns it, from 1.0, towards
+    ``target_entropy``; ``alpha: <number>`` fixes it at that value."""
 
-    ``fixed_alpha: true`` (older recipes) fixes it at ``alpha_init``, the same as
-    ``alpha: <alpha_init>``. ``null`` in ``alpha``, ``alpha_init`` and ``fixed_alpha``
-    means not set (``alpha`` auto, ``alpha_init`` 1.0, ``fixed_alpha`` false), so
-    that a contradiction between them can be told from a default.
-    """
-
-    alpha: float | Literal["auto"] | None = None  # None: auto (unless the legacy fixed_alpha)
-    alpha_init: float | None = None  # None: 1.0 (or alpha's number)
-    fixed_alpha: bool | None = None  # legacy; None: false (or true with a number in alpha)
+    alpha: float | Literal["auto"] = "auto"
     target_entropy: float | None = None  # None: -dim(action)
     alpha_lr: float | None = None  # None: algorithm.lr
 
     def __post_init__(self) -> None:
-        _check(self.alpha in (None, "auto") or self.alpha > 0, "alpha", "'auto' or a number > 0", self.alpha)
-        _check(self.alpha_init is None or self.alpha_init > 0, "alpha_init", "a number > 0 or null", self.alpha_init)
+        _check(self.alpha == "auto" or self.alpha > 0, "alpha", "'auto' or a number > 0", self.alpha)
         _check(self.alpha_lr is None or self.alpha_lr > 0, "alpha_lr", "a number > 0 or null", self.alpha_lr)
-        if isinstance(self.alpha, float):
-            _check(self.fixed_alpha is not False, "fixed_alpha",
-                   f"true or null with alpha: {self.alpha:g} (a number fixes the temperature)", self.fixed_alpha)
-            _check(self.alpha_init is None or self.alpha_init == self.alpha, "alpha_init",
-                   f"null or {self.alpha:g} with alpha: {self.alpha:g} (a fixed temperature has no separate "
-                   "initial value; alpha_init is where alpha: auto starts)", self.alpha_init)
-        elif self.alpha == "auto":
-            _check(not self.fixed_alpha, "fixed_alpha", "false or null with alpha: auto (a learned temperature)",
-                   self.fixed_alpha)
 
     @property
     def learns_alpha(self) -> bool:
         """Whether the temperature is learned (an alpha optimiser exists)."""
-        return self.alpha in (None, "auto") and not self.fixed_alpha
+        return self.alpha == "auto"
 
     @property
     def initial_alpha(self) -> float:
         """The temperature's value at the start (the fixed value when not learned)."""
-        if isinstance(self.alpha, float):
-            return self.alpha
-        return 1.0 if self.alpha_init is None else self.alpha_init
+        return 1.0 if self.alpha == "auto" else float(self.alpha)
 
 
 @dataclass(frozen=True)
@@ -219,15 +199,12 @@ class PPOSection:
     clip_epsilon: float = 0.2
     gae_lambda: float = 0.95
     entropy_coef: float = 0.0
-    critic_coef: float = 0.5
-    max_grad_norm: float = 0.5
 
     def __post_init__(self) -> None:
         _check(self.frames_per_batch >= 1, "frames_per_batch", "an integer >= 1", self.frames_per_batch)
         _check(self.epochs >= 1, "epochs", "an integer >= 1", self.epochs)
         _check(0 < self.clip_epsilon < 1, "clip_epsilon", "a number in (0, 1)", self.clip_epsilon)
         _check(0 <= self.gae_lambda <= 1, "gae_lambda", "a number in [0, 1]", self.gae_lambda)
-        _check(self.max_grad_norm > 0, "max_grad_norm", "a number > 0", self.max_grad_norm)
 
 
 @dataclass(frozen=True)
@@ -320,7 +297,6 @@ class AlgorithmSection:
     learning_starts: int = 1000
     updates_per_step: float = 1.0
     tau: float = 0.005
-    loss_function: Literal["l2", "smooth_l1"] = "l2"
     sac: SacSection = field(default_factory=SacSection)
     td3: TD3Section = field(default_factory=TD3Section)
     ppo: PPOSection = field(default_factory=PPOSection)
@@ -415,7 +391,6 @@ class TrainingSection:
     carry_buffer: bool = True  # the replay buffer carries over to the next stage
     checkpoint_every: int = 10_000  # timesteps
     checkpoint_buffer: bool = True  # save the replay buffer (its filled part) in checkpoints
-    checkpoint_artifacts: bool = True  # also log each checkpoint as the run's MLflow artifact checkpoint/checkpoint.pt
     log_every: int = 1000  # timesteps
     precision: Literal["float32", "bf16"] = "float32"
     compile: bool = False
@@ -589,7 +564,8 @@ def _build(cls: type, data: Mapping[str, Any], prefix: str, source: Mapping[str,
         if k not in names:
             key = f"{prefix}.{k}" if prefix else str(k)
             where = source.get(key, source.get("", "<recipe>"))
-            raise RecipeError(f"{where}:{key}: unknown key; expected one of {', '.join(names)}")
+            gone = f" (removed: every run uses {REMOVED_KEYS[key]!r})" if key in REMOVED_KEYS else ""
+            raise RecipeError(f"{where}:{key}: unknown key{gone}; expected one of {', '.join(names)}")
     kwargs = {}
     for name in names:
         if name in data:
@@ -621,9 +597,49 @@ def _validate_scenarios(recipe: Recipe, source: Mapping[str, str]) -> None:
             raise RecipeError(text) from None
 
 
-def recipe_from_mapping(data: Mapping[str, Any], source: Mapping[str, str] | str = "<recipe>") -> Recipe:
-    """Build and validate a :class:`Recipe` from a mapping (``extends`` already resolved)."""
+#: Keys of earlier releases, gone from the recipe (each had one value that every run used),
+#: with that value. A recipe saved in a model, a checkpoint or a run carries them; it
+#: loads when each holds that value. A file of the user's naming one fails as any unknown
+#: key does, with this hint.
+REMOVED_KEYS = {
+    "algorithm.loss_function": "l2",
+    "algorithm.ppo.critic_coef": 0.5,
+    "algorithm.ppo.max_grad_norm": 0.5,
+    "env.apf.classic_min_distance": 1e-3,
+    "training.checkpoint_artifacts": True,
+}
+
+
+def _saved_form(data: Mapping[str, Any], source: str) -> dict[str, Any]:
+    """A recipe saved by an earlier release in today's form: its removed keys dropped
+    (:data:`REMOVED_KEYS`; another value than the one every run used is an error), and
+    SAC's temperature in one key (``fixed_alpha: true`` with ``alpha_init: x`` is
+    ``alpha: x``; a learned temperature's start lives in the checkpoint's state)."""
+    data = copy.deepcopy(dict(data))
+    for key, value in REMOVED_KEYS.items():
+        *path, last = key.split(".")
+        node = data
+        for part in path:
+            node = node.get(part) if isinstance(node, dict) else None
+        if isinstance(node, dict) and last in node and node.pop(last) != value:
+            raise RecipeError(f"{source}:{key}: this key is gone (every run now uses {value!r}); "
+                              "the file was saved with another value")
+    sac = data.get("algorithm", {}).get("sac") if isinstance(data.get("algorithm"), dict) else None
+    if isinstance(sac, dict) and ("alpha_init" in sac or "fixed_alpha" in sac):
+        start, fixed = sac.pop("alpha_init", None), sac.pop("fixed_alpha", None)
+        if sac.get("alpha") in (None, "auto"):
+            sac["alpha"] = float(start if start is not None else 1.0) if fixed else "auto"
+    return data
+
+
+def recipe_from_mapping(data: Mapping[str, Any], source: Mapping[str, str] | str = "<recipe>",
+                        saved: bool = False) -> Recipe:
+    """Build and validate a :class:`Recipe` from a mapping (``extends`` already resolved).
+    ``saved``: the recipe a model, checkpoint or run was saved with, maybe by an earlier
+    release (:func:`_saved_form`)."""
     src = {"": source} if isinstance(source, str) else dict(source)
+    if saved:
+        data = _saved_form(data, src.get("", "<recipe>"))
     recipe = _build(Recipe, data, "", src)
     _validate_scenarios(recipe, src)
     return recipe
@@ -676,7 +692,9 @@ def _load_tree(path: Path, source: dict[str, str], seen: tuple[Path, ...] = ()) 
     if path.resolve() in [p.resolve() for p in seen]:
         raise RecipeError(f"{path}:extends: recipes extend each other in a cycle")
     data = _read_yaml(path)
-    parent = data.pop("extends", None) or data.pop("defaults", None)
+    if "defaults" in data:
+        raise RecipeError(f"{path}:defaults: unknown key; the parent recipe is named by `extends:`")
+    parent = data.pop("extends", None)
     base: dict[str, Any] = {}
     if parent is not None:
         if not isinstance(parent, str):

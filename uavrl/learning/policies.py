@@ -35,7 +35,7 @@ def load_policy(source: str | Path, tracking_uri: str | None = None) -> tuple[nn
             raise FileNotFoundError(f"{source}: neither a model/checkpoint file nor an MLflow run with model/model.pt ({exc})") from None
         p = Path(local)
     state = load_checkpoint(p)
-    recipe = recipe_from_mapping(state["recipe"], str(p))
+    recipe = recipe_from_mapping(state["recipe"], str(p), saved=True)
     if "policy" in state and "actor" in state:  # the network's config is in the file: nothing else is built
         actor = actor_from_config(state["policy"])
         actor.load_state_dict(state["actor"])

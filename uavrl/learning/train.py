@@ -572,7 +572,7 @@ def _load_resume(resume: str | Path, recipe: Recipe | None) -> tuple[Recipe, dic
         ckpt["output_dir"] = str(path.parent)  # the run continues in this machine's folder
     else:
         ckpt = load_checkpoint(path, "cpu")
-    return recipe_from_mapping(ckpt["recipe"], f"checkpoint {resume}"), ckpt, path
+    return recipe_from_mapping(ckpt["recipe"], f"checkpoint {resume}", saved=True), ckpt, path
 
 
 def _open_run(recipe: Recipe, ckpt: dict[str, Any] | None, ckpt_path: Path | None, run_id: str | None,
@@ -756,8 +756,8 @@ class _Run:
                 _STOP["writing"] = False
             if cadence:
                 state.last_checkpoint = state.total_frames
-            if t.checkpoint_artifacts:  # any machine with the tracking server can resume it
-                self.tracker.log_artifact(self.ckpt_path, CHECKPOINT_ARTIFACT.rsplit("/", 1)[0])
+            # the run's artifact too: any machine with the tracking server can resume it
+            self.tracker.log_artifact(self.ckpt_path, CHECKPOINT_ARTIFACT.rsplit("/", 1)[0])
         if _STOP["hard"]:
             raise KeyboardInterrupt
 

@@ -707,7 +707,7 @@ def ship_policies(study: str, out_dir: str | Path, tracking_uri: str | None = No
         dest = out / f"{label.lower()}.pt"
         with tempfile.TemporaryDirectory() as tmp:
             state = load_checkpoint(client.download_artifacts(c["run_id"], "model/model.pt", tmp))
-        recipe = recipe_from_mapping(state["recipe"], f"{c['run_id']}:model/model.pt")
+        recipe = recipe_from_mapping(state["recipe"], f"{c['run_id']}:model/model.pt", saved=True)
         known = provenance(recipe)
         state["provenance"] = known
         if "policy" not in state:  # trained before the network's config was saved: written in now

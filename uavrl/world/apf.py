@@ -34,6 +34,9 @@ __all__ = [
     "total_potential",
 ]
 
+#: The classic repulsion's floor on the distance (eq. 13 divides by it).
+CLASSIC_MIN_DISTANCE = 1e-3
+
 
 @dataclass(frozen=True)
 class ApfParams:
@@ -51,14 +54,13 @@ class ApfParams:
     attractive: Literal["improved", "classic"] = "improved"
     repulsive: Literal["improved", "classic"] = "improved"
     walls: bool = True
-    classic_min_distance: float = 1e-3
 
     def __post_init__(self) -> None:
         if self.attractive not in ("improved", "classic"):
             raise ValueError(f"attractive: expected 'improved' or 'classic', got {self.attractive!r}")
         if self.repulsive not in ("improved", "classic"):
             raise ValueError(f"repulsive: expected 'improved' or 'classic', got {self.repulsive!r}")
-        for name in ("k_att", "alpha_rep", "beta_rep", "rho0", "k_rep", "classic_min_distance"):
+        for name in ("k_att", "alpha_rep", "beta_rep", "rho0", "k_rep"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name}: expected a number > 0, got {getattr(self, name)!r}")
 
@@ -117,7 +119,7 @@ def wall_distance(points: Tensor, size: tuple[float, float]) -> Tensor:
 def _repulsive(rho: Tensor, params: ApfParams) -> Tensor:
     if params.repulsive == "improved":
         return repulsive_improved(rho, params.alpha_rep, params.beta_rep, params.rho0)
-    return repulsive_classic(rho, params.k_rep, params.rho0, params.classic_min_distance)
+    return repulsive_classic(rho, params.k_rep, params.rho0, CLASSIC_MIN_DISTANCE)
 
 
 def total_potential(

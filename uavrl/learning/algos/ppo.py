@@ -12,6 +12,11 @@ from uavrl.config.recipes import Recipe
 from uavrl.learning.algos.base import Algorithm, make_adam
 from uavrl.learning.nets import make_stochastic_actor, make_v_critic
 
+#: The critic's weight in PPO's loss and the clip on the gradient's norm: fixed at the
+#: values every recipe used (TorchRL's ``ClipPPOLoss`` would weigh the critic 1.0).
+CRITIC_COEF = 0.5
+MAX_GRAD_NORM = 0.5
+
 
 class PPO(Algorithm):
     off_policy = False
@@ -30,8 +35,8 @@ class PPO(Algorithm):
             clip_epsilon=a.ppo.clip_epsilon,
             entropy_bonus=a.ppo.entropy_coef > 0,
             entropy_coeff=a.ppo.entropy_coef,
-            critic_coeff=a.ppo.critic_coef,
-            loss_critic_type=a.loss_function,
+            critic_coeff=CRITIC_COEF,
+            loss_critic_type="l2",
         )
         self.optimisers = {"all": make_adam(self.loss.parameters(), a.lr, self.device)}
 
@@ -56,7 +61,7 @@ class PPO(Algorithm):
                 opt = self.optimisers["all"]
                 opt.zero_grad(set_to_none=True)
                 total.backward()
-                torch.nn.utils.clip_grad_norm_(self.loss.parameters(), p.max_grad_norm)
+                torch.nn.utils.clip_grad_norm_(self.loss.parameters(), MAX_GRAD_NORM)
                 opt.step()
                 self.updates += 1
                 for k in ("loss_objective", "loss_critic", "loss_entropy", "entropy"):

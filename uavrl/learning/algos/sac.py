@@ -38,7 +38,7 @@ class SAC(Algorithm):
             make_q_critic(net, self.device, observation_size=obs),
             value_network=make_v_critic(net, self.device, obs) if paper else None,
             num_qvalue_nets=2,
-            loss_function=a.loss_function,
+            loss_function="l2",
             alpha_init=a.sac.initial_alpha,
             fixed_alpha=not a.sac.learns_alpha,
             target_entropy=a.sac.target_entropy if a.sac.target_entropy is not None else "auto",

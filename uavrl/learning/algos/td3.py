@@ -45,7 +45,7 @@ class TD3(Algorithm):
             num_qvalue_nets=2,
             policy_noise=a.td3.policy_noise,
             noise_clip=a.td3.noise_clip,
-            loss_function=a.loss_function,
+            loss_function="l2",
             delay_actor=True,
             delay_qvalue=True,
         )
