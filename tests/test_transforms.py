@@ -13,7 +13,7 @@ from torchrl.envs import EnvBase, TransformedEnv
 from torchrl.envs.utils import check_env_specs, step_mdp
 
 from uavrl import Obstacle, RandomObstacles, Scenario, Start, Target, make_env
-from uavrl.transforms import (
+from uavrl.world.transforms import (
     ActionRatePenalty,
     BodyFrame,
     PotentialFieldNorm,
@@ -92,11 +92,14 @@ def test_nearest_obstacle_point_circles_and_walls():
 
 
 def _compare_with_reference(scenario, seed, steps, n=8):
+    """Every row of every step against the reference; returns what was compared: the
+    number of (row, step) pairs, how many of them had an emergent obstacle present, and
+    the distinct maps flown."""
     env = make_env(scenario, batch_size=n, seed=seed)
     size = env.base_env.size
     gen = torch.Generator().manual_seed(seed)
     td = env.reset()
-    checked = 0
+    checked, emergent, maps = 0, 0, set()
     for _ in range(steps):
         td["action"] = torch.rand(n, 1, generator=gen) * 2.4 - 1.2
         stepped, nxt_td = env.step_and_maybe_reset(td)
@@ -105,6 +108,8 @@ def _compare_with_reference(scenario, seed, steps, n=8):
             obstacles = obstacles_of(td, i)
             goal = tuple(td["goal"][i].tolist())
             q, h, t = tuple(td["position"][i].tolist()), td["heading"][i].item(), td["steps"][i].item()
+            maps.add(tuple(obstacles))
+            emergent += any(0 < o[3] <= t for o in obstacles)  # an emergent obstacle present in this state
             # Observation of the current state.
             ref_obs = reference.observation(q, h, goal, obstacles, t, size)
             np.testing.assert_allclose(td["observation"][i].numpy(), ref_obs, atol=2e-4, rtol=1e-4)
@@ -120,12 +125,13 @@ def _compare_with_reference(scenario, seed, steps, n=8):
             assert names[nxt["outcome"][i].item()] == outcome
             checked += 1
         td = nxt_td
-    return checked
+    return checked, emergent, len(maps)
 
 
 @pytest.mark.parametrize("name", ["train_open", "train_obstacles", "test_unfamiliar", "test_sudden_threat"])
 def test_stack_matches_reference_on_paper_scenarios(name):
-    assert _compare_with_reference(name, seed=1, steps=40) == 320
+    checked, _, maps = _compare_with_reference(name, seed=1, steps=40)
+    assert checked == 320 and maps >= 1
 
 
 def test_stack_matches_reference_through_the_emergent_obstacle():
@@ -135,7 +141,8 @@ def test_stack_matches_reference_through_the_emergent_obstacle():
         target=Target(position=(280.0, 280.0)),
         obstacles=(Obstacle((80.0, 80.0), 30.0), Obstacle((175.0, 175.0), 20.0, appear_at=12)),
     )
-    _compare_with_reference(sc, seed=2, steps=30)
+    checked, emergent, _ = _compare_with_reference(sc, seed=2, steps=30)
+    assert checked == 240 and emergent >= 8 * 10  # every row, for most steps after step 12
 
 
 def test_stack_matches_reference_on_unseen_random_maps():
@@ -145,7 +152,8 @@ def test_stack_matches_reference_on_unseen_random_maps():
         target=Target(clearance=8.0),
         random_obstacles=RandomObstacles(count=6, radius=(8.0, 25.0), clearance=5.0, head_on=0.5),
     )
-    _compare_with_reference(sc, seed=3, steps=40)
+    checked, _, maps = _compare_with_reference(sc, seed=3, steps=40)
+    assert checked == 320 and maps >= 8  # each row its own random map (more after resets)
 
 
 def test_emergent_obstacle_step_pays_for_its_appearance():
@@ -298,8 +306,8 @@ def test_squared_action_rate_penalty_charges_chatter_more_than_a_ramp():
     with pytest.raises(ValueError, match="power"):
         make_env("test_unfamiliar", batch_size=[1], action_rate_penalty=1.0, action_rate_power=0.5)
     # A recipe's power reaches training's env.
-    from uavrl.recipes import load_recipe
-    from uavrl.train import make_train_env
+    from uavrl.config.recipes import load_recipe
+    from uavrl.learning.train import make_train_env
 
     r = load_recipe("recipes/best-sac.yaml", ["env.action_rate_power=2.0"])
     train_env = make_train_env(r, r.curriculum[0], seed=0)
@@ -321,7 +329,7 @@ def test_potential_shaping_is_gamma_discounted_and_zero_at_termination():
     paper = plain.step(td)["next", "reward"].squeeze(-1)
     assert paper.tolist() == pytest.approx((u0 - u1 - 0.5).tolist(), rel=1e-5)
     # Phi of a terminal state is 0: the last reward is U_t - R_0 (plus the world's R_ar / R_de).
-    from uavrl.transforms import PotentialShaping
+    from uavrl.world.transforms import PotentialShaping
 
     now = TensorDict({"probe_potential": torch.full((2, 26), 120.0)}, [2])
     nxt = TensorDict(

@@ -8,12 +8,14 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from uavrl.records.urls import masked
+
 __all__ = ["main"]
 
 
 def _plot_scenario(args: argparse.Namespace) -> int:
-    from uavrl.plots import plot_scenario, save_figure
-    from uavrl.scenarios import ScenarioError
+    from uavrl.evaluation.plots import plot_scenario, save_figure
+    from uavrl.world.scenarios import ScenarioError
 
     try:
         fig = plot_scenario(args.scenario, field=not args.no_field, attraction=args.attraction)
@@ -28,16 +30,17 @@ def _plot_scenario(args: argparse.Namespace) -> int:
 def _plot_route(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from uavrl.evaluate import load_policy, run_episodes
-    from uavrl.planners import shortest_path
-    from uavrl.plots import (
+    from uavrl.evaluation.evaluate import run_episodes
+    from uavrl.evaluation.plots import (
         ROUTE_LEGEND_MAX,
         mark_emergent,
         plot_route_outcomes,
         plot_scenario,
         save_figure,
     )
-    from uavrl.scenarios import ScenarioError, resolve_scenario
+    from uavrl.learning.policies import load_policy
+    from uavrl.pilots.planners import shortest_path
+    from uavrl.world.scenarios import ScenarioError, resolve_scenario
 
     if args.episodes < 1:
         print(f"uavrl plot route: --episodes: expected an integer >= 1, got {args.episodes}", file=sys.stderr)
@@ -88,7 +91,7 @@ def _export(args: argparse.Namespace) -> int:
         print(f"uavrl export: ONNX export needs {', '.join(missing)}: pip install -c constraints.txt -e \".[export]\"",
               file=sys.stderr)
         return 2
-    from uavrl.export import ExportError, export
+    from uavrl.reporting.export import ExportError, export
 
     try:
         meta = export(args.source, args.out, graph=args.graph, max_obstacles=args.max_obstacles)
@@ -101,7 +104,7 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from uavrl.recipes import RecipeError, load_recipe
+    from uavrl.config.recipes import RecipeError, load_recipe
 
     if args.resume is None and args.recipe is None:
         print("uavrl train: give a RECIPE file, or --resume RUN", file=sys.stderr)
@@ -111,8 +114,8 @@ def _train(args: argparse.Namespace) -> int:
     except RecipeError as exc:
         print(f"uavrl train: {exc}", file=sys.stderr)
         return 2
-    from uavrl.tracking import TrackingUnavailable
-    from uavrl.train import NonFiniteLoss, train
+    from uavrl.learning.train import NonFiniteLoss, train
+    from uavrl.records.tracking import TrackingUnavailable
 
     try:
         result = train(recipe, resume=args.resume)
@@ -129,10 +132,10 @@ def _train(args: argparse.Namespace) -> int:
     if result.run_id and result.url:
         print(f"MLflow run {result.run_id}: {result.url}")
     elif result.run_id:
-        from uavrl.tracking import default_tracking_uri
+        from uavrl.records.tracking import default_tracking_uri
 
         uri = default_tracking_uri(recipe.tracking.tracking_uri if recipe else None)
-        print(f"MLflow run {result.run_id}; see it with: mlflow ui --backend-store-uri {uri}")
+        print(f"MLflow run {result.run_id}; see it with: mlflow ui --backend-store-uri {masked(uri)}")
     print(f"outputs in {result.output_dir}")
     return 0
 
@@ -140,8 +143,9 @@ def _train(args: argparse.Namespace) -> int:
 def _evaluate(args: argparse.Namespace) -> int:
     import json
 
-    from uavrl.evaluate import MODES, evaluate_scenarios, evaluation_table, load_policy
-    from uavrl.scenarios import ScenarioError, resolve_scenario
+    from uavrl.evaluation.evaluate import MODES, evaluate_scenarios, evaluation_table
+    from uavrl.learning.policies import load_policy
+    from uavrl.world.scenarios import ScenarioError, resolve_scenario
 
     if (args.source is None) == (args.planner is None):
         print("uavrl evaluate: give a SOURCE (model, checkpoint, run folder or MLflow run id) or --planner "
@@ -164,7 +168,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     if not args.pursuit_distance > 0:
         print(f"uavrl evaluate: --pursuit-distance: expected a distance > 0, got {args.pursuit_distance:g}", file=sys.stderr)
         return 2
-    from uavrl.yardsticks import Yardstick, planner_env, yardsticks_for
+    from uavrl.pilots.yardsticks import Yardstick, planner_env, yardsticks_for
 
     def fly(yardsticks: list[Yardstick], world=None) -> list[dict]:
         """The planners, deterministic, on the same maps, starts, episodes and seeds as the policy."""
@@ -180,7 +184,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     if args.planner:
         rows = fly([Yardstick(args.planner, args.pursuit_distance)])
     else:
-        from uavrl.provenance import provenance
+        from uavrl.config.provenance import provenance
 
         try:
             actor, recipe = load_policy(args.source)
@@ -218,21 +222,26 @@ def _evaluate(args: argparse.Namespace) -> int:
 def _workers_command(args: argparse.Namespace, what: str) -> int:
     """``uavrl study`` and ``uavrl tune``: this process as one worker, or ``--workers``
     processes, all on the same work store."""
-    from uavrl.recipes import RecipeError
-    from uavrl.tracking import (
+    from uavrl.config.recipes import RecipeError
+    from uavrl.orchestration.workers import (
+        StorageUnavailable,
+        default_storage,
+        open_storage,
+        spawn_workers,
+    )
+    from uavrl.records.tracking import (
         TrackingUnavailable,
         check_tracking_server,
         default_tracking_uri,
         prepare_tracking_store,
     )
-    from uavrl.workers import StorageUnavailable, default_storage, open_storage, spawn_workers
 
     if what == "study":
-        from uavrl.study import load_study as load
-        from uavrl.study import run_study as run
+        from uavrl.orchestration.study import load_study as load
+        from uavrl.orchestration.study import run_study as run
     else:
-        from uavrl.tune import load_tune as load
-        from uavrl.tune import run_tune as run
+        from uavrl.orchestration.tune import load_tune as load
+        from uavrl.orchestration.tune import run_tune as run
     if args.workers < 1 or args.heartbeat < 1:
         print(f"uavrl {what}: --workers and --heartbeat: expected integers >= 1", file=sys.stderr)
         return 2
@@ -241,7 +250,7 @@ def _workers_command(args: argparse.Namespace, what: str) -> int:
         storage = args.storage or default_storage(default_tracking_uri(spec.tracking.tracking_uri),
                                                   Path(spec.output_dir) / spec.name)
         if what == "study" and args.reevaluate:  # nothing to train: finished cells evaluated again
-            from uavrl.study import reevaluate_cells
+            from uavrl.orchestration.study import reevaluate_cells
 
             if args.redo or args.restore:
                 print("uavrl study: --reevaluate with --redo or --restore: expected one of them", file=sys.stderr)
@@ -250,7 +259,7 @@ def _workers_command(args: argparse.Namespace, what: str) -> int:
             print(f"uavrl study: {len(done)} run(s) evaluated again: {', '.join(done)}", file=sys.stderr)
             return 0
         if what == "study" and args.restore:  # nothing to train: the earlier runs come back
-            from uavrl.study import restore_cells
+            from uavrl.orchestration.study import restore_cells
 
             if args.redo:
                 print("uavrl study: --restore and --redo: expected one of them, not both", file=sys.stderr)
@@ -261,16 +270,16 @@ def _workers_command(args: argparse.Namespace, what: str) -> int:
                   "uavrl.redone), the redo's cells still queued dropped", file=sys.stderr)
             return 0
         if what == "study" and args.redo:  # once, before any worker starts
-            from uavrl.study import redo_cells
+            from uavrl.orchestration.study import redo_cells
 
             deleted = redo_cells(args.recipe, args.redo, args.overrides, storage)
             print(f"uavrl study: {', '.join(args.redo)} queued again; {len(deleted)} child run(s) deleted in MLflow "
                   "(tagged uavrl.redone)", file=sys.stderr)
         if args.workers > 1:
             uri = default_tracking_uri(spec.tracking.tracking_uri)
-            check_tracking_server(uri)  # before anything is made
-            prepare_tracking_store(uri)  # the tables of both stores made once, before the workers race to
-            open_storage(storage, args.heartbeat)
+            check_tracking_server(uri)  # both stores answer before anything is made
+            open_storage(storage, args.heartbeat)  # the tables of both stores made once, before the workers race to
+            prepare_tracking_store(uri)
             return spawn_workers([what, args.recipe, *args.overrides, "--storage", storage,
                                   "--heartbeat", str(args.heartbeat)], args.workers)
         parent = run(args.recipe, args.overrides, storage=storage, heartbeat=args.heartbeat)
@@ -280,7 +289,7 @@ def _workers_command(args: argparse.Namespace, what: str) -> int:
     if what == "study":
         print(f"study finished: MLflow parent run {parent}; build its report with: uavrl report {parent}")
     else:
-        print(f"tune finished: MLflow parent run {parent}; the trials: optuna-dashboard {storage}")
+        print(f"tune finished: MLflow parent run {parent}; the trials: optuna-dashboard {masked(storage)}")
     return 0
 
 
@@ -293,7 +302,7 @@ def _tune(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
-    from uavrl.report import build_report, ship_policies
+    from uavrl.reporting.report import build_report, ship_policies
 
     try:
         paths = build_report(args.study, args.out, experiment=args.experiment)
@@ -308,7 +317,7 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def _scenarios(args: argparse.Namespace) -> int:
-    from uavrl.scenarios import PAPER_SCENARIOS, TEST_SCENARIOS, VALIDATION_SCENARIOS
+    from uavrl.world.scenarios import PAPER_SCENARIOS, TEST_SCENARIOS, VALIDATION_SCENARIOS
 
     for name, s in PAPER_SCENARIOS.items():
         target = "random" if s.target.random else f"{list(s.target.position)}"
@@ -323,7 +332,7 @@ def _scenarios(args: argparse.Namespace) -> int:
 
 
 def _worker_options(p: argparse.ArgumentParser, what: str) -> None:
-    from uavrl.workers import DEFAULT_HEARTBEAT
+    from uavrl.orchestration.workers import DEFAULT_HEARTBEAT
 
     p.add_argument("--storage", metavar="URL",
                    help=f"the work store the {what}'s workers share (SQLAlchemy URL, e.g. postgresql://user@host/db); "
@@ -437,8 +446,29 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """The command line, options and KEY=VALUE overrides in any order.
+
+    argparse's intermixed parsing does not take subparsers, so the subcommand (and
+    ``plot``'s own) is picked first and its parser alone parses the rest intermixed;
+    ``argparse`` has no public way to walk its subparsers, hence ``_actions``.
+    """
+    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    leaf, rest, chosen = parser, argv, {}
+    while True:
+        subs = [a for a in leaf._actions if isinstance(a, argparse._SubParsersAction)]
+        if not subs or not rest or rest[0] not in subs[0].choices:
+            break
+        chosen[subs[0].dest] = rest[0]
+        leaf, rest = subs[0].choices[rest[0]], rest[1:]
+    if leaf is parser or any(isinstance(a, argparse._SubParsersAction) for a in leaf._actions):
+        return parser.parse_args(argv)  # no (or an unknown) subcommand: argparse's own message
+    return leaf.parse_intermixed_args(rest, argparse.Namespace(**chosen))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = parse_args(argv)
     return int(args.func(args))
 
 
