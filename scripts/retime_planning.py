@@ -9,7 +9,7 @@ times every finished cell's ``M_t`` again and writes it into the cell's MLflow r
 ``uavrl report`` reads), tagged ``uavrl.planning_retimed`` with the commit.
 
     MLFLOW_TRACKING_URI=sqlite:///runs/study-store/mlflow.db \\
-        python scripts/retime_planning.py recipes/study-best.yaml [--labels SAC] [--dry-run]
+        python scripts/retime_planning.py recipes/study-best.yaml [--labels SAC] [--rows deterministic] [--dry-run]
 """
 
 from __future__ import annotations
@@ -26,9 +26,10 @@ def main() -> None:
     ap.add_argument("study", help="the study recipe (its name, maps, rows and planning settings)")
     ap.add_argument("--labels", nargs="*", help="only these algorithms (default: every one)")
     ap.add_argument("--dry-run", action="store_true", help="print the new times, write nothing")
+    ap.add_argument("--rows", nargs="*", help="only these rows, e.g. deterministic (default: every row)")
     args = ap.parse_args()
     torch.set_num_threads(1)
-    for c in retime_planning(args.study, labels=args.labels, dry_run=args.dry_run):
+    for c in retime_planning(args.study, labels=args.labels, dry_run=args.dry_run, rows=args.rows):
         print(f"{c['cell']} {c['scenario']} {c['row']}: M_t {c['old']} -> {c['new']:.4f} s (compiled {c['compiled']})")
 
 

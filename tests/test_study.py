@@ -468,6 +468,7 @@ def test_retime_planning_rewrites_only_the_planning_numbers_of_finished_cells(tm
     assert sorted(calls) == sorted((sc, jr, jh, 1, 0, False) for sc in ("test_unfamiliar", "corner")
                                    for jr, jh in ((0.0, 0.0), (5.0, 10.0)))
     assert retime_planning(study, labels=["TD3"], dry_run=True) == []  # no such cell: nothing
+    assert {c["row"] for c in retime_planning(study, dry_run=True, rows=["deterministic"])} == {"deterministic"}
     after = download_json(client, kid.info.run_id, "evaluation.json")
     new = {(c["scenario"], c["row"]): c["new"] for c in changes}
     for b, r in zip(before, after, strict=True):

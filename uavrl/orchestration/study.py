@@ -760,7 +760,7 @@ PLANNING_KEYS = ("planning_seconds", "planning_field_seconds", "planning_seconds
 
 
 def retime_planning(path: str | Path, tracking_uri: str | None = None, labels: list[str] | None = None,
-                    dry_run: bool = False) -> list[dict[str, Any]]:
+                    dry_run: bool = False, rows: list[str] | None = None) -> list[dict[str, Any]]:
     """Time ``M_t`` again for a study's finished cells, on the code of now, and write it back.
 
     ``M_t`` is measured when a cell is evaluated, on the code of that moment; after the
@@ -771,6 +771,8 @@ def retime_planning(path: str | Path, tracking_uri: str | None = None, labels: l
     metrics (a new point, so the history keeps the old one) and the rows of its
     ``evaluation.json``, which ``uavrl report`` reads; nothing else in a row changes.
     The cell is tagged ``uavrl.planning_retimed`` with the commit that timed it.
+    ``rows``: only these rows (e.g. ``["deterministic"]``, the fixed start that the
+    report's cost table reads); the others keep their times.
     Returns one dict per (cell, map, row): ``run_id``, ``cell`` (the run's name),
     ``scenario``, ``row``, ``old`` and ``new`` (M_t in seconds, NaN when no timed
     trajectory succeeded) and ``compiled``.
@@ -790,6 +792,7 @@ def retime_planning(path: str | Path, tracking_uri: str | None = None, labels: l
     ev = study.evaluation
     if ev.planning_trajectories <= 0:  # the study times no planning: nothing to time again
         return []
+    timed_rows = [r for r in mode_rows(study) if not rows or r[0] in rows]
     uri = default_tracking_uri(tracking_uri or study.tracking.tracking_uri)
     client = MlflowClient(uri)
     parent = find_study(study.name, client, study.tracking.experiment)
@@ -804,7 +807,7 @@ def retime_planning(path: str | Path, tracking_uri: str | None = None, labels: l
         actor, recipe = load_policy(kid.info.run_id, uri)
         rows = download_json(client, kid.info.run_id, "evaluation.json")
         metrics = []
-        for row_label, _mode, jr, jh in mode_rows(study):
+        for row_label, _mode, jr, jh in timed_rows:
             for sc in ev.scenarios:
                 scenario = resolve_scenario(sc)  # rows and metrics are named by the map's name, as evaluated
                 # The study times the deterministic planner of every row, as evaluate_scenarios does.

@@ -538,7 +538,8 @@ def _cost_table(data: dict[str, Any]) -> str:
         solves = [(_row_metric(k, sc, "deterministic", "planning_field_seconds"),
                    _row_metric(k, sc, "deterministic", "planning_seconds")) for k in kids for sc in scenarios]
         shares = [f / t for f, t in solves if not math.isnan(f) and not math.isnan(t) and t > 0]
-        solve = ("none" if solves and all(f == 0.0 for f, _ in solves)  # the paper's field: nothing to solve
+        nothing = kids[0]["input_class"] == "local" or (solves and all(f == 0.0 for f, _ in solves))
+        solve = ("none" if nothing  # local inputs: the paper's field, nothing solved from the map
                  else f"{statistics.mean(shares):.0%}" if shares else "–")
         batched = [x for x in (_row_metric(k, sc, row, "seconds_per_trajectory_batched") for k in kids
                                for sc in scenarios) if not math.isnan(x)]
