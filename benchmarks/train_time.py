@@ -1,5 +1,5 @@
 """Minutes of training to a policy: the shipped recipes' whole curricula, one seed at a time
-alone on this machine (issue 9's target: each seed in 15 minutes on 2 cores).
+alone on this machine (the target: each seed in 15 minutes on 2 cores).
 
 The study trains two seeds at once, one per core, so its cells' minutes (docs/results.md,
 "Every seed") are those of a shared machine; this trains one run with every core, as a

@@ -106,7 +106,7 @@ def main() -> None:
     if not args.no_write:
         from _report import write_section
 
-        # The issue's setting (3 x 512) has its own section; other sizes get theirs.
+        # Table 1's setting (3 x 512) has its own section; other sizes get theirs.
         section = "train_vs_sb3" if args.hidden == [512, 512, 512] else "train_vs_sb3_" + "x".join(map(str, args.hidden))
         write_section(section, text)
 

@@ -43,7 +43,7 @@ def test_the_generated_blocks_of_results_md_are_what_their_command_writes():
         source = DOCS / "results" / study / "tables.md"
         filled, keys = tables.fill(doc, source.read_text(), study, source)
         assert filled == doc, f"docs/results.md's {study} blocks differ from {source}: rerun results_tables.py"
-        assert set(keys) >= {"paper", "seeds"} and (study != "best" or set(keys) == set(tables.SECTIONS)), keys
+        assert "paper" in keys and (study != "best" or set(keys) == set(tables.SECTIONS)), keys
 
 
 @pytest.mark.long

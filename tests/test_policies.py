@@ -14,7 +14,7 @@ from uavrl.learning.policies import load_policy
 POLICIES = Path(__file__).resolve().parent.parent / "policies"
 
 
-@pytest.mark.skipif(not (POLICIES / "sac.pt").is_file(), reason="policies/sac.pt is not shipped yet (issue 9)")
+@pytest.mark.skipif(not (POLICIES / "sac.pt").is_file(), reason="policies/sac.pt is not shipped in this checkout")
 def test_shipped_sac_keeps_99_percent_on_test_ii():
     actor, recipe = load_policy(POLICIES / "sac.pt")
     m = evaluate_policy(actor, "test_sudden_threat", 300, "deterministic", 5.0, 10.0, recipe.env, seed=123)
