@@ -92,3 +92,20 @@ def test_the_text_form_gives_back_the_same_database_and_a_save_rewrites_only_wha
     store.dump_database(db, dump)
     changed = {p for p in dump.rglob("*.json") if p.stat().st_mtime_ns != before.get(p)}
     assert changed == {dump / "runs" / f"{runs[1]}.json"}
+
+
+def test_git_keeps_every_kind_of_file_a_save_writes():
+    """The store's paths are not caught by the ignore rules meant for live stores
+    (``runs/``, ``mlruns/``, ``*.png``): a clean clone must have the whole snapshot."""
+    import shutil
+    import subprocess
+
+    if shutil.which("git") is None or not (ROOT / ".git").exists():
+        pytest.skip("not a git checkout")
+    paths = ["studies/store/mlflow/schema.json", "studies/store/mlflow/run_columns.json",
+             "studies/store/mlflow/runs/0123abcd.json", "studies/store/mlflow/tables/experiments.json",
+             "studies/store/optuna.db", "studies/store/live_root.txt",
+             "studies/store/mlruns/1/abc/artifacts/evaluation.json", "studies/store/mlruns/1/abc/artifacts/plots/x.png",
+             "studies/store/outputs/studies/best/study.json"]
+    r = subprocess.run(["git", "check-ignore", "--no-index", *paths], cwd=ROOT, capture_output=True, text=True)
+    assert r.stdout.split() == [], f"ignored by git: {r.stdout.split()}"
