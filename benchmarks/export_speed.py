@@ -122,8 +122,8 @@ def onnx_route(path: Path, bound: bool):
 def export_reference_planner(actor, recipe, path: Path) -> None:
     """The planner in the shared functions' form (``PlannerGraph(lean=False)``), exported
     as ``uavrl export`` exports the lean one, for a side-by-side time."""
-    from uavrl import export as ex
     from uavrl.config.recipes import stage_scenario
+    from uavrl.reporting import export as ex
 
     graph = ex.PlannerGraph(ex.PolicyGraph(actor).eval(), recipe, stage_scenario(recipe.curriculum[-1]).size,
                             lean=False).eval()

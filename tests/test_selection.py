@@ -9,8 +9,8 @@ import torch
 from mlflow.tracking import MlflowClient
 from test_train import small
 
-from uavrl import selection as selection_module
 from uavrl.config.recipes import EnvSection, RecipeError, SelectSection, load_recipe
+from uavrl.learning import selection as selection_module
 from uavrl.learning.selection import VALIDATION_MAPS, VALIDATION_SEED, PolicySelection, validate
 from uavrl.learning.train import train
 from uavrl.records.checkpoint import load_checkpoint
