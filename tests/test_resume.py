@@ -195,6 +195,7 @@ def test_sigkill_then_resume_is_the_same_run(tmp_path, case):
 
 
 def test_resume_without_a_checkpointed_buffer_waits_learning_starts_again(tmp_path, monkeypatch):
+    import uavrl.learning.stopping as stopping
     import uavrl.learning.train as tr
     from uavrl.config.recipes import load_recipe
 
@@ -209,7 +210,7 @@ def test_resume_without_a_checkpointed_buffer_waits_learning_starts_again(tmp_pa
     def stop_at_400(batch, state):  # as a Ctrl-C would, at timestep 400
         real_record(batch, state)
         if state.total_frames == 400:
-            tr._STOP["requested"] = True
+            stopping.STOP["requested"] = True
 
     monkeypatch.setattr(tr, "_record_episodes", stop_at_400)
     with pytest.raises(SystemExit) as stopped:
@@ -246,6 +247,7 @@ def test_training_seconds_add_up_over_resumes_and_leave_out_the_evaluation(tmp_p
     import types
 
     import uavrl.evaluation.evaluate as ev
+    import uavrl.learning.stopping as stopping
     import uavrl.learning.train as tr
     from uavrl.config.recipes import load_recipe
 
@@ -257,12 +259,12 @@ def test_training_seconds_add_up_over_resumes_and_leave_out_the_evaluation(tmp_p
         clock.now += 100.0
         real_record(batch, state)
         if state.total_frames == clock.stop_at:
-            tr._STOP["requested"] = True  # as a Ctrl-C would
+            stopping.STOP["requested"] = True  # as a Ctrl-C would
 
     def evaluate(*args, **kwargs):
         clock.now += 1e6
         if clock.stop_in_evaluation:
-            tr._STOP["requested"] = True
+            stopping.STOP["requested"] = True
         return real_evaluate(*args, **kwargs)
 
     def make_env(*args, **kwargs):
@@ -304,6 +306,7 @@ def test_training_seconds_add_up_over_resumes_and_leave_out_the_evaluation(tmp_p
 
 
 def test_a_run_resumed_from_a_checkpoint_without_its_clock_has_no_training_time(tmp_path, monkeypatch):
+    import uavrl.learning.stopping as stopping
     import uavrl.learning.train as tr
     from uavrl.config.recipes import load_recipe
     from uavrl.records.checkpoint import save_checkpoint
@@ -319,7 +322,7 @@ def test_a_run_resumed_from_a_checkpoint_without_its_clock_has_no_training_time(
     def stop_at_400(batch, state):
         real_record(batch, state)
         if state.total_frames == 400:
-            tr._STOP["requested"] = True
+            stopping.STOP["requested"] = True
 
     monkeypatch.setattr(tr, "_record_episodes", stop_at_400)
     with pytest.raises(SystemExit):

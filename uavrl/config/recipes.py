@@ -23,7 +23,7 @@ import yaml
 
 from uavrl.world.apf import ApfParams
 from uavrl.world.env import WorldParams
-from uavrl.world.geodesic import GEODESIC_SOLVERS
+from uavrl.world.geodesic import GEODESIC_SOLVERS, GeodesicFields
 from uavrl.world.scenarios import Scenario, ScenarioError, resolve_scenario
 from uavrl.world.stack import ATTRACTIONS, SHAPINGS, observation_size
 
@@ -93,6 +93,12 @@ class EnvSection:
     @property
     def observation_size(self) -> int:
         return observation_size(self.observe_previous_action, self.route_preview)
+
+    def geodesic_fields(self, map_size: tuple[float, float], memo: int = 512) -> GeodesicFields:
+        """The memo (``memo`` maps) of geodesic fields for maps of ``map_size``, solved as
+        this section says (``geodesic_margin``, ``geodesic_solver``): every section-driven
+        caller's builder."""
+        return GeodesicFields(tuple(map_size), margin=self.geodesic_margin, memo=memo, solver=self.geodesic_solver)
 
     def __post_init__(self) -> None:
         _check(self.num_envs >= 1, "num_envs", "an integer >= 1", self.num_envs)

@@ -286,7 +286,7 @@ def run_episodes(
     es = env_section or EnvSection()
     kw = _env_kwargs(es)
     if geodesic is None and es.attraction == "geodesic":  # one memo for the run: its compacted envs fly its maps
-        geodesic = GeodesicFields(sc.size, margin=es.geodesic_margin, solver=es.geodesic_solver)
+        geodesic = es.geodesic_fields(sc.size)
     env = make_env(sc, batch_size=episodes, device=device, seed=seed, geodesic=geodesic, **kw)
     dev = env.device
     if not isinstance(policy, EvaluationPolicy):
@@ -400,7 +400,7 @@ def planning_time(
     geodesic = es.attraction == "geodesic"
     kernel = WorldKernel(env.base_env, es.apf, es.reward_baseline, observe_previous_action=es.observe_previous_action,
                          probe_spacing=es.probe_step, route_preview=es.route_preview,
-                         geodesic=GeodesicFields(env.base_env.size, margin=es.geodesic_margin, solver=es.geodesic_solver) if geodesic else None)
+                         geodesic=es.geodesic_fields(env.base_env.size) if geodesic else None)
     act = deterministic_action_fn(actor)
 
     def plan_step(position, heading, goal, centers, radii, appear_at, steps, potential, prev_action, preview, field):
@@ -428,7 +428,7 @@ def planning_time(
     times, per_step, ok, solving = [], [], [], []
     for _ in range(trajectories):
         if geodesic:  # a fresh memo: each trajectory pays for solving its map's fields
-            kernel.geodesic = GeodesicFields(env.base_env.size, margin=es.geodesic_margin, solver=es.geodesic_solver)
+            kernel.geodesic = es.geodesic_fields(env.base_env.size)
         td0 = env.reset()
         t_solve = time.perf_counter()
         s = kernel.state_from(td0)  # the first observation's probes: the map's field is solved here

@@ -115,8 +115,8 @@ class PolicySelection:
         # Every validation flies the same maps (one seed): with the geodesic attraction
         # their fields (a circle appearing makes another) are solved at the first one
         # and looked up after. Solving them was nine tenths of a validation's time.
-        self.geodesic = GeodesicFields(VALIDATION_MAPS.size, margin=env.geodesic_margin,
-                                       memo=4 * select.episodes, solver=env.geodesic_solver) if env.attraction == "geodesic" else None
+        self.geodesic = (env.geodesic_fields(VALIDATION_MAPS.size, memo=4 * select.episodes)
+                         if env.attraction == "geodesic" else None)
 
     @property
     def best(self) -> Candidate | None:

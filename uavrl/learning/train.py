@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import json
 import math
-import signal
 import sys
 import time
 import uuid
@@ -55,6 +54,7 @@ from uavrl.learning.algos.base import (
     TRANSITION_KEYS,
 )
 from uavrl.learning.selection import PolicySelection
+from uavrl.learning.stopping import STOP, Interrupted, handle_signals, stop_point, writing
 from uavrl.records.checkpoint import (
     buffer_state,
     load_buffer_state,
@@ -63,9 +63,13 @@ from uavrl.records.checkpoint import (
     save_checkpoint,
     set_rng_state,
 )
+from uavrl.records.run_checkpoints import (
+    CHECKPOINT_ARTIFACT,
+    CHECKPOINT_TAG,
+    fetch_checkpoint,
+    find_checkpoint,
+)
 from uavrl.records.tracking import (
-    check_tracking_server,
-    default_tracking_uri,
     git_commit,
     make_tracker,
     read_spool,
@@ -84,12 +88,10 @@ __all__ = [
     "train",
     "make_train_env",
     "make_replay_buffer",
-    "find_checkpoint",
     "ReplayLearner",
     "RolloutLearner",
 ]
 
-CHECKPOINT_TAG = "uavrl.checkpoint"
 #: 2: episodes in flight, generators, learner state, tracking ops and an id are in it.
 CHECKPOINT_VERSION = 2
 SPOOL_NAME = "tracking-pending.json"
@@ -435,87 +437,6 @@ def _output_dir(recipe: Recipe, run_id: str | None) -> Path:
     return Path(recipe.training.output_dir) / name
 
 
-CHECKPOINT_ARTIFACT = "checkpoint/checkpoint.pt"
-
-
-def fetch_checkpoint(run: str, tracking_uri: str | None, dest: Path) -> Path:
-    """Download run ``run``'s checkpoint artifact into the folder ``dest``: a resume on a
-    machine without the disk the run was trained on (the artifact store is shared)."""
-    import tempfile
-
-    from mlflow.exceptions import MlflowException
-    from mlflow.tracking import MlflowClient
-
-    created = not dest.exists()
-    dest.mkdir(parents=True, exist_ok=True)
-    try:
-        with tempfile.TemporaryDirectory(dir=dest) as tmp:
-            local = Path(MlflowClient(default_tracking_uri(tracking_uri)).download_artifacts(run, CHECKPOINT_ARTIFACT, tmp))
-            target = dest / "checkpoint.pt"
-            local.replace(target)  # whole or not at all
-    except (MlflowException, OSError) as exc:
-        if created:
-            dest.rmdir()  # no empty run folder left behind
-        raise FileNotFoundError(f"--resume {run}: no checkpoint on this disk and no {CHECKPOINT_ARTIFACT} artifact "
-                                f"({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})") from None
-    return target
-
-
-def find_checkpoint(run: str, tracking_uri: str | None = None) -> Path:
-    """A checkpoint path, a run folder, or the MLflow run id whose tag points at one."""
-    p = Path(run)
-    if p.is_file():
-        return p
-    if p.is_dir() and (p / "checkpoint.pt").is_file():
-        return p / "checkpoint.pt"
-    from mlflow.exceptions import MlflowException
-    from mlflow.tracking import MlflowClient
-
-    uri = default_tracking_uri(tracking_uri)
-    check_tracking_server(uri)
-    try:
-        path = MlflowClient(uri).get_run(run).data.tags.get(CHECKPOINT_TAG)
-    except MlflowException:
-        path = None
-    if not path or not Path(path).is_file():
-        raise FileNotFoundError(f"--resume {run}: no checkpoint found (run tag {CHECKPOINT_TAG}={path!r})")
-    return Path(path)
-
-
-# ---------------------------------------------------------------------------
-# Signals: Ctrl-C and SIGTERM ask the loop to stop after the batch in hand (a signal
-# raised inside a vmapped loss would surface as an unrelated error); the loop then
-# writes a checkpoint and exits cleanly. A second Ctrl-C interrupts at once, except
-# while a checkpoint is being written: then it waits for the write to end.
-
-
-class _Interrupted(Exception):
-    pass
-
-
-_STOP = {"requested": False, "writing": False, "hard": False}
-
-
-def _stop_point() -> None:
-    if _STOP["requested"]:
-        raise _Interrupted
-
-
-def _on_signal(signum, frame) -> None:  # noqa: ARG001
-    if _STOP["requested"] and signum == signal.SIGINT:
-        if _STOP["writing"]:
-            _STOP["hard"] = True
-            return
-        raise KeyboardInterrupt
-    _STOP["requested"] = True
-
-
-def _main_thread() -> bool:
-    import threading
-
-    return threading.current_thread() is threading.main_thread()
-
-
 # ---------------------------------------------------------------------------
 # The run
 
@@ -749,39 +670,43 @@ class _Run:
                 "evaluation": self.evaluation,
                 "selection": None if self.selection is None else self.selection.state_dict(),
             }
-            _STOP["writing"] = True
-            try:
+            with writing():
                 save_checkpoint(payload, self.ckpt_path)
-            finally:
-                _STOP["writing"] = False
             if cadence:
                 state.last_checkpoint = state.total_frames
             # the run's artifact too: any machine with the tracking server can resume it
             self.tracker.log_artifact(self.ckpt_path, CHECKPOINT_ARTIFACT.rsplit("/", 1)[0])
-        if _STOP["hard"]:
+        if STOP["hard"]:
             raise KeyboardInterrupt
 
     # -- the whole run -----------------------------------------------------------
     def go(self) -> TrainResult:
-        recipe, tracker, state = self.recipe, self.tracker, self.state
-        _STOP.update(requested=False, writing=False, hard=False)
-        old_handlers = (
-            {sig: signal.signal(sig, _on_signal) for sig in (signal.SIGINT, signal.SIGTERM)} if _main_thread() else {}
-        )
+        tracker, state = self.tracker, self.state
         timeit.erase()
+        with handle_signals():
+            delivered = self._go()
+        return TrainResult(tracker.run_id, state.total_frames, state.window.rate("success"), self.out_dir,
+                           self.evaluation, tracker.url(), delivered,
+                           state.train_seconds if state.clocked else math.nan, dict(state.section_seconds),
+                           self.algo.updates)
+
+    def _go(self) -> bool:
+        """The stages, the final evaluation and outputs; a stop, a failure or the end
+        each leave the run in its state. Returns whether tracking took everything."""
+        recipe, tracker, state = self.recipe, self.tracker, self.state
         delivered = True
         try:
             if not self.complete:
                 for k in range(state.stage, len(recipe.curriculum)):
                     self.run_stage(k)
                 self._restore_selected()
-                _stop_point()  # a stop asked for during the last validation: resume before it
+                stop_point()  # a stop asked for during the last validation: resume before it
                 self._stop_clock()
                 self.evaluation = _final_evaluation(recipe, self.algo, tracker, state)
-                _stop_point()
+                stop_point()
                 _save_outputs(recipe, self.algo, state, tracker, self.out_dir)
                 self.checkpoint(complete=True)
-        except _Interrupted:  # raised right after a checkpoint
+        except Interrupted:  # raised right after a checkpoint
             self._stopped(f"checkpoint at {state.total_frames} timesteps in {self.ckpt_path}")
         except KeyboardInterrupt:
             self._stopped(f"stopped at once; the last checkpoint ({state.last_checkpoint} timesteps) is kept in {self.ckpt_path}")
@@ -798,17 +723,11 @@ class _Run:
             raise
         else:
             delivered = self._finish("FINISHED")
-            if _STOP["requested"]:  # a stop asked for while the last checkpoint was written
+            if STOP["requested"]:  # a stop asked for while the last checkpoint was written
                 print(f"\ninterrupted: the run had just finished ({self.tracker.run_id or self.out_dir})",
                       file=sys.stderr)
                 raise SystemExit(130)
-        finally:
-            for sig, handler in old_handlers.items():
-                signal.signal(sig, handler)
-        return TrainResult(tracker.run_id, state.total_frames, state.window.rate("success"), self.out_dir,
-                           self.evaluation, tracker.url(), delivered,
-                           state.train_seconds if state.clocked else math.nan, dict(state.section_seconds),
-                           self.algo.updates)
+        return delivered
 
     def _stopped(self, what: str) -> None:
         self._finish("KILLED")
@@ -866,7 +785,7 @@ class _Run:
         if self.buffer is not None and not t.carry_buffer and k + 1 < len(recipe.curriculum):
             self.buffer.empty()  # the next stage starts on its own map's transitions
         self.checkpoint()  # end of stage
-        _stop_point()
+        stop_point()
 
     def _demonstrate(self, k: int) -> None:
         """The expert's transitions on stage ``k``'s maps, into the replay buffer.
@@ -965,9 +884,9 @@ class _Run:
                 if state.total_frames - state.last_checkpoint >= t.checkpoint_every:
                     self.checkpoint()
                 collector.update_policy_weights_()
-                if _STOP["requested"]:  # Ctrl-C or SIGTERM: a checkpoint of this very point, then stop
+                if STOP["requested"]:  # Ctrl-C or SIGTERM: a checkpoint of this very point, then stop
                     self.checkpoint(cadence=False)
-                    raise _Interrupted
+                    raise Interrupted
             if state.total_frames > state.last_log:  # the stage's last point
                 self._log(losses, tick, k, bar)
         finally:
@@ -1081,7 +1000,7 @@ def _final_evaluation(recipe: Recipe, algo: Algorithm, tracker, state: TrainStat
     ev = recipe.evaluation
     results = {}
     for i, scenario in enumerate(ev.scenarios):
-        _stop_point()  # a stop asked for now resumes from the end-of-training checkpoint
+        stop_point()  # a stop asked for now resumes from the end-of-training checkpoint
         name = scenario if isinstance(scenario, str) else f"scenario{i}"
         r = evaluate_policy(
             algo.actor,

@@ -673,7 +673,7 @@ def train_child(recipe, found, parent_id: str, tags: dict[str, str], client, tra
     child, from an earlier worker): from its checkpoint, on this disk or among its
     artifacts (another machine's); from the start in the same run if it has none.
     Returns the child's run id (a FINISHED ``found`` is returned as it is)."""
-    from uavrl.learning.train import CHECKPOINT_ARTIFACT, CHECKPOINT_TAG
+    from uavrl.records.run_checkpoints import CHECKPOINT_ARTIFACT, CHECKPOINT_TAG
 
     if found is None:
         return train(recipe, parent_run_id=parent_id, tags=tags, progress=progress).run_id

@@ -1,0 +1,60 @@
+"""A run's checkpoint found wherever it is: a path, a run folder, the run's MLflow tag
+``uavrl.checkpoint`` naming a file on this disk, or the run's artifact
+``checkpoint/checkpoint.pt`` fetched through the tracking server (a resume on a machine
+without the disk the run was trained on)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from uavrl.records.tracking import check_tracking_server, default_tracking_uri
+
+__all__ = ["CHECKPOINT_ARTIFACT", "CHECKPOINT_TAG", "fetch_checkpoint", "find_checkpoint"]
+
+#: The run's tag naming its checkpoint file on the disk that writes it.
+CHECKPOINT_TAG = "uavrl.checkpoint"
+CHECKPOINT_ARTIFACT = "checkpoint/checkpoint.pt"
+
+
+def fetch_checkpoint(run: str, tracking_uri: str | None, dest: Path) -> Path:
+    """Download run ``run``'s checkpoint artifact into the folder ``dest``: a resume on a
+    machine without the disk the run was trained on (the artifact store is shared)."""
+    import tempfile
+
+    from mlflow.exceptions import MlflowException
+    from mlflow.tracking import MlflowClient
+
+    created = not dest.exists()
+    dest.mkdir(parents=True, exist_ok=True)
+    try:
+        with tempfile.TemporaryDirectory(dir=dest) as tmp:
+            local = Path(MlflowClient(default_tracking_uri(tracking_uri)).download_artifacts(run, CHECKPOINT_ARTIFACT, tmp))
+            target = dest / "checkpoint.pt"
+            local.replace(target)  # whole or not at all
+    except (MlflowException, OSError) as exc:
+        if created:
+            dest.rmdir()  # no empty run folder left behind
+        raise FileNotFoundError(f"--resume {run}: no checkpoint on this disk and no {CHECKPOINT_ARTIFACT} artifact "
+                                f"({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})") from None
+    return target
+
+
+def find_checkpoint(run: str, tracking_uri: str | None = None) -> Path:
+    """A checkpoint path, a run folder, or the MLflow run id whose tag points at one."""
+    p = Path(run)
+    if p.is_file():
+        return p
+    if p.is_dir() and (p / "checkpoint.pt").is_file():
+        return p / "checkpoint.pt"
+    from mlflow.exceptions import MlflowException
+    from mlflow.tracking import MlflowClient
+
+    uri = default_tracking_uri(tracking_uri)
+    check_tracking_server(uri)
+    try:
+        path = MlflowClient(uri).get_run(run).data.tags.get(CHECKPOINT_TAG)
+    except MlflowException:
+        path = None
+    if not path or not Path(path).is_file():
+        raise FileNotFoundError(f"--resume {run}: no checkpoint found (run tag {CHECKPOINT_TAG}={path!r})")
+    return Path(path)
