@@ -344,14 +344,13 @@ def test_probe_spacing_in_env_kernel_and_planner():
     torch.testing.assert_close(planner.offsets, probes.offsets.float())
     # The recipe's spacing reaches training's env, evaluation's (and so selection's and
     # the generalisation set's) and planning_time's kernel.
-    from uavrl.evaluation.evaluate import _env_kwargs
     from uavrl.learning.train import make_train_env
 
     def spacing(e) -> float:
         return float(next(t for t in e.transform if isinstance(t, PotentialProbes)).offsets[5].norm())
 
     assert spacing(make_train_env(r, r.curriculum[0], seed=0)) == pytest.approx(15.0)
-    assert spacing(make_env("test_unfamiliar", **_env_kwargs(r.env))) == pytest.approx(15.0)
+    assert spacing(make_env("test_unfamiliar", **r.env.env_kwargs(reward=False))) == pytest.approx(15.0)
     seen = []
     real = WorldKernel.__init__
 

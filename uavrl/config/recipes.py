@@ -94,6 +94,23 @@ class EnvSection:
     def observation_size(self) -> int:
         return observation_size(self.observe_previous_action, self.route_preview)
 
+    def env_kwargs(self, reward: bool = True, gamma: float = 0.99) -> dict[str, Any]:
+        """This section as :func:`uavrl.world.stack.make_env`'s keywords: the one place a
+        recipe's env becomes an env. ``reward=False`` leaves out what only the reward
+        reads (the penalties, the shaping): an evaluation scores every route with the
+        paper's reward apart. ``gamma``: the discount of ``shaping: potential``."""
+        kw: dict[str, Any] = {
+            "apf": self.apf, "world": self.world, "reward_baseline": self.reward_baseline,
+            "observe_previous_action": self.observe_previous_action, "attraction": self.attraction,
+            "geodesic_margin": self.geodesic_margin, "probe_spacing": self.probe_spacing,
+            "geodesic_solver": self.geodesic_solver, "route_preview": self.route_preview,
+            "compile_probes": self.compile_probes,
+        }
+        if reward:
+            kw.update(turn_penalty=self.turn_penalty, action_rate_penalty=self.action_rate_penalty,
+                      action_rate_power=self.action_rate_power, shaping=self.shaping, shaping_gamma=gamma)
+        return kw
+
     def geodesic_fields(self, map_size: tuple[float, float], memo: int = 512) -> GeodesicFields:
         """The memo (``memo`` maps) of geodesic fields for maps of ``map_size``, solved as
         this section says (``geodesic_margin``, ``geodesic_solver``): every section-driven

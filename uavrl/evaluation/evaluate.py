@@ -236,16 +236,6 @@ def _copies_of_one(td: TensorDictBase) -> bool:
     return all(torch.equal(v, v[:1].expand_as(v)) for v in td.values(include_nested=True, leaves_only=True))
 
 
-def _env_kwargs(es: EnvSection) -> dict[str, Any]:
-    return {
-        "apf": es.apf, "world": es.world, "reward_baseline": es.reward_baseline,
-        "observe_previous_action": es.observe_previous_action, "attraction": es.attraction,
-        "geodesic_margin": es.geodesic_margin, "probe_spacing": es.probe_spacing,
-        "geodesic_solver": es.geodesic_solver, "route_preview": es.route_preview,
-        "compile_probes": es.compile_probes,
-    }
-
-
 @torch.no_grad()
 def run_episodes(
     policy: nn.Module,
@@ -284,7 +274,7 @@ def run_episodes(
         raise ValueError(f"mode: {mode!r}, but the policy is an EvaluationPolicy in mode {policy.mode!r}")
     sc = with_start_jitter(resolve_scenario(scenario), jitter_radius, jitter_heading_deg)
     es = env_section or EnvSection()
-    kw = _env_kwargs(es)
+    kw = es.env_kwargs(reward=False)  # the paper's reward is scored apart (paper_return)
     if geodesic is None and es.attraction == "geodesic":  # one memo for the run: its compacted envs fly its maps
         geodesic = es.geodesic_fields(sc.size)
     env = make_env(sc, batch_size=episodes, device=device, seed=seed, geodesic=geodesic, **kw)
@@ -396,7 +386,7 @@ def planning_time(
 
     sc = with_start_jitter(resolve_scenario(scenario), jitter_radius, jitter_heading_deg)
     es = env_section or EnvSection()
-    env = make_env(sc, batch_size=1, device=device, seed=seed, **_env_kwargs(es))
+    env = make_env(sc, batch_size=1, device=device, seed=seed, **es.env_kwargs(reward=False))
     geodesic = es.attraction == "geodesic"
     kernel = WorldKernel(env.base_env, es.apf, es.reward_baseline, observe_previous_action=es.observe_previous_action,
                          probe_spacing=es.probe_step, route_preview=es.route_preview,

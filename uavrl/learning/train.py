@@ -210,28 +210,8 @@ class TrainResult:
 def make_train_env(recipe: Recipe, stage: Stage, seed: int) -> TransformedEnv:
     from torchrl.envs import RewardSum
 
-    e = recipe.env
-    env = make_env(
-        stage_scenario(stage),
-        batch_size=e.num_envs,
-        device=recipe.training.device,
-        seed=seed,
-        apf=e.apf,
-        world=e.world,
-        reward_baseline=e.reward_baseline,
-        compile_probes=e.compile_probes,
-        turn_penalty=e.turn_penalty,
-        action_rate_penalty=e.action_rate_penalty,
-        action_rate_power=e.action_rate_power,
-        shaping=e.shaping,
-        shaping_gamma=recipe.algorithm.gamma,
-        observe_previous_action=e.observe_previous_action,
-        attraction=e.attraction,
-        geodesic_margin=e.geodesic_margin,
-        geodesic_solver=e.geodesic_solver,
-        probe_spacing=e.probe_spacing,
-        route_preview=e.route_preview,
-    )
+    env = make_env(stage_scenario(stage), batch_size=recipe.env.num_envs, device=recipe.training.device, seed=seed,
+                   **recipe.env.env_kwargs(gamma=recipe.algorithm.gamma))
     env.append_transform(RewardSum())
     return env
 
