@@ -92,6 +92,21 @@ def test_a_body_that_raises_gives_its_cell_back(tmp_path):
     assert list(queue) == []  # once
 
 
+def test_a_cell_given_back_is_taken_again_before_the_new_ones(tmp_path):
+    q = open_queue(open_storage(f"sqlite:///{tmp_path / 'q.db'}", heartbeat=1), "q",
+                   [{"cell": i} for i in range(3)], dict)
+    with pytest.raises(KeyboardInterrupt):
+        for claim in claims(q, poll=0.1):
+            with claim:
+                raise KeyboardInterrupt  # stopped during its first cell
+    order = []
+    for claim in claims(q, poll=0.1):
+        with claim:
+            order.append((claim.cell["cell"], claim.retried_from is not None))
+            claim.complete(1.0)
+    assert order == [(0, True), (1, False), (2, False)]  # its checkpoint resumed first, not last
+
+
 def test_a_failed_setup_leaves_no_study_behind(tmp_path):
     import optuna
 

@@ -254,6 +254,29 @@ def _fail_stale(study) -> None:
         optuna.storages.fail_stale_trials(study)
 
 
+def _pop_waiting(study) -> int | None:
+    """Claim a queued cell: one that was begun and given back (a stopped worker's, a dead
+    one's) before any new one, then in queue order.
+
+    Optuna's own ``Study._pop_waiting_trial_id`` takes the lowest trial number, and a
+    given-back cell is queued again at the end: a study stopped at night would leave its
+    half-trained cell (and its checkpoint) until every other cell had run. The claim
+    itself is Optuna's: WAITING -> RUNNING, refused if another worker moved it first.
+    """
+    import optuna
+    from optuna.trial import TrialState
+
+    storage = study._storage
+    waiting = storage.get_all_trials(study._study_id, deepcopy=False, states=(TrialState.WAITING,))
+    for trial in sorted(waiting, key=lambda t: ("failed_trial" not in t.system_attrs, t.number)):
+        try:
+            if storage.set_trial_state_values(trial._trial_id, state=TrialState.RUNNING):
+                return trial._trial_id
+        except optuna.exceptions.UpdateFinishedTrialError:
+            continue
+    return None
+
+
 def running(study) -> int:
     from optuna.trial import TrialState
 
@@ -271,7 +294,7 @@ def claims(study, new_trial: Callable[[], int | None] | None = None, poll: float
     poll = poll if poll is not None else float(study._storage.get_heartbeat_interval())
     while True:
         _fail_stale(study)  # dead workers' cells go back to the queue
-        trial_id = study._pop_waiting_trial_id()  # Optuna's own claim of a queued trial, as ask() makes it
+        trial_id = _pop_waiting(study)
         if trial_id is None and new_trial is not None:
             trial_id = new_trial()
         if trial_id is None:
