@@ -88,12 +88,7 @@ def recipe_for(field: str, seed: int, args, extra: tuple[str, ...] = ()) -> Reci
 
 
 def gym_kwargs(recipe: Recipe) -> dict:
-    e = recipe.env
-    return {"action_rate_penalty": e.action_rate_penalty, "action_rate_power": e.action_rate_power,
-            "probe_spacing": e.probe_spacing, "observe_previous_action": e.observe_previous_action,
-            "apf": e.apf, "world": e.world, "reward_baseline": e.reward_baseline, "attraction": e.attraction,
-            "geodesic_margin": e.geodesic_margin, "shaping": e.shaping, "geodesic_solver": e.geodesic_solver,
-            "route_preview": e.route_preview}
+    return recipe.env.env_kwargs(gamma=recipe.algorithm.gamma)
 
 
 def sb3_schedule(n_envs: int, ratio: float) -> tuple[int, int]:

@@ -7,7 +7,7 @@ user running ``uavrl train recipes/best-td3.yaml`` would. The number is the run'
 ``uavrl.train_seconds``: setup, every stage and policy selection, not the final
 evaluation (turned off here, as is tracking).
 
-With ``training.compile`` or ``env.compile_probes`` a run compiles: each run starts
+With ``training.compile`` a run compiles: each run starts
 with an empty compile cache (a fresh ``TORCHINDUCTOR_CACHE_DIR``, dynamo reset), so its
 minutes include what a first run on a fresh install pays; ``--warm-cache`` keeps the
 cache between runs. ``--evaluate`` keeps the recipe's final evaluation (not in the
@@ -78,7 +78,7 @@ def main() -> None:
                                         *([] if args.evaluate else ["evaluation.scenarios=[]"]),
                                         "tracking.enabled=false", "training.progress=false",
                                         f"training.output_dir=outputs/bench-train-time/{Path(path).stem}-{seed}"])
-            compiles = recipe.training.compile or recipe.env.compile_probes
+            compiles = recipe.training.compile
             before = os.environ.get("TORCHINDUCTOR_CACHE_DIR")
             with tempfile.TemporaryDirectory(prefix="uavrl-inductor-") as cache:
                 if compiles and not args.warm_cache:  # what a first run on a fresh install compiles
@@ -95,7 +95,7 @@ def main() -> None:
                         os.environ["TORCHINDUCTOR_CACHE_DIR"] = before
             stages = " + ".join(f"{s.timesteps:,}" for s in recipe.curriculum)
             row = (f"| `{path}` | {seed} | {stages} | {recipe.env.num_envs} | {updates(recipe)} | "
-                   f"{'yes' if recipe.training.compile else 'no'} / {'yes' if recipe.env.compile_probes else 'no'} | "
+                   f"{'yes' if recipe.training.compile else 'no'} | "
                    f"{result.train_seconds / 60:.1f} | {call / 60:.1f} | {sections(result)}")
             if args.evaluate:
                 maps = maps or list(result.evaluation)
@@ -103,7 +103,7 @@ def main() -> None:
                                for m in result.evaluation.values())
             rows.append(row)
             print(rows[-1], flush=True)
-    head = ("| recipe | seed | timesteps | UAVs per step | updates per timestep | compiled: loss / env | "
+    head = ("| recipe | seed | timesteps | UAVs per step | updates per timestep | compiled loss | "
             "training (min) | call (min) | updates | ms per update | of the training: update / collect / "
             "select / rest (min) |")
     rule = "|---|---:|---|---:|---:|---|---:|---:|---:|---:|---|"

@@ -274,7 +274,7 @@ def _td3_update_through_the_forward(algo, batch):
         o.zero_grad(set_to_none=True)
     smooth = 0.0
     if update_actor:
-        smooth = algo.smoothness_loss(batch)[0] + algo.imitation_loss(batch)[0]
+        smooth = algo.smoothness_loss(batch)[0] + algo.guidance_loss(batch)[0]
         z = algo.actor[0].module(batch["observation"])
         smooth = smooth + algo.preactivation_l2 * (z * z).mean()
     total = out["loss_qvalue"] + (out["loss_actor"] + smooth if update_actor else 0.0)

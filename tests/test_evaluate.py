@@ -315,10 +315,8 @@ def test_apf_planner_on_the_geodesic_field_flies_nearer_the_shortest_route():
 
 
 def test_probe_spacing_in_env_kernel_and_planner():
-    """``env.probe_spacing``: the probes spread along their rays in the env, the
-    planning kernel and the exported planner alike; null keeps the step length."""
-    from uavrl.config.recipes import load_recipe
-    from uavrl.reporting.export import PlannerGraph, PolicyGraph
+    """``make_env(probe_spacing=)``: the probes spread along their rays in the env and the
+    planning kernel alike; None keeps the step length."""
     from uavrl.world.transforms import PotentialProbes
 
     env = make_env("test_sudden_threat", batch_size=[5], seed=0, probe_spacing=3.0)
@@ -335,35 +333,6 @@ def test_probe_spacing_in_env_kernel_and_planner():
         state, _, _ = kernel.step(state, a)
     plain = make_env("test_sudden_threat", batch_size=[5], seed=0)
     assert not torch.equal(plain.reset()["observation"], env.reset()["observation"])
-    r = load_recipe("recipes/quick.yaml", ["env.probe_spacing=3.0", "network.actor=[16]", "network.critic=[16]"])
-    assert r.env.probe_step == 3.0 and load_recipe("recipes/quick.yaml").env.probe_step == 1.0
-    from uavrl.learning.algos import make_algorithm
-
-    actor = make_algorithm(r, make_env("train_open").action_spec_unbatched, "cpu").actor
-    planner = PlannerGraph(PolicyGraph(actor), r, (300.0, 300.0))
-    torch.testing.assert_close(planner.offsets, probes.offsets.float())
-    # The recipe's spacing reaches training's env, evaluation's (and so selection's and
-    # the generalisation set's) and planning_time's kernel.
-    from uavrl.learning.train import make_train_env
-
-    def spacing(e) -> float:
-        return float(next(t for t in e.transform if isinstance(t, PotentialProbes)).offsets[5].norm())
-
-    assert spacing(make_train_env(r, r.curriculum[0], seed=0)) == pytest.approx(15.0)
-    assert spacing(make_env("test_unfamiliar", **r.env.env_kwargs(reward=False))) == pytest.approx(15.0)
-    seen = []
-    real = WorldKernel.__init__
-
-    def spy(self, *args, **kwargs):
-        real(self, *args, **kwargs)
-        seen.append(float(self.offsets[5].norm()))
-
-    try:
-        WorldKernel.__init__ = spy
-        planning_time(actor, "test_unfamiliar", r.env, trajectories=1)
-    finally:
-        WorldKernel.__init__ = real
-    assert seen == [pytest.approx(15.0)]
 
 
 def test_previous_action_in_the_observation_end_to_end():

@@ -1,5 +1,5 @@
 """The shortest-route pilot: straight where nothing is in the way, near the shortest
-path round circles, replanning when a threat appears; its demonstrations in training."""
+path round circles, replanning when a threat appears."""
 
 import math
 from pathlib import Path
@@ -7,7 +7,6 @@ from pathlib import Path
 import pytest
 import torch
 
-from uavrl.config.recipes import RecipeError, load_recipe
 from uavrl.evaluation.evaluate import evaluate_policy, run_episodes
 from uavrl.pilots.experts import ShortestRoutePilot, _densify
 from uavrl.pilots.planners import shortest_path_length
@@ -69,91 +68,3 @@ def test_plans_again_when_a_threat_appears():
             return super().forward(td)
 
     assert evaluate_policy(NoReplan(), s, 4)["success_rate"] == 0.0
-
-
-def test_demonstrations_go_into_the_replay_buffer_before_the_stage(tmp_path):
-    from uavrl.learning.train import train
-    from uavrl.records.checkpoint import load_checkpoint
-
-    recipe = load_recipe(ROOT / "recipes" / "quick.yaml", [
-        "curriculum=[{scenario: recipes/maps/random-four.yaml, timesteps: 80, demonstrations: 600}]", "env.num_envs=2",
-        "network.actor=[16]", "network.critic=[16]", "algorithm.learning_starts=10000",
-        "training.progress=false", "tracking.enabled=false", "evaluation.episodes=2",
-        "evaluation.scenarios=[test_unfamiliar]", f"training.output_dir={tmp_path}",
-    ])
-    result = train(recipe)
-    assert result.total_frames == 80  # the demonstrations are not the stage's timesteps
-    ckpt = load_checkpoint(next(result.output_dir.glob("checkpoint.pt")))
-    data = ckpt["buffer"]["_storage"]["_storage"]  # a flat state dict, in write order
-    rewards, terminated = data["next.reward"].reshape(-1), data["next.terminated"].reshape(-1)
-    assert rewards.shape[0] == 680
-    # The first 600 (300 steps of 2 UAVs) are the pilot's: every one of its episodes that ends there arrives
-    # (the +100 bonus; a crash would pay -100).
-    ends = rewards[:600][terminated[:600]]
-    assert ends.numel() >= 1 and bool((ends > 50).all())
-
-
-def test_bad_demonstration_keys_are_named():
-    with pytest.raises(RecipeError, match=r"curriculum\.0\.demonstrations.*>= 0"):
-        load_recipe(ROOT / "recipes" / "quick.yaml", ["curriculum.0.demonstrations=-5"])
-    with pytest.raises(RecipeError, match=r"curriculum\.0\.expert_margin"):
-        load_recipe(ROOT / "recipes" / "quick.yaml", ["curriculum.0.expert_margin=-1"])
-
-
-def _demo_batch(n: int = 64):
-    from tensordict import TensorDict
-
-    g = torch.Generator().manual_seed(0)
-    return TensorDict({
-        "observation": torch.rand(n, 33, generator=g),
-        "action": torch.rand(n, 1, generator=g) * 2 - 1,
-        "demonstration": torch.arange(n) % 2 == 0,
-        "next": {"observation": torch.rand(n, 33, generator=g), "reward": torch.randn(n, 1, generator=g),
-                 "done": torch.zeros(n, 1, dtype=torch.bool), "terminated": torch.zeros(n, 1, dtype=torch.bool)},
-    }, batch_size=[n])
-
-
-def _imitating(name: str, weight: float = 10.0):
-    from uavrl.learning.algos import make_algorithm
-
-    torch.manual_seed(0)
-    recipe = load_recipe(ROOT / "recipes" / "quick.yaml", [
-        f"algorithm.name={name}", "network.actor=[32, 32]", "network.critic=[32, 32]", f"algorithm.imitation={weight}",
-        "curriculum.1.demonstrations=100",
-    ])
-    return make_algorithm(recipe, make_env("train_open").action_spec_unbatched, "cpu")
-
-
-@pytest.mark.parametrize("name", ["sac_v2", "td3"])
-def test_imitation_term_is_the_squared_error_on_the_demonstrations_only(name):
-    from uavrl.evaluation.actors import deterministic_action_fn
-
-    algo, batch = _imitating(name), _demo_batch()
-    weighted, terms = algo.imitation_loss(batch)
-    act = deterministic_action_fn(algo.actor)(batch["observation"])
-    demo = batch["demonstration"]
-    expected = (act - batch["action"])[demo].pow(2).sum(-1).mean()
-    assert float(terms["loss_imitation"]) == pytest.approx(float(expected), rel=1e-5)
-    assert float(weighted) == pytest.approx(10.0 * float(expected), rel=1e-5)
-    # The agent's own transitions do not count, whatever their actions.
-    other = batch.clone()
-    other["action"][~demo] = 1.0
-    assert float(algo.imitation_loss(other)[1]["loss_imitation"]) == pytest.approx(float(expected), rel=1e-5)
-
-
-@pytest.mark.parametrize("name", ["sac_v2", "td3"])
-def test_updates_with_imitation_bring_the_actor_to_the_expert(name):
-    algo, batch = _imitating(name, weight=50.0), _demo_batch()
-    before = float(algo.imitation_loss(batch)[1]["loss_imitation"])
-    for _ in range(150):
-        metrics = algo.update(batch)
-    after = float(algo.imitation_loss(batch)[1]["loss_imitation"])
-    assert "loss_imitation" in metrics or name == "td3"
-    assert after < 0.5 * before
-
-
-def test_imitation_needs_demonstrations_and_demonstrations_need_a_replay_buffer():
-    with pytest.raises(RecipeError, match=r"algorithm\.imitation.*demonstrations > 0"):
-        load_recipe(ROOT / "recipes" / "quick.yaml", ["algorithm.imitation=1"])
-    with pytest.raises(RecipeError, match=r"curriculum.*PPO"):
-        load_recipe(ROOT / "recipes" / "quick-ppo.yaml", ["curriculum.1.demonstrations=100"])

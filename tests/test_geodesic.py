@@ -252,17 +252,15 @@ def test_attraction_is_checked():
 
 
 def test_recipe_keys_reach_the_training_and_evaluation_envs():
-    """env.attraction and env.geodesic_margin from a recipe: the training env's probes and
-    the evaluation's env both attract round circles grown by that margin."""
+    """env.attraction from a recipe: the training env's probes and the evaluation's env
+    both attract round the circles (grown by the default margin, 5)."""
     from uavrl.config.recipes import load_recipe
     from uavrl.learning.train import make_train_env
 
-    r = load_recipe(RECIPES / "best-sac.yaml", ["env.attraction=geodesic", "env.geodesic_margin=2"])
+    r = load_recipe(RECIPES / "best-sac.yaml", ["env.attraction=geodesic"])
     train_env = make_train_env(r, r.curriculum[1], seed=0)
     probes = next(t for t in train_env.transform if hasattr(t, "geodesic"))
-    assert probes.geodesic is not None and probes.geodesic.margin == 2.0
+    assert probes.geodesic is not None and probes.geodesic.margin == 5.0
     ev = make_env("test_unfamiliar", batch_size=[1], seed=0, keep_parts=True, **r.env.env_kwargs(reward=False))
-    assert ev.transform[1].geodesic.margin == 2.0
-    d2 = ev.reset()["probe_potential"][0, 0]
-    d5 = _probes("geodesic", (10.0, 10.0), 45.0)[0]
-    assert float(d2) < float(d5) - 3.0  # a tighter margin: a shorter route from the start
+    assert ev.transform[1].geodesic.margin == 5.0
+    assert float(ev.reset()["probe_potential"][0, 0]) == pytest.approx(float(_probes("geodesic", (10.0, 10.0), 45.0)[0]))

@@ -145,10 +145,6 @@ def test_veer_left_is_not_dodged_by_a_hook_round_the_near_side():
 def test_veer_left_pilot_turns_left_at_test_i_s_symmetric_start():
     td = make_env("test_unfamiliar", batch_size=1, seed=0).reset()
     assert float(ShortestRoutePilot(veer_left=5.0)(td.clone())["action"]) > 0.5  # positive: left
-    # The recipe's key reaches the labelling pilot.
-    labels = PilotLabels(GuidanceSection(weight=1.0, veer_left=5.0), 15.0)
-    assert float(labels(td.clone().unsqueeze(-1))[EXPERT_ACTION_KEY].reshape(-1)[0]) > 0.5
-    assert float(PilotLabels(GuidanceSection(weight=1.0), 15.0)(td.clone().unsqueeze(-1))[EXPERT_ACTION_KEY].reshape(-1)[0]) < 0.5
     for bad in (-1.0, float("nan"), float("inf")):
         with pytest.raises(ValueError, match="veer_left"):
             ShortestRoutePilot(veer_left=bad)
@@ -156,20 +152,20 @@ def test_veer_left_pilot_turns_left_at_test_i_s_symmetric_start():
             shortest_path((0, 0), (1, 1), [], veer_left=bad)
 
 
-@pytest.mark.parametrize("line_of_sight", [False, True])
-def test_labels_are_the_pilot_flown_step_by_step_over_the_batch(line_of_sight):
+@pytest.mark.parametrize("lookahead", [6.0, 12.0])
+def test_labels_are_the_pilot_flown_step_by_step_over_the_batch(lookahead):
     env = make_env("recipes/maps/random-four.yaml", batch_size=4, seed=3)
     rollout = env.rollout(60, break_when_any_done=False)  # [4, 60], random-ish (zero) actions
-    labels = PilotLabels(GuidanceSection(weight=1.0, line_of_sight=line_of_sight), 15.0)
+    labels = PilotLabels(GuidanceSection(weight=1.0, lookahead=lookahead), 15.0)
     first, second = rollout[:, :25].clone(), rollout[:, 25:].clone()
     labels(first)
     labels(second)  # the next batch: the pilot's routes carry over
     got = torch.cat((first[EXPERT_ACTION_KEY], second[EXPERT_ACTION_KEY]), 1)
     assert got.shape == (4, 60, 1)
-    pilot = ShortestRoutePilot(margin=4.0, replan_distance=3.0, line_of_sight=line_of_sight)
+    pilot = ShortestRoutePilot(margin=4.0, lookahead=lookahead, replan_distance=3.0)
     want = torch.stack([pilot(rollout[:, t].clone())["action"] for t in range(60)], 1)
     assert torch.allclose(got, want)
-    other = ShortestRoutePilot(margin=4.0, replan_distance=3.0, line_of_sight=not line_of_sight)
+    other = ShortestRoutePilot(margin=4.0, lookahead=18.0 - lookahead, replan_distance=3.0)
     assert not torch.allclose(got, torch.stack([other(rollout[:, t].clone())["action"] for t in range(60)], 1))
     assert float(got.abs().max()) <= 1.0 and float(got.abs().max()) > 0.05  # it steers, within the limit
 
@@ -202,23 +198,23 @@ def test_guidance_term_is_the_squared_error_to_the_pilot_on_every_transition(nam
     from uavrl.evaluation.actors import deterministic_action_fn
 
     algo, batch = _guided(name, 3.0), _batch()
-    weighted, terms = algo.imitation_loss(batch)
+    weighted, terms = algo.guidance_loss(batch)
     act = deterministic_action_fn(algo.actor)(batch["observation"])
     expected = (act - batch[EXPERT_ACTION_KEY]).pow(2).sum(-1).mean()
     assert float(terms["loss_guidance"]) == pytest.approx(float(expected), rel=1e-5)
     assert float(weighted) == pytest.approx(3.0 * float(expected), rel=1e-5)
-    assert "loss_imitation" not in terms  # the taken actions are not imitated
+    assert set(terms) == {"loss_guidance"}  # the taken actions are not imitated
     # Off: no term, whatever the batch holds.
-    assert _guided(name, 0.0).imitation_loss(batch) == (0.0, {})
+    assert _guided(name, 0.0).guidance_loss(batch) == (0.0, {})
 
 
 @pytest.mark.parametrize("name", ["sac_v2", "td3"])
 def test_updates_with_guidance_bring_the_actor_to_the_pilot(name):
     algo, batch = _guided(name, 50.0), _batch()
-    before = float(algo.imitation_loss(batch)[1]["loss_guidance"])
+    before = float(algo.guidance_loss(batch)[1]["loss_guidance"])
     for _ in range(150):
         algo.update(batch)
-    assert float(algo.imitation_loss(batch)[1]["loss_guidance"]) < 0.5 * before
+    assert float(algo.guidance_loss(batch)[1]["loss_guidance"]) < 0.5 * before
 
 
 def _train(tmp_path, name: str, weight: float):
@@ -331,55 +327,6 @@ def test_a_wide_margin_narrows_to_half_a_gap_between_circles():
 
 
 def test_bad_guidance_values_are_named():
-    for key, value in (("weight", -1), ("margin", -2), ("lookahead", 0), ("replan_distance", 0), ("line_of_sight", 2),
-                       ("veer_left", -1), ("veer_left", ".inf"), ("gain", 0), ("gain", 1.5), ("gain", ".nan")):
+    for key, value in (("weight", -1), ("lookahead", 0), ("gain", 0), ("gain", 1.5), ("gain", ".nan")):
         with pytest.raises(RecipeError, match=rf"algorithm\.guidance\.{key}"):
             load_recipe(ROOT / "recipes" / "quick.yaml", [f"algorithm.guidance.{key}={value}"])
-
-
-def test_guidance_beside_demonstrations_labels_the_pilot_s_own_transitions_too(tmp_path):
-    from uavrl.learning.train import train
-    from uavrl.records.checkpoint import load_checkpoint
-
-    recipe = load_recipe(ROOT / "recipes" / "quick.yaml", [
-        "curriculum=[{scenario: recipes/maps/random-four.yaml, timesteps: 96, demonstrations: 64}]", "env.num_envs=2",
-        "network.actor=[16]", "network.critic=[16]", "algorithm.learning_starts=10000", "algorithm.n_steps=3",
-        "algorithm.guidance={weight: 1.0}", "training.progress=false", "tracking.enabled=false",
-        "evaluation.episodes=2", "evaluation.scenarios=[test_unfamiliar]", f"training.output_dir={tmp_path}",
-    ])
-    result = train(recipe)
-    data = load_checkpoint(next(result.output_dir.glob("checkpoint.pt")))["buffer"]["_storage"]["_storage"]
-    labels, actions = data[EXPERT_ACTION_KEY].reshape(-1), data["action"].reshape(-1)
-    n = labels.shape[0]
-    assert n >= 64 + 64  # the demonstrations and most of the stage's own (3-step windows held back)
-    assert torch.equal(labels[:64], actions[:64])  # the pilot flew them: its label is its action
-    assert not torch.equal(labels[64:n], actions[64:n])  # random actions, labelled by the pilot
-    assert float(labels.abs().max()) <= 1.0
-
-
-def test_demonstrations_with_guidance_are_flown_by_the_guidance_pilot(tmp_path, monkeypatch):
-    # The demonstrator's action is stored as the label of its own transitions, so it
-    # must be the labelling pilot (its lookahead, veer_left), not one built from
-    # expert_margin and the pilot's defaults.
-    import uavrl.learning.guidance
-    from uavrl.learning.train import train
-    from uavrl.pilots.experts import ShortestRoutePilot
-
-    flown: list[tuple[float, float, float]] = []
-
-    class Recording(ShortestRoutePilot):
-        def forward(self, td):
-            flown.append((self.margin, self.lookahead, self.veer_left, self.gain))
-            return super().forward(td)
-
-    monkeypatch.setattr(uavrl.learning.guidance, "ShortestRoutePilot", Recording)
-    recipe = load_recipe(ROOT / "recipes" / "quick.yaml", [
-        "curriculum=[{scenario: recipes/maps/random-four.yaml, timesteps: 16, demonstrations: 8, expert_margin: 9}]",
-        "env.num_envs=2", "network.actor=[16]", "network.critic=[16]", "algorithm.learning_starts=10000",
-        "algorithm.guidance={weight: 1.0, margin: 3.0, lookahead: 20.0, veer_left: 2.0, gain: 0.5}", "training.progress=false",
-        "tracking.enabled=false", "evaluation.episodes=1", "evaluation.scenarios=[test_unfamiliar]",
-        f"training.output_dir={tmp_path}",
-    ])
-    train(recipe)
-    assert len(flown) == 4 + 8  # 4 demonstration steps of 2 UAVs, then the labels of the stage's 8 steps
-    assert set(flown) == {(3.0, 20.0, 2.0, 0.5)}

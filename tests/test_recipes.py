@@ -35,7 +35,6 @@ def test_best_recipes_share_the_field_and_the_random_maps():
         assert r.algorithm.smoothness.enabled == (r.algorithm.name != "ppo")
         assert r.algorithm.n_steps == (3 if r.algorithm.name == "sac_v2" else 1)  # TD3: lost with 3 (docs/results.md)
         assert r.curriculum[-1].scenario.endswith("maps/random-four.yaml")
-        assert r.training.select.emergent == 0  # emergent threats: a probe, not the study (docs/results.md)
 
 
 def test_table_1_values():
@@ -75,8 +74,6 @@ BAD = [
     (["algorithm.lr=fast"], "algorithm.lr: expected a number, got 'fast'"),
     (["algorithm.lr=-1"], "algorithm.lr: expected a number > 0"),
     (["algorithm.gamma=1.5"], "algorithm.gamma: expected a number in [0, 1]"),
-    (["algorithm.lr_end=0.5"], "algorithm.lr_end: expected a number in [0, lr = 0.001] or null, got 0.5"),
-    (["algorithm.lr_end=-1"], "algorithm.lr_end: expected a number in [0, lr = 0.001] or null"),
     (["algorithm.n_steps=0"], "algorithm.n_steps: expected an integer >= 1, got 0"),
     (["algorithm.name=ppo", "algorithm.n_steps=3"], "algorithm.n_steps: expected 1 for ppo"),
     (["algorithm.name=dqn"], "algorithm.name: expected one of"),
@@ -85,14 +82,10 @@ BAD = [
     (["curriculum.0.scenario=atlantis"], "curriculum.0.scenario: scenario: unknown name 'atlantis'"),
     (["env.apf.attractive=cubic"], "env.apf.attractive: expected one of"),
     (["env.shaping=ng"], "env.shaping: expected one of ['paper', 'potential', 'geodesic'], got 'ng'"),
-    (["env.geodesic_margin=-1"], "env.geodesic_margin: expected a number >= 0"),
     (["env.attraction=road"], "env.attraction: expected one of ['paper', 'geodesic'], got 'road'"),
     (["env.action_rate_penalty=-1"], "env.action_rate_penalty: expected a number >= 0"),
-    (["env.action_rate_power=0.5"], "env.action_rate_power: expected a number in [1, 4]"),
-    (["env.probe_spacing=0"], "env.probe_spacing: expected a number in (0, 20] or null (the step length)"),
-    (["env.probe_spacing=.inf"], "env.probe_spacing: expected a number"),
-    (["env.probe_spacing=true"], "env.probe_spacing: expected a number or null, got True"),
-    (["algorithm.smoothness.power=5"], "algorithm.smoothness.power: expected a number in [1, 4]"),
+    (["env.probe_spacing=3"], "env.probe_spacing: unknown key (removed: every run uses None)"),
+    (["curriculum.1.demonstrations=100"], "curriculum.1.demonstrations: unknown key (removed: every run uses 0)"),
     (["training.device=toaster"], "training.device: expected a torch device"),
     (["curriculum.5.timesteps=1"], "curriculum.5: expected an index below 2"),
 ]
@@ -185,9 +178,17 @@ def test_sac_alpha_round_trips_and_old_saved_recipes_load():
     s = recipe_from_mapping(old, "model.pt", saved=True).algorithm.sac
     assert not s.learns_alpha and s.initial_alpha == 0.4
     assert recipe_from_mapping(old, "model.pt", saved=True).algorithm.lr == r.algorithm.lr
-    for key in REMOVED_KEYS:
+    for key, value in REMOVED_KEYS.items():
+        key = key.replace("*", "1")
         with pytest.raises(RecipeError, match=rf"^command line \(.*\):{key}: unknown key \(removed"):
-            load_recipe(RECIPES / "sac.yaml", [f"{key}={REMOVED_KEYS[key]}"])
+            load_recipe(RECIPES / "sac.yaml", [f"{key}={'null' if value is None else value}"])
+        # a saved recipe holding it at the value every run used loads as today's
+        node = saved = recipe_to_dict(load_recipe(RECIPES / "sac.yaml"))
+        *path, last = key.split(".")
+        for part in path:
+            node = node[int(part)] if part.isdigit() else node.setdefault(part, {})
+        node[last] = value
+        assert recipe_from_mapping(saved, "model.pt", saved=True) == load_recipe(RECIPES / "sac.yaml"), key
     old["algorithm"]["loss_function"] = "smooth_l1"
     with pytest.raises(RecipeError, match=r"^model.pt:algorithm.loss_function: this key is gone"):
         recipe_from_mapping(old, "model.pt", saved=True)

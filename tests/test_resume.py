@@ -205,31 +205,31 @@ def test_resume_without_a_checkpointed_buffer_waits_learning_starts_again(tmp_pa
         "evaluation.scenarios=[]", "algorithm.learning_starts=400", "training.checkpoint_buffer=false",
         "training.checkpoint_every=100000", "algorithm.updates_per_step=1.0",
     ])
-    real_record = tr._record_episodes
+    real_record = tr.record_episodes
 
     def stop_at_400(batch, state):  # as a Ctrl-C would, at timestep 400
         real_record(batch, state)
         if state.total_frames == 400:
             stopping.STOP["requested"] = True
 
-    monkeypatch.setattr(tr, "_record_episodes", stop_at_400)
+    monkeypatch.setattr(tr, "record_episodes", stop_at_400)
     with pytest.raises(SystemExit) as stopped:
         tr.train(recipe)
     assert stopped.value.code == 130
     (out,) = tmp_path.iterdir()
     ckpt = load_checkpoint(out / "checkpoint.pt")
     assert ckpt["state"]["total_frames"] == 400 and ckpt["buffer"] is None
-    monkeypatch.setattr(tr, "_record_episodes", real_record)
+    monkeypatch.setattr(tr, "record_episodes", real_record)
 
     update_frames = []
-    real_learn = tr.ReplayLearner.learn
+    real_learn = tr.ReplayLearner.updates
 
     def learn(self, batch):
         for m in real_learn(self, batch):
             update_frames.append(self.state.total_frames)
             yield m
 
-    monkeypatch.setattr(tr.ReplayLearner, "learn", learn)
+    monkeypatch.setattr(tr.ReplayLearner, "updates", learn)
     result = tr.train(None, resume=out)
     assert result.total_frames == 1000
     # No update until the empty buffer has refilled learning_starts transitions; without
@@ -252,8 +252,11 @@ def test_training_seconds_add_up_over_resumes_and_leave_out_the_evaluation(tmp_p
     from uavrl.config.recipes import load_recipe
 
     clock = types.SimpleNamespace(now=0.0, stop_at=None, stop_in_evaluation=False)
-    monkeypatch.setattr(tr, "time", types.SimpleNamespace(perf_counter=lambda: clock.now, strftime=time.strftime))
-    real_record, real_evaluate, real_env = tr._record_episodes, ev.evaluate_policy, tr.make_train_env
+    import uavrl.learning.run_end as run_end
+    import uavrl.learning.run_state as run_state
+
+    monkeypatch.setattr(run_state, "time", types.SimpleNamespace(perf_counter=lambda: clock.now))
+    real_record, real_evaluate, real_env = tr.record_episodes, ev.evaluate_policy, tr.make_train_env
 
     def record(batch, state):  # 8 UAVs: one batch is 8 timesteps
         clock.now += 100.0
@@ -271,8 +274,8 @@ def test_training_seconds_add_up_over_resumes_and_leave_out_the_evaluation(tmp_p
         clock.now += 10.0
         return real_env(*args, **kwargs)
 
-    monkeypatch.setattr(ev, "evaluate_policy", evaluate)
-    monkeypatch.setattr(tr, "_record_episodes", record)
+    monkeypatch.setattr(run_end, "evaluate_policy", evaluate)
+    monkeypatch.setattr(tr, "record_episodes", record)
     monkeypatch.setattr(tr, "make_train_env", make_env)
     recipe = load_recipe(ROOT / "recipes" / "quick.yaml", [
         "network.actor=[16, 16]", "network.critic=[16, 16]", "training.progress=false",
@@ -317,17 +320,17 @@ def test_a_run_resumed_from_a_checkpoint_without_its_clock_has_no_training_time(
         "curriculum=[{scenario: train_open, timesteps: 600}]", "evaluation.scenarios=[]",
         "training.checkpoint_every=100000", "training.log_every=200",
     ])
-    real_record = tr._record_episodes
+    real_record = tr.record_episodes
 
     def stop_at_400(batch, state):
         real_record(batch, state)
         if state.total_frames == 400:
             stopping.STOP["requested"] = True
 
-    monkeypatch.setattr(tr, "_record_episodes", stop_at_400)
+    monkeypatch.setattr(tr, "record_episodes", stop_at_400)
     with pytest.raises(SystemExit):
         tr.train(recipe)
-    monkeypatch.setattr(tr, "_record_episodes", real_record)
+    monkeypatch.setattr(tr, "record_episodes", real_record)
     (out,) = (tmp_path / "out").iterdir()
     ckpt = load_checkpoint(out / "checkpoint.pt")
     del ckpt["state"]["train_seconds"]  # as an older uavrl wrote it

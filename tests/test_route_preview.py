@@ -190,17 +190,14 @@ def test_preview_teacher_labels_each_state_with_field_pursuit_s_action():
     assert torch.allclose(at_gain_1.actions(flights["observation"]), (2 * flights["action"]).clamp(-1, 1), atol=1e-5)
 
 
-def test_preview_teacher_needs_the_preview_and_no_demonstrations():
+def test_preview_teacher_needs_the_preview():
     base = ["env.attraction=geodesic", "algorithm.guidance={weight: 1.0, teacher: preview}"]
     with pytest.raises(RecipeError, match="algorithm.guidance.teacher: expected 'pilot' unless env.route_preview > 0"):
         load_recipe("recipes/quick.yaml", base)
-    with pytest.raises(RecipeError, match="algorithm.guidance.teacher: expected 'pilot' where a stage has demonst"):
-        load_recipe("recipes/quick.yaml", [*base, "env.route_preview=24",
-                                           "curriculum=[{scenario: train_open, timesteps: 1000, demonstrations: 500}]"])
     with pytest.raises(RecipeError, match="algorithm.guidance.teacher: expected one of 'pilot', 'preview'"):
         load_recipe("recipes/quick.yaml", ["algorithm.guidance.teacher=oracle"])
     from uavrl.learning.guidance import PilotLabels, PreviewLabels
-    from uavrl.learning.train import guidance_labels
+    from uavrl.learning.learners import guidance_labels
 
     r = load_recipe("recipes/quick.yaml", [*base, "env.route_preview=24"])
     assert isinstance(guidance_labels(r), PreviewLabels)  # what training labels its batches with

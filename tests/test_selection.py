@@ -182,35 +182,19 @@ def test_the_run_ends_with_an_earlier_actor_when_it_validated_best(tmp_path, mon
     assert not all(torch.equal(model[k], seen[-1][k]) for k in model)
 
 
-def test_within_the_tolerance_the_smoother_or_shorter_wins(monkeypatch):
-    # (success, M_a, M_l) at timesteps 100..500; the best success is 1.0 at 400.
-    script = [(0.9, 12.0, 395.0), (0.99, 15.0, 430.0), (0.985, 30.0, 405.0), (1.0, 40.0, 440.0), (0.95, 5.0, 390.0)]
-    chosen = {}
-    for tolerance, prefer in [(0.0, "smoothness"), (0.01, "smoothness"), (0.02, "length"), (0.1, "smoothness")]:
-        _scripted(monkeypatch, script)
-        sel = PolicySelection(SelectSection(every=100, tolerance=tolerance, prefer=prefer), EnvSection(), "cpu")
-        for i, frames in enumerate((100, 200, 300, 400, 500)):
-            sel.consider(_actor(float(i)), frames)
-        chosen[tolerance, prefer] = sel.best_frames
-        target = _actor(-1.0)
-        assert sel.restore_best(target) == sel.best_frames
-        assert torch.equal(target.weight, torch.full_like(target.weight, sel.best_frames / 100 - 1))
-    # 0: the best success alone; 0.01: 0.99 (M_a 15) joins; 0.02 by length: 0.985 (405)
-    # joins; 0.1: 0.9 (M_a 12) and 0.95 (M_a 5) join, and 5 is the least.
-    assert chosen == {(0.0, "smoothness"): 400, (0.01, "smoothness"): 200, (0.02, "length"): 300,
-                      (0.1, "smoothness"): 500}
-
-
-def test_the_choice_is_the_rule_over_every_candidate_whatever_came_later(monkeypatch):
-    # With tolerance 0.02: 0.97 (M_a 10) is chosen until 1.0 arrives and drops it out of the
-    # tolerance; then the earlier 0.98 (M_a 20), which 0.97 had beaten, is the one.
-    _scripted(monkeypatch, [(0.98, 20.0), (0.97, 10.0), (1.0, 30.0)])
-    sel = PolicySelection(SelectSection(every=1, tolerance=0.02), EnvSection(), "cpu")
-    picks = [sel.consider(_actor(float(i)), i + 1)["select/best_timestep"] for i in range(3)]
-    assert picks == [1, 2, 1]
-    again = PolicySelection(SelectSection(every=1, tolerance=0.02), EnvSection(), "cpu")
+def test_the_best_success_wins_and_between_equals_the_smoother(monkeypatch):
+    # (success, M_a) at timesteps 1..5: 0.98 first; 0.97 turns less but succeeds less;
+    # 1.0 wins; a later 1.0 that turns less wins in its turn; a less smooth 1.0 does not.
+    _scripted(monkeypatch, [(0.98, 20.0), (0.97, 10.0), (1.0, 30.0), (1.0, 25.0), (1.0, 28.0)])
+    sel = PolicySelection(SelectSection(every=1), EnvSection(), "cpu")
+    picks = [sel.consider(_actor(float(i)), i + 1)["select/best_timestep"] for i in range(5)]
+    assert picks == [1, 1, 3, 4, 4]
+    assert [c.frames for c in sel.candidates] == [4]  # only what the rule can still choose is kept
+    target = _actor(-1.0)
+    assert sel.restore_best(target) == 4 and torch.equal(target.weight, torch.full_like(target.weight, 3.0))
+    again = PolicySelection(SelectSection(every=1), EnvSection(), "cpu")
     again.load_state_dict(sel.state_dict())
-    assert again.best_frames == 1
+    assert again.best_frames == 4
 
 
 def test_a_checkpoint_of_the_single_best_form_still_loads():
@@ -235,8 +219,6 @@ def test_validation_maps_with_emergent_threats_differ_only_by_them():
     # Flying straight on, some that reached the target before now meet the emergent threat.
     success = [float((ep.outcome == OUTCOME["success"]).float().mean()) for ep in (plain, threat)]
     assert success[1] < success[0]
-    # ... and the selection's validation flies those maps when its section asks for them.
-    assert validate(_Straight(), SelectSection(every=1, episodes=200, emergent=0.5), EnvSection(), "cpu",
-                    "deterministic", VALIDATION_SEED)[0] == pytest.approx(success[1])
-    with pytest.raises(RecipeError, match=r"training\.select\.emergent.*a probability in \[0, 1\]"):
-        load_recipe(Path(__file__).resolve().parent.parent / "recipes" / "quick.yaml", ["training.select.emergent=2"])
+    # ... and the selection's validation flies the plain ones, jittered as the studies are.
+    assert validate(_Straight(), SelectSection(every=1, episodes=200), EnvSection(), "cpu",
+                    "deterministic", VALIDATION_SEED)[0] == pytest.approx(success[0])

@@ -14,11 +14,9 @@ from uavrl.learning.algos import make_algorithm
 ON = ["algorithm.smoothness.temporal=1.0", "algorithm.smoothness.spatial=0.5"]
 
 
-@pytest.mark.parametrize("power", [1.0, 2.0])
-def test_terms_are_the_mean_action_differences(power):
-    """CAPS's mean distances between actions (one action number: |.| is the norm), each
-    raised to ``algorithm.smoothness.power``."""
-    algo = _tiny("sac_v2", *ON, f"algorithm.smoothness.power={power}")
+def test_terms_are_the_mean_action_differences():
+    """CAPS's mean distances between actions (one action number: |.| is the norm)."""
+    algo = _tiny("sac_v2", *ON)
     batch = _batch(64)
     act = deterministic_action_fn(algo.actor)
     torch.manual_seed(3)
@@ -26,39 +24,11 @@ def test_terms_are_the_mean_action_differences(power):
     torch.manual_seed(3)
     noise = torch.randn_like(batch["observation"]) * 0.05
     a = act(batch["observation"])
-    temporal = (a - act(batch["next", "observation"])).abs().pow(power).mean()
-    spatial = (a - act(batch["observation"] + noise)).abs().pow(power).mean()
+    temporal = (a - act(batch["next", "observation"])).abs().mean()
+    spatial = (a - act(batch["observation"] + noise)).abs().mean()
     torch.testing.assert_close(terms["loss_smooth_temporal"], temporal)
     torch.testing.assert_close(terms["loss_smooth_spatial"], spatial)
     torch.testing.assert_close(total, 1.0 * temporal + 0.5 * spatial)
-
-
-def test_the_magnitude_term_is_the_mean_absolute_action():
-    algo = _tiny("sac_v2", "algorithm.smoothness.magnitude=0.2")
-    batch = _batch(64)
-    total, terms = algo.smoothness_loss(batch)
-    magnitude = deterministic_action_fn(algo.actor)(batch["observation"]).abs().mean()
-    assert set(terms) == {"loss_smooth_magnitude"}
-    torch.testing.assert_close(terms["loss_smooth_magnitude"], magnitude)
-    torch.testing.assert_close(total, 0.2 * magnitude)
-
-
-@pytest.mark.parametrize("name", ["sac_v2", "td3"])
-def test_the_magnitude_term_shrinks_the_actions(name):
-    """The same updates on the same batches with and without it: with it, the
-    deterministic actions are smaller (an L1 term sets the weak preferences to 0)."""
-
-    def trained(*overrides: str):
-        algo = _tiny(name, "algorithm.td3.policy_delay=1", *overrides)
-        for i in range(60):
-            torch.manual_seed(i)
-            algo.update(_batch(32, seed=i % 4))
-        b = _batch(512, seed=99)
-        with torch.no_grad():
-            return deterministic_action_fn(algo.actor)(b["observation"]).abs().mean()
-
-    plain, small = trained(), trained("algorithm.smoothness.magnitude=5.0")
-    assert small < 0.5 * plain, (float(plain), float(small))
 
 
 def test_compiled_terms_are_the_eager_terms():
@@ -140,7 +110,7 @@ def test_the_temporal_term_makes_consecutive_actions_closer(name):
     assert smooth < 0.5 * plain, (float(plain), float(smooth))
 
 
-@pytest.mark.parametrize("bad", ["temporal=-1", "spatial=-0.1", "spatial_sigma=0", "temporal=fast", "magnitude=-1"])
+@pytest.mark.parametrize("bad", ["temporal=-1", "spatial=-0.1", "temporal=fast"])
 def test_bad_values_name_the_key(bad):
     with pytest.raises(RecipeError, match=f"algorithm.smoothness.{bad.split('=')[0]}"):
         load_recipe("recipes/quick.yaml", [f"algorithm.smoothness.{bad}"])

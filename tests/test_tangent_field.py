@@ -11,7 +11,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from torchrl.envs.utils import check_env_specs
 
-from uavrl.config.recipes import RecipeError, load_recipe
 from uavrl.pilots.planners import shortest_path
 from uavrl.world.geodesic import (
     GeodesicFields,
@@ -189,7 +188,7 @@ def test_a_goal_near_a_circle_keeps_its_field():
     assert math.isinf(float(inside[0]))
 
 
-def test_the_env_and_the_recipe_take_the_solver():
+def test_the_env_takes_the_solver():
     env = make_env("test_sudden_threat", batch_size=3, seed=0, attraction="geodesic", geodesic_solver="tangent")
     check_env_specs(env)
     fields = [t.geodesic for t in env.transform if getattr(t, "geodesic", None) is not None]
@@ -199,9 +198,5 @@ def test_the_env_and_the_recipe_take_the_solver():
     expected = tangent_field(td["goal"][:1], td["obstacle_center"][:1], td["obstacle_radius"][:1],
                              td["obstacle_active"][:1], SIZE, margin=5.0)
     assert torch.equal(field[rows[0]], expected[0])
-    r = load_recipe("recipes/best-sac.yaml", ["env.geodesic_solver=tangent"])
-    assert r.env.geodesic_solver == "tangent"
-    with pytest.raises(RecipeError, match=r"env.geodesic_solver: expected one of \['stencil', 'tangent'\]"):
-        load_recipe("recipes/best-sac.yaml", ["env.geodesic_solver=exact"])
     with pytest.raises(ValueError, match="geodesic_solver: expected one of stencil, tangent, got 'exact'"):
         GeodesicFields(SIZE, solver="exact")

@@ -329,66 +329,6 @@ def test_a_progress_hook_sees_every_logged_point_and_can_stop_the_run(tmp_path):
     assert run.info.status == "KILLED" and run.data.tags["uavrl.stopped"] == "enough at 400"
 
 
-@pytest.mark.parametrize("algo", ["sac_v2", "td3", "ppo"])
-def test_lr_end_anneals_every_optimiser_linearly_in_the_timesteps(tmp_path, algo):
-    """algorithm.lr_end: each batch's updates run at every optimiser's own start rate
-    (lr, or SAC's alpha_lr) times 1 - (1 - lr_end / lr) * (timesteps before the batch) /
-    (the timesteps the run collects, each stage rounded up to whole batches), as logged;
-    a checkpoint keeps the start rates, so a loaded optimiser anneals from them."""
-    import math
-
-    from uavrl.learning.algos import make_algorithm
-    from uavrl.world.stack import make_env
-
-    extra = {"sac_v2": ["algorithm.sac.alpha_lr=2.0e-3"], "td3": ["algorithm.name=td3"],
-             "ppo": ["algorithm.name=ppo", "algorithm.ppo={frames_per_batch: 128, epochs: 1}"]}[algo]
-    recipe = small(tmp_path, "tracking.enabled=false", "algorithm.lr=1.0e-3", "algorithm.lr_end=2.5e-4", *extra)
-    n = recipe.env.num_envs
-    fpb = math.ceil(128 / n) * n if algo == "ppo" else n  # frames per batch
-    planned = sum(math.ceil(t / fpb) * fpb for t in (600, 300))  # small()'s stages
-    seen, since, wrapped = [], [], []  # since: the rates of the updates since the last point
-
-    def hook(step, m, a):
-        if not wrapped:  # from the first point on, note the rates each update runs at
-            name = "update_rollout" if algo == "ppo" else "update"
-            inner = getattr(a, name)
-
-            def noted(*args, **kw):
-                since.append({k: o.param_groups[0]["lr"] for k, o in a.optimisers.items()})
-                return inner(*args, **kw)
-
-            setattr(a, name, noted)
-            wrapped.append(True)
-        seen.append((step, since[-1] if since else None,
-                     {k[len("train/lr_"):]: v for k, v in m.items() if k.startswith("train/lr_")}))
-        since.clear()
-
-    result = train(recipe, progress=hook)
-    assert len(seen) >= 3 and seen[-1][0] == result.total_frames == planned
-    start = {k: 2.0e-3 if k == "alpha" else 1.0e-3 for k in seen[-1][2]}
-    assert set(start) == {"sac_v2": {"actor", "critic", "alpha"}, "td3": {"actor", "critic"}, "ppo": {"all"}}[algo]
-    for step, ran_at, logged in seen:
-        share = 1 - 0.75 * (step - fpb) / planned  # the last batch before this point began at step - fpb
-        assert logged == pytest.approx({k: r * share for k, r in start.items()}, rel=1e-6)
-        if ran_at is not None:  # the updates of that batch ran at that rate
-            assert ran_at == pytest.approx(logged, rel=1e-6)
-    assert sum(r is not None for _, r, _ in seen) >= 2
-    state = torch.load(result.output_dir / "checkpoint.pt", weights_only=False)["algorithm"]
-    fresh = make_algorithm(recipe, make_env("train_open").action_spec_unbatched, "cpu")
-    fresh.load_state_dict(state)
-    fresh.anneal_lr(0.5)
-    assert {k: o.param_groups[0]["lr"] for k, o in fresh.optimisers.items()} == \
-        pytest.approx({k: r * (1 - 0.75 * 0.5) for k, r in start.items()}, rel=1e-6)
-
-
-def test_without_lr_end_the_rates_stay_put(tmp_path):
-    seen, recipe = [], small(tmp_path, "tracking.enabled=false")
-    train(recipe,
-          progress=lambda step, m, a: seen.append(({o.param_groups[0]["lr"] for o in a.optimisers.values()},
-                                                   any(k.startswith("train/lr_") for k in m))))
-    assert seen and all(rates == {recipe.algorithm.lr} and not logged for rates, logged in seen)
-
-
 def test_n_step_transitions():
     """algorithm.n_steps: rewards summed with gamma over the next n steps, the state n
     steps on, the steps between; a window cut at the episode's end carries that step's
@@ -397,7 +337,7 @@ def test_n_step_transitions():
     from tensordict import TensorDict
 
     from uavrl.learning.algos.base import ONE_STEP_NEXT_OBSERVATION
-    from uavrl.learning.train import NStepReturns
+    from uavrl.learning.learners import NStepReturns
 
     n_step = NStepReturns(3, 0.5, chunk=1)
     crash = 4  # UAV 0 crashes at step 4 and starts again at step 5; UAV 1 flies on
@@ -454,7 +394,7 @@ def test_an_n_step_run_fills_its_buffer_with_n_step_transitions(tmp_path):
     """A run with algorithm.n_steps: its (checkpointed) replay buffer holds transitions
     of up to 3 steps, mostly 3, each with its one-step next observation; CAPS trains."""
     from uavrl.learning.algos.base import ONE_STEP_NEXT_OBSERVATION
-    from uavrl.learning.train import make_replay_buffer
+    from uavrl.learning.learners import make_replay_buffer
     from uavrl.records.checkpoint import load_buffer_state, load_checkpoint
 
     recipe = small(tmp_path, "tracking.enabled=false", "algorithm.n_steps=3", "algorithm.smoothness={temporal: 1.0}",
@@ -478,7 +418,7 @@ def test_n_step_returns_reach_the_critic_target(algo):
     TorchRL raises gamma to), for every off-policy form; the critic's loss changes with
     it, unless every transition ends its episode (no bootstrap)."""
     from uavrl.learning.algos import make_algorithm
-    from uavrl.learning.train import NStepReturns
+    from uavrl.learning.learners import NStepReturns
     from uavrl.world.stack import make_env
 
     recipe = load_recipe(QUICK, [*SMALL, f"algorithm.name={algo}", "algorithm.n_steps=3"])

@@ -14,7 +14,6 @@ from torchrl.envs.utils import check_env_specs, step_mdp
 
 from uavrl import Obstacle, RandomObstacles, Scenario, Start, Target, make_env
 from uavrl.world.transforms import (
-    ActionRatePenalty,
     BodyFrame,
     PotentialFieldNorm,
     PotentialProbes,
@@ -305,13 +304,6 @@ def test_squared_action_rate_penalty_charges_chatter_more_than_a_ramp():
     assert (p2 - q2).tolist() == pytest.approx([0.08, 3.92, 0.0], abs=1e-5)
     with pytest.raises(ValueError, match="power"):
         make_env("test_unfamiliar", batch_size=[1], action_rate_penalty=1.0, action_rate_power=0.5)
-    # A recipe's power reaches training's env.
-    from uavrl.config.recipes import load_recipe
-    from uavrl.learning.train import make_train_env
-
-    r = load_recipe("recipes/best-sac.yaml", ["env.action_rate_power=2.0"])
-    train_env = make_train_env(r, r.curriculum[0], seed=0)
-    assert [t.power for t in train_env.transform if isinstance(t, ActionRatePenalty)] == [2.0]
 
 
 def test_potential_shaping_is_gamma_discounted_and_zero_at_termination():

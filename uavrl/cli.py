@@ -65,8 +65,7 @@ def _plot_route(args: argparse.Namespace) -> int:
             shortest[f"shortest collision-free path ({length:.1f} to the target's centre)"] = path
     title = f"{s.name}: {Path(args.source).name} ({args.mode})"
     if args.episodes > ROUTE_LEGEND_MAX:  # one legend line per outcome, not per route
-        fig = plot_scenario(s, routes=shortest, title=title, attraction=recipe.env.attraction,
-                            geodesic_margin=recipe.env.geodesic_margin, geodesic_solver=recipe.env.geodesic_solver)
+        fig = plot_scenario(s, routes=shortest, title=title, attraction=recipe.env.attraction)
         plot_route_outcomes(fig.axes[0], recipe.algorithm.name, ep.routes, ep.route_outcomes,
                             [float(t) for t in ep.turn], lengths)
         mark_emergent(fig.axes[0], s, {str(i): r for i, r in enumerate(ep.routes)})
@@ -75,8 +74,7 @@ def _plot_route(args: argparse.Namespace) -> int:
                  for i in range(args.episodes)]
         routes = {f"{name}: {o}, Σ|a| {float(t):.1f}, length {n:.1f}": r
                   for name, r, o, t, n in zip(names, ep.routes, ep.route_outcomes, ep.turn, lengths, strict=True)}
-        fig = plot_scenario(s, routes=routes | shortest, title=title, attraction=recipe.env.attraction,
-                            geodesic_margin=recipe.env.geodesic_margin, geodesic_solver=recipe.env.geodesic_solver)
+        fig = plot_scenario(s, routes=routes | shortest, title=title, attraction=recipe.env.attraction)
         mark_emergent(fig.axes[0], s, routes)
     path = save_figure(fig, args.out)
     print(f"wrote {path}")

@@ -68,8 +68,7 @@ def flight_inputs(env: Any) -> str:
 def training_help(recipe: Any) -> dict[str, Any]:
     """The help a recipe's policy has in training only, with its weight: the teacher of
     ``algorithm.guidance``, a map-wide reward (``env.shaping: geodesic``), the maps its
-    final policy is selected on (``training.select``), demonstrations and imitation.
-    Empty where it has none."""
+    final policy is selected on (``training.select``). Empty where it has none."""
     a, t = recipe.algorithm, recipe.training
     help_: dict[str, Any] = {}
     if a.guidance.weight > 0:
@@ -79,11 +78,6 @@ def training_help(recipe: Any) -> dict[str, Any]:
         help_["reward"] = "progress along the geodesic field (map-wide)"
     if t.select.every > 0:
         help_["selection"] = f"validation maps, {t.select.episodes} episodes every {t.select.every} timesteps"
-    demos = sum(s.demonstrations for s in recipe.curriculum)
-    if demos:
-        help_["demonstrations"] = f"{demos} timesteps of the shortest-route pilot (map-wide)"
-    if a.imitation > 0:
-        help_["imitation"] = f"weight {a.imitation:g}"
     return help_
 
 

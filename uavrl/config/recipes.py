@@ -23,7 +23,7 @@ import yaml
 
 from uavrl.world.apf import ApfParams
 from uavrl.world.env import WorldParams
-from uavrl.world.geodesic import GEODESIC_SOLVERS, GeodesicFields
+from uavrl.world.geodesic import GeodesicFields
 from uavrl.world.scenarios import Scenario, ScenarioError, resolve_scenario
 from uavrl.world.stack import ATTRACTIONS, SHAPINGS, observation_size
 
@@ -68,27 +68,17 @@ class EnvSection:
     apf: ApfParams = field(default_factory=ApfParams)
     world: WorldParams = field(default_factory=WorldParams)
     reward_baseline: float = 0.5
-    turn_penalty: float = 0.0  # reward -= turn_penalty * |a| (smoothness; 0 = the paper)
-    action_rate_penalty: float = 0.0  # reward -= c * |a_t - a_{t-1}|^p (0 = the paper)
-    # p: 1 charges a turn twice its peak however it ramps (turns spread wide and late);
-    # 2 charges the left-right chatter (large changes) and barely a smooth ramp
-    action_rate_power: float = 1.0
+    action_rate_penalty: float = 0.0  # reward -= c * |a_t - a_{t-1}| (0 = the paper)
     # "paper": U_t - U_{t+1} - R_0; "potential": U_t - gamma U_{t+1} - R_0;
     # "geodesic": D_t - D_{t+1} - R_0, D the distance to the goal around the circles
     shaping: str = "paper"
     # "paper": the field attracts by the straight-line distance to the goal (eq. 12);
     # "geodesic": by the distance round the circles (observation and reward)
     attraction: str = "paper"
-    geodesic_margin: float = 5.0  # the clearance the geodesic distance keeps from each circle where it can
-    # how that distance is solved: "stencil" (a grid relaxation, 32 directions) or "tangent"
-    # (exact routes of tangents and arcs round the circles, uavrl.world.geodesic.tangent_field)
-    geodesic_solver: str = "stencil"
     observe_previous_action: bool = False  # the observation's 34th number: a_{t-1} (False = the paper's 33)
-    probe_spacing: float | None = None  # distance between the field's probes along a ray (None: the step length, the paper's)
     # > 0: the observation's last two numbers, (sin, cos) of the angle from the heading to
     # the point this far down the geodesic field (0: none, the paper's observation)
     route_preview: float = 0.0
-    compile_probes: bool = False
 
     @property
     def observation_size(self) -> int:
@@ -102,36 +92,23 @@ class EnvSection:
         kw: dict[str, Any] = {
             "apf": self.apf, "world": self.world, "reward_baseline": self.reward_baseline,
             "observe_previous_action": self.observe_previous_action, "attraction": self.attraction,
-            "geodesic_margin": self.geodesic_margin, "probe_spacing": self.probe_spacing,
-            "geodesic_solver": self.geodesic_solver, "route_preview": self.route_preview,
-            "compile_probes": self.compile_probes,
+            "route_preview": self.route_preview,
         }
         if reward:
-            kw.update(turn_penalty=self.turn_penalty, action_rate_penalty=self.action_rate_penalty,
-                      action_rate_power=self.action_rate_power, shaping=self.shaping, shaping_gamma=gamma)
+            kw.update(action_rate_penalty=self.action_rate_penalty, shaping=self.shaping, shaping_gamma=gamma)
         return kw
 
     def geodesic_fields(self, map_size: tuple[float, float], memo: int = 512) -> GeodesicFields:
         """The memo (``memo`` maps) of geodesic fields for maps of ``map_size``, solved as
-        this section says (``geodesic_margin``, ``geodesic_solver``): every section-driven
-        caller's builder."""
-        return GeodesicFields(tuple(map_size), margin=self.geodesic_margin, memo=memo, solver=self.geodesic_solver)
+        the env solves them (its default margin and solver): every section-driven caller's
+        builder."""
+        return GeodesicFields(tuple(map_size), memo=memo)
 
     def __post_init__(self) -> None:
         _check(self.num_envs >= 1, "num_envs", "an integer >= 1", self.num_envs)
-        _check(self.turn_penalty >= 0, "turn_penalty", "a number >= 0", self.turn_penalty)
         _check(self.action_rate_penalty >= 0, "action_rate_penalty", "a number >= 0", self.action_rate_penalty)
-        _check(1.0 <= self.action_rate_power <= 4.0, "action_rate_power", "a number in [1, 4]", self.action_rate_power)
         _check(self.shaping in SHAPINGS, "shaping", f"one of {list(SHAPINGS)}", self.shaping)
         _check(self.attraction in ATTRACTIONS, "attraction", f"one of {list(ATTRACTIONS)}", self.attraction)
-        _check(self.geodesic_margin >= 0, "geodesic_margin", "a number >= 0", self.geodesic_margin)
-        _check(self.geodesic_solver in GEODESIC_SOLVERS, "geodesic_solver", f"one of {list(GEODESIC_SOLVERS)}",
-               self.geodesic_solver)
-        # At most 20: the farthest probe then lies 100 ahead, a third of the paper's maps
-        # (much farther, the walls' repulsion at a probe overflows float32).
-        _check(self.probe_spacing is None or (isinstance(self.probe_spacing, (int, float))
-                                              and not isinstance(self.probe_spacing, bool) and 0 < self.probe_spacing <= 20),
-               "probe_spacing", "a number in (0, 20] or null (the step length)", self.probe_spacing)
         _check(isinstance(self.route_preview, (int, float)) and not isinstance(self.route_preview, bool)
                and 0 <= self.route_preview <= 100, "route_preview", "a distance in [0, 100] (0: no preview)",
                self.route_preview)
@@ -140,32 +117,20 @@ class EnvSection:
 
     @property
     def probe_step(self) -> float:
-        """The probes' spacing: ``probe_spacing``, or the world's step length where it is null."""
-        return float(self.world.step_length if self.probe_spacing is None else self.probe_spacing)
+        """The probes' spacing along each ray: the world's step length (the paper's)."""
+        return float(self.world.step_length)
 
 
 @dataclass(frozen=True)
 class Stage:
-    """One curriculum stage: a scenario (name, YAML path or mapping) and a budget.
-
-    ``demonstrations``: timesteps flown by the shortest-route expert
-    (:class:`uavrl.pilots.experts.ShortestRoutePilot`, clearance ``expert_margin``) on the
-    stage's maps and put into the replay buffer before the stage's own collection
-    (off-policy algorithms only; they are not counted in ``timesteps``). With
-    ``algorithm.guidance`` on, the demonstrator is the guidance pilot, with its settings
-    (its action is the label of its own transitions), and ``expert_margin`` is unused.
-    """
+    """One curriculum stage: a scenario (name, YAML path or mapping) and a budget."""
 
     scenario: Any = "train_open"
     timesteps: int = 100_000
     name: str | None = None
-    demonstrations: int = 0
-    expert_margin: float = 4.0
 
     def __post_init__(self) -> None:
         _check(self.timesteps >= 1, "timesteps", "an integer >= 1", self.timesteps)
-        _check(self.demonstrations >= 0, "demonstrations", "an integer >= 0", self.demonstrations)
-        _check(self.expert_margin >= 0, "expert_margin", "a number >= 0", self.expert_margin)
 
     @property
     def label(self) -> str:
@@ -236,75 +201,49 @@ class SmoothnessSection:
 
     Added to the actor's loss: ``temporal * |pi(s_t) - pi(s_t+1)|`` (consecutive
     states of a transition) and ``spatial * |pi(s) - pi(s + eps)|`` with
-    ``eps ~ N(0, spatial_sigma^2)`` per observation number; ``pi`` is the
-    deterministic action. ``magnitude * |pi(s)|`` (not CAPS: an L1 term on the action
-    itself, which sets the deterministic turn to exactly 0 where the critic barely
-    prefers a side; the slow weave of smooth policies). 0, 0 and 0: the paper's losses.
-    ``power``: each CAPS distance is raised to it (1: CAPS's distance, whose pull on
-    a small change is as strong as on a large one; 2: its square, which pulls on the
-    chatter and barely on the small changes a turn ramps up by).
+    ``eps ~ N(0, SPATIAL_SIGMA^2)`` per observation number (CAPS's 0.05); ``pi`` is the
+    deterministic action. 0 and 0: the paper's losses.
     """
 
     temporal: float = 0.0
     spatial: float = 0.0
-    spatial_sigma: float = 0.05
-    magnitude: float = 0.0
-    power: float = 1.0
 
     def __post_init__(self) -> None:
         _check(self.temporal >= 0, "temporal", "a number >= 0", self.temporal)
         _check(self.spatial >= 0, "spatial", "a number >= 0", self.spatial)
-        _check(self.spatial_sigma > 0, "spatial_sigma", "a number > 0", self.spatial_sigma)
-        _check(self.magnitude >= 0, "magnitude", "a number >= 0", self.magnitude)
-        _check(1.0 <= self.power <= 4.0, "power", "a number in [1, 4]", self.power)
 
     @property
     def enabled(self) -> bool:
-        return self.temporal > 0 or self.spatial > 0 or self.magnitude > 0
+        return self.temporal > 0 or self.spatial > 0
 
 
 @dataclass(frozen=True)
 class GuidanceSection:
-    """Imitate the shortest-route pilot on the states the policy flies (:mod:`uavrl.learning.guidance`).
+    """Imitate a teacher on the states the policy flies (:mod:`uavrl.learning.guidance`).
 
-    ``weight * |pi(s) - a_pilot(s)|^2`` is added to the actor's loss on every
-    transition (``pi`` the deterministic action; 0: off, the paper's losses); the pilot
-    keeps ``margin`` from the circles (at most half the gap to a circle's nearest
-    neighbour, less 0.5, where that gap is 3 or more), aims ``lookahead`` along its route (a longer
-    one turns more gently back onto it) and plans again once a UAV is
-    ``replan_distance`` off its route; with ``line_of_sight`` it aims at the farthest
-    point of its route a straight line reaches clear of the circles (a UAV beside its
-    route heads for the next tangent point instead of back onto the route); with
-    ``veer_left`` > 0 it plans with a route whose first leg heads right of a circle
-    charged that much extra length (at every plan, from where the UAV is), so where two
-    routes are about as short its labels all pick the left one; ``gain`` < 1 turns only
-    that share of the heading error to the pursued point each step (a UAV beside the
-    route is labelled with a gentle turn back, not the turn limit). The pilot reads the
-    whole map in training only.
-    ``teacher``: ``"pilot"`` (the above) or ``"preview"``: field pursuit of the
-    observation's route preview at ``gain`` (:class:`uavrl.learning.guidance.PreviewLabels`;
-    needs ``env.route_preview`` > 0; ``margin``, ``lookahead``, ``replan_distance``,
-    ``line_of_sight`` and ``veer_left`` are the pilot's and unused), a label that is an
-    exact function of the observation.
+    ``weight * |pi(s) - a_teacher(s)|^2`` is added to the actor's loss on every
+    transition (``pi`` the deterministic action; 0: off, the paper's losses).
+    ``teacher``: ``"pilot"``, the shortest-route pilot (it reads the whole map, in
+    training only), keeping its clearance of 4 from the circles, aiming ``lookahead``
+    along its route (a longer one turns more gently back onto it) and planning again
+    once a UAV is 3 off its route; or ``"preview"``, field pursuit of the observation's
+    route preview (:class:`uavrl.learning.guidance.PreviewLabels`; needs
+    ``env.route_preview`` > 0; ``lookahead`` is the pilot's and unused), a label that is
+    an exact function of the observation. ``gain`` < 1 turns only that share of the
+    heading error to the pursued point each step (a UAV beside the route is labelled
+    with a gentle turn back, not the turn limit).
     """
 
     weight: float = 0.0
     teacher: Literal["pilot", "preview"] = "pilot"
-    margin: float = 4.0
     lookahead: float = 6.0
-    replan_distance: float = 3.0
-    line_of_sight: bool = False
-    veer_left: float = 0.0
     gain: float = 1.0
 
     def __post_init__(self) -> None:
         _check(self.weight >= 0, "weight", "a number >= 0", self.weight)
         _check(self.teacher in ("pilot", "preview"), "teacher", "'pilot' or 'preview'", self.teacher)
         _check(math.isfinite(self.gain) and 0 < self.gain <= 1, "gain", "a number in (0, 1]", self.gain)
-        _check(math.isfinite(self.veer_left) and self.veer_left >= 0, "veer_left", "a finite number >= 0", self.veer_left)
-        _check(self.margin >= 0, "margin", "a number >= 0", self.margin)
         _check(self.lookahead > 0, "lookahead", "a number > 0", self.lookahead)
-        _check(self.replan_distance > 0, "replan_distance", "a number > 0", self.replan_distance)
 
 
 @dataclass(frozen=True)
@@ -325,14 +264,6 @@ class AlgorithmSection:
     ppo: PPOSection = field(default_factory=PPOSection)
     smoothness: SmoothnessSection = field(default_factory=SmoothnessSection)
     guidance: GuidanceSection = field(default_factory=GuidanceSection)
-    # Weight of ``|mu(s) - a_expert|^2`` on the demonstrations in each batch
-    # (``curriculum.*.demonstrations``), added to the actor's loss (0: none).
-    imitation: float = 0.0
-    # The learning rate at the end of the run: every optimiser's rate falls linearly
-    # in the timesteps from its own start (lr, sac.alpha_lr) to that times
-    # lr_end / lr (CleanRL's PPO anneals to 0), each batch's updates at the rate of
-    # the timesteps done before it. None: constant.
-    lr_end: float | None = None
     # SAC and TD3: the critic's target from n-step returns, r_t + ... + gamma^(n-1) r_(t+n-1)
     # + gamma^n Q(s_(t+n), .), cut at the end of an episode (1: the one-step target).
     n_steps: int = 1
@@ -343,9 +274,6 @@ class AlgorithmSection:
         _check(self.n_steps == 1 or self.name != "ppo", "n_steps",
                "1 for ppo (its advantage is GAE's, algorithm.ppo.gae_lambda); n-step returns are for sac, sac_v2, td3",
                self.n_steps)
-        _check(self.lr_end is None or 0 <= self.lr_end <= self.lr, "lr_end", f"a number in [0, lr = {self.lr:g}] or null",
-               self.lr_end)
-        _check(self.imitation >= 0, "imitation", "a number >= 0", self.imitation)
         _check(0 <= self.gamma <= 1, "gamma", "a number in [0, 1]", self.gamma)
         _check(self.batch_size >= 1, "batch_size", "an integer >= 1", self.batch_size)
         if self.name == "sac":
@@ -378,29 +306,20 @@ class SelectSection:
 
     ``every`` timesteps of the last curriculum stage (0: off, the last actor is kept),
     the actor flies ``episodes`` episodes, each on its own random validation map, in
-    each of ``modes``, from starts jittered by ``jitter_radius`` / ``jitter_heading_deg``.
-    The chosen actor: of those within ``tolerance`` of the best mean success, the one
-    with the least ``prefer`` (``M_a`` or ``M_l`` of the first mode).
+    each of ``modes``, from starts jittered by 5 and up to 10 degrees (the studies'
+    jitter). The chosen actor: the one with the best mean success; of those tied, the
+    one that turns least (``M_a`` of the first mode).
     """
 
     every: int = 0
     episodes: int = 200
     modes: list[Literal["deterministic", "stochastic"]] = field(default_factory=lambda: ["deterministic"])
-    jitter_radius: float = 5.0
-    jitter_heading_deg: float = 10.0
-    tolerance: float = 0.0  # candidates within this of the best mean success compete on `prefer`
-    prefer: Literal["smoothness", "length"] = "smoothness"  # M_a or M_l of the first mode
-    emergent: float = 0.0  # share of validation maps with an emergent threat across the line (as test II)
 
     def __post_init__(self) -> None:
         _check(self.every >= 0, "every", "an integer >= 0 (0: off)", self.every)
-        _check(0.0 <= self.tolerance <= 1.0, "tolerance", "a success rate in [0, 1]", self.tolerance)
-        _check(0.0 <= self.emergent <= 1.0, "emergent", "a probability in [0, 1]", self.emergent)
         _check(self.episodes >= 1, "episodes", "an integer >= 1", self.episodes)
         _check(len(self.modes) >= 1 and len(set(self.modes)) == len(self.modes), "modes",
                "a non-empty list of distinct modes (deterministic, stochastic)", self.modes)
-        _check(self.jitter_radius >= 0, "jitter_radius", "a number >= 0", self.jitter_radius)
-        _check(self.jitter_heading_deg >= 0, "jitter_heading_deg", "a number >= 0", self.jitter_heading_deg)
 
     @property
     def enabled(self) -> bool:
@@ -473,22 +392,10 @@ class Recipe:
 
     def __post_init__(self) -> None:
         _check(len(self.curriculum) >= 1, "curriculum", "at least one stage", self.curriculum)
-        if self.curriculum and any(s.demonstrations for s in self.curriculum):
-            _check(self.algorithm.off_policy, "curriculum", "no demonstrations with PPO (they go into a replay buffer)",
-                   [s.demonstrations for s in self.curriculum])
         g = self.algorithm.guidance
         if g.weight > 0 and g.teacher == "preview":
             _check(self.env.route_preview > 0, "algorithm.guidance.teacher",
                    "'pilot' unless env.route_preview > 0 (the 'preview' teacher reads the preview)", g.teacher)
-            _check(not self.uses_demonstrations, "algorithm.guidance.teacher",
-                   "'pilot' where a stage has demonstrations (their labels are the pilot's own actions)", g.teacher)
-        if self.algorithm.imitation > 0:
-            _check(any(s.demonstrations for s in self.curriculum), "algorithm.imitation",
-                   "a stage with demonstrations > 0 where algorithm.imitation > 0 (it imitates them)", self.algorithm.imitation)
-
-    @property
-    def uses_demonstrations(self) -> bool:
-        return any(s.demonstrations for s in self.curriculum)
 
     @property
     def total_timesteps(self) -> int:
@@ -587,7 +494,7 @@ def _build(cls: type, data: Mapping[str, Any], prefix: str, source: Mapping[str,
         if k not in names:
             key = f"{prefix}.{k}" if prefix else str(k)
             where = source.get(key, source.get("", "<recipe>"))
-            gone = f" (removed: every run uses {REMOVED_KEYS[key]!r})" if key in REMOVED_KEYS else ""
+            gone = f" (removed: every run uses {REMOVED_KEYS[_removed(key)]!r})" if _removed(key) else ""
             raise RecipeError(f"{where}:{key}: unknown key{gone}; expected one of {', '.join(names)}")
     kwargs = {}
     for name in names:
@@ -630,7 +537,37 @@ REMOVED_KEYS = {
     "algorithm.ppo.max_grad_norm": 0.5,
     "env.apf.classic_min_distance": 1e-3,
     "training.checkpoint_artifacts": True,
+    # set by no shipped or reported recipe (the env's own keywords remain, uavrl.make_env)
+    "env.turn_penalty": 0.0,
+    "env.action_rate_power": 1.0,
+    "env.geodesic_margin": 5.0,
+    "env.geodesic_solver": "stencil",
+    "env.probe_spacing": None,
+    "env.compile_probes": False,
+    "algorithm.smoothness.spatial_sigma": 0.05,
+    "algorithm.smoothness.magnitude": 0.0,
+    "algorithm.smoothness.power": 1.0,
+    "algorithm.guidance.margin": 4.0,
+    "algorithm.guidance.replan_distance": 3.0,
+    "algorithm.guidance.line_of_sight": False,
+    "algorithm.guidance.veer_left": 0.0,
+    "algorithm.imitation": 0.0,
+    "algorithm.lr_end": None,
+    "curriculum.*.demonstrations": 0,
+    "curriculum.*.expert_margin": 4.0,
+    "training.select.jitter_radius": 5.0,
+    "training.select.jitter_heading_deg": 10.0,
+    "training.select.tolerance": 0.0,
+    "training.select.prefer": "smoothness",
+    "training.select.emergent": 0.0,
 }
+
+
+def _removed(key: str) -> str | None:
+    """The :data:`REMOVED_KEYS` entry ``key`` (``curriculum.3.x``) falls under, if any."""
+    parts = key.split(".")
+    general = ".".join("*" if p.isdigit() else p for p in parts)
+    return key if key in REMOVED_KEYS else general if general in REMOVED_KEYS else None
 
 
 def _saved_form(data: Mapping[str, Any], source: str) -> dict[str, Any]:
@@ -641,12 +578,16 @@ def _saved_form(data: Mapping[str, Any], source: str) -> dict[str, Any]:
     data = copy.deepcopy(dict(data))
     for key, value in REMOVED_KEYS.items():
         *path, last = key.split(".")
-        node = data
+        nodes = [data]
         for part in path:
-            node = node.get(part) if isinstance(node, dict) else None
-        if isinstance(node, dict) and last in node and node.pop(last) != value:
-            raise RecipeError(f"{source}:{key}: this key is gone (every run now uses {value!r}); "
-                              "the file was saved with another value")
+            nodes = [n for node in nodes for n in
+                     ((node if isinstance(node, list) else []) if part == "*" else
+                      [node.get(part)] if isinstance(node, dict) else [])]
+        for i, node in enumerate(nodes):
+            if isinstance(node, dict) and last in node and node.pop(last) != value:
+                where = key.replace("*", str(i))
+                raise RecipeError(f"{source}:{where}: this key is gone (every run now uses {value!r}); "
+                                  "the file was saved with another value")
     sac = data.get("algorithm", {}).get("sac") if isinstance(data.get("algorithm"), dict) else None
     if isinstance(sac, dict) and ("alpha_init" in sac or "fixed_alpha" in sac):
         start, fixed = sac.pop("alpha_init", None), sac.pop("fixed_alpha", None)

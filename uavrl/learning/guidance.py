@@ -3,11 +3,12 @@
 ``algorithm.guidance`` (any algorithm) labels each collected batch with what the
 privileged pilot (:class:`uavrl.pilots.experts.ShortestRoutePilot`) would do at each of its
 states, and adds ``weight * |pi(s) - a_pilot(s)|^2`` to the actor's loss on every
-transition (:meth:`uavrl.learning.algos.base.Algorithm.imitation_loss`). This is DAgger inside
+transition (:meth:`uavrl.learning.algos.base.Algorithm.guidance_loss`). This is DAgger inside
 training: the states are the learner's own, so the term teaches it where it actually
-flies, which demonstrations of the pilot's own routes do not. The pilot replans from where a UAV is once it is
-``replan_distance`` off its route, so a state is labelled with the shortest route from
-there, not with a way back to the route planned at the episode's start.
+flies, which demonstrations of the pilot's own routes do not. The pilot replans from
+where a UAV is once it is :data:`REPLAN_DISTANCE` off its route, so a state is labelled
+with the shortest route from there, not with a way back to the route planned at the
+episode's start.
 
 The pilot reads the whole map (input class ``map-wide``); it is a teacher in training
 only, never at flight time. The policy flies on its own observation, whatever class
@@ -36,6 +37,10 @@ from uavrl.world.geodesic import pursuit_action
 
 __all__ = ["EXPERT_ACTION_KEY", "PilotLabels", "PreviewLabels"]
 
+#: The teacher pilot's clearance from the circles, and how far off its route a UAV is
+#: when it plans again from where the UAV is.
+MARGIN, REPLAN_DISTANCE = 4.0, 3.0
+
 #: What the pilot reads of the env's tensordict.
 PILOT_KEYS = ("position", "heading", "goal", "obstacle_center", "obstacle_radius", "obstacle_active", "steps")
 
@@ -50,10 +55,8 @@ class PilotLabels:
     """
 
     def __init__(self, section: GuidanceSection, turn_limit_deg: float) -> None:
-        self.pilot = ShortestRoutePilot(margin=section.margin, lookahead=section.lookahead,
-                                        turn_limit_deg=turn_limit_deg, replan_distance=section.replan_distance,
-                                        line_of_sight=section.line_of_sight, veer_left=section.veer_left,
-                                        gain=section.gain)
+        self.pilot = ShortestRoutePilot(margin=MARGIN, lookahead=section.lookahead, turn_limit_deg=turn_limit_deg,
+                                        replan_distance=REPLAN_DISTANCE, gain=section.gain)
 
     @torch.no_grad()
     def __call__(self, batch: TensorDictBase) -> TensorDictBase:

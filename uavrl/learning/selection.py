@@ -11,19 +11,16 @@ stage's last actor is always among the candidates.
 The validation maps are the test maps' geometry with random circles: the start at
 (10, 10) heading 45° and the target at (280, 280), as in test I and II, and four
 circles of radius 20-35 drawn afresh for every episode, in half of the episodes one
-of them across the start-target line (the head-on case that policies fail); with
-``emergent``, an emergent threat in that share of them too (as test II's). One
-batched run flies ``episodes`` episodes, each on its own map, from a generator
+of them across the start-target line (the head-on case that policies fail), each from
+a start jittered by 5 and up to 10 degrees. One batched run flies ``episodes``
+episodes, each on its own map, from a generator
 seeded by :data:`VALIDATION_SEED`, so every candidate meets the same maps. The test
 maps themselves, and the generalisation set (:mod:`uavrl.evaluation.generalisation`, fixed maps
 from ``generate_scenario``), are never flown here. The best policy is the one with
 the highest mean success over the validation modes; between equal successes, the one
-that turns least (``M_a`` of the first mode). With ``tolerance`` > 0, every candidate
-whose success is within ``tolerance`` of the best one competes on the secondary
-measure (``prefer``: ``M_a`` or ``M_l`` of the first mode): one validation episode is
-``1 / episodes`` of success, so the best few candidates often differ by noise alone.
-Every candidate that could still be chosen is kept (an actor is small), so the choice
-is exactly the rule applied to all of them, whatever came after.
+that turns least (``M_a`` of the first mode). The best success only rises, so the
+chosen actor is the only candidate kept, and the choice is the rule applied to all of
+them, whatever came after.
 
 Neither TorchRL nor the collectors select checkpoints on a validation set (its
 trainers keep the last policy), so this is ours.
@@ -46,6 +43,9 @@ __all__ = ["VALIDATION_SEED", "VALIDATION_MAPS", "Candidate", "PolicySelection",
 #: The seed of the validation run's generator (its maps and its jitter).
 VALIDATION_SEED = 8_000_000
 
+#: The validation starts' jitter: radius and heading (degrees), the studies' own.
+JITTER_RADIUS, JITTER_HEADING_DEG = 5.0, 10.0
+
 #: Test I's start and target, four random circles per episode, one head-on in half
 #: (the scenario named ``validation``).
 VALIDATION_MAPS = VALIDATION_SCENARIOS["validation"]
@@ -53,7 +53,7 @@ VALIDATION_MAPS = VALIDATION_SCENARIOS["validation"]
 
 def validation_maps(emergent: float = 0.0) -> Scenario:
     """:data:`VALIDATION_MAPS`, with an emergent threat across the start-target line in
-    ``emergent`` of the episodes (``training.select.emergent``; test II's kind of case)."""
+    ``emergent`` of the episodes (test II's kind of case; the scenario ``validation_emergent``)."""
     if emergent == 0:
         return VALIDATION_MAPS
     return replace(VALIDATION_MAPS, name="validation_emergent",
@@ -66,7 +66,7 @@ def validate(actor: nn.Module, select, env, device: str, mode: str, seed: int,
     (``geodesic``: the maps' solved fields, reused from an earlier validation)."""
     from uavrl.evaluation.evaluate import episode_metrics, run_episodes
 
-    ep = run_episodes(actor, validation_maps(select.emergent), select.episodes, mode, select.jitter_radius, select.jitter_heading_deg,
+    ep = run_episodes(actor, VALIDATION_MAPS, select.episodes, mode, JITTER_RADIUS, JITTER_HEADING_DEG,
                       env, device, seed, geodesic=geodesic)
     m = episode_metrics(ep.outcome, ep.returns, ep.turn, ep.steps, env.world.step_length, env.world.turn_limit_deg)
     return m["success_rate"], m["smoothness"], m["length"]
@@ -83,17 +83,16 @@ class Candidate:
     length: float
     actor: dict[str, Any]
 
-    def secondary(self, prefer: str) -> float:
-        value = self.smoothness if prefer == "smoothness" else self.length
-        return math.inf if math.isnan(value) else value
+    def rank(self) -> tuple[float, float, int]:
+        """The order among equally successful candidates: less ``M_a``, then more success, then earlier."""
+        return (math.inf if math.isnan(self.smoothness) else self.smoothness), -self.success, self.frames
 
 
-def choose(candidates: list[Candidate], tolerance: float, prefer: str) -> Candidate:
-    """The rule: of the candidates within ``tolerance`` of the best success, the one with the
-    least ``prefer`` measure; then the more successful; then the earliest."""
+def choose(candidates: list[Candidate]) -> Candidate:
+    """The rule: of the candidates with the best success, the one that turns least; then
+    the more successful; then the earliest."""
     top = max(c.success for c in candidates)
-    pool = [c for c in candidates if c.success >= top - tolerance - _EPS]
-    return min(pool, key=lambda c: (c.secondary(prefer), -c.success, c.frames))
+    return min((c for c in candidates if c.success >= top - _EPS), key=Candidate.rank)
 
 
 _EPS = 1e-9  # a mean over modes of k / episodes is not exact in binary
@@ -121,7 +120,7 @@ class PolicySelection:
     @property
     def best(self) -> Candidate | None:
         """The chosen candidate so far (None before the first validation)."""
-        return choose(self.candidates, self.select.tolerance, self.select.prefer) if self.candidates else None
+        return choose(self.candidates) if self.candidates else None
 
     @property
     def best_frames(self) -> int:
@@ -155,7 +154,8 @@ class PolicySelection:
                 first = (turn, length)
         new = Candidate(frames, sum(successes) / len(successes), first[0], first[1],
                         {k: v.detach().clone() for k, v in actor.state_dict().items()})
-        self.candidates = _undominated([*self.candidates, new], s.prefer)
+        # The best success only rises, so an actor not chosen now never will be: keep the chosen one.
+        self.candidates = [choose([*self.candidates, new])]
         self.next_at, self.last_at = frames + s.every, frames
         metrics["select/score"] = new.success
         metrics["select/best_timestep"] = float(self.best_frames)
@@ -184,13 +184,3 @@ class PolicySelection:
         self.candidates = [Candidate(int(c["frames"]), float(c["success"]), float(c["smoothness"]),
                                      float(c["length"]), c["actor"]) for c in state["candidates"]]
         self.next_at, self.last_at = state["next_at"], int(state["last_at"])
-
-
-def _undominated(candidates: list[Candidate], prefer: str) -> list[Candidate]:
-    """Drop the candidates no tolerance can choose: another is at least as successful and
-    sorts before it (less of ``prefer``, then more success, then earlier)."""
-    def rank(c: Candidate) -> tuple[float, float, int]:
-        return c.secondary(prefer), -c.success, c.frames
-
-    return [c for c in candidates
-            if not any(d is not c and d.success >= c.success and rank(d) < rank(c) for d in candidates)]

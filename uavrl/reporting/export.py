@@ -319,9 +319,9 @@ def _metadata(recipe: Recipe, graph: str, observation_size: int, map_size: tuple
         meta["apf"] = asdict(recipe.env.apf)
         meta["attraction"] = recipe.env.attraction
         if recipe.env.attraction == "geodesic":
+            fields = recipe.env.geodesic_fields(map_size)
             meta["field"] = {"shape": list(geodesic_grid_shape(map_size)), "cells": GEODESIC_CELLS,
-                             "margin": recipe.env.geodesic_margin, "band_cost": GEODESIC_BAND_COST,
-                             "solver": recipe.env.geodesic_solver}
+                             "margin": fields.margin, "band_cost": GEODESIC_BAND_COST, "solver": fields.solver}
     return meta
 
 

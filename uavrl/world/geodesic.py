@@ -106,7 +106,7 @@ def geodesic_field(
     return torch.where(seen.view(-1, 1, 1), seed, dist)
 
 
-#: The field's solvers (``env.geodesic_solver``): the grid relaxation of
+#: The field's solvers (``make_env(geodesic_solver=)``): the grid relaxation of
 #: :func:`geodesic_field` and the exact routes round the circles of :func:`tangent_field`.
 GEODESIC_SOLVERS = ("stencil", "tangent")
 

@@ -127,7 +127,7 @@ def probe_potentials(
     [N, nx, ny] is that distance already solved for each row's map, or with ``rows``
     [N] (each row's index into it, :meth:`GeodesicFields.maps`) [U, nx, ny] for the
     distinct maps only. Given ``field`` it is pure tensor operations, so it compiles
-    (the batch-1 planning step, ``env.compile_probes``).
+    (the batch-1 planning step, ``make_env(compile_probes=True)``).
     """
     points = probe_points(position, heading, offsets)
     goal_distance = None

@@ -22,8 +22,8 @@ TRANSITION_KEYS = (
     ("next", "terminated"),
 )
 
-# Marks the expert's transitions in the buffer (recipes with demonstrations only).
-DEMONSTRATION_KEY = "demonstration"
+# CAPS's spatial noise: the standard deviation of each observation number's perturbation.
+SPATIAL_SIGMA = 0.05
 
 # The pilot's action at each collected state (algorithm.guidance; uavrl.learning.guidance sets it).
 EXPERT_ACTION_KEY = "expert_action"
@@ -71,7 +71,7 @@ class Algorithm:
         self._compiled_loss: nn.Module | None = None
         self._compiled_terms: dict[str, Any] = {}  # loss-module method name -> it, compiled or not
         self._smooth_terms = None  # (obs, next obs) -> CAPS terms, made on first use
-        self._imitate = None  # obs -> deterministic action, for algorithm.imitation
+        self._imitate = None  # obs -> deterministic action, for algorithm.guidance
 
     def compute_loss(self, batch: TensorDictBase) -> TensorDictBase:
         """The loss module's forward on ``batch``, under the recipe's precision.
@@ -104,8 +104,7 @@ class Algorithm:
             return term(batch)
 
     def smoothness_loss(self, batch: TensorDictBase) -> tuple[torch.Tensor | float, dict[str, torch.Tensor]]:
-        """CAPS's temporal and spatial terms, and the magnitude term, on ``batch``
-        (``algorithm.smoothness``):
+        """CAPS's temporal and spatial terms on ``batch`` (``algorithm.smoothness``):
         ``(weighted sum to add to the actor's loss, {name: unweighted term})``.
 
         TorchRL's loss modules have no hook for a regulariser of the policy, so the
@@ -117,13 +116,12 @@ class Algorithm:
         if not s.enabled:
             return 0.0, {}
         if self._smooth_terms is None:
-            self._smooth_terms = _caps_terms(self.actor, s.temporal > 0, s.spatial > 0, s.spatial_sigma,
-                                             s.magnitude > 0, s.power)
+            self._smooth_terms = _caps_terms(self.actor, s.temporal > 0, s.spatial > 0, SPATIAL_SIGMA)
             if self.recipe.training.compile:
                 self._smooth_terms = torch.compile(self._smooth_terms)
         with self._autocast():
             next_obs = batch.get(ONE_STEP_NEXT_OBSERVATION, batch["next", "observation"])
-            temporal, spatial, magnitude = self._smooth_terms(batch["observation"], next_obs)
+            temporal, spatial = self._smooth_terms(batch["observation"], next_obs)
         terms: dict[str, torch.Tensor] = {}
         total: torch.Tensor | float = 0.0
         if temporal is not None:
@@ -132,27 +130,19 @@ class Algorithm:
         if spatial is not None:
             terms["loss_smooth_spatial"] = spatial
             total = total + s.spatial * spatial
-        if magnitude is not None:
-            terms["loss_smooth_magnitude"] = magnitude
-            total = total + s.magnitude * magnitude
         return total, terms
 
-    def imitation_loss(self, batch: TensorDictBase) -> tuple[torch.Tensor | float, dict[str, torch.Tensor]]:
-        """Behaviour-cloning terms on the deterministic action ``mu(s)``, for the actor's
-        loss: ``algorithm.imitation * |mu(s) - a|^2`` over the batch's demonstrations
-        (the expert's own transitions, ``a`` its action; 0 where it has none) and
-        ``algorithm.guidance.weight * |mu(s) - a_pilot(s)|^2`` over every transition
-        the pilot labelled (:mod:`uavrl.learning.guidance`). ``(weighted sum, {name: unweighted
+    def guidance_loss(self, batch: TensorDictBase) -> tuple[torch.Tensor | float, dict[str, torch.Tensor]]:
+        """The teacher's term on the deterministic action ``mu(s)``, for the actor's loss:
+        ``algorithm.guidance.weight * |mu(s) - a_teacher(s)|^2`` over every transition the
+        teacher labelled (:mod:`uavrl.learning.guidance`). ``(weighted sum, {name: unweighted
         term})``.
 
         TD3+BC's form: TorchRL's loss modules have no such term, so it is added to the
         actor loss here.
         """
-        w = self.recipe.algorithm.imitation
         g = self.recipe.algorithm.guidance.weight
-        demos = w > 0 and DEMONSTRATION_KEY in batch
-        guided = g > 0 and EXPERT_ACTION_KEY in batch
-        if not (demos or guided):
+        if not (g > 0 and EXPERT_ACTION_KEY in batch):
             return 0.0, {}
         from uavrl.evaluation.actors import deterministic_action_fn
 
@@ -160,36 +150,8 @@ class Algorithm:
             self._imitate = deterministic_action_fn(self.actor)
         with self._autocast():
             mu = self._imitate(batch["observation"])
-        total: torch.Tensor | float = 0.0
-        terms: dict[str, torch.Tensor] = {}
-        if demos:
-            demo = batch[DEMONSTRATION_KEY].reshape(-1).to(torch.float32)
-            err = (mu - batch["action"]).pow(2).sum(-1).float()
-            terms["loss_imitation"] = (err * demo).sum() / demo.sum().clamp(min=1.0)
-            total = total + w * terms["loss_imitation"]
-        if guided:
-            terms["loss_guidance"] = (mu - batch[EXPERT_ACTION_KEY]).pow(2).sum(-1).float().mean()
-            total = total + g * terms["loss_guidance"]
-        return total, terms
-
-    def anneal_lr(self, fraction: float) -> None:
-        """Set every optimiser's rate for ``fraction`` (0 to 1) of the run's timesteps done
-        (``algorithm.lr_end``; nothing when it is None): each group's own start rate
-        (kept as ``initial_lr`` in the group, as torch's schedulers do, so it is in
-        the optimiser's checkpointed state) times ``1 + (lr_end / lr - 1) * fraction``.
-
-        A function of the timesteps done rather than a torch ``LRScheduler`` stepped
-        per update: PPO's updates per timestep vary with the rollout, and a resumed
-        run gets the same rate at the same timestep without a scheduler's state.
-        """
-        a = self.recipe.algorithm
-        if a.lr_end is None:
-            return
-        factor = 1.0 + (a.lr_end / a.lr - 1.0) * min(max(fraction, 0.0), 1.0)
-        for opt in self.optimisers.values():
-            for group in opt.param_groups:
-                group.setdefault("initial_lr", group["lr"])
-                group["lr"] = group["initial_lr"] * factor
+        term = (mu - batch[EXPERT_ACTION_KEY]).pow(2).sum(-1).float().mean()
+        return g * term, {"loss_guidance": term}
 
     def update(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:  # pragma: no cover - abstract
         raise NotImplementedError
@@ -216,12 +178,11 @@ class Algorithm:
         pass
 
 
-def _caps_terms(actor: nn.Module, temporal: bool, spatial: bool, sigma: float, magnitude: bool = False,
-                power: float = 1.0):
-    """``(obs, next_obs) -> (temporal, spatial, magnitude term, each or None)``: CAPS's
-    mean distances (to the ``power``) between deterministic actions and the mean ``|pi(s)|``, from one forward of the actor on
-    the states stacked (each term its own forward would cost a call of the
-    network's Python overhead, which dominates at 64 x 64)."""
+def _caps_terms(actor: nn.Module, temporal: bool, spatial: bool, sigma: float):
+    """``(obs, next_obs) -> (temporal, spatial term, each or None)``: CAPS's mean distances
+    between deterministic actions, from one forward of the actor on the states stacked
+    (each term its own forward would cost a call of the network's Python overhead, which
+    dominates at 64 x 64)."""
     from uavrl.evaluation.actors import deterministic_action_fn
 
     act = deterministic_action_fn(actor)
@@ -235,13 +196,11 @@ def _caps_terms(actor: nn.Module, temporal: bool, spatial: bool, sigma: float, m
         actions = act(torch.cat(parts)).split(obs.shape[0])
 
         def distance(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-            d = torch.linalg.vector_norm(a - b, dim=-1)
-            return (d if power == 1 else d.pow(power)).mean()
+            return torch.linalg.vector_norm(a - b, dim=-1).mean()
 
         t = distance(actions[0], actions[1]) if temporal else None
         sp = distance(actions[0], actions[-1]) if spatial else None
-        m = actions[0].abs().sum(-1).mean() if magnitude else None
-        return t, sp, m
+        return t, sp
 
     return terms
 

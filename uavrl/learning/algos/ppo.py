@@ -55,9 +55,9 @@ class PPO(Algorithm):
                 batch = flat[order[start : start + mb]]
                 out = self.compute_loss(batch)
                 smooth, smooth_terms = self.smoothness_loss(batch)
-                imitate, imitation_terms = self.imitation_loss(batch)
-                smooth_terms.update(imitation_terms)
-                total = out["loss_objective"] + smooth + imitate + out["loss_critic"] + out.get("loss_entropy", 0.0)
+                guide, guidance_terms = self.guidance_loss(batch)
+                smooth_terms.update(guidance_terms)
+                total = out["loss_objective"] + smooth + guide + out["loss_critic"] + out.get("loss_entropy", 0.0)
                 opt = self.optimisers["all"]
                 opt.zero_grad(set_to_none=True)
                 total.backward()

@@ -62,9 +62,9 @@ class SAC(Algorithm):
     def update(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:
         out = self.compute_loss(batch)
         smooth, smooth_terms = self.smoothness_loss(batch)
-        imitate, imitation_terms = self.imitation_loss(batch)
-        smooth_terms.update(imitation_terms)
-        total = out["loss_actor"] + smooth + imitate + out["loss_qvalue"] + out.get("loss_value", 0.0)
+        guide, guidance_terms = self.guidance_loss(batch)
+        smooth_terms.update(guidance_terms)
+        total = out["loss_actor"] + smooth + guide + out["loss_qvalue"] + out.get("loss_value", 0.0)
         if "alpha" in self.optimisers:
             total = total + out["loss_alpha"]
         for o in self.optimisers.values():

@@ -66,8 +66,8 @@ class TD3(Algorithm):
             o.zero_grad(set_to_none=True)
         smooth, smooth_terms = self.smoothness_loss(batch) if update_actor else (0.0, {})
         if update_actor:
-            imitate, imitation_terms = self.imitation_loss(batch)
-            smooth, smooth_terms = smooth + imitate, {**smooth_terms, **imitation_terms}
+            guide, guidance_terms = self.guidance_loss(batch)
+            smooth, smooth_terms = smooth + guide, {**smooth_terms, **guidance_terms}
         if update_actor and self.preactivation_l2 > 0:
             # TD3Loss has no term against a saturated actor; the actor's own MLP (the
             # parameters its optimiser steps) gives z, its output before tanh.
