@@ -10,6 +10,8 @@ layer and the layers below it, never above (``tests/test_layers.py``). The comma
 line, :mod:`uavrl.cli`, sits on top of them all.
 """
 
+import gymnasium
+
 from uavrl.world.apf import ApfParams
 from uavrl.world.env import UAVWorldEnv, WorldParams
 from uavrl.world.scenarios import (
@@ -56,7 +58,6 @@ __all__ = [
 
 
 def _register() -> None:
-    import gymnasium
 
     if "uavrl/RoutePlanning-v0" not in gymnasium.registry:
         gymnasium.register(id="uavrl/RoutePlanning-v0", entry_point="uavrl.world.gym:RoutePlanningEnv")

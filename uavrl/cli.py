@@ -3,19 +3,65 @@
 from __future__ import annotations
 
 import argparse
+import importlib.util
+import json
 import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+import numpy as np
+
+from uavrl.config.provenance import provenance
+from uavrl.config.recipes import RecipeError, load_recipe
+from uavrl.evaluation.evaluate import MODES, evaluate_scenarios, evaluation_table, run_episodes
+from uavrl.evaluation.plots import (
+    ROUTE_LEGEND_MAX,
+    mark_emergent,
+    plot_route_outcomes,
+    plot_scenario,
+    save_figure,
+)
+from uavrl.learning.policies import load_policy
+from uavrl.learning.train import NonFiniteLoss, train
+from uavrl.orchestration.study import (
+    load_study,
+    redo_cells,
+    reevaluate_cells,
+    restore_cells,
+    run_study,
+)
+from uavrl.orchestration.tune import load_tune, run_tune
+from uavrl.orchestration.workers import (
+    DEFAULT_HEARTBEAT,
+    StorageUnavailable,
+    default_storage,
+    open_storage,
+    spawn_workers,
+)
+from uavrl.pilots.planners import shortest_path
+from uavrl.pilots.yardsticks import Yardstick, planner_env, yardsticks_for
+from uavrl.records.tracking import (
+    TrackingUnavailable,
+    check_tracking_server,
+    default_tracking_uri,
+    prepare_tracking_store,
+)
 from uavrl.records.urls import masked
+from uavrl.reporting.export import ExportError, export
+from uavrl.reporting.report import build_report, ship_policies
+from uavrl.world.scenarios import (
+    PAPER_SCENARIOS,
+    TEST_SCENARIOS,
+    VALIDATION_SCENARIOS,
+    ScenarioError,
+    resolve_scenario,
+)
 
 __all__ = ["main"]
 
 
 def _plot_scenario(args: argparse.Namespace) -> int:
-    from uavrl.evaluation.plots import plot_scenario, save_figure
-    from uavrl.world.scenarios import ScenarioError
 
     try:
         fig = plot_scenario(args.scenario, field=not args.no_field, attraction=args.attraction)
@@ -28,19 +74,7 @@ def _plot_scenario(args: argparse.Namespace) -> int:
 
 
 def _plot_route(args: argparse.Namespace) -> int:
-    import numpy as np
 
-    from uavrl.evaluation.evaluate import run_episodes
-    from uavrl.evaluation.plots import (
-        ROUTE_LEGEND_MAX,
-        mark_emergent,
-        plot_route_outcomes,
-        plot_scenario,
-        save_figure,
-    )
-    from uavrl.learning.policies import load_policy
-    from uavrl.pilots.planners import shortest_path
-    from uavrl.world.scenarios import ScenarioError, resolve_scenario
 
     if args.episodes < 1:
         print(f"uavrl plot route: --episodes: expected an integer >= 1, got {args.episodes}", file=sys.stderr)
@@ -82,14 +116,12 @@ def _plot_route(args: argparse.Namespace) -> int:
 
 
 def _export(args: argparse.Namespace) -> int:
-    import importlib.util
 
     missing = [m for m in ("onnx", "onnxruntime", "onnxscript") if importlib.util.find_spec(m) is None]
     if missing and args.out.lower().endswith(".onnx"):
         print(f"uavrl export: ONNX export needs {', '.join(missing)}: pip install -c constraints.txt -e \".[export]\"",
               file=sys.stderr)
         return 2
-    from uavrl.reporting.export import ExportError, export
 
     try:
         meta = export(args.source, args.out, graph=args.graph, max_obstacles=args.max_obstacles)
@@ -102,7 +134,6 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from uavrl.config.recipes import RecipeError, load_recipe
 
     if args.resume is None and args.recipe is None:
         print("uavrl train: give a RECIPE file, or --resume RUN", file=sys.stderr)
@@ -112,8 +143,6 @@ def _train(args: argparse.Namespace) -> int:
     except RecipeError as exc:
         print(f"uavrl train: {exc}", file=sys.stderr)
         return 2
-    from uavrl.learning.train import NonFiniteLoss, train
-    from uavrl.records.tracking import TrackingUnavailable
 
     try:
         result = train(recipe, resume=args.resume)
@@ -130,7 +159,6 @@ def _train(args: argparse.Namespace) -> int:
     if result.run_id and result.url:
         print(f"MLflow run {result.run_id}: {result.url}")
     elif result.run_id:
-        from uavrl.records.tracking import default_tracking_uri
 
         uri = default_tracking_uri(recipe.tracking.tracking_uri if recipe else None)
         print(f"MLflow run {result.run_id}; see it with: mlflow ui --backend-store-uri {masked(uri)}")
@@ -139,11 +167,7 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    import json
 
-    from uavrl.evaluation.evaluate import MODES, evaluate_scenarios, evaluation_table
-    from uavrl.learning.policies import load_policy
-    from uavrl.world.scenarios import ScenarioError, resolve_scenario
 
     if (args.source is None) == (args.planner is None):
         print("uavrl evaluate: give a SOURCE (model, checkpoint, run folder or MLflow run id) or --planner "
@@ -166,7 +190,6 @@ def _evaluate(args: argparse.Namespace) -> int:
     if not args.pursuit_distance > 0:
         print(f"uavrl evaluate: --pursuit-distance: expected a distance > 0, got {args.pursuit_distance:g}", file=sys.stderr)
         return 2
-    from uavrl.pilots.yardsticks import Yardstick, planner_env, yardsticks_for
 
     def fly(yardsticks: list[Yardstick], world=None) -> list[dict]:
         """The planners, deterministic, on the same maps, starts, episodes and seeds as the policy."""
@@ -182,7 +205,6 @@ def _evaluate(args: argparse.Namespace) -> int:
     if args.planner:
         rows = fly([Yardstick(args.planner, args.pursuit_distance)])
     else:
-        from uavrl.config.provenance import provenance
 
         try:
             actor, recipe = load_policy(args.source)
@@ -206,7 +228,6 @@ def _evaluate(args: argparse.Namespace) -> int:
             rows += fly(yardsticks_for([recipe.env]), recipe.env.world)
     print(evaluation_table(rows))
     if args.out:
-        from pathlib import Path
 
         out = Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -220,26 +241,8 @@ def _evaluate(args: argparse.Namespace) -> int:
 def _workers_command(args: argparse.Namespace, what: str) -> int:
     """``uavrl study`` and ``uavrl tune``: this process as one worker, or ``--workers``
     processes, all on the same work store."""
-    from uavrl.config.recipes import RecipeError
-    from uavrl.orchestration.workers import (
-        StorageUnavailable,
-        default_storage,
-        open_storage,
-        spawn_workers,
-    )
-    from uavrl.records.tracking import (
-        TrackingUnavailable,
-        check_tracking_server,
-        default_tracking_uri,
-        prepare_tracking_store,
-    )
 
-    if what == "study":
-        from uavrl.orchestration.study import load_study as load
-        from uavrl.orchestration.study import run_study as run
-    else:
-        from uavrl.orchestration.tune import load_tune as load
-        from uavrl.orchestration.tune import run_tune as run
+    load, run = (load_study, run_study) if what == "study" else (load_tune, run_tune)
     if args.workers < 1 or args.heartbeat < 1:
         print(f"uavrl {what}: --workers and --heartbeat: expected integers >= 1", file=sys.stderr)
         return 2
@@ -248,8 +251,6 @@ def _workers_command(args: argparse.Namespace, what: str) -> int:
         storage = args.storage or default_storage(default_tracking_uri(spec.tracking.tracking_uri),
                                                   Path(spec.output_dir) / spec.name)
         if what == "study" and args.reevaluate:  # nothing to train: finished cells evaluated again
-            from uavrl.orchestration.study import reevaluate_cells
-
             if args.redo or args.restore:
                 print("uavrl study: --reevaluate with --redo or --restore: expected one of them", file=sys.stderr)
                 return 2
@@ -257,8 +258,6 @@ def _workers_command(args: argparse.Namespace, what: str) -> int:
             print(f"uavrl study: {len(done)} run(s) evaluated again: {', '.join(done)}", file=sys.stderr)
             return 0
         if what == "study" and args.restore:  # nothing to train: the earlier runs come back
-            from uavrl.orchestration.study import restore_cells
-
             if args.redo:
                 print("uavrl study: --restore and --redo: expected one of them, not both", file=sys.stderr)
                 return 2
@@ -268,8 +267,6 @@ def _workers_command(args: argparse.Namespace, what: str) -> int:
                   "uavrl.redone), the redo's cells still queued dropped", file=sys.stderr)
             return 0
         if what == "study" and args.redo:  # once, before any worker starts
-            from uavrl.orchestration.study import redo_cells
-
             deleted = redo_cells(args.recipe, args.redo, args.overrides, storage)
             print(f"uavrl study: {', '.join(args.redo)} queued again; {len(deleted)} child run(s) deleted in MLflow "
                   "(tagged uavrl.redone)", file=sys.stderr)
@@ -300,7 +297,6 @@ def _tune(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
-    from uavrl.reporting.report import build_report, ship_policies
 
     try:
         paths = build_report(args.study, args.out, experiment=args.experiment)
@@ -315,7 +311,6 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def _scenarios(args: argparse.Namespace) -> int:
-    from uavrl.world.scenarios import PAPER_SCENARIOS, TEST_SCENARIOS, VALIDATION_SCENARIOS
 
     for name, s in PAPER_SCENARIOS.items():
         target = "random" if s.target.random else f"{list(s.target.position)}"
@@ -330,7 +325,6 @@ def _scenarios(args: argparse.Namespace) -> int:
 
 
 def _worker_options(p: argparse.ArgumentParser, what: str) -> None:
-    from uavrl.orchestration.workers import DEFAULT_HEARTBEAT
 
     p.add_argument("--storage", metavar="URL",
                    help=f"the work store the {what}'s workers share (SQLAlchemy URL, e.g. postgresql://user@host/db); "

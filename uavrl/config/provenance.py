@@ -23,6 +23,8 @@ from __future__ import annotations
 
 from typing import Any
 
+from uavrl.world.stack import observation_size
+
 __all__ = ["INPUT_CLASSES", "LOCAL", "MAP_WIDE", "PLANNER_CLASSES", "INPUT_CLASS_TAG", "input_class",
            "flight_inputs", "training_help", "provenance", "observation_size_of"]
 
@@ -45,7 +47,6 @@ def input_class(env: Any) -> str:
 
 def observation_size_of(env: Any) -> int:
     """The length of the observation of ``env`` (an env section)."""
-    from uavrl.world.stack import observation_size
 
     return observation_size(env.observe_previous_action, env.route_preview)
 

@@ -19,12 +19,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+import torch
 import yaml
 
 from uavrl.world.apf import ApfParams
 from uavrl.world.env import WorldParams
 from uavrl.world.geodesic import GeodesicFields
-from uavrl.world.scenarios import Scenario, ScenarioError, resolve_scenario
+from uavrl.world.scenarios import PAPER_SCENARIOS, Scenario, ScenarioError, resolve_scenario
 from uavrl.world.stack import ATTRACTIONS, SHAPINGS, observation_size
 
 __all__ = [
@@ -343,7 +344,6 @@ class TrainingSection:
     def __post_init__(self) -> None:
         _check(self.checkpoint_every >= 1, "checkpoint_every", "an integer >= 1", self.checkpoint_every)
         _check(self.log_every >= 1, "log_every", "an integer >= 1", self.log_every)
-        import torch
 
         try:
             torch.device(self.device)
@@ -747,7 +747,6 @@ def recipe_to_dict(recipe: Recipe) -> dict[str, Any]:
 def self_contained(data: dict[str, Any]) -> dict[str, Any]:
     """``recipe_to_dict``'s data with every scenario file replaced by its mapping, so the
     recipe loads on a machine without those files (a shipped ``model.pt``)."""
-    from uavrl.world.scenarios import PAPER_SCENARIOS
 
     def inline(scenario: Any) -> Any:
         if isinstance(scenario, str) and scenario not in PAPER_SCENARIOS and Path(scenario).is_file():

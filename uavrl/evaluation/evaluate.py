@@ -29,6 +29,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -40,8 +41,13 @@ from tensordict.nn import InteractionType, ProbabilisticTensorDictSequential, se
 from torch import nn
 from torchrl.envs.utils import step_mdp
 
+from uavrl.config.provenance import input_class as class_of
 from uavrl.config.recipes import EnvSection
+from uavrl.evaluation.actors import action_bounds, deterministic_action_fn
+from uavrl.pilots.planners import shortest_path_length
+from uavrl.world.apf import ApfParams, total_potential
 from uavrl.world.geodesic import GeodesicFields
+from uavrl.world.kernel import WorldKernel, WorldState
 from uavrl.world.physics import OUTCOME
 from uavrl.world.scenarios import Scenario, resolve_scenario
 from uavrl.world.stack import make_env
@@ -68,7 +74,6 @@ SCORING_REWARD = ("the paper's reward (eqs. 23-24 on the paper's field, R_0 = 0.
 def paper_potential(td: TensorDictBase, size: tuple[float, float]) -> torch.Tensor:
     """``[N]``: the paper's potential ``U`` (eq. 15, the paper's field) at each UAV's
     position, over the circles active in ``td``."""
-    from uavrl.world.apf import ApfParams, total_potential
 
     return total_potential(td["position"][..., None, :], td["goal"], td["obstacle_center"], td["obstacle_radius"],
                            td["obstacle_active"], size, ApfParams())[..., 0]
@@ -142,7 +147,6 @@ class EvaluationPolicy(nn.Module):
                 td = self.actor(td)
             action = td["action"]
             if self._bounds is None:
-                from uavrl.evaluation.actors import action_bounds
 
                 try:
                     low, high = action_bounds(self.actor)
@@ -381,8 +385,6 @@ def planning_time(
     ``planning_field_seconds`` is the part of ``M_t`` spent solving the map's geodesic
     field (at the first observation and when a circle appears; 0 on the paper's field).
     """
-    from uavrl.evaluation.actors import deterministic_action_fn
-    from uavrl.world.kernel import WorldKernel, WorldState
 
     sc = with_start_jitter(resolve_scenario(scenario), jitter_radius, jitter_heading_deg)
     es = env_section or EnvSection()
@@ -411,8 +413,6 @@ def planning_time(
                   s.preview, f0)
             step_fn, compiled = fused, True
         except Exception as exc:  # noqa: BLE001 - no C++ compiler, unsupported op: plan eagerly
-            import warnings
-
             warnings.warn(f"torch.compile of the planning step failed ({exc}); timing M_t eagerly", stacklevel=2)
         compile_seconds = time.perf_counter() - t0
     times, per_step, ok, solving = [], [], [], []
@@ -484,8 +484,6 @@ def evaluate_scenarios(
 
     ``input_class``: what ``policy`` knows when it flies (:mod:`uavrl.config.provenance`); by
     default the class of ``env_section``'s observation."""
-    from uavrl.config.provenance import input_class as class_of
-    from uavrl.pilots.planners import shortest_path_length
 
     es = env_section or EnvSection()
     rows = []

@@ -20,6 +20,9 @@ import torch
 from torch import nn
 
 from uavrl.config.recipes import EnvSection
+from uavrl.evaluation.evaluate import episode_metrics, run_episodes
+from uavrl.pilots.planners import shortest_path_length
+from uavrl.world.physics import OUTCOME
 from uavrl.world.scenarios import Scenario, generate_scenario
 
 __all__ = ["GENERALISATION_SEED", "generalisation_maps", "evaluate_generalisation", "generalisation_summary"]
@@ -32,7 +35,6 @@ GENERALISATION_SEED = 7_000_000
 def generalisation_maps(count: int = 100, first_seed: int = GENERALISATION_SEED) -> tuple[Scenario, ...]:
     """``count`` flyable test-I-like maps, named ``gen_<seed>``, the same on every call
     (built once per process: a study evaluates every child on them)."""
-    from uavrl.pilots.planners import shortest_path_length
 
     if count < 1:
         raise ValueError(f"count: expected an integer >= 1, got {count!r}")
@@ -62,9 +64,6 @@ def evaluate_generalisation(
 ) -> list[dict[str, Any]]:
     """One row per map: success, ``M_a``, ``M_l``, the gap to the map's shortest path,
     and (for maps with a failed episode) up to ``record_failures`` failed routes."""
-    from uavrl.evaluation.evaluate import episode_metrics, run_episodes
-    from uavrl.pilots.planners import shortest_path_length
-    from uavrl.world.physics import OUTCOME
 
     es = env_section or EnvSection()
     rows = []

@@ -8,6 +8,8 @@ from typing import Any
 
 import matplotlib
 
+from uavrl.world.geodesic import GeodesicFields
+
 matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt  # noqa: E402
@@ -47,7 +49,6 @@ def potential_grid(
     goal_t = torch.tensor([goal], dtype=torch.float64)
     along = None
     if attraction == "geodesic":
-        from uavrl.world.geodesic import GeodesicFields
 
         along = GeodesicFields(scenario.size, margin=geodesic_margin, solver=geodesic_solver).distance(points, goal_t, centers, radii, active)
     elif attraction != "paper":

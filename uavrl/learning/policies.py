@@ -6,9 +6,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from mlflow.exceptions import MlflowException
+from mlflow.tracking import MlflowClient
 from torch import nn
 
-from uavrl.config.recipes import Recipe
+from uavrl.config.recipes import Recipe, recipe_from_mapping
+from uavrl.learning.algos import make_algorithm
+from uavrl.learning.nets import actor_from_config
+from uavrl.records.checkpoint import load_checkpoint
+from uavrl.records.tracking import default_tracking_uri
 from uavrl.world.stack import make_env
 
 __all__ = ["load_policy"]
@@ -16,18 +22,12 @@ __all__ = ["load_policy"]
 
 def load_policy(source: str | Path, tracking_uri: str | None = None) -> tuple[nn.Module, Recipe]:
     """The actor of a trained run: a ``model.pt``, a checkpoint, a run folder, or an MLflow run id."""
-    from uavrl.config.recipes import recipe_from_mapping
-    from uavrl.learning.nets import actor_from_config
-    from uavrl.records.checkpoint import load_checkpoint
 
     p = Path(source)
     if p.is_dir():
         p = p / "model.pt" if (p / "model.pt").is_file() else p / "checkpoint.pt"
     if not p.is_file():
-        from mlflow.exceptions import MlflowException
-        from mlflow.tracking import MlflowClient
 
-        from uavrl.records.tracking import default_tracking_uri
 
         try:
             local = MlflowClient(default_tracking_uri(tracking_uri)).download_artifacts(str(source), "model/model.pt")
@@ -40,7 +40,6 @@ def load_policy(source: str | Path, tracking_uri: str | None = None) -> tuple[nn
         actor = actor_from_config(state["policy"])
         actor.load_state_dict(state["actor"])
     else:  # a file from before the config was saved: the actor of the whole algorithm, from its recipe
-        from uavrl.learning.algos import make_algorithm
 
         algo = make_algorithm(recipe, make_env("train_open").action_spec_unbatched, "cpu")
         if "actor" in state:

@@ -34,6 +34,7 @@ from typing import Any
 
 from torch import nn
 
+from uavrl.evaluation.evaluate import episode_metrics, run_episodes
 from uavrl.world.geodesic import GeodesicFields
 from uavrl.world.scenarios import VALIDATION_SCENARIOS, Scenario
 
@@ -64,7 +65,6 @@ def validate(actor: nn.Module, select, env, device: str, mode: str, seed: int,
              geodesic: GeodesicFields | None = None) -> tuple[float, float, float]:
     """Success rate, ``M_a`` and ``M_l`` of ``actor`` on ``select.episodes`` validation maps in ``mode``
     (``geodesic``: the maps' solved fields, reused from an earlier validation)."""
-    from uavrl.evaluation.evaluate import episode_metrics, run_episodes
 
     ep = run_episodes(actor, VALIDATION_MAPS, select.episodes, mode, JITTER_RADIUS, JITTER_HEADING_DEG,
                       env, device, seed, geodesic=geodesic)

@@ -37,20 +37,56 @@ import copy
 import json
 import math
 import sys
+import tempfile
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
+import optuna
+from mlflow.entities import Metric, ViewType
+from mlflow.tracking import MlflowClient
+from optuna.trial import TrialState
+from tqdm.auto import tqdm
+
+from uavrl.config.provenance import INPUT_CLASS_TAG, input_class
 from uavrl.config.recipes import (
     RecipeError,
     TrackingSection,
     _build,
     _read_yaml,
     load_recipe,
+    recipe_from_mapping,
+    recipe_to_dict,
 )
-from uavrl.learning.train import StopTraining
+from uavrl.evaluation.evaluate import evaluate_scenarios, planning_time
+from uavrl.evaluation.generalisation import (
+    evaluate_generalisation,
+    generalisation_maps,
+    generalisation_summary,
+)
+from uavrl.learning.policies import load_policy
+from uavrl.learning.train import StopTraining, train
+from uavrl.orchestration.workers import (
+    DEFAULT_HEARTBEAT,
+    default_storage,
+    open_queue,
+    open_storage,
+    trial_cell,
+    work_through,
+)
+from uavrl.pilots.yardsticks import planner_env, yardsticks_for
+from uavrl.records.run_checkpoints import CHECKPOINT_ARTIFACT, CHECKPOINT_TAG
+from uavrl.records.tracking import (
+    Tracker,
+    check_tracking_server,
+    default_tracking_uri,
+    git_commit,
+    read_spool,
+)
 from uavrl.records.urls import masked
+from uavrl.reporting.report import download_json, find_study
+from uavrl.world.scenarios import ScenarioError, is_test_scenario, resolve_scenario
 
 __all__ = ["StudyRecipe", "load_study", "run_study", "reevaluate_cells", "check_objective", "STUDY_TAG"]
 
@@ -156,7 +192,6 @@ def load_study(path: str | Path, overrides: list[str] | None = None) -> tuple[St
 def check_objective(scenarios: list[Any], allow_test: bool, where: str) -> bool:
     """Refuse a test map among the scenarios a choice is made on (a study's selection, a
     tune's objective) unless ``allow_test``; True where one is there (and allowed)."""
-    from uavrl.world.scenarios import ScenarioError, is_test_scenario, resolve_scenario
 
     on_test = False
     for i, sc in enumerate(scenarios):
@@ -215,24 +250,6 @@ def run_study(path: str | Path, overrides: list[str] | None = None, storage: str
     trained by one of them, and a dead worker's cell is resumed by another from its
     checkpoint. A worker returns when no cell is left, or held by another worker.
     """
-    from mlflow.tracking import MlflowClient
-
-    from uavrl.evaluation.evaluate import evaluate_scenarios
-    from uavrl.learning.train import train
-    from uavrl.orchestration.workers import (
-        DEFAULT_HEARTBEAT,
-        default_storage,
-        open_queue,
-        open_storage,
-        work_through,
-    )
-    from uavrl.records.tracking import (
-        Tracker,
-        check_tracking_server,
-        default_tracking_uri,
-        git_commit,
-        read_spool,
-    )
 
     git_commit()  # this worker's code, read now: its cells are tagged with it, however long it runs
     study, recipes = load_study(path, overrides)
@@ -299,10 +316,7 @@ def _study_queue(path: str | Path, labels: list[str], overrides: list[str] | Non
                  flag: str):
     """``(study, tracking uri, work-store queue)`` for ``--redo``/``--restore`` of ``labels``:
     the labels checked against the study's, the tracking server reached, the queue opened."""
-    import optuna
 
-    from uavrl.orchestration.workers import default_storage, open_storage
-    from uavrl.records.tracking import check_tracking_server, default_tracking_uri
 
     study, _ = load_study(path, overrides)
     unknown = sorted(set(labels) - set(study.algorithms))
@@ -331,10 +345,7 @@ def redo_cells(path: str | Path, labels: list[str], overrides: list[str] | None 
     the study (its process loaded the recipes at its start and would train the cells
     queued again with those).
     """
-    from mlflow.tracking import MlflowClient
-    from optuna.trial import TrialState
 
-    from uavrl.orchestration.workers import trial_cell
 
     study, uri, queue = _study_queue(path, labels, overrides, storage, "--redo")
 
@@ -392,11 +403,7 @@ def restore_cells(path: str | Path, labels: list[str], overrides: list[str] | No
     Returns ``(restored, deleted or None)`` run-id pairs. Refuses, changing nothing,
     while a worker trains a cell of ``labels``, or when a seed has no earlier run.
     """
-    from mlflow.entities import ViewType
-    from mlflow.tracking import MlflowClient
-    from optuna.trial import TrialState
 
-    from uavrl.orchestration.workers import trial_cell
 
     study, uri, queue = _study_queue(path, labels, overrides, storage, "--restore")
     open_ = queue.get_trials(deepcopy=False, states=(TrialState.RUNNING, TrialState.WAITING))
@@ -449,17 +456,6 @@ def reevaluate_cells(path: str | Path, labels: list[str], overrides: list[str] |
     artifacts are written anew and its metrics get a new point (the history keeps the
     old ones); the run is tagged ``uavrl.reevaluated`` with the commit. Returns the runs
     evaluated again (the parent's for the planners)."""
-    from mlflow.tracking import MlflowClient
-    from tqdm.auto import tqdm
-
-    from uavrl.evaluation.evaluate import evaluate_scenarios
-    from uavrl.records.tracking import (
-        Tracker,
-        check_tracking_server,
-        default_tracking_uri,
-        git_commit,
-    )
-    from uavrl.reporting.report import download_json, find_study
 
     study, recipes = load_study(path, overrides)
     unknown = sorted(set(labels) - set(study.algorithms) - {REEVALUATE_YARDSTICKS})
@@ -504,7 +500,6 @@ def reevaluate_cells(path: str | Path, labels: list[str], overrides: list[str] |
 
 def selection_tags(study: StudyRecipe) -> dict[str, str]:
     """The parent run's record of where the study's choices are made (the report reads it)."""
-    from uavrl.world.scenarios import is_test_scenario, resolve_scenario
 
     names = [resolve_scenario(s).name for s in study.selection.scenarios]
     on_test = any(is_test_scenario(resolve_scenario(s)) for s in study.selection.scenarios)
@@ -529,7 +524,6 @@ def child_recipe(data: dict[str, Any], seed: int, tracking, run_name: str, outpu
     """A study's or tune's training recipe for one seed (``data``: a recipe's mapping):
     tracked to the parent's store, trained into ``output_dir``, not evaluated by
     ``train`` (its caller evaluates)."""
-    from uavrl.config.recipes import recipe_from_mapping
 
     data = copy.deepcopy(data)
     data["training"]["seed"] = seed
@@ -545,7 +539,6 @@ def _describe(cells: list[dict[str, Any]]) -> str:
 
 def _all_complete(queue) -> bool:
     """Every cell has a COMPLETE trial (a retried cell also has failed ones)."""
-    from optuna.trial import TrialState
 
     done = {(t.system_attrs.get("fixed_params", {}).get("label"), t.system_attrs.get("fixed_params", {}).get("seed"))
             for t in queue.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))}
@@ -555,7 +548,6 @@ def _all_complete(queue) -> bool:
 def _open_parent(study: StudyRecipe, uri: str, out_dir: Path, spool: Path) -> str:
     """The study's MLflow parent run, created by the worker that creates the study's
     work store; a study begun before the store existed keeps its parent (study.json)."""
-    from uavrl.records.tracking import Tracker, git_commit
 
     state_file = out_dir / "study.json"
     if state_file.is_file():
@@ -582,7 +574,6 @@ def _run_child(study, label, recipe, seed, parent_id, client, exp_id, uri, train
     if done:
         print(f"study {study.name}: {label} seed {seed} already done ({done[0].info.run_id}); skipped", file=sys.stderr)
         return done[0].info.run_id, _cell_value(done[0].data.metrics)
-    from uavrl.config.recipes import recipe_to_dict
 
     child = child_recipe(recipe_to_dict(recipe), seed, replace(study.tracking, tracking_uri=uri), f"{label}-seed{seed}",
                          Path(study.output_dir) / study.name / "runs", f"study {study.name}:{label}")
@@ -603,11 +594,6 @@ def evaluate_child(study: StudyRecipe, label: str, seed: int, run_id: str, uri: 
     cell's value in the work store. ``timed``: the rows of an earlier evaluation whose
     ``M_t`` is kept (timed alone; :func:`retime_planning` times it again) instead of
     timing it now."""
-    from uavrl.config.provenance import INPUT_CLASS_TAG, input_class
-    from uavrl.evaluation.generalisation import generalisation_summary
-    from uavrl.learning.policies import load_policy
-    from uavrl.records.tracking import Tracker
-
     actor, trained = load_policy(source, uri)
     ev = study.evaluation
     # The child's evaluation goes through a Tracker too: queued, and each (metric, step)
@@ -647,7 +633,6 @@ def _validation_rows(study: StudyRecipe, policy_for, env_section, label: str, se
     """A policy on the study's selection family, in each mode (``modes``: the selection's
     by default) with the study's start jitter; ``policy_for(scenario)`` gives the policy
     for each map (a planner is built for its map's size)."""
-    from uavrl.world.scenarios import resolve_scenario
 
     sel, j = study.selection, study.evaluation.jitter
     jr, jh = (j.radius, j.heading_deg) if j is not None else (0.0, 0.0)
@@ -673,7 +658,6 @@ def train_child(recipe, found, parent_id: str, tags: dict[str, str], client, tra
     child, from an earlier worker): from its checkpoint, on this disk or among its
     artifacts (another machine's); from the start in the same run if it has none.
     Returns the child's run id (a FINISHED ``found`` is returned as it is)."""
-    from uavrl.records.run_checkpoints import CHECKPOINT_ARTIFACT, CHECKPOINT_TAG
 
     if found is None:
         return train(recipe, parent_run_id=parent_id, tags=tags, progress=progress).run_id
@@ -693,7 +677,6 @@ def train_child(recipe, found, parent_id: str, tags: dict[str, str], client, tra
 
 def _generalisation(study: StudyRecipe, policy, env_section, seed: int) -> list[dict[str, Any]]:
     """The policy on the generalisation set: deterministic, with the study's start jitter."""
-    from uavrl.evaluation.generalisation import evaluate_generalisation, generalisation_maps
 
     g, j = study.evaluation.generalisation, study.evaluation.jitter
     jr, jh = (j.radius, j.heading_deg) if j is not None else (0.0, 0.0)
@@ -708,10 +691,7 @@ def _yardsticks(study: StudyRecipe, parent, recipes, evaluate_scenarios) -> None
     generalisation set likewise. Artifacts of the parent run: ``yardsticks.json``,
     ``yardstick_validation.json`` and ``yardstick_generalisation.json`` (label: one list
     of map rows per seed)."""
-    from tqdm.auto import tqdm
 
-    from uavrl.pilots.yardsticks import planner_env, yardsticks_for
-    from uavrl.world.scenarios import resolve_scenario
 
     envs = [r.env for r in recipes.values()]
     world = envs[0].world
@@ -737,10 +717,6 @@ def _yardsticks(study: StudyRecipe, parent, recipes, evaluate_scenarios) -> None
                 study, lambda s, y=y: y.build(s.size, world), env, y.label, seed, evaluate_scenarios, y.input_class,
                 modes=["deterministic"])]
             if ev.generalisation is not None:
-                from uavrl.evaluation.generalisation import (
-                    generalisation_maps,
-                    generalisation_summary,
-                )
 
                 size = generalisation_maps(ev.generalisation.maps)[0].size
                 g = _generalisation(study, y.build(size, world), env, seed * 101)
@@ -777,16 +753,7 @@ def retime_planning(path: str | Path, tracking_uri: str | None = None, labels: l
     ``scenario``, ``row``, ``old`` and ``new`` (M_t in seconds, NaN when no timed
     trajectory succeeded) and ``compiled``.
     """
-    import tempfile
 
-    from mlflow import MlflowClient
-    from mlflow.entities import Metric
-
-    from uavrl.evaluation.evaluate import planning_time
-    from uavrl.learning.policies import load_policy
-    from uavrl.records.tracking import default_tracking_uri, git_commit
-    from uavrl.reporting.report import download_json, find_study
-    from uavrl.world.scenarios import resolve_scenario
 
     study, _ = load_study(path)
     ev = study.evaluation
@@ -824,7 +791,6 @@ def retime_planning(path: str | Path, tracking_uri: str | None = None, labels: l
                                                                {k: t[k] for k in PLANNING_KEYS}).items()]
         if dry_run:
             continue
-        import time
 
         now = int(1000 * time.time())
         client.log_batch(kid.info.run_id, metrics=[Metric(k, v, now, 1) for k, v in metrics])

@@ -49,7 +49,9 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
+import optuna
 import yaml
+from mlflow.tracking import MlflowClient
 
 from uavrl.config.recipes import (
     RecipeError,
@@ -60,8 +62,25 @@ from uavrl.config.recipes import (
     recipe_to_dict,
     self_contained,
 )
-from uavrl.learning.train import StopTraining
-from uavrl.orchestration.study import JitterSection, check_objective
+from uavrl.evaluation.evaluate import evaluate_policy
+from uavrl.learning.policies import load_policy
+from uavrl.learning.train import StopTraining, train
+from uavrl.orchestration.study import (
+    CellLost,
+    JitterSection,
+    check_objective,
+    child_recipe,
+    stop_if_lost,
+    train_child,
+)
+from uavrl.orchestration.workers import (
+    DEFAULT_HEARTBEAT,
+    default_storage,
+    open_queue,
+    open_storage,
+    work_through,
+)
+from uavrl.records.tracking import Tracker, check_tracking_server, default_tracking_uri, git_commit
 from uavrl.records.urls import masked
 
 __all__ = ["TuneRecipe", "load_tune", "run_tune", "TUNE_TAG", "DISTRIBUTIONS"]
@@ -244,22 +263,7 @@ def load_tune(path: str | Path, overrides: list[str] | None = None) -> tuple[Tun
 def run_tune(path: str | Path, overrides: list[str] | None = None, storage: str | None = None,
              heartbeat: int | None = None) -> str:
     """Run (or join, or resume) a tune as one worker; returns the parent MLflow run id."""
-    import optuna
-    from mlflow.tracking import MlflowClient
 
-    from uavrl.orchestration.workers import (
-        DEFAULT_HEARTBEAT,
-        default_storage,
-        open_queue,
-        open_storage,
-        work_through,
-    )
-    from uavrl.records.tracking import (
-        Tracker,
-        check_tracking_server,
-        default_tracking_uri,
-        git_commit,
-    )
 
     path = Path(path)
     tune, dims, base = load_tune(path, overrides)
@@ -327,7 +331,6 @@ def run_tune(path: str | Path, overrides: list[str] | None = None, storage: str 
 
 
 def _sampler(s: SamplerSection, stream: int):
-    import optuna
 
     seed = None if s.seed is None else s.seed + stream
     if s.name == "random":
@@ -336,7 +339,6 @@ def _sampler(s: SamplerSection, stream: int):
 
 
 def _pruner(p: PrunerSection):
-    import optuna
 
     if p.name == "median":
         return optuna.pruners.MedianPruner(n_startup_trials=p.startup_trials, n_warmup_steps=p.warmup_steps)
@@ -349,7 +351,6 @@ def _pruner(p: PrunerSection):
 
 def objective_value(actor, recipe, objective: Objective, seed: int) -> float:
     """The weighted sum of the objective's metrics, averaged over its scenarios."""
-    from uavrl.evaluation.evaluate import evaluate_policy
 
     total = 0.0
     for i, scenario in enumerate(objective.scenarios):
@@ -375,12 +376,7 @@ class _Pruned(StopTraining):
 
 
 def _run_trial(tune: TuneRecipe, dims, base: Path, fixed, queue, claim, parent_id, client, exp_id, uri) -> None:
-    import optuna
 
-    from uavrl.learning.policies import load_policy
-    from uavrl.learning.train import train
-    from uavrl.orchestration.study import CellLost, child_recipe, stop_if_lost, train_child
-    from uavrl.records.tracking import Tracker
 
     trial = optuna.trial.Trial(queue, claim.trial_id)
     chosen = {d.key: d.suggest(trial) for d in dims}
@@ -471,7 +467,6 @@ def _on_test(tune: TuneRecipe) -> bool:
 
 def _write_best(tune: TuneRecipe, base: Path, fixed, queue, path: Path) -> Path | None:
     """The best trial's recipe as a YAML file that ``uavrl train`` takes as it is."""
-    import optuna
 
     done = queue.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
     if not done:

@@ -27,11 +27,20 @@ from __future__ import annotations
 
 import contextlib
 import os
+import signal
+import subprocess
+import sys
 import threading
 import time
+import warnings
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
+
+import optuna
+from optuna.storages import RDBStorage, RetryHeartbeatStaleTrialCallback
+from optuna.trial import TrialState
+from sqlalchemy import event
 
 from uavrl.records.urls import masked, scrub
 
@@ -54,10 +63,7 @@ def default_storage(tracking_uri: str, folder: Path) -> str:
 
 def open_storage(url: str, heartbeat: int = DEFAULT_HEARTBEAT):
     """Optuna's RDB storage at ``url`` with heartbeats and the retry of stale trials."""
-    import warnings
 
-    import optuna
-    from optuna.storages import RDBStorage, RetryHeartbeatStaleTrialCallback
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     sqlite = url.startswith("sqlite")
@@ -89,7 +95,6 @@ def open_storage(url: str, heartbeat: int = DEFAULT_HEARTBEAT):
         # tests/test_workers.py). BEGIN IMMEDIATE takes SQLite's write lock at the start
         # of every transaction, which makes the read-then-write atomic, as the row lock
         # does on PostgreSQL and MySQL.
-        from sqlalchemy import event
 
         event.listen(storage.engine, "begin", lambda conn: conn.exec_driver_sql("BEGIN IMMEDIATE"))
         storage.engine.dispose()
@@ -107,7 +112,6 @@ def open_queue(storage, name: str, cells: list[dict[str, Any]], setup: Callable[
 
     ``setup`` runs only in the creating worker (it opens the MLflow parent run).
     """
-    import optuna
 
     try:
         study = optuna.create_study(study_name=name, storage=storage, direction=direction, sampler=sampler,
@@ -187,7 +191,6 @@ class Claim:
             _give_back(self.study, self.trial_id)
 
     def set_user_attr(self, key: str, value: Any) -> None:
-        import optuna
 
         try:
             self.study._storage.set_trial_user_attr(self.trial_id, key, value)
@@ -207,10 +210,7 @@ class Claim:
         self._finish("PRUNED")
 
     def _finish(self, state: str, values: list[float] | None = None) -> None:
-        import sys
 
-        import optuna
-        from optuna.trial import TrialState
 
         if self.lost.is_set():
             return
@@ -232,8 +232,6 @@ def _give_back(study, trial_id: int) -> None:
     """The worker stops holding the cell (interrupted, or its work raised): the cell is
     failed and queued again for the next worker, once (a cell whose heartbeat went
     stale was already failed and queued by someone else)."""
-    import optuna
-    from optuna.trial import TrialState
 
     storage = study._storage
     try:
@@ -245,9 +243,7 @@ def _give_back(study, trial_id: int) -> None:
 
 
 def _fail_stale(study) -> None:
-    import warnings
 
-    import optuna
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
@@ -263,8 +259,6 @@ def _pop_waiting(study) -> int | None:
     half-trained cell (and its checkpoint) until every other cell had run. The claim
     itself is Optuna's: WAITING -> RUNNING, refused if another worker moved it first.
     """
-    import optuna
-    from optuna.trial import TrialState
 
     storage = study._storage
     waiting = storage.get_all_trials(study._study_id, deepcopy=False, states=(TrialState.WAITING,))
@@ -278,7 +272,6 @@ def _pop_waiting(study) -> int | None:
 
 
 def running(study) -> int:
-    from optuna.trial import TrialState
 
     return len(study._storage.get_all_trials(study._study_id, deepcopy=False, states=(TrialState.RUNNING,)))
 
@@ -318,9 +311,6 @@ def work_through(queue, work: Callable[[Claim], None], finish: Callable[[str | N
     FINISHED; KILLED on Ctrl-C or SIGTERM, FAILED on an error, but only if no other
     worker holds a cell at that moment (None: the status is left to them).
     ``on_claim`` runs as each cell is taken (the parent run back to RUNNING)."""
-    import signal
-    import sys
-    import threading
 
     status: str | None = "FAILED"
     main = threading.current_thread() is threading.main_thread()
@@ -356,9 +346,6 @@ def spawn_workers(argv: list[str], workers: int) -> int:
     ``$UAVRL_WORKER``), the torch threads of this machine shared between them; Ctrl-C
     and SIGTERM reach them all.
     Returns the first non-zero exit status, else 0."""
-    import signal
-    import subprocess
-    import sys
 
     threads = max(1, (os.cpu_count() or 1) // workers)
     env = dict(os.environ, OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))

@@ -22,6 +22,11 @@ from dataclasses import dataclass
 from torch import nn
 
 from uavrl.config.provenance import PLANNER_CLASSES
+from uavrl.config.recipes import EnvSection
+from uavrl.pilots.experts import ShortestRoutePilot
+from uavrl.pilots.planners import APFPlanner, FieldPursuit
+from uavrl.world.apf import ApfParams
+from uavrl.world.geodesic import GeodesicFields
 
 __all__ = ["Yardstick", "PLANNERS", "yardsticks_for", "planner_env"]
 
@@ -63,10 +68,6 @@ class Yardstick:
     def build(self, map_size: tuple[float, float], world=None) -> nn.Module:
         """The planner for maps of ``map_size`` and the vehicle of ``world`` (a
         :class:`uavrl.world.env.WorldParams`; the paper's by default)."""
-        from uavrl.pilots.experts import ShortestRoutePilot
-        from uavrl.pilots.planners import APFPlanner, FieldPursuit
-        from uavrl.world.apf import ApfParams
-        from uavrl.world.geodesic import GeodesicFields
 
         turn, step = (15.0, 1.0) if world is None else (world.turn_limit_deg, world.step_length)
         if self.kind == "apf":
@@ -89,6 +90,5 @@ def yardsticks_for(envs: Iterable) -> list[Yardstick]:
 def planner_env(world=None):
     """The env section planners fly in: the paper's observation (they read the state, so
     the cheapest observation serves) in the policy's world."""
-    from uavrl.config.recipes import EnvSection
 
     return EnvSection() if world is None else EnvSection(world=world)

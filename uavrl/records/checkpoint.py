@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any, BinaryIO
 
 import torch
+from tensordict import TensorDict
 from torchrl.data import ReplayBuffer
 
 __all__ = [
@@ -89,7 +90,6 @@ def buffer_state(buffer: ReplayBuffer) -> dict[str, Any]:
     never wrapped these are its transitions in write order; once wrapped, all of
     them in storage order); writer cursor, write count and sampler state are kept.
     """
-    from tensordict import TensorDict
 
     state = buffer.state_dict()
     storage = state["_storage"]
@@ -103,7 +103,6 @@ def buffer_state(buffer: ReplayBuffer) -> dict[str, Any]:
 def load_buffer_state(buffer: ReplayBuffer, state: dict[str, Any]) -> None:
     """Restore :func:`buffer_state` into a new buffer of the same kind and size, on the
     device of the buffer's storage (a checkpoint is read onto the CPU)."""
-    from tensordict import TensorDict
 
     storage = state["_storage"]
     if "max_size" in storage:

@@ -5,7 +5,11 @@ without the disk the run was trained on)."""
 
 from __future__ import annotations
 
+import tempfile
 from pathlib import Path
+
+from mlflow.exceptions import MlflowException
+from mlflow.tracking import MlflowClient
 
 from uavrl.records.tracking import check_tracking_server, default_tracking_uri
 
@@ -19,10 +23,7 @@ CHECKPOINT_ARTIFACT = "checkpoint/checkpoint.pt"
 def fetch_checkpoint(run: str, tracking_uri: str | None, dest: Path) -> Path:
     """Download run ``run``'s checkpoint artifact into the folder ``dest``: a resume on a
     machine without the disk the run was trained on (the artifact store is shared)."""
-    import tempfile
 
-    from mlflow.exceptions import MlflowException
-    from mlflow.tracking import MlflowClient
 
     created = not dest.exists()
     dest.mkdir(parents=True, exist_ok=True)
@@ -46,8 +47,6 @@ def find_checkpoint(run: str, tracking_uri: str | None = None) -> Path:
         return p
     if p.is_dir() and (p / "checkpoint.pt").is_file():
         return p / "checkpoint.pt"
-    from mlflow.exceptions import MlflowException
-    from mlflow.tracking import MlflowClient
 
     uri = default_tracking_uri(tracking_uri)
     check_tracking_server(uri)

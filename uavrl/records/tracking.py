@@ -16,6 +16,7 @@ to ``spool_path`` and delivered by ``uavrl train --resume RUN``.
 
 from __future__ import annotations
 
+import base64
 import functools
 import json
 import logging
@@ -31,7 +32,13 @@ from collections import deque
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any
+from urllib.parse import unquote, urlsplit, urlunsplit
 
+from mlflow.entities import Metric, Param, RunTag
+from mlflow.exceptions import MlflowException, RestException
+from mlflow.tracking import MlflowClient
+
+from uavrl.records.checkpoint import atomic_write
 from uavrl.records.urls import masked, scrub
 
 __all__ = [
@@ -70,8 +77,6 @@ def _is_http(uri: str) -> bool:
 def _health_request(uri: str) -> urllib.request.Request:
     """``GET <uri>/health``; user info in the URI goes as HTTP basic auth, as MLflow's own
     client sends it (urllib would read it as part of the host name)."""
-    import base64
-    from urllib.parse import unquote, urlsplit, urlunsplit
 
     parts = urlsplit(uri.rstrip("/"))
     headers = {}
@@ -115,7 +120,6 @@ def prepare_tracking_store(uri: str) -> None:
     """
     if _is_http(uri) or "://" not in uri or uri.startswith("file:"):
         return
-    from mlflow.tracking import MlflowClient
 
     MlflowClient(uri).search_experiments(max_results=1)
 
@@ -172,7 +176,6 @@ def _permanent(exc: BaseException) -> bool:
     requests): permanent. A connection that fails, a timeout, a 5xx, a locked
     SQLite file: transient (MLflow wraps failed connections as INTERNAL_ERROR, 500).
     """
-    from mlflow.exceptions import MlflowException, RestException
 
     if isinstance(exc, (FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError)):
         return True
@@ -286,7 +289,6 @@ class Tracker:
         spool_path: str | Path | None = None,
     ) -> None:
         os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
-        from mlflow.tracking import MlflowClient
 
         self.uri = default_tracking_uri(tracking_uri)
         if masked(self.uri) != self.uri:  # MLflow would print the run's URL with its password; ours is masked
@@ -320,7 +322,6 @@ class Tracker:
 
     # -- params (synchronous: only at the start of a run) ----------------------
     def log_params(self, params: Mapping[str, Any]) -> None:
-        from mlflow.entities import Param
 
         items = [Param(str(k), str(v)[:6000]) for k, v in params.items()]
         existing = self.client.get_run(self.run_id).data.params
@@ -359,7 +360,6 @@ class Tracker:
         self._sender.put(["dict", [json.loads(json.dumps(data, default=float)), name]])
 
     def _deliver(self, op: Op) -> None:
-        from mlflow.entities import Metric, RunTag
 
         kind, payload = op
         if kind == "metrics":
@@ -441,7 +441,6 @@ class Tracker:
 
 def write_spool(path: Path, ops: list[Op], after_checkpoint: str = "") -> None:
     """Write undelivered ops as JSON, atomically (:func:`uavrl.records.checkpoint.atomic_write`)."""
-    from uavrl.records.checkpoint import atomic_write
 
     body = json.dumps({"after_checkpoint": after_checkpoint, "ops": ops}).encode()
     atomic_write(path, lambda f: f.write(body))

@@ -12,6 +12,8 @@ from collections.abc import Mapping
 from typing import Any
 from urllib.parse import unquote, urlsplit, urlunsplit
 
+from sqlalchemy.engine import make_url
+
 __all__ = ["masked", "masked_values", "scrub"]
 
 HIDDEN = "***"
@@ -23,8 +25,6 @@ def masked(url: str) -> str:
     other scheme, e.g. an MLflow server's ``https://user:token@host``). Text that is not
     a URL with a password comes back as it was."""
     try:
-        from sqlalchemy.engine import make_url
-
         url_obj = make_url(url)
         if url_obj.password is not None:
             return url_obj.render_as_string(hide_password=True)

@@ -41,8 +41,13 @@ from typing import Any
 
 import torch
 from torch import Tensor, nn
+from torchrl.modules import ProbabilisticActor
 
-from uavrl.config.recipes import Recipe
+import uavrl
+from uavrl.config.provenance import provenance
+from uavrl.config.recipes import Recipe, stage_scenario
+from uavrl.evaluation.actors import action_bounds
+from uavrl.learning.policies import load_policy
 from uavrl.world.apf import ApfParams
 from uavrl.world.geodesic import (
     GEODESIC_BAND_COST,
@@ -52,6 +57,7 @@ from uavrl.world.geodesic import (
 )
 from uavrl.world.kernel import assemble_observation
 from uavrl.world.physics import fly
+from uavrl.world.scenarios import PAPER_SCENARIOS
 from uavrl.world.transforms import probe_offsets, probe_potentials
 
 __all__ = ["FORMATS", "GRAPHS", "ExportError", "PolicyGraph", "PlannerGraph", "GeodesicPlannerGraph", "export",
@@ -76,9 +82,7 @@ class PolicyGraph(nn.Module):
 
     def __init__(self, actor: nn.Module) -> None:
         super().__init__()
-        from torchrl.modules import ProbabilisticActor
 
-        from uavrl.evaluation.actors import action_bounds
 
         low, high = action_bounds(actor)
         self.register_buffer("low", low.detach().clone().float().reshape(-1))
@@ -283,15 +287,12 @@ class GeodesicPlannerGraph(PlannerGraph):
 
 
 def _largest_paper_obstacles() -> int:
-    from uavrl.world.scenarios import PAPER_SCENARIOS
 
     return max(len(s.obstacles) for s in PAPER_SCENARIOS.values())
 
 
 def _metadata(recipe: Recipe, graph: str, observation_size: int, map_size: tuple[float, float] | None,
               max_obstacles: int | None, inputs: list[str], outputs: list[str], source: str) -> dict[str, Any]:
-    import uavrl
-    from uavrl.config.provenance import provenance
 
     w = recipe.env.world
     meta: dict[str, Any] = {
@@ -364,7 +365,6 @@ def export(source: str | Path, out: str | Path, graph: str = "policy", max_obsta
     k = need if max_obstacles is None else int(max_obstacles)
     if graph == "planner" and k < need:
         raise ExportError(f"--max-obstacles: {k} is fewer than the {need} obstacles of the paper's largest scenario")
-    from uavrl.learning.policies import load_policy
 
     as_path = Path(source)
     if (as_path.suffix or os.sep in str(source)) and not as_path.exists():  # a path, not an MLflow run id
@@ -375,7 +375,6 @@ def export(source: str | Path, out: str | Path, graph: str = "policy", max_obsta
         why = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
         raise ExportError(f"{source}: not a uavrl policy ({why})") from None
     if map_size is None:
-        from uavrl.config.recipes import stage_scenario
 
         map_size = stage_scenario(recipe.curriculum[-1]).size
     policy = PolicyGraph(actor).eval()
@@ -413,7 +412,7 @@ def export(source: str | Path, out: str | Path, graph: str = "policy", max_obsta
 
 def _export_onnx(module: nn.Module, args: tuple[Tensor, ...], inputs: list[str], outputs: list[str],
                  dynamic: dict[str, Any], meta: dict[str, Any], path: Path) -> None:
-    import onnx
+    import onnx  # optional (the `export` extra): only an ONNX export or read needs it
 
     # ONNX has no hypot: decompose it (the APF's distances) before conversion.
     ep = torch.export.export(module, args, dynamic_shapes=dynamic)
@@ -439,7 +438,7 @@ def read_metadata(path: str | Path) -> dict[str, Any]:
         extra = {METADATA_FILE: ""}
         torch.export.load(path, extra_files=extra)
         return json.loads(extra[METADATA_FILE])
-    import onnx
+    import onnx  # optional (the `export` extra): only an ONNX export or read needs it
 
     model = onnx.load(str(path), load_external_data=False)
     return {p.key: json.loads(p.value) for p in model.metadata_props}

@@ -9,13 +9,26 @@ import io
 import json
 import math
 import statistics
+import tempfile
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
+import matplotlib.pyplot as plt
 import numpy as np
+from mlflow.exceptions import MlflowException
+from mlflow.tracking import MlflowClient
 
-from uavrl.config.provenance import INPUT_CLASS_TAG
+from uavrl.config.provenance import INPUT_CLASS_TAG, LOCAL, input_class, provenance
+from uavrl.config.recipes import recipe_from_mapping
 from uavrl.evaluation.evaluate import SCORING_REWARD
+from uavrl.evaluation.generalisation import generalisation_maps, generalisation_summary
+from uavrl.evaluation.plots import mark_emergent, plot_scenario, save_figure
+from uavrl.learning.nets import actor_config
+from uavrl.learning.policies import load_policy
+from uavrl.learning.train import TIMED, TRAIN_SECONDS_TAG
+from uavrl.records.checkpoint import load_checkpoint, save_checkpoint
+from uavrl.records.tracking import default_tracking_uri
 
 __all__ = ["ci95", "find_study", "collect_study", "build_report", "median_child", "ship_policies"]
 
@@ -51,7 +64,6 @@ def ci95(values: list[float]) -> tuple[float, float]:
 
 def find_study(study: str, client, experiment: str = "uavrl-studies"):
     """The parent run: by run id, or the latest study of that name."""
-    from mlflow.exceptions import MlflowException
 
     try:
         return client.get_run(study)
@@ -68,7 +80,6 @@ def find_study(study: str, client, experiment: str = "uavrl-studies"):
 
 
 def download_json(client, run_id: str, path: str) -> Any:
-    import tempfile
 
     with tempfile.TemporaryDirectory() as tmp:
         local = client.download_artifacts(run_id, path, tmp)
@@ -134,9 +145,7 @@ def _legacy_return(row: dict[str, Any], paper_field: bool) -> bool:
 
 def _class_of_params(params: dict[str, str]) -> str:
     """A run's input class from its recipe params (a run logged before the tag existed)."""
-    from types import SimpleNamespace
 
-    from uavrl.config.provenance import input_class
 
     return input_class(SimpleNamespace(attraction=params.get("env.attraction", "paper"),
                                        route_preview=float(params.get("env.route_preview", 0) or 0)))
@@ -148,7 +157,6 @@ def _train_minutes(client, run) -> dict[str, Any]:
     bound, the sum of its ``time/*`` sections (collect, update, ... at every logged point;
     setup, untimed work between sections and what follows the last point are not in them);
     ``train_minutes_from`` says which."""
-    from uavrl.learning.train import TIMED, TRAIN_SECONDS_TAG
 
     if TRAIN_SECONDS_TAG in run.data.tags:
         return {"train_minutes": float(run.data.tags[TRAIN_SECONDS_TAG]) / 60, "train_minutes_from": "clock"}
@@ -173,7 +181,6 @@ GENERALISATION_METRICS = [
 
 def _generalisation_table(data: dict[str, Any]) -> tuple[str, list[dict[str, Any]]]:
     """Success, maps solved, length gap and M_a on the unseen maps, mean ± CI over seeds."""
-    from uavrl.evaluation.generalisation import generalisation_summary
 
     by_algo: dict[str, list[dict[str, float]]] = {}
     classes: dict[str, str] = {}
@@ -209,7 +216,6 @@ def _generalisation_table(data: dict[str, Any]) -> tuple[str, list[dict[str, Any
 
 def _yardstick_class(data: dict[str, Any], label: str) -> str:
     """A planner's input class, from its rows."""
-    from uavrl.config.provenance import LOCAL
 
     return next((r["input_class"] for r in data["yardsticks"] if r.get("policy") == label), LOCAL)
 
@@ -217,10 +223,7 @@ def _yardstick_class(data: dict[str, Any], label: str) -> str:
 def _failed_maps_figure(data: dict[str, Any], limit: int = 8):
     """The unseen maps where a planner of the generalisation table failed, with one failed route each:
     each algorithm's first seed, and the APF yardstick; None where nothing failed."""
-    import matplotlib.pyplot as plt
 
-    from uavrl.evaluation.generalisation import generalisation_maps
-    from uavrl.evaluation.plots import plot_scenario
 
     seen, sets, failed = set(), [], []  # sets: (label, generalisation rows); failed: (map name, label, route)
     for c in data["children"]:
@@ -252,7 +255,6 @@ def _failed_maps_figure(data: dict[str, Any], limit: int = 8):
 def _write_failed_maps(data: dict[str, Any], out: Path) -> Path | None:
     """``out/generalisation_failures.png`` where an unseen map failed, else no such file
     (an earlier report's figure in ``out`` would show failures that are gone)."""
-    from uavrl.evaluation.plots import save_figure
 
     path = out / "generalisation_failures.png"
     fig = _failed_maps_figure(data)
@@ -307,7 +309,6 @@ def _table(data: dict[str, Any]) -> tuple[str, list[dict[str, Any]]]:
 
 
 def _curves_figure(data: dict[str, Any]):
-    import matplotlib.pyplot as plt
 
     stages = sorted({int(v) for c in data["children"] for _, v in c["history"]["train/stage"]}) or [0]
     fig, axes = plt.subplots(2, len(stages), figsize=(5.2 * len(stages), 7), dpi=110, squeeze=False)
@@ -346,7 +347,6 @@ def _curves_figure(data: dict[str, Any]):
 
 
 def _routes_figures(data: dict[str, Any]):
-    from uavrl.evaluation.plots import mark_emergent, plot_scenario
 
     figs = {}
     scenarios = sorted({r["scenario"] for c in data["children"] for r in c["rows"]})
@@ -369,9 +369,7 @@ def _routes_figures(data: dict[str, Any]):
 
 def _open_study(study: str, out_dir: str | Path, tracking_uri: str | None, experiment: str):
     """The client, the parent run, its collected data (with evaluated children) and the output folder."""
-    from mlflow.tracking import MlflowClient
 
-    from uavrl.records.tracking import default_tracking_uri
 
     client = MlflowClient(default_tracking_uri(tracking_uri))
     parent = find_study(study, client, experiment)
@@ -465,7 +463,6 @@ def _seeds_table(data: dict[str, Any]) -> str:
     on each test map (from the fixed start, and from jittered starts where the study has that
     row), success on the unseen maps (targets are asked of every seed), the minutes its
     training took and the commit of the worker that started it."""
-    from uavrl.evaluation.generalisation import generalisation_summary
 
     rows = list(dict.fromkeys(r["row"] for c in data["children"] for r in c["rows"]))
     scenarios = list(dict.fromkeys(r["scenario"] for c in data["children"] for r in c["rows"]))
@@ -614,7 +611,6 @@ def _header(data: dict[str, Any], parent) -> str:
 def build_report(study: str, out_dir: str | Path, tracking_uri: str | None = None, experiment: str = "uavrl-studies",
                  log: bool = True) -> dict[str, Path]:
     """Write the report of ``study`` (a parent run id or a study name) to ``out_dir``."""
-    from uavrl.evaluation.plots import save_figure
 
     client, parent, data, out = _open_study(study, out_dir, tracking_uri, experiment)
     md, rows = _table(data)
@@ -681,14 +677,7 @@ def ship_policies(study: str, out_dir: str | Path, tracking_uri: str | None = No
     provenance, :mod:`uavrl.config.provenance`) and write ``out_dir/README.md`` with its recipe,
     seed, commit, input class, what it needs at flight time, its metrics beside the
     planners' on the same episodes, and the command of each row, all read from MLflow."""
-    import tempfile
 
-    from uavrl.config.provenance import provenance
-    from uavrl.config.recipes import recipe_from_mapping
-    from uavrl.evaluation.evaluate import SCORING_REWARD
-    from uavrl.learning.nets import actor_config
-    from uavrl.learning.policies import load_policy
-    from uavrl.records.checkpoint import load_checkpoint, save_checkpoint
 
     client, parent, data, out = _open_study(study, out_dir, tracking_uri, experiment)
     by_label: dict[str, list[dict[str, Any]]] = {}
@@ -749,7 +738,6 @@ def ship_policies(study: str, out_dir: str | Path, tracking_uri: str | None = No
         lines += ["", "Each row again (M_t apart, which `--planning-trajectories` times on this machine):", "",
                   "```bash", *commands, "```"]
         if c.get("generalisation"):
-            from uavrl.evaluation.generalisation import generalisation_summary
 
             g = generalisation_summary(c["generalisation"])
             lines += ["", f"Generalisation ({g['maps']:.0f} unseen maps): success {g['success_rate']:.1%}, "

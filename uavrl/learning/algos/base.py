@@ -11,6 +11,7 @@ from tensordict import TensorDictBase
 from torch import nn
 
 from uavrl.config.recipes import Recipe
+from uavrl.evaluation.actors import deterministic_action_fn
 
 # The keys a transition needs; the rest of the env's tensordict stays out of the buffer.
 TRANSITION_KEYS = (
@@ -144,7 +145,6 @@ class Algorithm:
         g = self.recipe.algorithm.guidance.weight
         if not (g > 0 and EXPERT_ACTION_KEY in batch):
             return 0.0, {}
-        from uavrl.evaluation.actors import deterministic_action_fn
 
         if self._imitate is None:
             self._imitate = deterministic_action_fn(self.actor)
@@ -183,7 +183,6 @@ def _caps_terms(actor: nn.Module, temporal: bool, spatial: bool, sigma: float):
     between deterministic actions, from one forward of the actor on the states stacked
     (each term its own forward would cost a call of the network's Python overhead, which
     dominates at 64 x 64)."""
-    from uavrl.evaluation.actors import deterministic_action_fn
 
     act = deterministic_action_fn(actor)
 
