@@ -62,6 +62,7 @@ def test_potential_grid_on_the_geodesic_field(tmp_path):
 def test_plot_route_flies_the_policy_and_draws_the_shortest_path(tmp_path, monkeypatch, capsys):
     import torch
 
+    import uavrl.cli
     import uavrl.evaluation.plots
     from uavrl import make_env
     from uavrl.config.recipes import load_recipe, recipe_to_dict
@@ -75,7 +76,7 @@ def test_plot_route_flies_the_policy_and_draws_the_shortest_path(tmp_path, monke
     save_checkpoint({"recipe": recipe_to_dict(recipe), "actor": algo.actor.state_dict(), "algorithm": "sac_v2"}, src)
     drawn = {}
     real_save = uavrl.evaluation.plots.save_figure
-    monkeypatch.setattr(uavrl.evaluation.plots, "save_figure", lambda fig, path: drawn.setdefault("fig", fig) and real_save(fig, path))
+    monkeypatch.setattr(uavrl.cli, "save_figure", lambda fig, path: drawn.setdefault("fig", fig) and real_save(fig, path))
     out = tmp_path / "route.png"
     assert main(["plot", "route", str(src), "--out", str(out), "--episodes", "2", "--jitter-radius", "5"]) == 0
     assert "wrote" in capsys.readouterr().out and out.is_file()

@@ -309,10 +309,10 @@ def test_planning_time_reports_the_field_solves_share(monkeypatch):
     """M_t at batch 1 of a policy that pursues the preview: it succeeds on test II, its
     time solving the geodesic field (at the start and when the threat appears) is a
     positive part of M_t; on the paper's field nothing is solved."""
-    import uavrl.evaluation.actors
+    import uavrl.evaluation.evaluate
 
     pursue = FieldPursuitActor()
-    monkeypatch.setattr(uavrl.evaluation.actors, "deterministic_action_fn", lambda _actor: pursue)
+    monkeypatch.setattr(uavrl.evaluation.evaluate, "deterministic_action_fn", lambda _actor: pursue)
     r = load_recipe("recipes/quick.yaml", ["env.attraction=geodesic", "env.observe_previous_action=true",
                                            "env.route_preview=24"])
     m = planning_time(None, "test_sudden_threat", r.env, trajectories=1)

@@ -415,7 +415,7 @@ def test_retime_planning_rewrites_only_the_planning_numbers_of_finished_cells(tm
     unfinished cell is left alone; a dry run writes nothing."""
     import math
 
-    import uavrl.evaluation.evaluate as evaluate
+    import uavrl.orchestration.study as study_module
     from uavrl.orchestration.study import PLANNING_KEYS, retime_planning
     from uavrl.records.tracking import git_commit
     from uavrl.reporting.report import download_json
@@ -454,7 +454,7 @@ def test_retime_planning_rewrites_only_the_planning_numbers_of_finished_cells(tm
                 "planning_successes": 1, "planning_compile_seconds": 0.0, "planning_compiled": 0.0,
                 "planning_field_seconds": 0.0}
 
-    monkeypatch.setattr(evaluate, "planning_time", fake_planning_time)
+    monkeypatch.setattr(study_module, "planning_time", fake_planning_time)
     key = "eval/corner/jitter/planning_seconds"
     dry = retime_planning(study, dry_run=True)
     assert {(c["cell"], c["scenario"], c["row"]) for c in dry} == {("SAC-seed0", r["scenario"], r["row"]) for r in before}
