@@ -21,7 +21,12 @@ from torch import nn
 
 from uavrl.config.recipes import load_recipe
 from uavrl.evaluation.actors import deterministic_action_fn
-from uavrl.evaluation.evaluate import episode_metrics, planning_time, run_episodes
+from uavrl.evaluation.evaluate import (
+    EvaluationRequest,
+    episode_metrics,
+    planning_time,
+    run_episodes,
+)
 from uavrl.learning.algos import make_algorithm
 from uavrl.learning.policies import load_policy
 from uavrl.pilots.planners import APFPlanner
@@ -67,7 +72,8 @@ def main() -> None:
         pilot, pilot_name = APFPlanner((300.0, 300.0)), "the APF planner"
     policy = CostlyActor(actor, pilot)
     t0 = time.perf_counter()
-    ep = run_episodes(policy, SCENARIO, episodes=args.episodes, seed=0, fly_copies_once=False)  # a benchmark of batched flight
+    ep = run_episodes(policy, SCENARIO, EvaluationRequest(episodes=args.episodes, seed=0),
+                      fly_copies_once=False)  # a benchmark of batched flight
     batched = time.perf_counter() - t0
     m = episode_metrics(ep.outcome, ep.returns, ep.turn, ep.steps)
     steps_mean = float(ep.steps.double().mean())
@@ -95,12 +101,13 @@ def main() -> None:
         learned, lrec = pilot, pilot_recipe
         t = planning_time(learned, SCENARIO, lrec.env, trajectories=5, compile=True)
         t0 = time.perf_counter()
-        ep2 = run_episodes(learned, SCENARIO, episodes=args.episodes, env_section=lrec.env, seed=0, fly_copies_once=False)
+        ep2 = run_episodes(learned, SCENARIO, EvaluationRequest(episodes=args.episodes, env=lrec.env, seed=0),
+                           fly_copies_once=False)
         b2 = time.perf_counter() - t0
         m2 = episode_metrics(ep2.outcome, ep2.returns, ep2.turn, ep2.steps)
         # The default: a fixed start flown deterministically is one episode counted N times.
         t0 = time.perf_counter()
-        ep3 = run_episodes(learned, SCENARIO, episodes=args.episodes, env_section=lrec.env, seed=0)
+        ep3 = run_episodes(learned, SCENARIO, EvaluationRequest(episodes=args.episodes, env=lrec.env, seed=0))
         b3 = time.perf_counter() - t0
         m3 = episode_metrics(ep3.outcome, ep3.returns, ep3.turn, ep3.steps)
         lines += [

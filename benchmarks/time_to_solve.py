@@ -40,7 +40,7 @@ from tensordict import TensorDictBase
 from torch import nn
 
 from uavrl.config.recipes import Recipe, load_recipe
-from uavrl.evaluation.evaluate import evaluate_policy
+from uavrl.evaluation.evaluate import EvaluationRequest, evaluate_policy
 
 ROOT = Path(__file__).resolve().parent.parent
 RECIPE = ROOT / "recipes" / "best-sac.yaml"
@@ -72,8 +72,9 @@ class Clock:
             return False
         self.next_eval = step + self.every
         t = time.perf_counter()
-        ok = all(evaluate_policy(policy, m, self.episodes, "deterministic", 5.0, 10.0, self.recipe.env,
-                                 seed=7)["success_rate"] >= self.target for m in MAPS)
+        ok = all(evaluate_policy(policy, m, EvaluationRequest(episodes=self.episodes, mode="deterministic",
+                 jitter_radius=5.0, jitter_heading_deg=10.0, env=self.recipe.env,
+                 seed=7))["success_rate"] >= self.target for m in MAPS)
         self.paused += time.perf_counter() - t
         if ok and self.solved is None:
             self.solved = (time.perf_counter() - self.t0 - self.paused, step)

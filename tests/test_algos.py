@@ -9,6 +9,7 @@ import torch
 from tensordict import TensorDict
 
 from uavrl.config.recipes import load_recipe
+from uavrl.evaluation.evaluate import EvaluationRequest
 from uavrl.learning.algos import make_algorithm
 from uavrl.learning.algos.base import make_adam
 from uavrl.world.stack import make_env
@@ -483,11 +484,12 @@ def test_stochastic_episodes_of_td3_differ_from_deterministic_also_from_a_saved_
     actor, recipe = load_policy(path)
     assert recipe.algorithm.td3.exploration_noise == 0.3 and actor.exploration_noise == 0.3
     es = EnvSection(world=WorldParams(max_steps=20))
-    runs = {mode: run_episodes(actor, "test_unfamiliar", 16, mode, env_section=es, seed=3) for mode in ("deterministic", "stochastic")}
+    runs = {mode: run_episodes(actor, "test_unfamiliar", EvaluationRequest(episodes=16, mode=mode, env=es,
+                               seed=3)) for mode in ("deterministic", "stochastic")}
     det, sto = runs["deterministic"], runs["stochastic"]
     assert torch.allclose(det.turn, det.turn[0].expand(16))  # one route, 16 times
     assert not torch.allclose(sto.turn, det.turn) and sto.turn.std() > 0
-    again = run_episodes(actor, "test_unfamiliar", 16, "stochastic", env_section=es, seed=3)
+    again = run_episodes(actor, "test_unfamiliar", EvaluationRequest(episodes=16, mode="stochastic", env=es, seed=3))
     torch.testing.assert_close(again.turn, sto.turn, rtol=0, atol=0)  # the evaluation's seed fixes the noise
 
 
@@ -500,7 +502,8 @@ def test_stochastic_evaluation_runs_on_cuda(name, cuda_device):
     spec = make_env("train_open", device=cuda_device).action_spec_unbatched
     algo = make_algorithm(load_recipe("recipes/quick.yaml", [*TINY, f"algorithm.name={name}"]), spec, cuda_device)
     es = EnvSection(world=WorldParams(max_steps=20))
-    det, sto, again = (run_episodes(algo.actor, "test_unfamiliar", 16, mode, env_section=es, device=cuda_device, seed=3)
+    det, sto, again = (run_episodes(algo.actor, "test_unfamiliar", EvaluationRequest(episodes=16, mode=mode, env=es,
+                       device=cuda_device, seed=3))
                        for mode in ("deterministic", "stochastic", "stochastic"))
     assert not torch.allclose(sto.turn, det.turn)
     torch.testing.assert_close(again.turn, sto.turn, rtol=0, atol=0)

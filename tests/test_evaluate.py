@@ -10,6 +10,7 @@ from torchrl.envs.utils import step_mdp
 
 from uavrl import Obstacle, Scenario, Start, Target, make_env
 from uavrl.evaluation.evaluate import (
+    EvaluationRequest,
     episode_metrics,
     evaluate_policy,
     planning_time,
@@ -42,7 +43,7 @@ def test_metrics_on_hand_made_episodes():
 
 def test_straight_route_known_length_and_zero_turning():
     sc = Scenario(start=Start(position=(10.0, 150.0), heading_deg=0.0), target=Target(position=(110.0, 150.0)))
-    m = evaluate_policy(Straight(), sc, episodes=7)
+    m = evaluate_policy(Straight(), sc, EvaluationRequest(episodes=7))
     # x = 10 + k; inside the target (|x - 110| < 5) first at k = 96.
     assert m["success_rate"] == 1.0 and m["length"] == 96.0 and m["smoothness"] == 0.0
     # Potential fall (the cone, and the wall repulsion left behind at x = 10), baseline, arrival.
@@ -52,7 +53,7 @@ def test_straight_route_known_length_and_zero_turning():
 
 def test_crash_and_timeout_episodes():
     sc = Scenario(start=Start(position=(10.0, 150.0), heading_deg=180.0), target=Target(position=(200.0, 150.0)))
-    m = evaluate_policy(Straight(), sc, episodes=3)
+    m = evaluate_policy(Straight(), sc, EvaluationRequest(episodes=3))
     assert m["crash_rate"] == 1.0 and m["success_rate"] == 0.0
 
     class Circle(torch.nn.Module):
@@ -61,7 +62,7 @@ def test_crash_and_timeout_episodes():
             return td
 
     sc = Scenario(start=Start(position=(150.0, 150.0), heading_deg=0.0), target=Target(position=(280.0, 280.0)))
-    ep = run_episodes(Circle(), sc, episodes=2)
+    ep = run_episodes(Circle(), sc, EvaluationRequest(episodes=2))
     assert (ep.outcome == OUTCOME["range_exceeded"]).all() and (ep.steps == 800).all()
 
 
@@ -69,7 +70,7 @@ def test_rows_finish_at_different_times_and_are_counted_once():
     # Jittered starts: episodes end at different steps; compaction must not mix them up.
     sc = Scenario(start=Start(position=(50.0, 150.0), heading_deg=0.0, jitter_radius=20.0),
                   target=Target(position=(250.0, 150.0), radius=30.0))
-    ep = run_episodes(Straight(), sc, episodes=64, seed=3, record_routes=3, compact_below=0.9)
+    ep = run_episodes(Straight(), sc, EvaluationRequest(episodes=64, seed=3), record_routes=3, compact_below=0.9)
     env = make_env(sc, batch_size=64, seed=3)
     start = env.reset()["position"]
     # Flying straight along +x: the step count is the distance to the target disc.
@@ -268,7 +269,7 @@ def test_the_kernel_observes_the_geodesic_field_as_the_env_does():
 def test_apf_planner_one_obstacle_and_local_minimum():
     # Open map: the planner descends the cone straight to the goal.
     sc = Scenario(start=Start(position=(20.0, 150.0), heading_deg=0.0), target=Target(position=(200.0, 150.0)))
-    m = evaluate_policy(APFPlanner((300.0, 300.0)), sc, episodes=2)
+    m = evaluate_policy(APFPlanner((300.0, 300.0)), sc, EvaluationRequest(episodes=2))
     assert m["success_rate"] == 1.0 and m["length"] == 176.0 and m["smoothness"] == 0.0
     # One obstacle dead ahead on the start-goal line: by symmetry every candidate pair
     # left/right ties, the planner keeps straight and flies into it (the classic APF failure).
@@ -276,12 +277,12 @@ def test_apf_planner_one_obstacle_and_local_minimum():
         return Scenario(start=Start(position=(20.0, y0), heading_deg=0.0), target=Target(position=(280.0, 150.0)),
                         obstacles=(Obstacle((150.0, 150.0), 30.0),))
 
-    head_on = run_episodes(APFPlanner((300.0, 300.0)), one_obstacle(150.0), episodes=1)
+    head_on = run_episodes(APFPlanner((300.0, 300.0)), one_obstacle(150.0), EvaluationRequest(episodes=1))
     assert head_on.outcome[0] == OUTCOME["crash"]
     # Offset by 10: the repulsion breaks the symmetry and it goes round, no shorter than
     # the closed-form bound and within 10% of it, never inside the circle.
     sc = one_obstacle(140.0)
-    ep = run_episodes(APFPlanner((300.0, 300.0)), sc, episodes=1, record_routes=1)
+    ep = run_episodes(APFPlanner((300.0, 300.0)), sc, EvaluationRequest(episodes=1), record_routes=1)
     bound = shortest_path_length(sc)
     assert ep.outcome[0] == OUTCOME["success"]
     assert bound <= ep.steps[0].item() <= 1.1 * bound
@@ -298,9 +299,9 @@ def test_apf_planner_on_the_geodesic_field_flies_nearer_the_shortest_route():
     sc = Scenario(start=Start(position=(20.0, 140.0), heading_deg=0.0), target=Target(position=(280.0, 150.0)),
                   obstacles=(Obstacle((150.0, 150.0), 30.0),))
     bound = shortest_path_length(sc)
-    paper = run_episodes(APFPlanner((300.0, 300.0)), sc, episodes=1, record_routes=1)
-    geo = run_episodes(APFPlanner((300.0, 300.0), geodesic=GeodesicFields((300.0, 300.0))), sc, episodes=1,
-                       record_routes=1)
+    paper = run_episodes(APFPlanner((300.0, 300.0)), sc, EvaluationRequest(episodes=1), record_routes=1)
+    geo = run_episodes(APFPlanner((300.0, 300.0), geodesic=GeodesicFields((300.0, 300.0))), sc,
+                       EvaluationRequest(episodes=1), record_routes=1)
     assert paper.outcome[0] == geo.outcome[0] == OUTCOME["success"]
     assert bound <= geo.steps[0].item() <= 1.04 * bound
     assert geo.steps[0].item() < paper.steps[0].item()
@@ -309,7 +310,8 @@ def test_apf_planner_on_the_geodesic_field_flies_nearer_the_shortest_route():
     # Head on, where the paper's field sends the planner straight into the circle (the
     # test above): on the geodesic field turning either way beats flying on, so it goes round.
     head_on = replace(sc, start=Start(position=(20.0, 150.0), heading_deg=0.0))
-    ep = run_episodes(APFPlanner((300.0, 300.0), geodesic=GeodesicFields((300.0, 300.0))), head_on, episodes=1)
+    ep = run_episodes(APFPlanner((300.0, 300.0), geodesic=GeodesicFields((300.0, 300.0))), head_on,
+                      EvaluationRequest(episodes=1))
     assert ep.outcome[0] == OUTCOME["success"]
     assert ep.steps[0].item() <= 1.04 * shortest_path_length(head_on)
 
@@ -357,7 +359,7 @@ def test_previous_action_in_the_observation_end_to_end():
     r = load_recipe("recipes/quick.yaml", ["env.observe_previous_action=true", "network.actor=[16]", "network.critic=[16]"])
     algo = make_algorithm(r, make_env("train_open").action_spec_unbatched, "cpu")
     assert algo.actor.module[0].module[0][0].in_features == 34
-    m = evaluate_policy(algo.actor, "test_unfamiliar", 4, env_section=r.env)
+    m = evaluate_policy(algo.actor, "test_unfamiliar", EvaluationRequest(episodes=4, env=r.env))
     assert m["episodes"] == 4
     assert planning_time(algo.actor, "test_unfamiliar", r.env, trajectories=1)["planning_trajectories"] == 1
 
@@ -367,9 +369,9 @@ def test_a_fixed_start_flown_deterministically_is_one_episode_counted_n_times():
     episode: ``run_episodes`` flies one and counts it N times, with the same results as
     flying all N (here a trained policy through test II's sudden threat)."""
     actor, recipe = load_policy(Path(__file__).resolve().parent.parent / "policies" / "sac.pt")
-    kw = dict(env_section=recipe.env, seed=5, record_routes=2)
-    once = run_episodes(actor, "test_sudden_threat", 4, "deterministic", **kw)
-    every = run_episodes(actor, "test_sudden_threat", 4, "deterministic", fly_copies_once=False, **kw)
+    request = EvaluationRequest(episodes=4, env=recipe.env, seed=5)
+    once = run_episodes(actor, "test_sudden_threat", request, record_routes=2)
+    every = run_episodes(actor, "test_sudden_threat", request, record_routes=2, fly_copies_once=False)
     assert once.flown == 1 and every.flown == 4
     assert torch.equal(once.outcome, every.outcome) and torch.equal(once.steps, every.steps)
     # A batch of 1 and one of 4 round the network's sums differently, at float32's last digits.
@@ -378,8 +380,10 @@ def test_a_fixed_start_flown_deterministically_is_one_episode_counted_n_times():
     assert (once.outcome == OUTCOME["success"]).all() and once.steps[0] > 300  # the whole route, past the threat
     assert all(len(r) == once.steps[0] + 1 and abs(r - every.routes[0]).max() < 1e-3 for r in once.routes)
     # Jittered starts, or a sampled policy: the rows differ, every one is flown.
-    assert run_episodes(actor, "test_sudden_threat", 3, "deterministic", 5.0, 10.0, recipe.env, seed=5).flown == 3
-    assert run_episodes(actor, "test_sudden_threat", 3, "stochastic", env_section=recipe.env, seed=5).flown == 3
+    assert run_episodes(actor, "test_sudden_threat", EvaluationRequest(episodes=3, mode="deterministic",
+                        jitter_radius=5.0, jitter_heading_deg=10.0, env=recipe.env, seed=5)).flown == 3
+    assert run_episodes(actor, "test_sudden_threat", EvaluationRequest(episodes=3, mode="stochastic", env=recipe.env,
+                        seed=5)).flown == 3
 
 
 def test_m_r_is_the_papers_return_whatever_the_field_the_policy_flies():
@@ -402,8 +406,9 @@ def test_m_r_is_the_papers_return_whatever_the_field_the_policy_flies():
         if not live.any():
             break
         td = step_mdp(td)
-    ep = run_episodes(APFPlanner(sc.size), sc, 32, jitter_radius=0.0, seed=3)
+    ep = run_episodes(APFPlanner(sc.size), sc, EvaluationRequest(episodes=32, jitter_radius=0.0, seed=3))
     assert {int(o) for o in ep.outcome} >= {1, 2}  # successes and crashes both scored
     assert torch.allclose(ep.returns.double(), total, atol=1e-3)
-    geodesic = run_episodes(APFPlanner(sc.size), sc, 32, seed=3, env_section=EnvSection(attraction="geodesic"))
+    geodesic = run_episodes(APFPlanner(sc.size), sc, EvaluationRequest(episodes=32,
+                            env=EnvSection(attraction="geodesic"), seed=3))
     assert torch.equal(geodesic.outcome, ep.outcome) and torch.allclose(geodesic.returns, ep.returns, atol=1e-3)

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from uavrl.evaluation.evaluate import evaluate_policy, run_episodes
+from uavrl.evaluation.evaluate import EvaluationRequest, evaluate_policy, run_episodes
 from uavrl.pilots.experts import ShortestRoutePilot, _densify
 from uavrl.pilots.planners import shortest_path_length
 from uavrl.world.scenarios import Obstacle, Scenario, Start, Target
@@ -46,7 +46,8 @@ def test_densified_arc_stays_on_its_circle():
 
 @pytest.mark.parametrize("scenario", ["test_unfamiliar", "test_sudden_threat"])
 def test_flies_the_test_maps_within_two_percent_of_the_shortest_path(scenario):
-    ep = run_episodes(ShortestRoutePilot(margin=4.0), scenario, 50, jitter_radius=5, jitter_heading_deg=10)
+    ep = run_episodes(ShortestRoutePilot(margin=4.0), scenario, EvaluationRequest(episodes=50, jitter_radius=5,
+                      jitter_heading_deg=10))
     assert bool((ep.outcome == 1).all())
     # test II's threat appears on the route (near (150, 150)) at step 210: only a
     # pilot that plans again when it appears gets round it.
@@ -58,7 +59,7 @@ def test_plans_again_when_a_threat_appears():
     # A circle across the straight line appears at step 40: without replanning the
     # pilot flies on into it.
     s = _scenario([Obstacle(center=(100.0, 100.0), radius=20.0, appear_at=40)])
-    m = evaluate_policy(ShortestRoutePilot(), s, 4)
+    m = evaluate_policy(ShortestRoutePilot(), s, EvaluationRequest(episodes=4))
     assert m["success_rate"] == 1.0
 
     class NoReplan(ShortestRoutePilot):
@@ -67,4 +68,4 @@ def test_plans_again_when_a_threat_appears():
                 self._planned_for = td["obstacle_active"].clone()
             return super().forward(td)
 
-    assert evaluate_policy(NoReplan(), s, 4)["success_rate"] == 0.0
+    assert evaluate_policy(NoReplan(), s, EvaluationRequest(episodes=4))["success_rate"] == 0.0

@@ -10,7 +10,7 @@ import torch
 from tensordict import TensorDict
 
 from uavrl.config.recipes import GuidanceSection, RecipeError, load_recipe
-from uavrl.evaluation.evaluate import evaluate_policy
+from uavrl.evaluation.evaluate import EvaluationRequest, evaluate_policy
 from uavrl.learning.algos.base import EXPERT_ACTION_KEY
 from uavrl.learning.guidance import PilotLabels
 from uavrl.pilots.experts import ShortestRoutePilot, _densify
@@ -97,7 +97,8 @@ def test_line_of_sight_pilot_flies_the_maps_without_a_collision():
     es = load_recipe(ROOT / "recipes" / "best-sac.yaml").env
     for scenario in ("test_unfamiliar", "test_sudden_threat", "recipes/maps/random-four.yaml"):
         pilot = ShortestRoutePilot(lookahead=12.0, replan_distance=3.0, line_of_sight=True)
-        m = evaluate_policy(pilot, scenario, episodes=16, jitter_radius=5, jitter_heading_deg=10, env_section=es)
+        m = evaluate_policy(pilot, scenario, EvaluationRequest(episodes=16, jitter_radius=5, jitter_heading_deg=10,
+                            env=es))
         assert m["success_rate"] == 1.0, scenario
 
 
@@ -282,8 +283,8 @@ def test_the_pilot_at_a_low_gain_still_flies_both_test_maps():
     # The teacher's own routes at gain 0.3: the
     # turn back onto the route is spread over steps, the route is the same.
     for scenario in ("test_unfamiliar", "test_sudden_threat"):
-        m = evaluate_policy(ShortestRoutePilot(lookahead=12.0, replan_distance=3.0, gain=0.3), scenario, episodes=8,
-                            jitter_radius=5.0, jitter_heading_deg=10.0)
+        m = evaluate_policy(ShortestRoutePilot(lookahead=12.0, replan_distance=3.0, gain=0.3), scenario,
+                            EvaluationRequest(episodes=8, jitter_radius=5.0, jitter_heading_deg=10.0))
         assert m["success_rate"] == 1.0, scenario
         assert m["length"] < 400 and m["smoothness"] < 12, (scenario, m)
 
@@ -294,7 +295,7 @@ def test_a_wide_margin_narrows_to_half_a_gap_between_circles():
     # before the margin narrowed); a circle with a neighbour that near keeps half the
     # gap (4.5) all round, the others 8.
     m = evaluate_policy(ShortestRoutePilot(margin=8.0, lookahead=12.0, replan_distance=3.0), "test_sudden_threat",
-                        episodes=8, jitter_radius=5.0, jitter_heading_deg=10.0)
+                        EvaluationRequest(episodes=8, jitter_radius=5.0, jitter_heading_deg=10.0))
     assert m["success_rate"] == 1.0 and m["length"] < 405, m
     # Two circles 10 apart: the route planned between them keeps 4.5 from each.
     pilot = ShortestRoutePilot(margin=8.0)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from uavrl.evaluation.evaluate import evaluate_policy
+from uavrl.evaluation.evaluate import EvaluationRequest, evaluate_policy
 from uavrl.learning.policies import load_policy
 
 POLICIES = Path(__file__).resolve().parent.parent / "policies"
@@ -17,7 +17,8 @@ POLICIES = Path(__file__).resolve().parent.parent / "policies"
 @pytest.mark.skipif(not (POLICIES / "sac.pt").is_file(), reason="policies/sac.pt is not shipped in this checkout")
 def test_shipped_sac_keeps_99_percent_on_test_ii():
     actor, recipe = load_policy(POLICIES / "sac.pt")
-    m = evaluate_policy(actor, "test_sudden_threat", 300, "deterministic", 5.0, 10.0, recipe.env, seed=123)
+    m = evaluate_policy(actor, "test_sudden_threat", EvaluationRequest(episodes=300, mode="deterministic",
+                        jitter_radius=5.0, jitter_heading_deg=10.0, env=recipe.env, seed=123))
     assert m["success_rate"] >= 0.99, m
     assert (POLICIES / "sac.pt").stat().st_size < 10 * 2**20
 

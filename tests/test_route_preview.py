@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from torchrl.envs.utils import check_env_specs, step_mdp
 
 from uavrl.config.recipes import RecipeError, load_recipe
-from uavrl.evaluation.evaluate import evaluate_policy, planning_time
+from uavrl.evaluation.evaluate import EvaluationRequest, evaluate_policy, planning_time
 from uavrl.learning.algos import make_algorithm
 from uavrl.pilots.planners import FieldPursuit
 from uavrl.world.geodesic import GeodesicFields, field_descent, route_preview, tangent_field
@@ -125,7 +125,8 @@ def test_field_pursuit_flies_both_test_maps():
     """The yardstick: turning by half the angle to the point 24 down the field flies
     both test maps, round test II's threat, and smoothly."""
     for sc in ("test_unfamiliar", "test_sudden_threat"):
-        m = evaluate_policy(FieldPursuit(GeodesicFields(SIZE)), sc, 8, "deterministic", 5, 10)
+        m = evaluate_policy(FieldPursuit(GeodesicFields(SIZE)), sc, EvaluationRequest(episodes=8, mode="deterministic",
+                            jitter_radius=5, jitter_heading_deg=10))
         assert m["success_rate"] == 1.0 and m["smoothness"] < 16 and m["length"] < 402
 
 

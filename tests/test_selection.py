@@ -10,6 +10,7 @@ from mlflow.tracking import MlflowClient
 from test_train import small
 
 from uavrl.config.recipes import EnvSection, RecipeError, SelectSection, load_recipe
+from uavrl.evaluation.evaluate import EvaluationRequest
 from uavrl.learning import selection as selection_module
 from uavrl.learning.selection import VALIDATION_MAPS, VALIDATION_SEED, PolicySelection, validate
 from uavrl.learning.train import train
@@ -70,8 +71,9 @@ def test_the_validation_run_is_the_same_for_every_candidate_on_test_i_like_maps(
     from uavrl.world.physics import OUTCOME
 
     select = SelectSection(every=1, episodes=100)
-    runs = [run_episodes(_Straight(), VALIDATION_MAPS, 100, "deterministic", 5.0, 10.0, EnvSection(), "cpu",
-                         VALIDATION_SEED) for _ in range(2)]
+    runs = [run_episodes(_Straight(), VALIDATION_MAPS, EvaluationRequest(episodes=100, mode="deterministic",
+                         jitter_radius=5.0, jitter_heading_deg=10.0, env=EnvSection(), device="cpu",
+                         seed=VALIDATION_SEED)) for _ in range(2)]
     assert torch.equal(runs[0].outcome, runs[1].outcome) and torch.equal(runs[0].steps, runs[1].steps)
     success = float((runs[0].outcome == OUTCOME["success"]).float().mean())
     # Test I's start and target, random circles, half of them head-on.
@@ -213,9 +215,11 @@ def test_validation_maps_with_emergent_threats_differ_only_by_them():
     assert validation_maps(0.0) is VALIDATION_MAPS
     maps = validation_maps(0.5)
     assert maps.random_obstacles.emergent == 0.5 and maps.max_obstacles == VALIDATION_MAPS.max_obstacles + 1
-    plain = run_episodes(_Straight(), VALIDATION_MAPS, 200, "deterministic", 5.0, 10.0, EnvSection(), "cpu",
-                         VALIDATION_SEED)
-    threat = run_episodes(_Straight(), maps, 200, "deterministic", 5.0, 10.0, EnvSection(), "cpu", VALIDATION_SEED)
+    plain = run_episodes(_Straight(), VALIDATION_MAPS, EvaluationRequest(episodes=200, mode="deterministic",
+                         jitter_radius=5.0, jitter_heading_deg=10.0, env=EnvSection(), device="cpu",
+                         seed=VALIDATION_SEED))
+    threat = run_episodes(_Straight(), maps, EvaluationRequest(episodes=200, mode="deterministic", jitter_radius=5.0,
+                          jitter_heading_deg=10.0, env=EnvSection(), device="cpu", seed=VALIDATION_SEED))
     # Flying straight on, some that reached the target before now meet the emergent threat.
     success = [float((ep.outcome == OUTCOME["success"]).float().mean()) for ep in (plain, threat)]
     assert success[1] < success[0]

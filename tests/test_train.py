@@ -13,7 +13,7 @@ import torch
 from mlflow.tracking import MlflowClient
 
 from uavrl.config.recipes import load_recipe
-from uavrl.evaluation.evaluate import evaluate_policy
+from uavrl.evaluation.evaluate import EvaluationRequest, evaluate_policy
 from uavrl.learning.train import NonFiniteLoss, train
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -50,13 +50,13 @@ def test_sac_learns_the_open_map(tmp_path):
     from uavrl.world.stack import make_env
 
     untrained = make_algorithm(recipe, make_env("train_open").action_spec_unbatched, "cpu")
-    before = evaluate_policy(untrained.actor, "train_open", episodes=100, seed=1)["success_rate"]
+    before = evaluate_policy(untrained.actor, "train_open", EvaluationRequest(episodes=100, seed=1))["success_rate"]
     result = train(recipe)
     from uavrl.records.checkpoint import load_checkpoint
 
     trained = make_algorithm(recipe, make_env("train_open").action_spec_unbatched, "cpu")
     trained.actor.load_state_dict(load_checkpoint(result.output_dir / "model.pt")["actor"])
-    after = evaluate_policy(trained.actor, "train_open", episodes=100, seed=1)["success_rate"]
+    after = evaluate_policy(trained.actor, "train_open", EvaluationRequest(episodes=100, seed=1))["success_rate"]
     assert before <= 0.2
     assert after >= 0.6, (before, after)
 
@@ -305,7 +305,7 @@ def test_smoothness_options_train_and_the_model_loads_without_its_map_file(tmp_p
     actor, loaded = load_policy(result.output_dir / "model.pt")
     assert loaded.env.observe_previous_action and loaded.env.action_rate_penalty == 0.5
     assert loaded.curriculum[1].scenario["random_obstacles"]["count"] == 2
-    assert evaluate_policy(actor, "test_unfamiliar", 3, env_section=loaded.env)["episodes"] == 3
+    assert evaluate_policy(actor, "test_unfamiliar", EvaluationRequest(episodes=3, env=loaded.env))["episodes"] == 3
 
 
 def test_a_progress_hook_sees_every_logged_point_and_can_stop_the_run(tmp_path):

@@ -14,7 +14,13 @@ import numpy as np
 
 from uavrl.config.provenance import provenance
 from uavrl.config.recipes import RecipeError, load_recipe
-from uavrl.evaluation.evaluate import MODES, evaluate_scenarios, evaluation_table, run_episodes
+from uavrl.evaluation.evaluate import (
+    MODES,
+    EvaluationRequest,
+    evaluate_scenarios,
+    evaluation_table,
+    run_episodes,
+)
 from uavrl.evaluation.plots import (
     ROUTE_LEGEND_MAX,
     mark_emergent,
@@ -89,8 +95,9 @@ def _plot_route(args: argparse.Namespace) -> int:
     except FileNotFoundError as exc:
         print(f"uavrl plot route: {exc}", file=sys.stderr)
         return 2
-    ep = run_episodes(actor, s, args.episodes, args.mode, args.jitter_radius, args.jitter_heading, recipe.env,
-                      seed=args.seed, record_routes=args.episodes)
+    ep = run_episodes(actor, s, EvaluationRequest(episodes=args.episodes, mode=args.mode,
+                      jitter_radius=args.jitter_radius, jitter_heading_deg=args.jitter_heading, env=recipe.env,
+                      seed=args.seed), record_routes=args.episodes)
     lengths = [float(np.linalg.norm(np.diff(r, axis=0), axis=1).sum()) for r in ep.routes]
     shortest = {}
     if s.target.position is not None:
@@ -197,9 +204,11 @@ def _evaluate(args: argparse.Namespace) -> int:
         for y in yardsticks:
             for i, sc in enumerate(scenarios):
                 s = resolve_scenario(sc)
-                out += evaluate_scenarios(y.build(s.size, world), [s], args.episodes, "deterministic", args.jitter_radius,
-                                          args.jitter_heading, planner_env(world), args.device, args.seed + i, 0, 1,
-                                          y.label, input_class=y.input_class)
+                out += evaluate_scenarios(y.build(s.size, world), [s], EvaluationRequest(episodes=args.episodes,
+                                          mode="deterministic", jitter_radius=args.jitter_radius,
+                                          jitter_heading_deg=args.jitter_heading, env=planner_env(world),
+                                          device=args.device, seed=args.seed + i), planning_trajectories=0,
+                                          record_routes=1, label=y.label, input_class=y.input_class)
         return out
 
     if args.planner:
@@ -221,9 +230,11 @@ def _evaluate(args: argparse.Namespace) -> int:
             if mode not in MODES:
                 print(f"uavrl evaluate: --mode: expected one of {', '.join(MODES)}, got {mode!r}", file=sys.stderr)
                 return 2
-            rows += evaluate_scenarios(actor, scenarios, args.episodes, mode, args.jitter_radius, args.jitter_heading,
-                                       recipe.env, args.device, args.seed, args.planning_trajectories, 1, recipe.algorithm.name,
-                                       compile_planner=not args.eager_planner)
+            rows += evaluate_scenarios(actor, scenarios, EvaluationRequest(episodes=args.episodes, mode=mode,
+                                       jitter_radius=args.jitter_radius, jitter_heading_deg=args.jitter_heading,
+                                       env=recipe.env, device=args.device, seed=args.seed),
+                                       planning_trajectories=args.planning_trajectories, record_routes=1,
+                                       label=recipe.algorithm.name, compile_planner=not args.eager_planner)
         if args.planners:
             rows += fly(yardsticks_for([recipe.env]), recipe.env.world)
     print(evaluation_table(rows))

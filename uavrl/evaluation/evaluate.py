@@ -31,7 +31,7 @@ import math
 import time
 import warnings
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -53,6 +53,7 @@ from uavrl.world.scenarios import Scenario, resolve_scenario
 from uavrl.world.stack import make_env
 
 __all__ = [
+    "EvaluationRequest",
     "MODES",
     "EvaluationPolicy",
     "evaluation_policy",
@@ -221,6 +222,32 @@ def episode_metrics(
     }
 
 
+@dataclass(frozen=True)
+class EvaluationRequest:
+    """What an evaluation flies: ``episodes`` episodes in ``mode``, from the scenario's
+    start jittered by ``jitter_radius`` and up to ``jitter_heading_deg`` degrees, in the
+    world and observation of ``env`` (a recipe's env section, its reward left out: every
+    route is scored with the paper's), on ``device``, every draw from ``seed``.
+
+    One value for :func:`run_episodes`, :func:`evaluate_policy` and
+    :func:`evaluate_scenarios`, so a caller states it once (``replace(request, mode=...)``
+    for a variant)."""
+
+    episodes: int = 100
+    mode: str = "deterministic"
+    jitter_radius: float = 0.0
+    jitter_heading_deg: float = 0.0
+    env: EnvSection = field(default_factory=EnvSection)
+    device: str | torch.device = "cpu"
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"mode: expected one of {MODES}, got {self.mode!r}")
+        if self.env is None:  # the default world, as a caller that passes none means
+            object.__setattr__(self, "env", EnvSection())
+
+
 @dataclass
 class Episodes:
     """Per-episode results of one batched run."""
@@ -244,26 +271,20 @@ def _copies_of_one(td: TensorDictBase) -> bool:
 def run_episodes(
     policy: nn.Module,
     scenario: str | Scenario | Mapping[str, Any],
-    episodes: int = 100,
-    mode: str = "deterministic",
-    jitter_radius: float = 0.0,
-    jitter_heading_deg: float = 0.0,
-    env_section: EnvSection | None = None,
-    device: str | torch.device = "cpu",
-    seed: int = 0,
+    request: EvaluationRequest,
     record_routes: int = 0,
     compact_below: float = 0.5,
     geodesic: GeodesicFields | None = None,
     fly_copies_once: bool = True,
 ) -> Episodes:
-    """Run ``episodes`` episodes at once; each row's first episode counts.
+    """Fly ``request.episodes`` episodes at once; each row's first episode counts.
 
     ``Episodes.returns`` is scored with the paper's reward (:data:`SCORING_REWARD`), not
     with the reward of the policy's env, so returns compare across recipes and planners.
     ``record_routes`` keeps the positions of the first k episodes. ``policy`` acts
-    through :func:`evaluation_policy` in ``mode``, its noise drawn from a generator
-    seeded by ``seed`` (a policy already wrapped in :class:`EvaluationPolicy` is used
-    as it is, its mode must be ``mode``). ``geodesic``: solved fields to reuse (with the
+    through :func:`evaluation_policy` in the request's mode, its noise drawn from a
+    generator seeded by its seed (a policy already wrapped in :class:`EvaluationPolicy`
+    is used as it is, its mode must be the request's). ``geodesic``: solved fields to reuse (with the
     geodesic attraction), for a caller that flies the same maps again.
 
     ``fly_copies_once``: where every row starts in the same state (a fixed start on a
@@ -272,12 +293,10 @@ def run_episodes(
     flown and counted ``episodes`` times; ``Episodes.flown`` says how many were flown.
     False flies them all (a benchmark of batched flight).
     """
-    if mode not in MODES:
-        raise ValueError(f"mode: expected one of {MODES}, got {mode!r}")
+    episodes, mode, device, seed, es = request.episodes, request.mode, request.device, request.seed, request.env
     if isinstance(policy, EvaluationPolicy) and policy.mode != mode:
         raise ValueError(f"mode: {mode!r}, but the policy is an EvaluationPolicy in mode {policy.mode!r}")
-    sc = with_start_jitter(resolve_scenario(scenario), jitter_radius, jitter_heading_deg)
-    es = env_section or EnvSection()
+    sc = with_start_jitter(resolve_scenario(scenario), request.jitter_radius, request.jitter_heading_deg)
     kw = es.env_kwargs(reward=False)  # the paper's reward is scored apart (paper_return)
     if geodesic is None and es.attraction == "geodesic":  # one memo for the run: its compacted envs fly its maps
         geodesic = es.geodesic_fields(sc.size)
@@ -347,17 +366,11 @@ def run_episodes(
 def evaluate_policy(
     policy: nn.Module,
     scenario: str | Scenario | Mapping[str, Any],
-    episodes: int = 100,
-    mode: str = "deterministic",
-    jitter_radius: float = 0.0,
-    jitter_heading_deg: float = 0.0,
-    env_section: EnvSection | None = None,
-    device: str | torch.device = "cpu",
-    seed: int = 0,
+    request: EvaluationRequest,
 ) -> dict[str, float]:
     """:func:`run_episodes` reduced to the metrics, with the amortised time per trajectory."""
-    es = env_section or EnvSection()
-    ep = run_episodes(policy, scenario, episodes, mode, jitter_radius, jitter_heading_deg, es, device, seed)
+    es = request.env
+    ep = run_episodes(policy, scenario, request)
     m = episode_metrics(ep.outcome, ep.returns, ep.turn, ep.steps, es.world.step_length, es.world.turn_limit_deg)
     m["seconds_per_trajectory_batched"] = ep.seconds / ep.flown
     return m
@@ -467,37 +480,32 @@ def planning_time(
 def evaluate_scenarios(
     policy: nn.Module,
     scenarios: list[Any],
-    episodes: int,
-    mode: str = "deterministic",
-    jitter_radius: float = 0.0,
-    jitter_heading_deg: float = 0.0,
-    env_section: EnvSection | None = None,
-    device: str | torch.device = "cpu",
-    seed: int = 0,
+    request: EvaluationRequest,
     planning_trajectories: int = 3,
     record_routes: int = 0,
     label: str = "policy",
     compile_planner: bool = False,
     input_class: str | None = None,
 ) -> list[dict[str, Any]]:
-    """One row of metrics per scenario, with the mode, N, M_t both ways and the length bound.
+    """One row of metrics per scenario (the ``i``-th flown from ``request.seed + i``), with
+    the mode, N, M_t both ways and the length bound.
 
     ``input_class``: what ``policy`` knows when it flies (:mod:`uavrl.config.provenance`); by
-    default the class of ``env_section``'s observation."""
-
-    es = env_section or EnvSection()
+    default the class of the request's env section's observation."""
+    es, seed, mode = request.env, request.seed, request.mode
+    jitter_radius, jitter_heading_deg = request.jitter_radius, request.jitter_heading_deg
     rows = []
     for i, scenario in enumerate(scenarios):
         sc = resolve_scenario(scenario)
-        ep = run_episodes(policy, sc, episodes, mode, jitter_radius, jitter_heading_deg, es, device, seed + i, record_routes)
+        ep = run_episodes(policy, sc, replace(request, seed=seed + i), record_routes)
         row: dict[str, Any] = {"policy": label, "input_class": input_class or class_of(es), "scenario": sc.name,
                                "mode": mode, "jitter_radius": jitter_radius, "jitter_heading_deg": jitter_heading_deg,
                                "seed": seed + i}
         row.update(episode_metrics(ep.outcome, ep.returns, ep.turn, ep.steps, es.world.step_length, es.world.turn_limit_deg))
         row["seconds_per_trajectory_batched"] = ep.seconds / ep.flown
         if planning_trajectories:  # learned actors only (see planning_time)
-            row.update(planning_time(policy, sc, es, planning_trajectories, jitter_radius, jitter_heading_deg, device, seed,
-                                     compile=compile_planner))
+            row.update(planning_time(policy, sc, es, planning_trajectories, jitter_radius, jitter_heading_deg,
+                                     request.device, seed, compile=compile_planner))
         if sc.target.position is not None:
             bound = shortest_path_length(sc)
             row["shortest_length"] = bound

@@ -20,7 +20,7 @@ import torch
 from torch import nn
 
 from uavrl.config.recipes import EnvSection
-from uavrl.evaluation.evaluate import episode_metrics, run_episodes
+from uavrl.evaluation.evaluate import EvaluationRequest, episode_metrics, run_episodes
 from uavrl.pilots.planners import shortest_path_length
 from uavrl.world.physics import OUTCOME
 from uavrl.world.scenarios import Scenario, generate_scenario
@@ -68,7 +68,8 @@ def evaluate_generalisation(
     es = env_section or EnvSection()
     rows = []
     for i, sc in enumerate(maps):
-        ep = run_episodes(policy, sc, episodes, mode, jitter_radius, jitter_heading_deg, es, device, seed + i,
+        ep = run_episodes(policy, sc, EvaluationRequest(episodes=episodes, mode=mode, jitter_radius=jitter_radius,
+                          jitter_heading_deg=jitter_heading_deg, env=es, device=device, seed=seed + i),
                           record_routes=episodes if record_failures else 0)
         m = episode_metrics(ep.outcome, ep.returns, ep.turn, ep.steps, es.world.step_length, es.world.turn_limit_deg)
         bound = shortest_path_length(sc)

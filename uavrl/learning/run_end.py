@@ -9,7 +9,7 @@ from typing import Any
 
 from uavrl.config.provenance import provenance
 from uavrl.config.recipes import Recipe, recipe_to_dict, self_contained
-from uavrl.evaluation.evaluate import evaluate_policy
+from uavrl.evaluation.evaluate import EvaluationRequest, evaluate_policy
 from uavrl.evaluation.plots import plot_training_curves, save_figure
 from uavrl.learning.algos import Algorithm
 from uavrl.learning.nets import actor_config
@@ -26,17 +26,9 @@ def final_evaluation(recipe: Recipe, algo: Algorithm, tracker, state: TrainState
     for i, scenario in enumerate(ev.scenarios):
         stop_point()  # a stop asked for now resumes from the end-of-training checkpoint
         name = scenario if isinstance(scenario, str) else f"scenario{i}"
-        r = evaluate_policy(
-            algo.actor,
-            scenario,
-            episodes=ev.episodes,
-            mode=ev.mode,
-            jitter_radius=ev.jitter_radius,
-            jitter_heading_deg=ev.jitter_heading_deg,
-            env_section=recipe.env,
-            device=recipe.training.device,
-            seed=recipe.training.seed + 10_000 + i,
-        )
+        r = evaluate_policy(algo.actor, scenario, EvaluationRequest(episodes=ev.episodes, mode=ev.mode,
+                            jitter_radius=ev.jitter_radius, jitter_heading_deg=ev.jitter_heading_deg, env=recipe.env,
+                            device=recipe.training.device, seed=recipe.training.seed + 10_000 + i))
         results[name] = r
         tracker.log_metrics({f"eval/{name}/{k}": v for k, v in r.items() if not math.isnan(v)}, step=state.total_frames)
     tracker.flush()

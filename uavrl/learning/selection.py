@@ -34,7 +34,7 @@ from typing import Any
 
 from torch import nn
 
-from uavrl.evaluation.evaluate import episode_metrics, run_episodes
+from uavrl.evaluation.evaluate import EvaluationRequest, episode_metrics, run_episodes
 from uavrl.world.geodesic import GeodesicFields
 from uavrl.world.scenarios import VALIDATION_SCENARIOS, Scenario
 
@@ -66,8 +66,9 @@ def validate(actor: nn.Module, select, env, device: str, mode: str, seed: int,
     """Success rate, ``M_a`` and ``M_l`` of ``actor`` on ``select.episodes`` validation maps in ``mode``
     (``geodesic``: the maps' solved fields, reused from an earlier validation)."""
 
-    ep = run_episodes(actor, VALIDATION_MAPS, select.episodes, mode, JITTER_RADIUS, JITTER_HEADING_DEG,
-                      env, device, seed, geodesic=geodesic)
+    ep = run_episodes(actor, VALIDATION_MAPS, EvaluationRequest(episodes=select.episodes, mode=mode,
+                      jitter_radius=JITTER_RADIUS, jitter_heading_deg=JITTER_HEADING_DEG, env=env, device=device,
+                      seed=seed), geodesic=geodesic)
     m = episode_metrics(ep.outcome, ep.returns, ep.turn, ep.steps, env.world.step_length, env.world.turn_limit_deg)
     return m["success_rate"], m["smoothness"], m["length"]
 

@@ -25,6 +25,7 @@ import math
 import sys
 import uuid
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -130,6 +131,33 @@ def train(
     return _Run(recipe, algo, tracker, out_dir, ckpt, progress, started).go()
 
 
+@dataclass
+class StageInFlight:
+    """The stage being collected: its index, env, collector and learner, and what of them
+    a checkpoint keeps. TorchRL's ``Collector.state_dict`` leaves out the env's runtime
+    state ("not generally serializable"); this env keeps all of it in the collector's
+    carried tensordict, so the episodes in flight are saved whole, with the env's
+    generator and the learner's counters."""
+
+    stage: int
+    env: TransformedEnv
+    collector: Collector
+    learner: ReplayLearner | RolloutLearner
+
+    def state_dict(self, losses: dict[str, list[torch.Tensor]]) -> dict[str, Any]:
+        """With ``losses``, the updates' metrics not yet logged."""
+        return {"stage": self.stage, "carrier": self.collector._carrier.clone(),
+                "env_rng": self.env.base_env.rng.get_state(), "learner": self.learner.state_dict(),
+                "losses": {name: torch.stack(v) for name, v in losses.items() if v}}
+
+    def load_state_dict(self, state: dict[str, Any]) -> dict[str, list[torch.Tensor]]:
+        """Back to ``state``; returns its losses."""
+        self.collector._carrier = state["carrier"].to(self.collector._carrier.device)
+        self.env.base_env.rng.set_state(state["env_rng"])
+        self.learner.load_state_dict(state["learner"])
+        return {name: list(v.unbind(0)) for name, v in state.get("losses", {}).items()}
+
+
 class _Run:
     """One training run: its stages, checkpoints, and its end."""
 
@@ -141,7 +169,7 @@ class _Run:
         self.state = TrainState()
         self.buffer = make_replay_buffer(recipe) if algo.off_policy else None
         self.stage_resume: dict[str, Any] | None = None  # the stage in flight at the checkpoint
-        self.live: tuple[int, Any, Any, Any] | None = None  # (stage, env, collector, learner)
+        self.live: StageInFlight | None = None
         self.complete, self.evaluation, self.checkpoint_id = False, {}, ""
         select = recipe.training.select
         self.selection = PolicySelection(select, recipe.env, recipe.training.device) if select.enabled else None
@@ -185,15 +213,7 @@ class _Run:
         t, state = self.recipe.training, self.state
         with timeit("checkpoint"):
             self.clock.read()
-            stage_state = None
-            if self.live is not None:
-                k, env, collector, learner = self.live
-                # TorchRL's Collector.state_dict leaves out the env's runtime state ("not
-                # generally serializable"); this env keeps all of it in the carried
-                # tensordict, so the episodes in flight are saved whole.
-                stage_state = {"stage": k, "carrier": collector._carrier.clone(), "env_rng": env.base_env.rng.get_state(),
-                               "learner": learner.state_dict(),
-                               "losses": {name: torch.stack(v) for name, v in self.log.losses.items() if v}}
+            stage_state = None if self.live is None else self.live.state_dict(self.log.losses)
             self.checkpoint_id = uuid.uuid4().hex
             payload = {
                 "version": CHECKPOINT_VERSION,
@@ -321,8 +341,8 @@ class _Run:
         learner = make_learner(recipe, k, algo, self.buffer, state)
         to_collect = math.ceil(remaining / fpb) * fpb
         collector = make_collector(env, algo.policy, fpb, to_collect, init_random)
-        self._resume_stage(k, env, collector, learner)
-        self.live = (k, env, collector, learner)
+        self.live = StageInFlight(k, env, collector, learner)
+        self._resume_stage(k)
         last = k == len(recipe.curriculum) - 1
         bar = tqdm(total=state.stage_frames + to_collect, initial=state.stage_frames, unit="step", dynamic_ncols=True,
                    desc=f"{recipe.curriculum[k].label} {k + 1}/{len(recipe.curriculum)}", disable=not t.progress,
@@ -358,18 +378,13 @@ class _Run:
             bar.close()
             collector.shutdown()
 
-    def _resume_stage(self, k: int, env, collector, learner) -> None:
-        """Back to the moment of the checkpoint, if it was taken in stage ``k``: the
-        episodes in flight, the env's generator, the learner's counters, the updates'
-        metrics not yet logged; the global generator last, since building the collector
-        may have drawn from it."""
+    def _resume_stage(self, k: int) -> None:
+        """Back to the moment of the checkpoint, if it was taken in stage ``k``; the global
+        generator last, since building the collector may have drawn from it."""
         resumed, self.stage_resume = self.stage_resume, None
         if resumed is None or resumed["stage"] != k:
             return
-        collector._carrier = resumed["carrier"].to(collector._carrier.device)
-        env.base_env.rng.set_state(resumed["env_rng"])
-        learner.load_state_dict(resumed["learner"])
-        self.log.losses = {name: list(v.unbind(0)) for name, v in resumed.get("losses", {}).items()}
+        self.log.losses = self.live.load_state_dict(resumed)
         set_rng_state(self.rng_at_checkpoint)
 
     def _select(self) -> None:

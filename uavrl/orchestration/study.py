@@ -59,7 +59,7 @@ from uavrl.config.recipes import (
     recipe_from_mapping,
     recipe_to_dict,
 )
-from uavrl.evaluation.evaluate import evaluate_scenarios, planning_time
+from uavrl.evaluation.evaluate import EvaluationRequest, evaluate_scenarios, planning_time
 from uavrl.evaluation.generalisation import (
     evaluate_generalisation,
     generalisation_maps,
@@ -602,8 +602,10 @@ def evaluate_child(study: StudyRecipe, label: str, seed: int, run_id: str, uri: 
     tracker.skip_logged_points()
     rows, logged = [], {}
     for row_label, mode, jr, jh in mode_rows(study):
-        for r in evaluate_scenarios(actor, ev.scenarios, ev.episodes, mode, jr, jh, trained.env, "cpu", seed * 101,
-                                    0 if timed else ev.planning_trajectories, ev.routes, label, ev.compile_planner):
+        for r in evaluate_scenarios(actor, ev.scenarios, EvaluationRequest(episodes=ev.episodes, mode=mode,
+                                    jitter_radius=jr, jitter_heading_deg=jh, env=trained.env, device="cpu",
+                                    seed=seed * 101), planning_trajectories=0 if timed else ev.planning_trajectories,
+                                    record_routes=ev.routes, label=label, compile_planner=ev.compile_planner):
             r["row"] = row_label
             if timed:
                 old = next(o for o in timed if o["scenario"] == r["scenario"] and o.get("row") == row_label)
@@ -640,8 +642,10 @@ def _validation_rows(study: StudyRecipe, policy_for, env_section, label: str, se
     for mode in modes or sel.modes:
         for i, sc in enumerate(sel.scenarios):
             s = resolve_scenario(sc)
-            for r in evaluate_scenarios(policy_for(s), [s], sel.episodes, mode, jr, jh, env_section, "cpu",
-                                        SELECTION_SEED + 1000 * seed + i, 0, 0, label, input_class=input_class):
+            for r in evaluate_scenarios(policy_for(s), [s], EvaluationRequest(episodes=sel.episodes, mode=mode,
+                                        jitter_radius=jr, jitter_heading_deg=jh, env=env_section, device="cpu",
+                                        seed=SELECTION_SEED + 1000 * seed + i), planning_trajectories=0,
+                                        record_routes=0, label=label, input_class=input_class):
                 r["row"] = mode
                 rows.append(r)
     return rows
@@ -706,9 +710,11 @@ def _yardsticks(study: StudyRecipe, parent, recipes, evaluate_scenarios) -> None
             for i, sc in enumerate(ev.scenarios):
                 s = resolve_scenario(sc)
                 for row_label, _, jr, jh in det_rows:
-                    for r in evaluate_scenarios(y.build(s.size, world), [s], ev.episodes, "deterministic", jr, jh, env,
-                                                "cpu", seed * 101 + i, 0, ev.routes if seed == study.seeds[0] else 0,
-                                                y.label, input_class=y.input_class):
+                    for r in evaluate_scenarios(y.build(s.size, world), [s], EvaluationRequest(episodes=ev.episodes,
+                                                mode="deterministic", jitter_radius=jr, jitter_heading_deg=jh, env=env,
+                                                device="cpu", seed=seed * 101 + i), planning_trajectories=0,
+                                                record_routes=ev.routes if seed == study.seeds[0] else 0, label=y.label,
+                                                input_class=y.input_class):
                         r.update(row=row_label, kind=y.kind, study_seed=seed)
                         rows.append(r)
                         parent.log_metrics(_flat_metrics(f"yardstick/{y.key}/{r['scenario']}/{row_label}", r),

@@ -62,7 +62,7 @@ from uavrl.config.recipes import (
     recipe_to_dict,
     self_contained,
 )
-from uavrl.evaluation.evaluate import evaluate_policy
+from uavrl.evaluation.evaluate import EvaluationRequest, evaluate_policy
 from uavrl.learning.policies import load_policy
 from uavrl.learning.train import StopTraining, train
 from uavrl.orchestration.study import (
@@ -354,8 +354,9 @@ def objective_value(actor, recipe, objective: Objective, seed: int) -> float:
 
     total = 0.0
     for i, scenario in enumerate(objective.scenarios):
-        r = evaluate_policy(actor, scenario, objective.episodes, objective.mode, objective.jitter.radius,
-                            objective.jitter.heading_deg, recipe.env, recipe.training.device, seed + i)
+        r = evaluate_policy(actor, scenario, EvaluationRequest(episodes=objective.episodes, mode=objective.mode,
+                            jitter_radius=objective.jitter.radius, jitter_heading_deg=objective.jitter.heading_deg,
+                            env=recipe.env, device=recipe.training.device, seed=seed + i))
         for name, weight in objective.metrics.items():
             v = r[name]
             total += weight * (_worst(name, recipe) if math.isnan(v) else v)
