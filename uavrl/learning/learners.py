@@ -7,6 +7,7 @@ turn: ``extend(batch)`` (the teacher's labels, n-step windows, the buffer) and
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator
 from typing import TYPE_CHECKING, Any
 
@@ -24,7 +25,10 @@ from uavrl.learning.guidance import PilotLabels, PreviewLabels
 if TYPE_CHECKING:
     from uavrl.learning.run_state import TrainState
 
-__all__ = ["NStepReturns", "ReplayLearner", "RolloutLearner", "guidance_labels", "make_learner", "make_replay_buffer"]
+__all__ = [
+    "NStepReturns", "ReplayLearner", "RolloutLearner", "frames_per_batch", "guidance_labels", "make_learner",
+    "make_replay_buffer",
+]
 
 
 def make_replay_buffer(recipe: Recipe) -> TensorDictReplayBuffer:
@@ -33,6 +37,13 @@ def make_replay_buffer(recipe: Recipe) -> TensorDictReplayBuffer:
         storage=LazyTensorStorage(recipe.algorithm.buffer_size, device=recipe.training.device),
         batch_size=recipe.algorithm.batch_size,
     )
+
+
+def frames_per_batch(recipe: Recipe, off_policy: bool) -> int:
+    """Timesteps a collected batch holds: one env step of every UAV off-policy, a rollout
+    of whole env steps (``ppo.frames_per_batch`` rounded up to them) for PPO."""
+    n = recipe.env.num_envs
+    return n if off_policy else math.ceil(recipe.algorithm.ppo.frames_per_batch / n) * n
 
 
 def guidance_labels(recipe: Recipe) -> PilotLabels | PreviewLabels | None:

@@ -12,12 +12,12 @@ from typing import Any
 
 from uavrl.config.provenance import INPUT_CLASS_TAG, provenance
 from uavrl.config.recipes import Recipe, flatten, recipe_from_mapping, recipe_to_dict
-from uavrl.records.checkpoint import load_checkpoint
+from uavrl.records.checkpoint import load_buffer_state, load_checkpoint
 from uavrl.records.run_checkpoints import CHECKPOINT_TAG, fetch_checkpoint, find_checkpoint
 from uavrl.records.tracking import git_commit, make_tracker, read_spool
 from uavrl.records.urls import masked_values
 
-__all__ = ["SPOOL_NAME", "load_resume", "open_run"]
+__all__ = ["SPOOL_NAME", "load_resume", "open_run", "restore_buffer"]
 
 SPOOL_NAME = "tracking-pending.json"
 
@@ -97,3 +97,21 @@ def open_run(recipe: Recipe, ckpt: dict[str, Any] | None, ckpt_path: Path | None
         fresh = spool is not None and spool.get("after_checkpoint") == ckpt.get("id")
         tracker.replay(spool["ops"] if fresh else ckpt.get("tracking", []))
     return tracker, out_dir
+
+
+def restore_buffer(buffer, ckpt: dict[str, Any], state, recipe: Recipe, complete: bool) -> None:
+    """The replay buffer as ``ckpt`` left it; without it in the checkpoint
+    (``training.checkpoint_buffer: false``), no updates until it refills, where the run
+    left alone would have had transitions in it (not where the next stage empties it
+    anyway). ``state`` is the run's :class:`~uavrl.learning.run_state.TrainState`."""
+    if ckpt.get("buffer") is not None:
+        load_buffer_state(buffer, ckpt["buffer"])
+        return
+    stage_done = state.stage_frames >= recipe.curriculum[state.stage].timesteps
+    emptied_next = stage_done and state.stage + 1 < len(recipe.curriculum) and not recipe.training.carry_buffer
+    if complete or emptied_next:
+        return
+    starts = recipe.algorithm.learning_starts
+    state.warmup_until = max(state.warmup_until, state.total_frames + starts)
+    print(f"resume: the replay buffer was not checkpointed (training.checkpoint_buffer: false); "
+          f"no updates for the next {starts} timesteps (algorithm.learning_starts) while it refills", file=sys.stderr)

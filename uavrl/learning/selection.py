@@ -29,6 +29,7 @@ trainers keep the last policy), so this is ours.
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -169,6 +170,16 @@ class PolicySelection:
             return None
         actor.load_state_dict(best.actor)
         return best.frames
+
+    def finish(self, actor: nn.Module, tracker) -> None:
+        """Load the chosen actor into ``actor`` at the run's end, tag ``tracker``'s run with
+        its timestep and say which it is."""
+        frames = self.restore_best(actor)
+        if frames is None:
+            return
+        tracker.set_tags({"uavrl.selected_timestep": str(frames)})
+        print(f"selection: the actor of timestep {frames} (validation score {self.best_score:.3f}) is the run's policy",
+              file=sys.stderr)
 
     def state_dict(self) -> dict[str, Any]:
         return {"candidates": [vars(c).copy() for c in self.candidates], "next_at": self.next_at,

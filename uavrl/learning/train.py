@@ -38,16 +38,21 @@ from tqdm.auto import tqdm
 from uavrl.config.provenance import provenance
 from uavrl.config.recipes import Recipe, Stage, recipe_to_dict, self_contained, stage_scenario
 from uavrl.learning.algos import Algorithm, make_algorithm
-from uavrl.learning.learners import ReplayLearner, RolloutLearner, make_learner, make_replay_buffer
+from uavrl.learning.learners import (
+    ReplayLearner,
+    RolloutLearner,
+    frames_per_batch,
+    make_learner,
+    make_replay_buffer,
+)
 from uavrl.learning.run_end import final_evaluation, policy_config, save_outputs
 from uavrl.learning.run_log import TIMED, NonFiniteLoss, TrainLog
-from uavrl.learning.run_setup import SPOOL_NAME, load_resume, open_run
+from uavrl.learning.run_setup import SPOOL_NAME, load_resume, open_run, restore_buffer
 from uavrl.learning.run_state import TrainClock, TrainResult, TrainState, record_episodes
 from uavrl.learning.selection import PolicySelection
 from uavrl.learning.stopping import STOP, Interrupted, handle_signals, stop_point, writing
 from uavrl.records.checkpoint import (
     buffer_state,
-    load_buffer_state,
     rng_state,
     save_checkpoint,
     set_rng_state,
@@ -191,20 +196,8 @@ class _Run:
         self.checkpoint_id = ckpt.get("id", "")
         if self.selection is not None:
             self.selection.load_state_dict(ckpt.get("selection"))
-        if self.buffer is None:
-            return
-        state, a = self.state, self.recipe.algorithm
-        if ckpt.get("buffer") is not None:
-            load_buffer_state(self.buffer, ckpt["buffer"])
-        elif not self.complete and not (state.stage_frames >= self.recipe.curriculum[state.stage].timesteps
-                                        and state.stage + 1 < len(self.recipe.curriculum)
-                                        and not self.recipe.training.carry_buffer):
-            # The run left alone would have transitions in its buffer here (not where the
-            # next stage empties it anyway): no updates until it refills.
-            state.warmup_until = max(state.warmup_until, state.total_frames + a.learning_starts)
-            print(f"resume: the replay buffer was not checkpointed (training.checkpoint_buffer: false); "
-                  f"no updates for the next {a.learning_starts} timesteps (algorithm.learning_starts) "
-                  "while it refills", file=sys.stderr)
+        if self.buffer is not None:
+            restore_buffer(self.buffer, ckpt, self.state, self.recipe, self.complete)
 
     # -- checkpoints -----------------------------------------------------------
     def checkpoint(self, complete: bool = False, cadence: bool = True) -> None:
@@ -302,12 +295,6 @@ class _Run:
                   f"uavrl train --resume {self.out_dir}", file=sys.stderr)
         return delivered
 
-    @property
-    def frames_per_batch(self) -> int:
-        """One env step of every UAV off-policy, a rollout of whole env steps for PPO."""
-        n = self.recipe.env.num_envs
-        return n if self.algo.off_policy else math.ceil(self.recipe.algorithm.ppo.frames_per_batch / n) * n
-
     # -- one stage -------------------------------------------------------------------
     def run_stage(self, k: int) -> None:
         """Collect, learn, log, checkpoint until stage ``k`` has its timesteps."""
@@ -336,7 +323,7 @@ class _Run:
     def _loop(self, k: int, env, remaining: int) -> None:
         """Stage ``k``'s loop: collect -> extend -> update -> log (-> validate, checkpoint)."""
         recipe, algo, state, log, t = self.recipe, self.algo, self.state, self.log, self.recipe.training
-        fpb = self.frames_per_batch
+        fpb = frames_per_batch(recipe, algo.off_policy)
         init_random = max(0, recipe.algorithm.learning_starts - state.total_frames) if algo.off_policy else 0
         learner = make_learner(recipe, k, algo, self.buffer, state)
         to_collect = math.ceil(remaining / fpb) * fpb
@@ -399,8 +386,4 @@ class _Run:
             return
         if self.selection.last_at != self.state.total_frames:  # the last actor is a candidate too
             self._select()
-        frames = self.selection.restore_best(self.algo.actor)
-        if frames is not None:
-            self.tracker.set_tags({"uavrl.selected_timestep": str(frames)})
-            print(f"selection: the actor of timestep {frames} (validation score "
-                  f"{self.selection.best_score:.3f}) is the run's policy", file=sys.stderr)
+        self.selection.finish(self.algo.actor, self.tracker)
