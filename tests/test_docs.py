@@ -62,37 +62,64 @@ def test_the_saved_stores_report_is_the_one_in_docs(tmp_path, monkeypatch):
         assert (out / "tables.md").read_text() == (DOCS / "results" / study / "tables.md").read_text(), study
 
 
-def test_docs_training_md_names_every_recipe_key_and_no_other():
-    """docs/training.md's key table against the recipe's dataclasses: every leaf key of a
-    default recipe is named there (as itself, a sibling after a full key in one cell, or
-    a leaf of a `family.*` row), and every key it names is one."""
-    from uavrl.config.recipes import Recipe, flatten, recipe_to_dict
+def test_docs_training_md_key_table_is_the_one_the_dataclasses_write():
+    """docs/training.md's key table is what scripts/key_table.py writes from the recipe's
+    dataclasses and uavrl/config/key_docs.py, and every leaf key of the recipe has a row."""
+    from uavrl.config.key_docs import key_table, undocumented_keys
 
-    leaves = {re.sub(r"^curriculum\.\d+\.", "curriculum.", k) for k in flatten(recipe_to_dict(Recipe()))}
-    families = {k.rsplit(".", 1)[0] for k in leaves if "." in k}
+    assert undocumented_keys() == []
     text = (DOCS / "training.md").read_text()
-    table = text[text.index("### Keys"):].split("\n\n")[1]
-    named: set[str] = set()
-    for row in table.splitlines()[2:]:
-        key_cell, _default, meaning = row.strip("|").split("|", 2)
-        keys = re.findall(r"`([^`]+)`", key_cell)
-        parent = keys[0].rsplit(".", 1)[0] if "." in keys[0] else ""
-        for k in keys:
-            full = k if ("." in k or not parent) else f"{parent}.{k}"
-            if full.endswith(".*"):  # a family: its leaves are the plain names its meaning lists
-                base = full[:-2]
-                named |= {f"{base}.{n}" for n in re.findall(r"`([a-z_0-9]+)`", meaning) if f"{base}.{n}" in leaves}
-                named.add(full)
-            else:
-                named.add(full)
-                base = full.rsplit(".", 1)[0] if "." in full else ""  # its siblings named in the meaning
-                named |= {f"{base}.{n}" for n in re.findall(r"`([a-z_0-9]+)`", meaning) if f"{base}.{n}" in leaves}
-        if keys == ["curriculum"]:  # a list of stages: its fields are named in the meaning
-            named |= {f"curriculum.{n}" for n in re.findall(r"`\{([^`]+)\}`", meaning)[0].replace(" ", "").split(",")}
-        named |= {k for k in re.findall(r"`((?:env|algorithm|training|evaluation|tracking|network)\.[a-z_.]+)`", meaning)
-                  if k in leaves}
-    missing = sorted(leaves - named)
-    unknown = sorted(k for k in named if k not in leaves and not (k.endswith(".*") and k[:-2] in families)
-                     and k not in ("curriculum",))
-    assert not missing, f"docs/training.md's key table lacks {missing}"
-    assert not unknown, f"docs/training.md's key table names keys the recipe has not: {unknown}"
+    block = text.split("<!-- BEGIN recipe-keys -->\n", 1)[1].split("<!-- END recipe-keys -->", 1)[0]
+    assert block == key_table(), "docs/training.md's key table is not today's: run python scripts/key_table.py"
+
+
+def test_the_key_table_follows_a_new_key_and_its_default(monkeypatch):
+    """A key without a row is named; a changed default changes the table."""
+    import dataclasses
+
+    from uavrl.config import key_docs
+    from uavrl.config.recipes import Recipe, TrainingSection
+
+    monkeypatch.setattr(key_docs, "KEY_DOCS", tuple(d for d in key_docs.KEY_DOCS if d.keys != ("training.log_every",)))
+    assert key_docs.undocumented_keys() == ["training.log_every"]
+    monkeypatch.undo()
+    before = key_docs.key_table()
+    monkeypatch.setattr(key_docs, "Recipe", lambda: dataclasses.replace(
+        Recipe(), training=dataclasses.replace(TrainingSection(), log_every=1234)))
+    after = key_docs.key_table()
+    assert "| `training.log_every` | 1000 |" in before and "| `training.log_every` | 1234 |" in after
+
+
+def _keys_set_by(path: Path) -> set[str]:
+    """The leaf keys a recipe, study or tune file under recipes/ sets (``curriculum.N.x``
+    as ``curriculum.x``): its own mapping, a study's ``overrides``, a tune's space and start."""
+    import yaml
+
+    from uavrl.config.recipes import flatten
+
+    raw = yaml.safe_load(path.read_text()) or {}
+    if not isinstance(raw, dict):
+        return set()
+    keys: set[str] = set()
+    if "algorithms" in raw or "recipe" in raw:  # a study or a tune: the recipe keys it sets
+        keys |= {o.split("=", 1)[0] for o in raw.get("overrides") or []}
+        keys |= set(raw.get("space") or {}) | {k for s in raw.get("start") or [] for k in s}
+    else:
+        for k, v in flatten({k: v for k, v in raw.items() if k not in ("extends", "defaults")}).items():
+            keys.add(k)
+            if isinstance(v, list) and k == "curriculum":
+                keys |= {f"curriculum.{f}" for stage in v if isinstance(stage, dict) for f in stage}
+    return {re.sub(r"^curriculum\.\d+\.", "curriculum.", k) for k in keys}
+
+
+def test_every_key_of_what_is_learned_or_judged_is_set_by_a_recipe():
+    """Each recipe key is set by a shipped, study, tune or ablation recipe, but those of
+    how a run is carried out (key_docs.OPERATIONAL: outputs, tracking, progress, compile)."""
+    from uavrl.config.key_docs import is_operational, recipe_leaves
+
+    recipes = DOCS.parent / "recipes"
+    files = [p for p in recipes.rglob("*.yaml") if "maps" not in p.parts]
+    named = set().union(*(_keys_set_by(p) for p in files))
+    leaves = [k for k in recipe_leaves() if not is_operational(k)]
+    unset = sorted(k for k in leaves if not any(n == k or k.startswith(n + ".") for n in named))
+    assert not unset, f"keys no file under recipes/ sets: {unset}"

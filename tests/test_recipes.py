@@ -278,3 +278,18 @@ def test_the_faithful_study_runs_table_1_as_the_paper_ran_it():
         assert a.guidance.weight == 0 and not a.smoothness.enabled and r.training.select.every == 0
     assert recipes["SAC"].algorithm.name == "sac"  # the paper's form, with its V network
     assert study.evaluation.episodes == 10_000 and study.yardsticks
+
+
+def test_the_recipe_offers_the_shapings_and_attractions_the_env_has():
+    """The recipe's choices are Literal types (it imports nothing of the env to check
+    them); they are the env's own, so a new one cannot be offered by one and not the other."""
+    import typing
+
+    from uavrl.config.recipes import EnvSection
+    from uavrl.world.stack import ATTRACTIONS, SHAPINGS
+
+    hints = typing.get_type_hints(EnvSection)
+    assert typing.get_args(hints["shaping"]) == SHAPINGS
+    assert typing.get_args(hints["attraction"]) == ATTRACTIONS
+    with pytest.raises(ValueError, match=r"shaping: expected one of \['paper', 'potential', 'geodesic'\], got 'x'"):
+        EnvSection(shaping="x")

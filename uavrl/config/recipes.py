@@ -26,7 +26,7 @@ from uavrl.world.apf import ApfParams
 from uavrl.world.env import WorldParams
 from uavrl.world.geodesic import GeodesicFields
 from uavrl.world.scenarios import PAPER_SCENARIOS, Scenario, ScenarioError, resolve_scenario
-from uavrl.world.stack import ATTRACTIONS, SHAPINGS, observation_size
+from uavrl.world.stack import observation_size
 
 __all__ = [
     "RecipeError",
@@ -72,10 +72,10 @@ class EnvSection:
     action_rate_penalty: float = 0.0  # reward -= c * |a_t - a_{t-1}| (0 = the paper)
     # "paper": U_t - U_{t+1} - R_0; "potential": U_t - gamma U_{t+1} - R_0;
     # "geodesic": D_t - D_{t+1} - R_0, D the distance to the goal around the circles
-    shaping: str = "paper"
+    shaping: Literal["paper", "potential", "geodesic"] = "paper"
     # "paper": the field attracts by the straight-line distance to the goal (eq. 12);
     # "geodesic": by the distance round the circles (observation and reward)
-    attraction: str = "paper"
+    attraction: Literal["paper", "geodesic"] = "paper"
     observe_previous_action: bool = False  # the observation's 34th number: a_{t-1} (False = the paper's 33)
     # > 0: the observation's last two numbers, (sin, cos) of the angle from the heading to
     # the point this far down the geodesic field (0: none, the paper's observation)
@@ -108,8 +108,9 @@ class EnvSection:
     def __post_init__(self) -> None:
         _check(self.num_envs >= 1, "num_envs", "an integer >= 1", self.num_envs)
         _check(self.action_rate_penalty >= 0, "action_rate_penalty", "a number >= 0", self.action_rate_penalty)
-        _check(self.shaping in SHAPINGS, "shaping", f"one of {list(SHAPINGS)}", self.shaping)
-        _check(self.attraction in ATTRACTIONS, "attraction", f"one of {list(ATTRACTIONS)}", self.attraction)
+        for key in ("shaping", "attraction"):  # the loader checks a file's; this, a section built in code
+            choices = typing.get_args(typing.get_type_hints(EnvSection)[key])
+            _check(getattr(self, key) in choices, key, f"one of {list(choices)}", getattr(self, key))
         _check(isinstance(self.route_preview, (int, float)) and not isinstance(self.route_preview, bool)
                and 0 <= self.route_preview <= 100, "route_preview", "a distance in [0, 100] (0: no preview)",
                self.route_preview)
