@@ -79,8 +79,8 @@ def main() -> None:
     steps_mean = float(ep.steps.double().mean())
     # Batch 1: the per-step cost of observe-act-step does not depend on the weights, so the
     # fresh 3 x 512 actor's short trajectories give it; M_t for a route is that times its steps.
-    eager = planning_time(actor, SCENARIO, trajectories=20)
-    fused = planning_time(actor, SCENARIO, trajectories=20, compile=True)
+    eager = planning_time(actor, SCENARIO, EvaluationRequest(episodes=20))
+    fused = planning_time(actor, SCENARIO, EvaluationRequest(episodes=20), compile=True)
     route = 414  # steps of a test-II route (the paper's SAC: M_l = 413.68)
     lines = [
         "## Evaluation speed",
@@ -99,7 +99,7 @@ def main() -> None:
     ]
     if model:
         learned, lrec = pilot, pilot_recipe
-        t = planning_time(learned, SCENARIO, lrec.env, trajectories=5, compile=True)
+        t = planning_time(learned, SCENARIO, EvaluationRequest(episodes=5, env=lrec.env), compile=True)
         t0 = time.perf_counter()
         ep2 = run_episodes(learned, SCENARIO, EvaluationRequest(episodes=args.episodes, env=lrec.env, seed=0),
                            fly_copies_once=False)

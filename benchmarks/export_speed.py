@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from _report import publish
 
-from uavrl.evaluation.evaluate import planning_time
+from uavrl.evaluation.evaluate import EvaluationRequest, planning_time
 from uavrl.learning.policies import load_policy
 from uavrl.reporting.export import export
 from uavrl.world.scenarios import resolve_scenario
@@ -277,7 +277,7 @@ def main() -> None:
         planner_nodes = len(onnx.load(str(files[("planner", ".onnx")])).graph.node)
         reference_nodes = len(onnx.load(str(files["reference"])).graph.node)
     for label, compile_ in (("uavrl's eager step (WorldKernel)", False), ("uavrl's fused step (torch.compile)", True)):
-        r = planning_time(actor, SCENARIO, recipe.env, trajectories=args.routes, compile=compile_)
+        r = planning_time(actor, SCENARIO, EvaluationRequest(episodes=args.routes, env=recipe.env), compile=compile_)
         steps = round(r["planning_seconds"] / r["planning_seconds_per_step"]) if r["planning_successes"] else 0
         rows.append((label, r["planning_seconds"], steps, f"{r['planning_successes']}/{args.routes} success"))
     base = next(sec for label, sec, _, _ in rows if label.startswith("uavrl's eager"))

@@ -164,7 +164,7 @@ def test_planning_time_runs_at_batch_1():
 
     r = load_recipe("recipes/quick.yaml")
     algo = make_algorithm(r, make_env("train_open").action_spec_unbatched, "cpu")
-    t = planning_time(algo.actor, "test_unfamiliar", trajectories=2)
+    t = planning_time(algo.actor, "test_unfamiliar", EvaluationRequest(episodes=2))
     assert t["planning_trajectories"] == 2 and t["planning_compiled"] == 0.0
     assert math.isfinite(t["planning_seconds_per_step"]) and 0 <= t["planning_successes"] <= 2
 
@@ -198,7 +198,7 @@ def test_planning_compiled_flies_the_eager_route(monkeypatch, attraction):
             return nxt, reward, outcome
 
         m.setattr(WorldKernel, "step", recorded)
-        e = planning_time(actor, sc, section, trajectories=1)
+        e = planning_time(actor, sc, EvaluationRequest(episodes=1, env=section))
     with monkeypatch.context() as m:
         compile_ = torch.compile
 
@@ -213,7 +213,7 @@ def test_planning_compiled_flies_the_eager_route(monkeypatch, attraction):
             return run
 
         m.setattr(torch, "compile", recording_compile)
-        f = planning_time(actor, sc, section, trajectories=1, compile=True)
+        f = planning_time(actor, sc, EvaluationRequest(episodes=1, env=section), compile=True)
     assert e["planning_compiled"] == 0.0 and f["planning_compiled"] == 1.0
     assert e["planning_successes"] == f["planning_successes"]
     route_e, route_f = torch.cat(eager), torch.cat(fused[1:])  # fused[0]: the warm-up call
@@ -261,8 +261,8 @@ def test_the_kernel_observes_the_geodesic_field_as_the_env_does():
         td = step_mdp(out)
     r = load_recipe("recipes/quick.yaml", ["env.attraction=geodesic"])
     algo = make_algorithm(r, make_env("train_open").action_spec_unbatched, "cpu")
-    t = planning_time(algo.actor, "test_unfamiliar", with_(EnvSection(), attraction="geodesic"), trajectories=1,
-                      compile=True)
+    t = planning_time(algo.actor, "test_unfamiliar",
+                      EvaluationRequest(episodes=1, env=with_(EnvSection(), attraction="geodesic")), compile=True)
     assert t["planning_trajectories"] == 1 and t["planning_compiled"] == 1.0
 
 
@@ -361,7 +361,7 @@ def test_previous_action_in_the_observation_end_to_end():
     assert algo.actor.module[0].module[0][0].in_features == 34
     m = evaluate_policy(algo.actor, "test_unfamiliar", EvaluationRequest(episodes=4, env=r.env))
     assert m["episodes"] == 4
-    assert planning_time(algo.actor, "test_unfamiliar", r.env, trajectories=1)["planning_trajectories"] == 1
+    assert planning_time(algo.actor, "test_unfamiliar", EvaluationRequest(episodes=1, env=r.env))["planning_trajectories"] == 1
 
 
 def test_a_fixed_start_flown_deterministically_is_one_episode_counted_n_times():

@@ -2,6 +2,7 @@
 (``uavrl.LAYERS``, bottom first), never one above; in-function imports included."""
 
 import ast
+import re
 from pathlib import Path
 
 import uavrl
@@ -37,6 +38,30 @@ def test_every_subpackage_is_a_layer_and_every_module_is_in_one():
         assert doc and "May import" in doc, name
 
 
+def _declared(layer: str) -> set[str] | None:
+    """The layers a package's docstring says it may import (``None``: "every ...", the rank decides)."""
+    doc = ast.get_docstring(ast.parse((PACKAGE / layer / "__init__.py").read_text()))
+    said = doc.split("May import:", 1)[1]
+    if said.strip().startswith("every"):
+        return None
+    return set(re.findall(r":mod:`uavrl\.([a-z_]+)`", said.split("Every layer above")[0]))
+
+
+def test_each_package_imports_only_what_its_docstring_declares():
+    wrong = []
+    for layer in uavrl.LAYERS:
+        allowed = _declared(layer)
+        if allowed is None:
+            continue
+        for path in sorted((PACKAGE / layer).rglob("*.py")):
+            for module, line in _imports(path):
+                there = _layer(module)
+                if there is not None and there != layer and there not in allowed:
+                    wrong.append(f"{path.relative_to(PACKAGE.parent)}:{line} imports {module}; "
+                                 f"uavrl/{layer}/__init__.py declares {sorted(allowed)}")
+    assert not wrong, "\n".join(wrong)
+
+
 def test_imports_flow_down_the_layers():
     rank = {name: i for i, name in enumerate(uavrl.LAYERS)}
     wrong = []
@@ -49,9 +74,8 @@ def test_imports_flow_down_the_layers():
             there = _layer(module)
             if here is None:  # the facade (uavrl/__init__), the command line, the old names: on top
                 continue
-            if there is None:  # the old names are for users, not for the package itself
-                if module != "uavrl":
-                    wrong.append(f"{rel}:{line} imports {module}, which is in no layer")
+            if there is None:  # the facade and the old names are for users, not for the package itself
+                wrong.append(f"{rel}:{line} imports {module}, which is in no layer")
                 continue
             if rank[there] > rank[here]:
                 wrong.append(f"{rel}:{line} ({here}) imports {module} ({there}, above it)")

@@ -56,7 +56,7 @@ def test_a_policy_file_stands_alone_and_old_files_still_load(tmp_path, monkeypat
     def forbidden(*_a, **_k):
         raise AssertionError("built an env or an algorithm to load a policy")
 
-    monkeypatch.setattr(uavrl.learning.algos, "make_algorithm", forbidden)
+    monkeypatch.setattr(uavrl.learning.policies, "make_algorithm", forbidden)
     monkeypatch.setattr(uavrl.learning.policies, "make_env", forbidden)
     alone, _ = load_policy(new)
     torch.testing.assert_close(act(alone), act(rebuilt), rtol=0, atol=0)

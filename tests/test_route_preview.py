@@ -110,7 +110,7 @@ def test_env_observes_it_last_and_the_kernel_agrees():
     r = load_recipe("recipes/quick.yaml", ["env.attraction=geodesic", "env.observe_previous_action=true",
                                            "env.route_preview=24", "network.actor=[16]", "network.critic=[16]"])
     actor = make_algorithm(r, env.action_spec_unbatched, "cpu").actor  # 36 inputs
-    m = planning_time(actor, "test_sudden_threat", r.env, trajectories=1)
+    m = planning_time(actor, "test_sudden_threat", EvaluationRequest(episodes=1, env=r.env))
     assert m["planning_trajectories"] == 1 and math.isfinite(m["planning_seconds_per_step"])
 
 
@@ -316,8 +316,8 @@ def test_planning_time_reports_the_field_solves_share(monkeypatch):
     monkeypatch.setattr(uavrl.evaluation.evaluate, "deterministic_action_fn", lambda _actor: pursue)
     r = load_recipe("recipes/quick.yaml", ["env.attraction=geodesic", "env.observe_previous_action=true",
                                            "env.route_preview=24"])
-    m = planning_time(None, "test_sudden_threat", r.env, trajectories=1)
+    m = planning_time(None, "test_sudden_threat", EvaluationRequest(episodes=1, env=r.env))
     assert m["planning_successes"] == 1
     assert 0 < m["planning_field_seconds"] < m["planning_seconds"]
-    paper = planning_time(None, "test_unfamiliar", load_recipe("recipes/quick.yaml").env, trajectories=1)
+    paper = planning_time(None, "test_unfamiliar", EvaluationRequest(episodes=1, env=load_recipe("recipes/quick.yaml").env))
     assert paper["planning_field_seconds"] == 0.0

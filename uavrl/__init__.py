@@ -58,16 +58,11 @@ __all__ = [
 
 
 def _register() -> None:
-
     if "uavrl/RoutePlanning-v0" not in gymnasium.registry:
         gymnasium.register(id="uavrl/RoutePlanning-v0", entry_point="uavrl.world.gym:RoutePlanningEnv")
 
 
 _register()
-
-from uavrl import _compat  # noqa: E402 - the old module names, after the package is whole
-
-_compat.install()
 
 from uavrl import _compat  # noqa: E402 - the old module names, after the package is whole
 

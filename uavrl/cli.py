@@ -68,7 +68,6 @@ __all__ = ["main"]
 
 
 def _plot_scenario(args: argparse.Namespace) -> int:
-
     try:
         fig = plot_scenario(args.scenario, field=not args.no_field, attraction=args.attraction)
     except ScenarioError as exc:
@@ -80,8 +79,6 @@ def _plot_scenario(args: argparse.Namespace) -> int:
 
 
 def _plot_route(args: argparse.Namespace) -> int:
-
-
     if args.episodes < 1:
         print(f"uavrl plot route: --episodes: expected an integer >= 1, got {args.episodes}", file=sys.stderr)
         return 2
@@ -123,7 +120,6 @@ def _plot_route(args: argparse.Namespace) -> int:
 
 
 def _export(args: argparse.Namespace) -> int:
-
     missing = [m for m in ("onnx", "onnxruntime", "onnxscript") if importlib.util.find_spec(m) is None]
     if missing and args.out.lower().endswith(".onnx"):
         print(f"uavrl export: ONNX export needs {', '.join(missing)}: pip install -c constraints.txt -e \".[export]\"",
@@ -141,7 +137,6 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
-
     if args.resume is None and args.recipe is None:
         print("uavrl train: give a RECIPE file, or --resume RUN", file=sys.stderr)
         return 2
@@ -166,7 +161,6 @@ def _train(args: argparse.Namespace) -> int:
     if result.run_id and result.url:
         print(f"MLflow run {result.run_id}: {result.url}")
     elif result.run_id:
-
         uri = default_tracking_uri(recipe.tracking.tracking_uri if recipe else None)
         print(f"MLflow run {result.run_id}; see it with: mlflow ui --backend-store-uri {masked(uri)}")
     print(f"outputs in {result.output_dir}")
@@ -174,8 +168,6 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-
-
     if (args.source is None) == (args.planner is None):
         print("uavrl evaluate: give a SOURCE (model, checkpoint, run folder or MLflow run id) or --planner "
               "apf|apf-geodesic|field-pursuit|shortest-route", file=sys.stderr)
@@ -214,7 +206,6 @@ def _evaluate(args: argparse.Namespace) -> int:
     if args.planner:
         rows = fly([Yardstick(args.planner, args.pursuit_distance)])
     else:
-
         try:
             actor, recipe = load_policy(args.source)
         except FileNotFoundError as exc:
@@ -239,7 +230,6 @@ def _evaluate(args: argparse.Namespace) -> int:
             rows += fly(yardsticks_for([recipe.env]), recipe.env.world)
     print(evaluation_table(rows))
     if args.out:
-
         out = Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)
         tmp = out.with_name(f".{out.name}.tmp")
@@ -308,7 +298,6 @@ def _tune(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
-
     try:
         paths = build_report(args.study, args.out, experiment=args.experiment)
         if args.ship:
@@ -322,7 +311,6 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def _scenarios(args: argparse.Namespace) -> int:
-
     for name, s in PAPER_SCENARIOS.items():
         target = "random" if s.target.random else f"{list(s.target.position)}"
         emergent = sum(o.appear_at > 0 for o in s.obstacles)
@@ -336,7 +324,6 @@ def _scenarios(args: argparse.Namespace) -> int:
 
 
 def _worker_options(p: argparse.ArgumentParser, what: str) -> None:
-
     p.add_argument("--storage", metavar="URL",
                    help=f"the work store the {what}'s workers share (SQLAlchemy URL, e.g. postgresql://user@host/db); "
                         "default: optuna.db beside an SQLite mlflow.db, else in the output folder")

@@ -148,7 +148,6 @@ class EvaluationPolicy(nn.Module):
                 td = self.actor(td)
             action = td["action"]
             if self._bounds is None:
-
                 try:
                     low, high = action_bounds(self.actor)
                 except TypeError:  # an actor of another kind: the env's [-1, 1]
@@ -380,15 +379,12 @@ def evaluate_policy(
 def planning_time(
     actor: nn.Module,
     scenario: str | Scenario | Mapping[str, Any],
-    env_section: EnvSection | None = None,
-    trajectories: int = 5,
-    jitter_radius: float = 0.0,
-    jitter_heading_deg: float = 0.0,
-    device: str | torch.device = "cpu",
-    seed: int = 0,
+    request: EvaluationRequest | None = None,
     compile: bool = False,
 ) -> dict[str, float]:
-    """``M_t`` as on board: one trajectory at batch 1, observe-act-step until it ends.
+    """``M_t`` as on board: one trajectory at batch 1, observe-act-step until it ends;
+    ``request.episodes`` trajectories (5 without a request), deterministic, from its
+    jittered starts, in its env, on its device.
 
     Each trajectory is timed from its first observation to its last step; the mean
     is over the successful ones (NaN when none), and the mean time per step over
@@ -399,9 +395,10 @@ def planning_time(
     field (at the first observation and when a circle appears; 0 on the paper's field).
     """
 
-    sc = with_start_jitter(resolve_scenario(scenario), jitter_radius, jitter_heading_deg)
-    es = env_section or EnvSection()
-    env = make_env(sc, batch_size=1, device=device, seed=seed, **es.env_kwargs(reward=False))
+    request = request or EvaluationRequest(episodes=5)
+    trajectories, es = request.episodes, request.env
+    sc = with_start_jitter(resolve_scenario(scenario), request.jitter_radius, request.jitter_heading_deg)
+    env = make_env(sc, batch_size=1, device=request.device, seed=request.seed, **es.env_kwargs(reward=False))
     geodesic = es.attraction == "geodesic"
     kernel = WorldKernel(env.base_env, es.apf, es.reward_baseline, observe_previous_action=es.observe_previous_action,
                          probe_spacing=es.probe_step, route_preview=es.route_preview,
@@ -504,8 +501,8 @@ def evaluate_scenarios(
         row.update(episode_metrics(ep.outcome, ep.returns, ep.turn, ep.steps, es.world.step_length, es.world.turn_limit_deg))
         row["seconds_per_trajectory_batched"] = ep.seconds / ep.flown
         if planning_trajectories:  # learned actors only (see planning_time)
-            row.update(planning_time(policy, sc, es, planning_trajectories, jitter_radius, jitter_heading_deg,
-                                     request.device, seed, compile=compile_planner))
+            row.update(planning_time(policy, sc, replace(request, episodes=planning_trajectories, mode="deterministic"),
+                                     compile=compile_planner))
         if sc.target.position is not None:
             bound = shortest_path_length(sc)
             row["shortest_length"] = bound

@@ -14,21 +14,22 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Sequence
+from dataclasses import replace
 from typing import Any
 
-import torch
 from torch import nn
 
-from uavrl.config.recipes import EnvSection
 from uavrl.evaluation.evaluate import EvaluationRequest, episode_metrics, run_episodes
 from uavrl.pilots.planners import shortest_path_length
 from uavrl.world.physics import OUTCOME
 from uavrl.world.scenarios import Scenario, generate_scenario
 
-__all__ = ["GENERALISATION_SEED", "generalisation_maps", "evaluate_generalisation", "generalisation_summary"]
+__all__ = ["GENERALISATION_REQUEST", "GENERALISATION_SEED", "generalisation_maps", "evaluate_generalisation", "generalisation_summary"]
 
 #: The first seed of the set; no recipe trains on ``generate_scenario`` seeds.
 GENERALISATION_SEED = 7_000_000
+#: The studies' flights of the set: 20 deterministic episodes a map from starts jittered by 5 / 10 degrees.
+GENERALISATION_REQUEST = EvaluationRequest(episodes=20, mode="deterministic", jitter_radius=5.0, jitter_heading_deg=10.0)
 
 
 @functools.lru_cache(maxsize=8)
@@ -53,23 +54,17 @@ def generalisation_maps(count: int = 100, first_seed: int = GENERALISATION_SEED)
 def evaluate_generalisation(
     policy: nn.Module,
     maps: Sequence[Scenario],
-    episodes: int = 20,
-    mode: str = "deterministic",
-    jitter_radius: float = 5.0,
-    jitter_heading_deg: float = 10.0,
-    env_section: EnvSection | None = None,
-    device: str | torch.device = "cpu",
-    seed: int = 0,
+    request: EvaluationRequest = GENERALISATION_REQUEST,
     record_failures: int = 1,
 ) -> list[dict[str, Any]]:
     """One row per map: success, ``M_a``, ``M_l``, the gap to the map's shortest path,
-    and (for maps with a failed episode) up to ``record_failures`` failed routes."""
+    and (for maps with a failed episode) up to ``record_failures`` failed routes. Map
+    ``i`` is flown with ``request``'s seed + ``i``."""
 
-    es = env_section or EnvSection()
+    es, episodes = request.env, request.episodes
     rows = []
     for i, sc in enumerate(maps):
-        ep = run_episodes(policy, sc, EvaluationRequest(episodes=episodes, mode=mode, jitter_radius=jitter_radius,
-                          jitter_heading_deg=jitter_heading_deg, env=es, device=device, seed=seed + i),
+        ep = run_episodes(policy, sc, replace(request, seed=request.seed + i),
                           record_routes=episodes if record_failures else 0)
         m = episode_metrics(ep.outcome, ep.returns, ep.turn, ep.steps, es.world.step_length, es.world.turn_limit_deg)
         bound = shortest_path_length(sc)

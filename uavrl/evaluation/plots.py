@@ -49,7 +49,6 @@ def potential_grid(
     goal_t = torch.tensor([goal], dtype=torch.float64)
     along = None
     if attraction == "geodesic":
-
         along = GeodesicFields(scenario.size, margin=geodesic_margin, solver=geodesic_solver).distance(points, goal_t, centers, radii, active)
     elif attraction != "paper":
         raise ValueError(f"attraction: expected 'paper' or 'geodesic', got {attraction!r}")

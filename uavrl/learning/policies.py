@@ -6,15 +6,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from mlflow.exceptions import MlflowException
-from mlflow.tracking import MlflowClient
 from torch import nn
 
 from uavrl.config.recipes import Recipe, recipe_from_mapping
 from uavrl.learning.algos import make_algorithm
 from uavrl.learning.nets import actor_from_config
 from uavrl.records.checkpoint import load_checkpoint
-from uavrl.records.tracking import default_tracking_uri
+from uavrl.records.run_checkpoints import find_model
 from uavrl.world.stack import make_env
 
 __all__ = ["load_policy"]
@@ -23,17 +21,7 @@ __all__ = ["load_policy"]
 def load_policy(source: str | Path, tracking_uri: str | None = None) -> tuple[nn.Module, Recipe]:
     """The actor of a trained run: a ``model.pt``, a checkpoint, a run folder, or an MLflow run id."""
 
-    p = Path(source)
-    if p.is_dir():
-        p = p / "model.pt" if (p / "model.pt").is_file() else p / "checkpoint.pt"
-    if not p.is_file():
-
-
-        try:
-            local = MlflowClient(default_tracking_uri(tracking_uri)).download_artifacts(str(source), "model/model.pt")
-        except (MlflowException, OSError) as exc:
-            raise FileNotFoundError(f"{source}: neither a model/checkpoint file nor an MLflow run with model/model.pt ({exc})") from None
-        p = Path(local)
+    p = find_model(source, tracking_uri)
     state = load_checkpoint(p)
     recipe = recipe_from_mapping(state["recipe"], str(p), saved=True)
     if "policy" in state and "actor" in state:  # the network's config is in the file: nothing else is built

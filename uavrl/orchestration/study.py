@@ -76,7 +76,7 @@ from uavrl.orchestration.workers import (
     work_through,
 )
 from uavrl.pilots.yardsticks import planner_env, yardsticks_for
-from uavrl.records.run_checkpoints import CHECKPOINT_ARTIFACT, CHECKPOINT_TAG
+from uavrl.records.run_checkpoints import CHECKPOINT_ARTIFACT, CHECKPOINT_TAG, model_source
 from uavrl.records.tracking import (
     Tracker,
     check_tracking_server,
@@ -579,8 +579,7 @@ def _run_child(study, label, recipe, seed, parent_id, client, exp_id, uri, train
                          Path(study.output_dir) / study.name / "runs", f"study {study.name}:{label}")
     run_id = train_child(child, found[0] if found else None, parent_id, {"study_label": label}, client, train,
                          progress)
-    local = Path(child.training.output_dir) / run_id / "model.pt"
-    return run_id, evaluate_child(study, label, seed, run_id, uri, local if local.is_file() else run_id,
+    return run_id, evaluate_child(study, label, seed, run_id, uri, model_source(child.training.output_dir, run_id),
                                   evaluate_scenarios)
 
 
@@ -684,8 +683,8 @@ def _generalisation(study: StudyRecipe, policy, env_section, seed: int) -> list[
 
     g, j = study.evaluation.generalisation, study.evaluation.jitter
     jr, jh = (j.radius, j.heading_deg) if j is not None else (0.0, 0.0)
-    return evaluate_generalisation(policy, generalisation_maps(g.maps), g.episodes, "deterministic", jr, jh,
-                                   env_section, "cpu", seed)
+    return evaluate_generalisation(policy, generalisation_maps(g.maps), EvaluationRequest(
+        episodes=g.episodes, mode="deterministic", jitter_radius=jr, jitter_heading_deg=jh, env=env_section, seed=seed))
 
 
 def _yardsticks(study: StudyRecipe, parent, recipes, evaluate_scenarios) -> None:
@@ -723,7 +722,6 @@ def _yardsticks(study: StudyRecipe, parent, recipes, evaluate_scenarios) -> None
                 study, lambda s, y=y: y.build(s.size, world), env, y.label, seed, evaluate_scenarios, y.input_class,
                 modes=["deterministic"])]
             if ev.generalisation is not None:
-
                 size = generalisation_maps(ev.generalisation.maps)[0].size
                 g = _generalisation(study, y.build(size, world), env, seed * 101)
                 gen.setdefault(y.label, []).append(g)
@@ -784,8 +782,9 @@ def retime_planning(path: str | Path, tracking_uri: str | None = None, labels: l
             for sc in ev.scenarios:
                 scenario = resolve_scenario(sc)  # rows and metrics are named by the map's name, as evaluated
                 # The study times the deterministic planner of every row, as evaluate_scenarios does.
-                t = planning_time(actor, scenario, recipe.env, ev.planning_trajectories, jr, jh, "cpu", seed * 101,
-                                  ev.compile_planner)
+                t = planning_time(actor, scenario, EvaluationRequest(
+                    episodes=ev.planning_trajectories, jitter_radius=jr, jitter_heading_deg=jh, env=recipe.env,
+                    seed=seed * 101), ev.compile_planner)
                 for r in rows:
                     if r["scenario"] == scenario.name and r.get("row") == row_label:
                         changes.append({"run_id": kid.info.run_id, "cell": kid.info.run_name,

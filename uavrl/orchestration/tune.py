@@ -80,6 +80,7 @@ from uavrl.orchestration.workers import (
     open_storage,
     work_through,
 )
+from uavrl.records.run_checkpoints import model_source
 from uavrl.records.tracking import Tracker, check_tracking_server, default_tracking_uri, git_commit
 from uavrl.records.urls import masked
 
@@ -264,7 +265,6 @@ def run_tune(path: str | Path, overrides: list[str] | None = None, storage: str 
              heartbeat: int | None = None) -> str:
     """Run (or join, or resume) a tune as one worker; returns the parent MLflow run id."""
 
-
     path = Path(path)
     tune, dims, base = load_tune(path, overrides)
     fixed = [*tune.overrides, *(overrides or [])]
@@ -331,7 +331,6 @@ def run_tune(path: str | Path, overrides: list[str] | None = None, storage: str 
 
 
 def _sampler(s: SamplerSection, stream: int):
-
     seed = None if s.seed is None else s.seed + stream
     if s.name == "random":
         return optuna.samplers.RandomSampler(seed=seed)
@@ -339,7 +338,6 @@ def _sampler(s: SamplerSection, stream: int):
 
 
 def _pruner(p: PrunerSection):
-
     if p.name == "median":
         return optuna.pruners.MedianPruner(n_startup_trials=p.startup_trials, n_warmup_steps=p.warmup_steps)
     if p.name == "halving":
@@ -377,8 +375,6 @@ class _Pruned(StopTraining):
 
 
 def _run_trial(tune: TuneRecipe, dims, base: Path, fixed, queue, claim, parent_id, client, exp_id, uri) -> None:
-
-
     trial = optuna.trial.Trial(queue, claim.trial_id)
     chosen = {d.key: d.suggest(trial) for d in dims}
     sampled = [_override(k, v) for k, v in chosen.items()]
@@ -425,8 +421,7 @@ def _run_trial(tune: TuneRecipe, dims, base: Path, fixed, queue, claim, parent_i
                 f"tags.`mlflow.parentRunId` = '{tracker.run_id}' and tags.seed = '{seed}'"))
             child = train_child(recipe, found[0] if found else None, tracker.run_id, {"tune_trial": str(trial.number)},
                                 client, train, progress=report if i == 0 else lost)
-            local = Path(recipe.training.output_dir) / child / "model.pt"
-            actor, trained = load_policy(local if local.is_file() else child, uri)
+            actor, trained = load_policy(model_source(recipe.training.output_dir, child), uri)
             values.append(objective_value(actor, trained, o, 20_000 + seed))
     except _Pruned as exc:
         tracker.set_tags({"tune.state": "PRUNED", "tune.reason": str(exc)})

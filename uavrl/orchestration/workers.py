@@ -64,7 +64,6 @@ def default_storage(tracking_uri: str, folder: Path) -> str:
 def open_storage(url: str, heartbeat: int = DEFAULT_HEARTBEAT):
     """Optuna's RDB storage at ``url`` with heartbeats and the retry of stale trials."""
 
-
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     sqlite = url.startswith("sqlite")
     if url.startswith("sqlite:///") and url != "sqlite:///:memory:":
@@ -191,7 +190,6 @@ class Claim:
             _give_back(self.study, self.trial_id)
 
     def set_user_attr(self, key: str, value: Any) -> None:
-
         try:
             self.study._storage.set_trial_user_attr(self.trial_id, key, value)
         except optuna.exceptions.UpdateFinishedTrialError:  # taken over meanwhile
@@ -210,8 +208,6 @@ class Claim:
         self._finish("PRUNED")
 
     def _finish(self, state: str, values: list[float] | None = None) -> None:
-
-
         if self.lost.is_set():
             return
         try:
@@ -243,8 +239,6 @@ def _give_back(study, trial_id: int) -> None:
 
 
 def _fail_stale(study) -> None:
-
-
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
         optuna.storages.fail_stale_trials(study)
@@ -272,7 +266,6 @@ def _pop_waiting(study) -> int | None:
 
 
 def running(study) -> int:
-
     return len(study._storage.get_all_trials(study._study_id, deepcopy=False, states=(TrialState.RUNNING,)))
 
 

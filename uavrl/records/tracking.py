@@ -322,7 +322,6 @@ class Tracker:
 
     # -- params (synchronous: only at the start of a run) ----------------------
     def log_params(self, params: Mapping[str, Any]) -> None:
-
         items = [Param(str(k), str(v)[:6000]) for k, v in params.items()]
         existing = self.client.get_run(self.run_id).data.params
         items = [p for p in items if p.key not in existing]
@@ -360,7 +359,6 @@ class Tracker:
         self._sender.put(["dict", [json.loads(json.dumps(data, default=float)), name]])
 
     def _deliver(self, op: Op) -> None:
-
         kind, payload = op
         if kind == "metrics":
             # The same (key, value, timestamp, step) twice is stored once by MLflow's

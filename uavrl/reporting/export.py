@@ -31,6 +31,7 @@ a temporary name and renamed, so a failed export leaves nothing behind.
 from __future__ import annotations
 
 import copy
+import importlib.metadata
 import json
 import math
 import os
@@ -43,7 +44,6 @@ import torch
 from torch import Tensor, nn
 from torchrl.modules import ProbabilisticActor
 
-import uavrl
 from uavrl.config.provenance import provenance
 from uavrl.config.recipes import Recipe, stage_scenario
 from uavrl.evaluation.actors import action_bounds
@@ -287,7 +287,6 @@ class GeodesicPlannerGraph(PlannerGraph):
 
 
 def _largest_paper_obstacles() -> int:
-
     return max(len(s.obstacles) for s in PAPER_SCENARIOS.values())
 
 
@@ -296,7 +295,7 @@ def _metadata(recipe: Recipe, graph: str, observation_size: int, map_size: tuple
 
     w = recipe.env.world
     meta: dict[str, Any] = {
-        "uavrl_version": uavrl.__version__,
+        "uavrl_version": importlib.metadata.version("uavrl"),
         "graph": graph,
         "algorithm": recipe.algorithm.name,
         "recipe": recipe.name,
@@ -375,7 +374,6 @@ def export(source: str | Path, out: str | Path, graph: str = "policy", max_obsta
         why = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
         raise ExportError(f"{source}: not a uavrl policy ({why})") from None
     if map_size is None:
-
         map_size = stage_scenario(recipe.curriculum[-1]).size
     policy = PolicyGraph(actor).eval()
     module: nn.Module = policy

@@ -28,6 +28,7 @@ from uavrl.learning.nets import actor_config
 from uavrl.learning.policies import load_policy
 from uavrl.learning.train import TIMED, TRAIN_SECONDS_TAG
 from uavrl.records.checkpoint import load_checkpoint, save_checkpoint
+from uavrl.records.run_checkpoints import MODEL_ARTIFACT, find_model
 from uavrl.records.tracking import default_tracking_uri
 
 __all__ = ["ci95", "find_study", "collect_study", "build_report", "median_child", "ship_policies"]
@@ -80,7 +81,6 @@ def find_study(study: str, client, experiment: str = "uavrl-studies"):
 
 
 def download_json(client, run_id: str, path: str) -> Any:
-
     with tempfile.TemporaryDirectory() as tmp:
         local = client.download_artifacts(run_id, path, tmp)
         return json.loads(Path(local).read_text())
@@ -145,7 +145,6 @@ def _legacy_return(row: dict[str, Any], paper_field: bool) -> bool:
 
 def _class_of_params(params: dict[str, str]) -> str:
     """A run's input class from its recipe params (a run logged before the tag existed)."""
-
 
     return input_class(SimpleNamespace(attraction=params.get("env.attraction", "paper"),
                                        route_preview=float(params.get("env.route_preview", 0) or 0)))
@@ -309,7 +308,6 @@ def _table(data: dict[str, Any]) -> tuple[str, list[dict[str, Any]]]:
 
 
 def _curves_figure(data: dict[str, Any]):
-
     stages = sorted({int(v) for c in data["children"] for _, v in c["history"]["train/stage"]}) or [0]
     fig, axes = plt.subplots(2, len(stages), figsize=(5.2 * len(stages), 7), dpi=110, squeeze=False)
     labels = sorted({c["label"] for c in data["children"]})
@@ -347,7 +345,6 @@ def _curves_figure(data: dict[str, Any]):
 
 
 def _routes_figures(data: dict[str, Any]):
-
     figs = {}
     scenarios = sorted({r["scenario"] for c in data["children"] for r in c["rows"]})
     for sc in scenarios:
@@ -369,7 +366,6 @@ def _routes_figures(data: dict[str, Any]):
 
 def _open_study(study: str, out_dir: str | Path, tracking_uri: str | None, experiment: str):
     """The client, the parent run, its collected data (with evaluated children) and the output folder."""
-
 
     client = MlflowClient(default_tracking_uri(tracking_uri))
     parent = find_study(study, client, experiment)
@@ -575,7 +571,6 @@ def _validation_table(data: dict[str, Any]) -> str:
 
 
 def _header(data: dict[str, Any], parent) -> str:
-
     seeds = sorted({c["seed"] for c in data["children"]})
     by_label: dict[str, list[dict[str, Any]]] = {}
     for c in data["children"]:
@@ -696,8 +691,8 @@ def ship_policies(study: str, out_dir: str | Path, tracking_uri: str | None = No
         run = client.get_run(c["run_id"])
         dest = out / f"{label.lower()}.pt"
         with tempfile.TemporaryDirectory() as tmp:
-            state = load_checkpoint(client.download_artifacts(c["run_id"], "model/model.pt", tmp))
-        recipe = recipe_from_mapping(state["recipe"], f"{c['run_id']}:model/model.pt", saved=True)
+            state = load_checkpoint(find_model(c["run_id"], client.tracking_uri, tmp))
+        recipe = recipe_from_mapping(state["recipe"], f"{c['run_id']}:{MODEL_ARTIFACT}", saved=True)
         known = provenance(recipe)
         state["provenance"] = known
         if "policy" not in state:  # trained before the network's config was saved: written in now
@@ -738,7 +733,6 @@ def ship_policies(study: str, out_dir: str | Path, tracking_uri: str | None = No
         lines += ["", "Each row again (M_t apart, which `--planning-trajectories` times on this machine):", "",
                   "```bash", *commands, "```"]
         if c.get("generalisation"):
-
             g = generalisation_summary(c["generalisation"])
             lines += ["", f"Generalisation ({g['maps']:.0f} unseen maps): success {g['success_rate']:.1%}, "
                       f"{g['maps_always_solved']:.0f} maps solved in every episode, length gap {g['length_gap']:+.1%}, "

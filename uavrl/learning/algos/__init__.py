@@ -16,12 +16,9 @@ __all__ = ["Algorithm", "make_algorithm"]
 def make_algorithm(recipe: Recipe, action_spec: TensorSpec, device) -> Algorithm:
     name = recipe.algorithm.name
     if name in ("sac", "sac_v2"):
-
         return SAC(recipe, action_spec, device)
     if name == "td3":
-
         return TD3(recipe, action_spec, device)
     if name == "ppo":
-
         return PPO(recipe, action_spec, device)
     raise ValueError(f"algorithm.name: unknown algorithm {name!r}")  # pragma: no cover - recipes validate
