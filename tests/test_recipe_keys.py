@@ -64,6 +64,7 @@ CHANGES: dict[str, tuple[str, str]] = {
     "env.attraction": ("sac_v2", "geodesic"),
     "env.observe_previous_action": ("sac_v2", "true"),
     "env.route_preview": ("geodesic", "10"),
+    "env.critic_preview": ("sac_v2", "10"),
     "algorithm.name": ("sac_v2", "td3"),
     "algorithm.lr": ("sac_v2", "3.0e-3"),
     "algorithm.gamma": ("sac_v2", "0.9"),

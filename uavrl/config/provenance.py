@@ -77,6 +77,8 @@ def training_help(recipe: Any) -> dict[str, Any]:
         help_["teacher"] = f"{teacher} (map-wide), weight {a.guidance.weight:g}"
     if recipe.env.shaping == "geodesic":
         help_["reward"] = "progress along the geodesic field (map-wide)"
+    if recipe.env.critic_preview:
+        help_["critic"] = f"the route preview at {recipe.env.critic_preview:g} down the geodesic field (map-wide)"
     if t.select.every > 0:
         help_["selection"] = f"validation maps, {t.select.episodes} episodes every {t.select.every} timesteps"
     return help_

@@ -80,6 +80,9 @@ class EnvSection:
     # > 0: the observation's last two numbers, (sin, cos) of the angle from the heading to
     # the point this far down the geodesic field (0: none, the paper's observation)
     route_preview: float = 0.0
+    # > 0: the critics (not the policy) also read (sin, cos) of the angle to the point this
+    # far down the geodesic field: a privileged input in training only (asymmetric actor-critic)
+    critic_preview: float = 0.0
 
     @property
     def observation_size(self) -> int:
@@ -87,17 +90,23 @@ class EnvSection:
 
     def env_kwargs(self, reward: bool = True, gamma: float = 0.99) -> dict[str, Any]:
         """This section as :func:`uavrl.world.stack.make_env`'s keywords: the one place a
-        recipe's env becomes an env. ``reward=False`` leaves out what only the reward
-        reads (the penalties, the shaping): an evaluation scores every route with the
-        paper's reward apart. ``gamma``: the discount of ``shaping: potential``."""
+        recipe's env becomes an env. ``reward=False`` leaves out what only training
+        reads (the reward's penalties and shaping, the critics' privileged inputs): an
+        evaluation scores every route with the paper's reward apart. ``gamma``: the discount of ``shaping: potential``."""
         kw: dict[str, Any] = {
             "apf": self.apf, "world": self.world, "reward_baseline": self.reward_baseline,
             "observe_previous_action": self.observe_previous_action, "attraction": self.attraction,
             "route_preview": self.route_preview,
         }
         if reward:
-            kw.update(action_rate_penalty=self.action_rate_penalty, shaping=self.shaping, shaping_gamma=gamma)
+            kw.update(action_rate_penalty=self.action_rate_penalty, shaping=self.shaping, shaping_gamma=gamma,
+                      critic_preview=self.critic_preview)
         return kw
+
+    @property
+    def critic_keys(self) -> tuple[tuple[str, int], ...]:
+        """The critics' privileged inputs beside the observation: (key, size) each."""
+        return (("critic_preview", 2),) if self.critic_preview else ()
 
     def geodesic_fields(self, map_size: tuple[float, float], memo: int = 512) -> GeodesicFields:
         """The memo (``memo`` maps) of geodesic fields for maps of ``map_size``, solved as
@@ -114,6 +123,11 @@ class EnvSection:
         _check(isinstance(self.route_preview, (int, float)) and not isinstance(self.route_preview, bool)
                and 0 <= self.route_preview <= 100, "route_preview", "a distance in [0, 100] (0: no preview)",
                self.route_preview)
+        _check(isinstance(self.critic_preview, (int, float)) and not isinstance(self.critic_preview, bool)
+               and 0 <= self.critic_preview <= 100, "critic_preview", "a distance in [0, 100] (0: none)",
+               self.critic_preview)
+        _check(not (self.critic_preview and self.route_preview), "critic_preview",
+               "0 when route_preview is set (the policy and its critics already read the preview)", self.critic_preview)
         _check(not self.route_preview or self.attraction == "geodesic", "route_preview",
                "0 unless attraction is 'geodesic' (the preview descends the geodesic field)", self.route_preview)
 
@@ -397,6 +411,12 @@ class Recipe:
         if g.weight > 0 and g.teacher == "preview":
             _check(self.env.route_preview > 0, "algorithm.guidance.teacher",
                    "'pilot' unless env.route_preview > 0 (the 'preview' teacher reads the preview)", g.teacher)
+        # TorchRL's TD3Loss builds the next state's Q input from what the actor reads
+        # (value_loss selects the actor's in_keys of step_mdp), so a Q net with inputs of
+        # its own would find them missing there; SACLoss and PPO's value net have no such limit.
+        _check(not (self.env.critic_preview and self.algorithm.name == "td3"), "env.critic_preview",
+               "0 for td3 (TorchRL's TD3Loss gives its Q nets only the actor's inputs at the next state); "
+               "sac, sac_v2 or ppo", self.env.critic_preview)
 
     @property
     def total_timesteps(self) -> int:

@@ -137,7 +137,8 @@ class ReplayLearner:
         self.a, self.algo, self.buffer, self.state = recipe.algorithm, algo, buffer, state
         self.credit = 0.0
         self.labels = guidance_labels(recipe)
-        self.keys = (*TRANSITION_KEYS, EXPERT_ACTION_KEY) if self.labels else TRANSITION_KEYS
+        privileged = [k for key, _ in recipe.env.critic_keys for k in (key, ("next", key))]
+        self.keys = (*TRANSITION_KEYS, *privileged, *((EXPERT_ACTION_KEY,) if self.labels else ()))
         self.n_step = (NStepReturns(self.a.n_steps, self.a.gamma, device=recipe.training.device,
                                     extra_keys=self.keys[len(TRANSITION_KEYS):])
                        if self.a.n_steps > 1 else None)

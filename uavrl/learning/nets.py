@@ -82,15 +82,23 @@ def make_deterministic_actor(
 
 
 def make_q_critic(
-    net: NetworkSection, device: torch.device, action_dim: int = 1, observation_size: int = OBSERVATION_SIZE
+    net: NetworkSection, device: torch.device, action_dim: int = 1, observation_size: int = OBSERVATION_SIZE,
+    privileged: tuple[tuple[str, int], ...] = (),
 ) -> ValueOperator:
-    """``Q(observation, action) -> state_action_value``."""
-    return ValueOperator(_mlp(observation_size + action_dim, 1, net.critic, net.activation, device), in_keys=["observation", "action"])
+    """``Q(observation, *privileged, action) -> state_action_value``; ``privileged``: the
+    (key, size) of inputs the critic reads beside the observation (``EnvSection.critic_keys``).
+    TorchRL's MLP concatenates its inputs."""
+    size = observation_size + sum(n for _, n in privileged) + action_dim
+    return ValueOperator(_mlp(size, 1, net.critic, net.activation, device),
+                         in_keys=["observation", *(k for k, _ in privileged), "action"])
 
 
-def make_v_critic(net: NetworkSection, device: torch.device, observation_size: int = OBSERVATION_SIZE) -> ValueOperator:
-    """``V(observation) -> state_value``."""
-    return ValueOperator(_mlp(observation_size, 1, net.critic, net.activation, device), in_keys=["observation"])
+def make_v_critic(net: NetworkSection, device: torch.device, observation_size: int = OBSERVATION_SIZE,
+                  privileged: tuple[tuple[str, int], ...] = ()) -> ValueOperator:
+    """``V(observation, *privileged) -> state_value``."""
+    size = observation_size + sum(n for _, n in privileged)
+    return ValueOperator(_mlp(size, 1, net.critic, net.activation, device),
+                         in_keys=["observation", *(k for k, _ in privileged)])
 
 
 def actor_config(actor: nn.Module, net: NetworkSection, observation_size: int, input_class: str) -> dict:

@@ -29,7 +29,10 @@ from uavrl.world.transforms import (
     TurnPenalty,
 )
 
-__all__ = ["OBSERVATION_LAYOUT", "OBSERVATION_SIZE", "SHAPINGS", "make_env", "apf_transforms", "observation_size"]
+__all__ = [
+    "ATTRACTIONS", "CRITIC_PREVIEW_KEY", "OBSERVATION_LAYOUT", "OBSERVATION_SIZE", "SHAPINGS", "make_env", "apf_transforms",
+    "observation_size",
+]
 
 #: The 33 numbers of ``"observation"``, in order: (name, slice, low, high).
 OBSERVATION_LAYOUT: tuple[tuple[str, slice, float, float], ...] = (
@@ -58,6 +61,8 @@ SHAPINGS = ("paper", "potential", "geodesic")
 #: What the field's attraction pays for (``attraction=``): the straight-line distance
 #: to the goal (the paper's, eq. 12) or the distance round the circles.
 ATTRACTIONS = ("paper", "geodesic")
+#: The key of the critic's privileged route preview (``critic_preview`` > 0).
+CRITIC_PREVIEW_KEY = "critic_preview"
 
 
 def apf_transforms(
@@ -76,6 +81,7 @@ def apf_transforms(
     geodesic: GeodesicFields | None = None,
     geodesic_solver: str = "stencil",
     route_preview: float = 0.0,
+    critic_preview: float = 0.0,
 ) -> Compose:
     """The paper's transform stack for a world of ``map_size``.
 
@@ -98,12 +104,17 @@ def apf_transforms(
     ``route_preview``: a distance > 0 appends (sin, cos) of the angle to the point that
     far down the geodesic field (:class:`uavrl.world.transforms.RoutePreview`); 0: none, the
     paper's observation. Needs ``attraction='geodesic'``.
+    ``critic_preview``: a distance > 0 writes the same two numbers at that distance to
+    ``"critic_preview"``, beside the observation, not in it: a privileged input for a
+    critic in training (asymmetric actor-critic), which the policy never reads.
     """
     if shaping not in SHAPINGS:
         raise ValueError(f"shaping: expected one of {list(SHAPINGS)}, got {shaping!r}")
     if attraction not in ATTRACTIONS:
         raise ValueError(f"attraction: expected one of {list(ATTRACTIONS)}, got {attraction!r}")
-    if attraction != "geodesic" and shaping != "geodesic":
+    if not (isinstance(critic_preview, (int, float)) and critic_preview >= 0):
+        raise ValueError(f"critic_preview: expected a distance >= 0, got {critic_preview!r}")
+    if attraction != "geodesic" and shaping != "geodesic" and not critic_preview:
         geodesic = None
     elif geodesic is None:
         geodesic = GeodesicFields(map_size, margin=geodesic_margin, solver=geodesic_solver)
@@ -126,6 +137,8 @@ def apf_transforms(
     preview = [RoutePreview(geodesic, route_preview, compile=compile_probes)] if route_preview else []
     if preview:
         parts.append(ROUTE_PREVIEW[0])
+    if critic_preview:  # after the observation's own preview: a key of its own, never concatenated
+        preview.append(RoutePreview(geodesic, critic_preview, out_key=CRITIC_PREVIEW_KEY, compile=compile_probes))
     return Compose(
         *carry,
         PotentialProbes(map_size, apf, spacing=probe_spacing, compile=compile_probes,
@@ -182,6 +195,7 @@ def make_env(
     probe_spacing: float | None = None,
     geodesic_solver: str = "stencil",
     route_preview: float = 0.0,
+    critic_preview: float = 0.0,
 ) -> TransformedEnv:
     """The batched world with the APF transforms: ``"observation"`` is the paper's 33 numbers.
 
@@ -223,6 +237,8 @@ def make_env(
             relaxation) or ``"tangent"`` (exact routes round the circles).
         route_preview: append (sin, cos) of the angle from the heading to the point this
             far down the geodesic field (two numbers, last; 0: none, the paper's form).
+        critic_preview: the same two numbers at this distance under ``"critic_preview"``,
+            not in the observation: a critic's privileged input in training (0: none).
     """
     if isinstance(apf, Mapping):
         apf = ApfParams(**apf)
@@ -237,7 +253,7 @@ def make_env(
             probe_spacing=spacing, shaping=shaping, shaping_gamma=shaping_gamma,
             previous_action="observe" if observe_previous_action else ("state" if action_rate_penalty > 0 else "none"),
             attraction=attraction, geodesic_margin=geodesic_margin, geodesic=geodesic,
-            geodesic_solver=geodesic_solver, route_preview=route_preview,
+            geodesic_solver=geodesic_solver, route_preview=route_preview, critic_preview=critic_preview,
         ),
     )
     if turn_penalty > 0:

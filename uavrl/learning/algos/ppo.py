@@ -27,7 +27,7 @@ class PPO(Algorithm):
         self.name = "ppo"
         self.actor = make_stochastic_actor(net, action_spec, self.device, log_prob=True, observation_size=recipe.env.observation_size)
         self.policy = self.actor
-        self.critic = make_v_critic(net, self.device, recipe.env.observation_size)
+        self.critic = make_v_critic(net, self.device, recipe.env.observation_size, recipe.env.critic_keys)
         self.advantage = GAE(gamma=a.gamma, lmbda=a.ppo.gae_lambda, value_network=self.critic, average_gae=True)
         self.loss = ClipPPOLoss(
             self.actor,

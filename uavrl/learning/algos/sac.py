@@ -35,8 +35,8 @@ class SAC(Algorithm):
         self.policy = self.actor
         self.loss = SACLoss(
             self.actor,
-            make_q_critic(net, self.device, observation_size=obs),
-            value_network=make_v_critic(net, self.device, obs) if paper else None,
+            make_q_critic(net, self.device, observation_size=obs, privileged=recipe.env.critic_keys),
+            value_network=make_v_critic(net, self.device, obs, recipe.env.critic_keys) if paper else None,
             num_qvalue_nets=2,
             loss_function="l2",
             alpha_init=a.sac.initial_alpha,

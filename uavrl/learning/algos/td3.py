@@ -40,7 +40,8 @@ class TD3(Algorithm):
         )
         self.loss = TD3Loss(
             self.actor,
-            make_q_critic(net, self.device, observation_size=recipe.env.observation_size),
+            make_q_critic(net, self.device, observation_size=recipe.env.observation_size,
+                          privileged=recipe.env.critic_keys),
             action_spec=action_spec,
             num_qvalue_nets=2,
             policy_noise=a.td3.policy_noise,
