@@ -446,9 +446,9 @@ def test_retime_planning_rewrites_only_the_planning_numbers_of_finished_cells(tm
 
     calls = []
 
-    def fake_planning_time(actor, scenario, env_section, trajectories, jitter_radius, jitter_heading_deg, device,
-                           seed, compile):
-        calls.append((scenario.name, jitter_radius, jitter_heading_deg, trajectories, seed, compile))
+    def fake_planning_time(actor, scenario, request, compile):
+        calls.append((scenario.name, request.jitter_radius, request.jitter_heading_deg, request.episodes, request.seed,
+                      compile))
         n = len(calls)
         return {"planning_seconds": 100.0 + n, "planning_seconds_per_step": 0.5 + n, "planning_trajectories": 1,
                 "planning_successes": 1, "planning_compile_seconds": 0.0, "planning_compiled": 0.0,
