@@ -165,5 +165,6 @@ def key_table() -> str:
         default = doc.default
         if default is None:
             default = ", ".join(_value(leaves[leaf]) for leaf in _leaves_of(doc, leaves))
-        rows.append(f"| {_key_cell(doc.keys)} | {default} | {doc.meaning} |")
+        meaning = doc.meaning.replace("|", "\\|")  # a bar in a code span would end GitHub's table cell
+        rows.append(f"| {_key_cell(doc.keys)} | {default} | {meaning} |")
     return "\n".join(rows) + "\n"
