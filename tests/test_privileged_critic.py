@@ -36,7 +36,7 @@ def test_evaluation_envs_have_no_privileged_input():
 
 
 @pytest.mark.parametrize("algo", ["sac_v2", "sac", "ppo"])
-def test_the_critics_read_the_preview_and_the_policy_flies_on_the_paper_s_inputs(algo, tmp_path):
+def test_the_critics_read_the_preview_and_the_policy_flies_on_the_paper_s_inputs(algo, tmp_path, monkeypatch):
     extra = {"sac_v2": [], "sac": ["algorithm.name=sac"],
              "ppo": ["algorithm.name=ppo", "algorithm.ppo={frames_per_batch: 16, epochs: 2}",
                      "algorithm.batch_size=8"]}[algo]
@@ -54,12 +54,8 @@ def test_the_critics_read_the_preview_and_the_policy_flies_on_the_paper_s_inputs
             seen["sample"] = self.buffer.sample()
             yield metrics
 
-    mp = pytest.MonkeyPatch()
-    mp.setattr(learners.ReplayLearner, "updates", spy)
-    try:
-        result = train(recipe)
-    finally:
-        mp.undo()
+    monkeypatch.setattr(learners.ReplayLearner, "updates", spy)
+    result = train(recipe)
     if algo != "ppo":
         sample = seen["sample"]
         assert sample["critic_preview"].shape[-1] == 2 and sample["next", "critic_preview"].shape[-1] == 2
